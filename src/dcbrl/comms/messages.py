@@ -1,0 +1,25 @@
+"""The message kinds agents exchange and their sizes in bytes: defined here and only here.
+
+A message's payload travels as float64 fields inside the simulator; its *size* is what it would
+take on a real link with the smallest sensible encoding [ours]: an observation index as uint32,
+an action as uint8, a trust value, an episode reward or a Q-value as float32.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class MessageKind:
+    """A message kind: its payload fields (in order) and its size on the link in bytes."""
+
+    name: str
+    fields: tuple[str, ...]
+    size_bytes: int
+
+
+#: DCBRL's communication action a^c: a case c = <o, a, tv, er>: 4 + 1 + 4 + 4 bytes.
+CASE = MessageKind("case", ("observation", "action", "tv", "er"), 13)
+#: Q-value sharing of the baselines: the updated entry (s, a, Q(s, a)): 4 + 1 + 4 bytes.
+Q_VALUE = MessageKind("q-value", ("observation", "action", "q"), 9)

@@ -1,0 +1,333 @@
+"""Scenarios: the grid, the agents' starts and targets, the obstacle phases, rewards and options.
+
+A scenario is a TOML file validated into the typed model `Scenario` (SPEC section 1). Cells are
+``(row, column)`` with row 0 at the top; a cell's index is ``row * width + column`` (the agent's
+physical observation o^p). Presets ship as data files in ``dcbrl/envs/presets``.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections import deque
+from functools import cached_property
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    StrictFloat,
+    StrictInt,
+    ValidationError,
+    model_validator,
+)
+
+Cell = tuple[StrictInt, StrictInt]
+PositiveInt = Annotated[StrictInt, Field(gt=0)]
+Number = StrictFloat | StrictInt
+
+#: Action codes of Discrete(4) (+ optional "stay"): (row delta, column delta).
+MOVES: tuple[tuple[int, int], ...] = ((-1, 0), (1, 0), (0, -1), (0, 1), (0, 0))
+ACTION_NAMES: tuple[str, ...] = ("up", "down", "left", "right", "stay")
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be read or is not a valid scenario; the message says why."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Agent(_Model):
+    """One agent: where it starts and the target cell it must reach [ours: per-agent targets]."""
+
+    start: Cell
+    target: Cell
+
+
+class Generator(_Model):
+    """A seeded obstacle generator for a phase: crater fields and a sweeping dust-storm band [ours].
+
+    Craters are discs of ``crater_radius`` cells placed at random until ``density`` of the grid is
+    covered; the storm is a band of ``storm_width`` columns (or rows) starting at ``storm_offset``.
+    Cells of starts and targets, and their 4-neighbours, are always kept free.
+    """
+
+    seed: StrictInt = 0
+    density: Annotated[Number, Field(ge=0, lt=1)] = 0.0
+    crater_radius: Annotated[StrictInt, Field(ge=0)] = 1
+    storm_width: Annotated[StrictInt, Field(ge=0)] = 0
+    storm_offset: Annotated[StrictInt, Field(ge=0)] = 0
+    storm_axis: Literal["column", "row"] = "column"
+    storm_gap: Annotated[StrictInt, Field(ge=0)] = 2
+
+
+class Phase(_Model):
+    """A phase of the obstacle schedule: how many episodes it lasts and its obstacle cells [paper]."""
+
+    episodes: PositiveInt
+    obstacles: list[Cell] = Field(default_factory=list)
+    generator: Generator | None = None
+
+
+class Rewards(_Model):
+    """Per-agent rewards [paper]: hitting an obstacle, reaching the target, any other move."""
+
+    obstacle: Number = -100.0
+    target: Number = 100.0
+    step: Number = -1.0
+
+
+class Options(_Model):
+    """Scenario options [ours], all off / simplest in the paper preset."""
+
+    stay_action: StrictBool = False
+    collisions: StrictBool = False
+    observation: Literal["cell", "cell+neighbors"] = "cell"
+
+
+class Scenario(_Model):
+    """A validated scenario; see SPEC section 1 for every rule and its source."""
+
+    name: str = "custom"
+    description: str = ""
+    width: PositiveInt
+    height: PositiveInt
+    max_steps: PositiveInt = 100
+    agents: Annotated[list[Agent], Field(min_length=1)]
+    phases: Annotated[list[Phase], Field(min_length=1)]
+    rewards: Rewards = Rewards()
+    options: Options = Options()
+
+    # ---- derived quantities (cached; the model is frozen) -------------------------------------
+    @property
+    def n_agents(self) -> int:
+        return len(self.agents)
+
+    @property
+    def n_cells(self) -> int:
+        return self.width * self.height
+
+    @property
+    def n_actions(self) -> int:
+        return 5 if self.options.stay_action else 4
+
+    @property
+    def n_observations(self) -> int:
+        """Size of the observation space: cells, times 2^8 neighbour patterns if enabled."""
+        return self.n_cells * (256 if self.options.observation == "cell+neighbors" else 1)
+
+    @property
+    def total_episodes(self) -> int:
+        return sum(p.episodes for p in self.phases)
+
+    @property
+    def phase_starts(self) -> list[int]:
+        """First episode index (0-based) of each phase."""
+        starts, acc = [], 0
+        for p in self.phases:
+            starts.append(acc)
+            acc += p.episodes
+        return starts
+
+    def index(self, cell: tuple[int, int]) -> int:
+        return cell[0] * self.width + cell[1]
+
+    @cached_property
+    def obstacle_masks(self) -> NDArray[np.bool_]:
+        """Obstacles of every phase as a boolean array [P, W*H]."""
+        from dcbrl.envs.generate import generate_obstacles
+
+        masks = np.zeros((len(self.phases), self.n_cells), dtype=bool)
+        keep = {a.start for a in self.agents} | {a.target for a in self.agents}
+        for i, phase in enumerate(self.phases):
+            for cell in phase.obstacles:
+                masks[i, self.index(cell)] = True
+            if phase.generator is not None:
+                masks[i] |= generate_obstacles(self.height, self.width, phase.generator, keep)
+        return masks
+
+    def shortest_paths(self) -> list[list[int | None]]:
+        """BFS shortest path length (moves) of each agent to its target, per phase [P][N]."""
+        return [
+            [
+                bfs_distance(self.height, self.width, mask, a.start, a.target)
+                for a in self.agents
+            ]
+            for mask in self.obstacle_masks
+        ]
+
+    # ---- validation that needs the whole model -----------------------------------------------
+    @model_validator(mode="after")
+    def _check_layout(self) -> Scenario:
+        def on_grid(cell: tuple[int, int]) -> bool:
+            return 0 <= cell[0] < self.height and 0 <= cell[1] < self.width
+
+        for i, agent in enumerate(self.agents):
+            for what in ("start", "target"):
+                cell = getattr(agent, what)
+                if not on_grid(cell):
+                    raise ValueError(
+                        f"agents[{i}].{what} {list(cell)} is off the {self.height} x {self.width} "
+                        "grid (rows 0..height-1, columns 0..width-1)"
+                    )
+        for p, phase in enumerate(self.phases):
+            for cell in phase.obstacles:
+                if not on_grid(cell):
+                    raise ValueError(f"phases[{p}].obstacles: cell {list(cell)} is off the grid")
+        if self.options.collisions:
+            starts = [a.start for a in self.agents]
+            if len(set(starts)) != len(starts):
+                raise ValueError("agents: two agents share a start cell while collisions are on")
+        masks = self.obstacle_masks
+        for p in range(len(self.phases)):
+            for i, agent in enumerate(self.agents):
+                for what in ("start", "target"):
+                    cell = getattr(agent, what)
+                    if masks[p, self.index(cell)]:
+                        raise ValueError(
+                            f"agents[{i}].{what} {list(cell)} is on an obstacle in phases[{p}]"
+                        )
+                d = bfs_distance(self.height, self.width, masks[p], agent.start, agent.target)
+                if d is None:
+                    raise ValueError(
+                        f"agents[{i}].target {list(agent.target)} is unreachable from its start "
+                        f"{list(agent.start)} in phases[{p}]"
+                    )
+                if d > self.max_steps:
+                    raise ValueError(
+                        f"max_steps {self.max_steps} is shorter than agents[{i}]'s shortest path "
+                        f"({d}) in phases[{p}]"
+                    )
+        return self
+
+    # ---- rendering ---------------------------------------------------------------------------
+    def ascii(self, phase: int, positions: list[int] | None = None) -> str:
+        """The grid of a phase as text: ``#`` obstacle, ``T`` target, digits agents (or starts)."""
+        rows = [["." for _ in range(self.width)] for _ in range(self.height)]
+        for cell in np.flatnonzero(self.obstacle_masks[phase]):
+            rows[cell // self.width][cell % self.width] = "#"
+        for a in self.agents:
+            rows[a.target[0]][a.target[1]] = "T"
+        cells = positions if positions is not None else [self.index(a.start) for a in self.agents]
+        for i, cell in enumerate(cells):
+            rows[cell // self.width][cell % self.width] = str(i % 10) if len(cells) <= 10 else "a"
+        return "\n".join(" ".join(r) for r in rows)
+
+
+def bfs_distance(
+    height: int,
+    width: int,
+    obstacles: NDArray[np.bool_],
+    start: tuple[int, int],
+    target: tuple[int, int],
+) -> int | None:
+    """Length of the shortest 4-connected obstacle-free path from start to target, or None."""
+    if obstacles[start[0] * width + start[1]]:
+        return None
+    dist = {start: 0}
+    queue = deque([start])
+    while queue:
+        r, c = queue.popleft()
+        if (r, c) == target:
+            return dist[(r, c)]
+        for dr, dc in MOVES[:4]:
+            nr, nc = r + dr, c + dc
+            nxt = (nr, nc)
+            if 0 <= nr < height and 0 <= nc < width and nxt not in dist:
+                if not obstacles[nr * width + nc]:
+                    dist[nxt] = dist[(r, c)] + 1
+                    queue.append(nxt)
+    return None
+
+
+def shortest_path_cells(
+    height: int,
+    width: int,
+    obstacles: NDArray[np.bool_],
+    start: tuple[int, int],
+    target: tuple[int, int],
+) -> set[int]:
+    """Indices of every cell that lies on at least one shortest path from start to target."""
+    from_start = _bfs_all(height, width, obstacles, start)
+    from_target = _bfs_all(height, width, obstacles, target)
+    total = from_start.get(target)
+    if total is None:
+        return set()
+    return {
+        r * width + c
+        for (r, c), d in from_start.items()
+        if from_target.get((r, c)) is not None and d + from_target[(r, c)] == total
+    }
+
+
+def _bfs_all(
+    height: int, width: int, obstacles: NDArray[np.bool_], source: tuple[int, int]
+) -> dict[tuple[int, int], int]:
+    dist = {source: 0}
+    queue = deque([source])
+    while queue:
+        r, c = queue.popleft()
+        for dr, dc in MOVES[:4]:
+            nr, nc = r + dr, c + dc
+            if 0 <= nr < height and 0 <= nc < width and (nr, nc) not in dist:
+                if not obstacles[nr * width + nc]:
+                    dist[(nr, nc)] = dist[(r, c)] + 1
+                    queue.append((nr, nc))
+    return dist
+
+
+def format_validation_error(err: ValidationError, source: str) -> str:
+    """One line per problem, naming the field path: what a user needs to fix the file."""
+    lines = [f"{source}: invalid scenario"]
+    for e in err.errors():
+        loc = ".".join(str(x) for x in e["loc"]) or "(top level)"
+        msg = e["msg"].removeprefix("Value error, ")
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        lines.append(f"  {loc}: {msg}")
+    return "\n".join(lines)
+
+
+def parse_scenario(data: dict[str, Any], source: str = "scenario") -> Scenario:
+    """Validate a mapping (as read from TOML) into a Scenario, or raise ScenarioError."""
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ScenarioError(format_validation_error(err, source)) from None
+
+
+def preset_names() -> list[str]:
+    """Names of the scenarios shipped with the package."""
+    folder = resources.files("dcbrl.envs") / "presets"
+    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a preset by name (``"paper"``) or a scenario TOML file by path."""
+    text: str
+    source = str(name_or_path)
+    if isinstance(name_or_path, str) and name_or_path in preset_names():
+        text = (resources.files("dcbrl.envs") / "presets" / f"{name_or_path}.toml").read_text()
+    else:
+        path = Path(name_or_path)
+        if not path.is_file():
+            raise ScenarioError(
+                f"{source}: no such scenario file, and not a preset (presets: "
+                f"{', '.join(preset_names())})"
+            )
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as err:
+            raise ScenarioError(f"{source}: cannot read the file ({err})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"{source}: not valid TOML ({err})") from None
+    return parse_scenario(data, source)

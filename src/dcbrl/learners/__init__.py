@@ -1,0 +1,41 @@
+"""The four learners: DCBRL and the MA-QL, MA-LQL, MA-HQL baselines, batched over worlds."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from dcbrl.learners.base import Learner, Outgoing
+from dcbrl.learners.dcbrl import DCBRL
+from dcbrl.learners.independent import HystereticQ, IndependentQ, LenientQ
+from dcbrl.learners.params import ALGORITHMS, LABELS, QParams
+
+CLASSES: dict[str, type[Any]] = {
+    "dcbrl": DCBRL,
+    "ma-ql": IndependentQ,
+    "ma-lql": LenientQ,
+    "ma-hql": HystereticQ,
+}
+
+__all__ = ["ALGORITHMS", "CLASSES", "LABELS", "Learner", "Outgoing", "make_learner", "make_params"]
+
+
+def make_params(algorithm: str, values: dict[str, Any] | None = None) -> QParams:
+    """Validate an algorithm's parameters (unknown names and bad values raise ValidationError)."""
+    if algorithm not in ALGORITHMS:
+        raise KeyError(f"unknown algorithm {algorithm!r} (known: {', '.join(ALGORITHMS)})")
+    return ALGORITHMS[algorithm].model_validate(values or {})
+
+
+def make_learner(
+    algorithm: str,
+    params: QParams,
+    n_agents: int,
+    n_obs: int,
+    n_actions: int,
+    generators: list[np.random.Generator],
+) -> Learner:
+    """A learner team of `algorithm` for len(generators) worlds."""
+    learner: Learner = CLASSES[algorithm](params, n_agents, n_obs, n_actions, generators)
+    return learner
