@@ -127,9 +127,11 @@ class GridWorlds:
         live_w = np.ones(b, dtype=bool) if live is None else live
         acting = ~self.at_target & live_w[:, None]
         proposed = np.where(acting, self.next_cell[self.pos, actions], self.pos)
-        if self.scenario.options.collisions:
-            proposed = self._resolve_collisions(proposed, acting)
+        # A move into an obstacle is a hit whatever the other agents do: it is decided before
+        # collisions, which only undo moves between free cells.
         hit = acting & self.obstacles[self.phase[:, None], proposed]
+        if self.scenario.options.collisions:
+            proposed = self._resolve_collisions(proposed, acting & ~hit)
         arrived = acting & ~hit & (proposed == self.targets)
         r = self.rewards
         rewards = np.where(hit, r.obstacle, np.where(arrived, r.target, r.step)) * acting
