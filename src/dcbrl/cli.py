@@ -1,0 +1,258 @@
+"""The `dcbrl` command line: it parses, validates and calls the library; nothing more.
+
+Bad input (a missing or invalid file, an unknown algorithm or parameter, a negative count, an
+unwritable folder, a store of another experiment) prints one clear message and exits with
+status 2, without a traceback and without touching what is stored.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+EXIT_BAD_INPUT = 2
+EXIT_FAILED_JOBS = 1
+EXIT_INTERRUPTED = 130
+
+
+class UsageError(ValueError):
+    """A command-line value that is wrong; the message says which."""
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{value} must be positive")
+    return value
+
+
+def _add_backend(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("execution")
+    g.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="local process pool (default) or Ray (needs dcbrl[ray])")
+    g.add_argument("--workers", type=_positive, default=None,
+                   help="worker processes (default: the number of cores; 1 runs in-process)")
+    g.add_argument("--address", default=None,
+                   help="Ray cluster address (default: $RAY_ADDRESS, else a local instance)")
+    g.add_argument("--chunk", type=_positive, default=None,
+                   help="seeds per job, trained batched (default: the config's, 30)")
+    g.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+# ---- commands ------------------------------------------------------------------------------------
+def cmd_scenario_show(args: argparse.Namespace) -> int:
+    from dcbrl.envs.scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    print(f"scenario {sc.name}: {sc.description}".rstrip(": "))
+    print(f"{sc.height} x {sc.width} grid, {sc.n_agents} agents, {len(sc.phases)} phases, "
+          f"max {sc.max_steps} steps, observation {sc.options.observation!r}, "
+          f"{sc.n_actions} actions")
+    paths = sc.shortest_paths()
+    for p, phase in enumerate(sc.phases):
+        lengths = ", ".join(f"agent {i}: {d}" for i, d in enumerate(paths[p]))
+        print(f"\nphase {p + 1} (episodes {sc.phase_starts[p]}..."
+              f"{sc.phase_starts[p] + phase.episodes - 1}), shortest paths: {lengths}")
+        print(sc.ascii(p))
+    return 0
+
+
+def cmd_scenario_check(args: argparse.Namespace) -> int:
+    from dcbrl.envs.scenario import load_scenario
+
+    sc = load_scenario(Path(args.file))
+    print(f"{args.file}: valid scenario {sc.name!r} ({sc.height} x {sc.width}, "
+          f"{sc.n_agents} agents, {len(sc.phases)} phases, shortest paths {sc.shortest_paths()})")
+    return 0
+
+
+def cmd_scenario_list(args: argparse.Namespace) -> int:
+    from dcbrl.envs.scenario import load_scenario, preset_names
+
+    for name in preset_names():
+        print(f"{name:14s} {load_scenario(name).description}")
+    return 0
+
+
+def cmd_params(args: argparse.Namespace) -> int:
+    from dcbrl.learners.params import parameters_markdown
+
+    print(parameters_markdown())
+    return 0
+
+
+def _execute(config: Any, base_dir: Path | None, out: Path, args: argparse.Namespace) -> int:
+    """Plan, run (resuming), then build the figure and report; shared by run and reproduce."""
+    from dcbrl.experiments.backends import make_backend
+    from dcbrl.experiments.config import plan
+    from dcbrl.experiments.report import build_report
+    from dcbrl.experiments.runner import run_plan
+    from dcbrl.experiments.teams import team_saver
+
+    the_plan = plan(config, base_dir)
+    backend = make_backend(args.backend, args.workers, args.address)
+    summary = run_plan(
+        the_plan, out, backend, chunk=args.chunk, show_progress=not args.no_progress,
+        on_team=team_saver(the_plan, out),
+    )
+    print(f"{summary.stored} runs stored, {summary.skipped} already in {out}, "
+          f"{len(summary.failures)} failed jobs", file=sys.stderr)
+    for line in summary.failures:
+        print(f"  failed: {line}", file=sys.stderr)
+    for path in build_report(out):
+        print(path)
+    return EXIT_FAILED_JOBS if summary.failures else 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from dcbrl.experiments.config import ExperimentConfig
+
+    config = ExperimentConfig(
+        name="paper", scenario="paper", seeds=args.seeds, episodes=args.episodes,
+        out=str(args.out),
+    )
+    return _execute(config, None, Path(args.out), args)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from dcbrl.experiments.config import load_config
+
+    config = load_config(args.experiment)
+    out = Path(args.out) if args.out else Path(config.out)
+    return _execute(config, Path(args.experiment).parent, out, args)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from dcbrl.experiments.report import build_report
+
+    for path in build_report(Path(args.folder)):
+        print(path)
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from dcbrl.experiments.replay import replay
+
+    replay(Path(args.team), phase=args.phase, gif=Path(args.gif) if args.gif else None,
+           delay=args.delay, greedy=not args.explore, scenario=args.scenario)
+    return 0
+
+
+# ---- parser --------------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dcbrl",
+        description="Decentralized case-based reasoning and reinforcement learning (DCBRL) "
+        "for teams of explorers on dynamic grid worlds.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("reproduce", help="run the paper's experiment end to end",
+                       description="The paper preset, the four algorithms, N seeds, 3000 episodes; "
+                       "writes results.sqlite, figure2.png/svg and report.md. Resumes if stopped.")
+    p.add_argument("--seeds", type=_positive, default=30, help="number of seeds (default 30)")
+    p.add_argument("--episodes", type=_positive, default=None,
+                   help="episodes per run (default: the preset's 3000)")
+    p.add_argument("--out", default="results/paper", help="output folder (default results/paper)")
+    _add_backend(p)
+    p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("run", help="run an experiment from a TOML file",
+                       description="Run a user's experiment (see docs/experiments.md); same "
+                       "outputs as reproduce. Resumes if stopped.")
+    p.add_argument("experiment", help="experiment TOML file")
+    p.add_argument("--out", default=None, help="output folder (default: the file's `out`)")
+    _add_backend(p)
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("report", help="rebuild figure and report from a results folder",
+                       description="Rebuild figure2.png/svg and report.md from results.sqlite.")
+    p.add_argument("folder", help="results folder holding results.sqlite")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("replay", help="watch a trained team play an episode",
+                       description="Play one episode with a saved team (a .npz from a results "
+                       "folder's teams/) in the terminal, optionally saving an animated GIF.")
+    p.add_argument("team", help="team file (.npz)")
+    p.add_argument("--phase", type=_positive, default=None,
+                   help="obstacle phase to play, 1-based (default: the last)")
+    p.add_argument("--scenario", default=None,
+                   help="play on another scenario (same grid size and agents) instead")
+    p.add_argument("--gif", default=None, help="also save the episode as an animated GIF")
+    p.add_argument("--delay", type=float, default=0.3, help="seconds between frames (0: none)")
+    p.add_argument("--explore", action="store_true",
+                   help="act as in training (epsilon, p_cb) instead of greedily")
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("scenario", help="show, check or list scenarios")
+    ssub = p.add_subparsers(dest="scenario_command", required=True, metavar="ACTION")
+    q = ssub.add_parser("show", help="print each phase's grid and shortest path lengths")
+    q.add_argument("scenario", help="preset name (e.g. paper) or scenario TOML file")
+    q.set_defaults(func=cmd_scenario_show)
+    q = ssub.add_parser("check", help="validate a scenario file (exit 0 valid, 2 invalid)")
+    q.add_argument("file", help="scenario TOML file")
+    q.set_defaults(func=cmd_scenario_check)
+    q = ssub.add_parser("list", help="list the presets")
+    q.set_defaults(func=cmd_scenario_list)
+
+    p = sub.add_parser("params", help="print every learner parameter with default and source")
+    p.add_argument("--markdown", action="store_true", help="Markdown (the default format)")
+    p.set_defaults(func=cmd_params)
+
+    _add_studies(sub)
+    return parser
+
+
+def _add_studies(sub: Any) -> None:
+    """The `study` commands, when their module is present."""
+    try:
+        from dcbrl.experiments.studies import add_study_commands
+    except ImportError:
+        return
+    add_study_commands(sub, _add_backend, _execute)
+
+
+def _bad_input_errors() -> tuple[type[BaseException], ...]:
+    from dcbrl.envs.scenario import ScenarioError
+    from dcbrl.experiments.config import ConfigError
+    from dcbrl.experiments.store import StoreError
+
+    errors: list[type[BaseException]] = [ScenarioError, ConfigError, StoreError, UsageError]
+    for module, name in [("dcbrl.experiments.report", "ReportError"),
+                         ("dcbrl.learners.io", "TeamFileError")]:
+        try:
+            errors.append(getattr(__import__(module, fromlist=[name]), name))
+        except (ImportError, AttributeError):
+            pass
+    return tuple(errors)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return func(args)
+    except _bad_input_errors() as err:
+        print(f"dcbrl: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except RuntimeError as err:  # e.g. the ray extra missing
+        print(f"dcbrl: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("\ndcbrl: interrupted; finished runs are stored, run the same command to resume",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        os._exit(0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,180 @@
+"""Execution backends: where jobs run. Only the parent process ever writes results.
+
+- ``serial``: in this process (what ``--workers 1`` means).
+- ``local``: a process pool on this machine (``--workers N``, default the number of cores).
+- ``ray``: Ray tasks (the optional extra ``dcbrl[ray]``); ``ray.init()`` starts a local instance,
+  ``address`` (or ``RAY_ADDRESS``) attaches to a running cluster.
+
+A job's results do not depend on the backend: each world draws from its own seed's streams.
+Workers report finished episodes through a shared counter, so one progress bar stays live.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import time
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from typing import Any, Protocol
+
+from dcbrl.experiments.jobs import Job, JobResult, run_job
+
+ResultFn = Callable[[JobResult], None]
+ProgressFn = Callable[[int], None]
+
+
+class Backend(Protocol):
+    def run(self, jobs: Sequence[Job], on_result: ResultFn, on_progress: ProgressFn) -> None:
+        """Run every job, calling on_result in this process as each finishes."""
+        ...
+
+
+class SerialBackend:
+    """Run jobs one after another in this process."""
+
+    def run(self, jobs: Sequence[Job], on_result: ResultFn, on_progress: ProgressFn) -> None:
+        for job in jobs:
+            on_result(run_job(job, on_progress))
+
+
+_counter: Any = None
+
+
+def _init_worker(counter: Any) -> None:
+    """Pool initializer: share the episode counter; leave Ctrl-C to the parent."""
+    global _counter
+    _counter = counter
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _count(n: int) -> None:
+    with _counter.get_lock():
+        _counter.value += n
+
+
+def _pool_job(job: Job) -> JobResult:
+    return run_job(job, _count)
+
+
+class LocalBackend:
+    """A process pool of `workers` processes on this machine (spawned, not forked)."""
+
+    def __init__(self, workers: int | None = None) -> None:
+        self.workers = workers or os.cpu_count() or 1
+
+    def run(self, jobs: Sequence[Job], on_result: ResultFn, on_progress: ProgressFn) -> None:
+        ctx = mp.get_context("spawn")
+        counter = ctx.Value("q", 0)
+        pool = ProcessPoolExecutor(
+            max_workers=min(self.workers, max(1, len(jobs))),
+            mp_context=ctx,
+            initializer=_init_worker,
+            initargs=(counter,),
+        )
+        seen = 0
+        try:
+            pending: set[Future[JobResult]] = {pool.submit(_pool_job, job) for job in jobs}
+            while pending:
+                done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+                seen = _report_progress(counter.value, seen, on_progress)
+                for fut in done:
+                    on_result(fut.result())
+            pool.shutdown(wait=True)
+        except BaseException:
+            processes = list((getattr(pool, "_processes", None) or {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            for proc in processes:
+                proc.terminate()
+            raise
+
+
+def _report_progress(total: int, seen: int, on_progress: ProgressFn) -> int:
+    if total > seen:
+        on_progress(total - seen)
+    return max(total, seen)
+
+
+class RayBackend:
+    """Ray tasks: a local instance by default, or a running cluster at `address`."""
+
+    def __init__(self, address: str | None = None, workers: int | None = None) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise RuntimeError(
+                "the ray backend needs the optional extra: pip install 'dcbrl[ray]'"
+            ) from None
+        self.ray = ray
+        address = address or os.environ.get("RAY_ADDRESS")
+        if not ray.is_initialized():
+            kwargs: dict[str, Any] = {"address": address} if address else {}
+            if not address and workers:
+                kwargs["num_cpus"] = workers
+            ray.init(log_to_driver=False, include_dashboard=False, **kwargs)
+
+    def run(self, jobs: Sequence[Job], on_result: ResultFn, on_progress: ProgressFn) -> None:
+        ray = self.ray
+
+        @ray.remote
+        class Counter:
+            def __init__(self) -> None:
+                self.value = 0
+
+            def add(self, n: int) -> None:
+                self.value += n
+
+            def get(self) -> int:
+                return self.value
+
+        counter = Counter.remote()  # type: ignore[attr-defined]
+
+        @ray.remote(num_cpus=1)
+        def task(job: Job) -> JobResult:
+            return run_job(job, lambda n: counter.add.remote(n))
+
+        refs = [task.remote(job) for job in jobs]
+        seen = 0
+        try:
+            while refs:
+                done, refs = ray.wait(refs, num_returns=1, timeout=0.5)
+                seen = _report_progress(ray.get(counter.get.remote()), seen, on_progress)
+                for ref in done:
+                    on_result(ray.get(ref))
+        except BaseException:
+            for ref in refs:
+                ray.cancel(ref, force=True)
+            raise
+
+
+def make_backend(name: str, workers: int | None = None, address: str | None = None) -> Backend:
+    """The backend called `name`; local with one worker runs in this process."""
+    if name == "ray":
+        return RayBackend(address, workers)
+    if name == "local":
+        if workers == 1:
+            return SerialBackend()
+        return LocalBackend(workers)
+    if name == "serial":
+        return SerialBackend()
+    raise ValueError(f"unknown backend {name!r} (known: local, ray)")
+
+
+def chunks(items: Sequence[Any], size: int) -> Iterator[Sequence[Any]]:
+    for i in range(0, len(items), size):
+        yield items[i : i + size]
+
+
+def throttled(fn: ProgressFn, seconds: float = 0.5) -> ProgressFn:
+    """A progress callback that forwards accumulated counts at most every `seconds`."""
+    state = {"n": 0, "t": time.monotonic()}
+
+    def call(n: int) -> None:
+        state["n"] += n
+        now = time.monotonic()
+        if now - state["t"] >= seconds:
+            fn(int(state["n"]))
+            state["n"], state["t"] = 0, now
+
+    return call

@@ -1,0 +1,205 @@
+"""Experiment configs: TOML files validated into `ExperimentConfig`, and their expansion into runs.
+
+Any algorithm parameter, and any channel field, may be a list of values: the experiment is then
+the cartesian product of those values (a sweep), each combination a *variant*. A run is one
+(algorithm, variant, seed); runs are grouped into jobs of `chunk` seeds, each trained batched.
+See `docs/experiments.md` for the format.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from dcbrl.comms.channel import ChannelConfig
+from dcbrl.envs.scenario import Scenario, ScenarioError, load_scenario
+from dcbrl.learners import ALGORITHMS, make_params
+from dcbrl.learners.params import QParams
+
+Scalar = bool | int | float | str | None
+
+
+class ConfigError(ValueError):
+    """An experiment config that cannot be read or is invalid; the message names the problem."""
+
+
+class ExperimentConfig(BaseModel):
+    """An experiment: a scenario, algorithms with parameters (lists sweep), seeds and episodes."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str = "experiment"
+    scenario: str = Field("paper", description="preset name or path to a scenario TOML")
+    seeds: Annotated[int, Field(gt=0)] | list[Annotated[int, Field(ge=0)]] = Field(
+        30, description="a count N (seeds 0..N-1) or an explicit list of seeds"
+    )
+    episodes: Annotated[int, Field(gt=0)] | None = Field(
+        None, description="episodes per run; default: the scenario's phases summed"
+    )
+    out: str = Field("results/experiment", description="output folder")
+    chunk: Annotated[int, Field(gt=0)] = Field(30, description="seeds per job (batched)")
+    save_teams: Annotated[int, Field(ge=0)] = Field(
+        1, description="save the trained teams of the first k seeds of each variant"
+    )
+    channel: dict[str, Scalar | list[Scalar]] = Field(default_factory=dict)
+    algorithms: dict[str, dict[str, Scalar | list[Scalar]]] = Field(
+        default_factory=lambda: {name: {} for name in ALGORITHMS}
+    )
+
+    @field_validator("algorithms")
+    @classmethod
+    def _known_algorithms(
+        cls, v: dict[str, dict[str, Scalar | list[Scalar]]]
+    ) -> dict[str, dict[str, Scalar | list[Scalar]]]:
+        if not v:
+            raise ValueError("no algorithm given")
+        for name in v:
+            if name not in ALGORITHMS:
+                raise ValueError(f"unknown algorithm {name!r} (known: {', '.join(ALGORITHMS)})")
+        return v
+
+    @property
+    def seed_list(self) -> list[int]:
+        return list(range(self.seeds)) if isinstance(self.seeds, int) else list(self.seeds)
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One point of a sweep for one algorithm: validated parameters and channel."""
+
+    algorithm: str
+    params: QParams
+    channel: ChannelConfig
+    values: dict[str, Scalar]  # the swept values, e.g. {"p_cb": 0.5, "channel.delay": 2}
+
+    def label(self) -> str:
+        return json.dumps(self.values, sort_keys=True)
+
+
+@dataclass(frozen=True)
+class Run:
+    """One (variant, seed): the unit the store keeps."""
+
+    variant: Variant
+    seed: int
+    run_id: str
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A validated experiment, resolved: its scenario, variants, runs and identity hash."""
+
+    config: ExperimentConfig
+    scenario: Scenario
+    episodes: int
+    variants: list[Variant]
+    runs: list[Run]
+    config_json: str
+    config_hash: str
+
+
+def _product(values: dict[str, Scalar | list[Scalar]], prefix: str) -> list[dict[str, Scalar]]:
+    """Cartesian product of the list-valued entries; each dict maps name -> one value."""
+    keys = list(values)
+    choices = [v if isinstance(v, list) else [v] for v in values.values()]
+    for k, c in zip(keys, choices, strict=True):
+        if not c:
+            raise ConfigError(f"{prefix}{k}: an empty list of values")
+    return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*choices)]
+
+
+def _format(err: ValidationError, where: str) -> str:
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(x) for x in e["loc"])
+        msg = "unknown parameter" if e["type"] == "extra_forbidden" else e["msg"]
+        lines.append(f"{where}{loc}: {msg.removeprefix('Value error, ')}")
+    return "\n".join(lines)
+
+
+def plan(config: ExperimentConfig, base_dir: Path | None = None) -> Plan:
+    """Resolve the scenario, validate every variant's parameters and list the runs."""
+    scenario_ref: str | Path = config.scenario
+    if base_dir is not None and (base_dir / config.scenario).is_file():
+        scenario_ref = base_dir / config.scenario
+    try:
+        scenario = load_scenario(scenario_ref)
+    except ScenarioError as err:
+        raise ConfigError(f"scenario: {err}") from None
+    episodes = config.episodes or scenario.total_episodes
+    channels = _product(config.channel, "channel.")
+    variants: list[Variant] = []
+    for algorithm, raw in config.algorithms.items():
+        swept = {k for k, v in raw.items() if isinstance(v, list)}
+        swept_ch = {k for k, v in config.channel.items() if isinstance(v, list)}
+        for values in _product(raw, f"algorithms.{algorithm}."):
+            try:
+                params = make_params(algorithm, values)
+            except ValidationError as err:
+                raise ConfigError(_format(err, f"algorithms.{algorithm}.")) from None
+            for ch in channels:
+                try:
+                    channel = ChannelConfig.model_validate(ch)
+                except ValidationError as err:
+                    raise ConfigError(_format(err, "channel.")) from None
+                label = {k: values[k] for k in sorted(swept)}
+                label |= {f"channel.{k}": ch[k] for k in sorted(swept_ch)}
+                variants.append(Variant(algorithm, params, channel, label))
+    identity = {
+        "scenario": scenario.model_dump(mode="json"),
+        "episodes": episodes,
+        "seeds": config.seed_list,
+        "variants": [
+            {"algorithm": v.algorithm, "params": v.params.model_dump(mode="json"),
+             "channel": v.channel.model_dump(mode="json"), "values": v.values}
+            for v in variants
+        ],
+    }
+    config_json = json.dumps(identity, sort_keys=True)
+    runs = [
+        Run(v, seed, _run_id(v, seed, episodes, scenario))
+        for v in variants
+        for seed in config.seed_list
+    ]
+    return Plan(
+        config, scenario, episodes, variants, runs, config_json,
+        hashlib.sha256(config_json.encode()).hexdigest(),
+    )
+
+
+def _run_id(v: Variant, seed: int, episodes: int, scenario: Scenario) -> str:
+    key = json.dumps(
+        [v.algorithm, v.params.model_dump(mode="json"), v.channel.model_dump(mode="json"),
+         seed, episodes, scenario.model_dump(mode="json")],
+        sort_keys=True,
+    )
+    return hashlib.sha256(key.encode()).hexdigest()[:20]
+
+
+def parse_config(data: dict[str, Any], source: str = "config") -> ExperimentConfig:
+    """Validate a mapping (as read from TOML) into an ExperimentConfig, or raise ConfigError."""
+    try:
+        return ExperimentConfig.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(f"{source}: invalid experiment\n" + _format(err, "  ")) from None
+
+
+def load_config(path: str | Path) -> ExperimentConfig:
+    """Read and validate an experiment TOML file."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: no such experiment file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{p}: cannot read the file ({err})") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{p}: not valid TOML ({err})") from None
+    return parse_config(data, str(p))

@@ -1,0 +1,85 @@
+"""A job: one variant's chunk of seeds, trained batched; what any backend's worker runs.
+
+Jobs and their results are plain data (dicts and arrays) so that they travel to worker
+processes or Ray tasks and back; nothing in them is read from a user's file.
+"""
+
+from __future__ import annotations
+
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dcbrl.comms.channel import ChannelConfig
+from dcbrl.envs.scenario import Scenario
+from dcbrl.experiments.loop import train
+from dcbrl.learners import make_params
+
+
+@dataclass(frozen=True)
+class Job:
+    """Train `algorithm` with `params` on `scenario` for each of `seeds` (one run each)."""
+
+    job_id: int
+    algorithm: str
+    params: dict[str, Any]
+    channel: dict[str, Any]
+    variant: str
+    seeds: tuple[int, ...]
+    run_ids: tuple[str, ...]
+    scenario: dict[str, Any]
+    episodes: int
+    keep_state: tuple[int, ...] = ()  # seeds whose trained team is returned for saving
+
+    def describe(self) -> str:
+        return (f"{self.algorithm} params={self.params} channel={self.channel} "
+                f"seeds={list(self.seeds)}")
+
+
+@dataclass
+class JobResult:
+    job: Job
+    records: list[dict[str, NDArray[np.generic]]] = field(default_factory=list)
+    teams: dict[int, dict[str, NDArray[np.generic]]] = field(default_factory=dict)
+    wall_seconds: float = 0.0
+    error: str | None = None
+
+
+def run_job(job: Job, progress: Callable[[int], None] | None = None) -> JobResult:
+    """Train the job's seeds batched; an exception is returned as `error`, not raised."""
+    start = time.perf_counter()
+    pending = [0, time.monotonic()]
+
+    def tick(n: int) -> None:
+        pending[0] += n
+        if progress is not None and time.monotonic() - pending[1] > 0.3:
+            progress(int(pending[0]))
+            pending[0], pending[1] = 0, time.monotonic()
+
+    try:
+        result = train(
+            Scenario.model_validate(job.scenario),
+            job.algorithm,
+            make_params(job.algorithm, job.params),
+            list(job.seeds),
+            job.episodes,
+            ChannelConfig.model_validate(job.channel),
+            tick,
+        )
+    except Exception:
+        return JobResult(job, error=traceback.format_exc(), wall_seconds=time.perf_counter() - start)
+    if progress is not None and pending[0]:
+        progress(int(pending[0]))
+    state = result.learner.state()
+    teams = {
+        seed: {k: np.ascontiguousarray(v[b]) for k, v in state.items()}
+        for b, seed in enumerate(job.seeds)
+        if seed in job.keep_state
+    }
+    records = [result.records.world(b) for b in range(len(job.seeds))]
+    return JobResult(job, records, teams, time.perf_counter() - start)

@@ -1,0 +1,157 @@
+"""Run an experiment plan into a results folder: resume, split into jobs, store as they finish.
+
+The folder's store is checked first (a store of another experiment is refused, nothing written);
+runs already stored are skipped; the rest are split into jobs of (variant, chunk of seeds) and
+given to the backend. Each finished run is written in its own transaction by this process.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import subprocess
+import sys
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tqdm import tqdm
+
+from dcbrl.experiments.backends import Backend, SerialBackend, chunks
+from dcbrl.experiments.config import ConfigError, Plan, Run
+from dcbrl.experiments.jobs import Job, JobResult
+from dcbrl.experiments.store import ResultsStore, dump_json
+
+
+@dataclass
+class RunSummary:
+    total_runs: int
+    skipped: int
+    stored: int = 0
+    failures: list[str] = field(default_factory=list)
+
+
+@functools.cache
+def package_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("dcbrl")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+@functools.cache
+def git_revision() -> str:
+    """The git revision of the package source, or 'unknown' outside a checkout."""
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
+            text=True, timeout=5, check=True,
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=Path(__file__).parent,
+            capture_output=True, text=True, timeout=5,
+        ).stdout.strip()
+        return out.stdout.strip() + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def prepare_folder(out_dir: Path) -> None:
+    """Create the output folder and check it is writable (ConfigError naming it if not)."""
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out_dir):
+            pass
+    except OSError as err:
+        raise ConfigError(f"output folder {out_dir}: not writable ({err.strerror or err})") from None
+
+
+def open_store(plan: Plan, out_dir: Path) -> ResultsStore:
+    """The folder's store, bound to this plan (refusing a store of another experiment)."""
+    prepare_folder(out_dir)
+    store = ResultsStore(out_dir)
+    try:
+        store.bind(plan.config_json, plan.config_hash, {
+            "name": plan.config.name,
+            "scenario": json.dumps(plan.scenario.model_dump(mode="json"), sort_keys=True),
+            "shortest_paths": json.dumps(plan.scenario.shortest_paths()),
+        })
+    except BaseException:
+        store.close()
+        raise
+    return store
+
+
+def make_jobs(plan: Plan, todo: list[Run], chunk: int) -> list[Job]:
+    """Group the runs still to do by variant, then split each group into chunks of seeds."""
+    by_variant: dict[int, list[Run]] = {}
+    for run in todo:
+        by_variant.setdefault(id(run.variant), []).append(run)
+    keep = plan.config.seed_list[: plan.config.save_teams]
+    jobs: list[Job] = []
+    for runs in by_variant.values():
+        v = runs[0].variant
+        for part in chunks(runs, chunk):
+            jobs.append(Job(
+                job_id=len(jobs),
+                algorithm=v.algorithm,
+                params=v.params.model_dump(mode="json"),
+                channel=v.channel.model_dump(mode="json"),
+                variant=v.label(),
+                seeds=tuple(r.seed for r in part),
+                run_ids=tuple(r.run_id for r in part),
+                scenario=plan.scenario.model_dump(mode="json"),
+                episodes=plan.episodes,
+                keep_state=tuple(r.seed for r in part if r.seed in keep),
+            ))
+    return jobs
+
+
+def run_plan(
+    plan: Plan,
+    out_dir: Path,
+    backend: Backend | None = None,
+    chunk: int | None = None,
+    show_progress: bool = True,
+    on_team: Callable[[Job, int, JobResult], None] | None = None,
+) -> RunSummary:
+    """Run what the folder's store lacks of `plan`; returns what was skipped, stored, failed."""
+    store = open_store(plan, out_dir)
+    try:
+        done = store.finished()
+        todo = [r for r in plan.runs if r.run_id not in done]
+        summary = RunSummary(len(plan.runs), len(plan.runs) - len(todo))
+        jobs = make_jobs(plan, todo, chunk or plan.config.chunk)
+        bar = tqdm(
+            total=len(todo) * plan.episodes, unit="ep", disable=not show_progress,
+            desc=f"{plan.config.name}: {len(todo)} runs", file=sys.stderr, smoothing=0.05,
+        )
+
+        def on_result(result: JobResult) -> None:
+            job = result.job
+            if result.error is not None:
+                last = result.error.strip().splitlines()[-1]
+                summary.failures.append(f"{job.describe()}: {last}")
+                bar.write(f"dcbrl: job failed: {job.describe()}\n{result.error}", file=sys.stderr)
+                return
+            per_run = result.wall_seconds / len(job.seeds)
+            for seed, run_id, rec in zip(job.seeds, job.run_ids, result.records, strict=True):
+                store.write_run(
+                    run_id, job.algorithm, seed, dump_json(job.params), job.variant,
+                    dump_json(job.channel), per_run, package_version(), git_revision(), rec,
+                )
+                summary.stored += 1
+            if on_team is not None:
+                for seed in result.teams:
+                    on_team(job, seed, result)
+
+        try:
+            (backend or SerialBackend()).run(jobs, on_result, bar.update)
+        finally:
+            bar.close()
+        return summary
+    finally:
+        store.close()
