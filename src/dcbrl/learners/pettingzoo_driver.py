@@ -1,0 +1,306 @@
+"""Drive the four learners through the PettingZoo API on any `ParallelEnv` with Discrete spaces.
+
+The learners are batched over B worlds of N agents (`dcbrl.learners.base.Learner`); a foreign
+environment is one world, so B = 1. The mapping from the PettingZoo side to the learner's arrays:
+
+- **agents**: ``env.possible_agents`` in its order; agent ``possible_agents[i]`` is index i.
+- **observations**: each agent's observation space must be ``gymnasium.spaces.Discrete``; the
+  observation ``x`` becomes ``x - space.start`` in ``obs[0, i]`` (an int array [1, N]). The
+  learner's tables have ``max(space.n)`` rows, so agents may have observation spaces of different
+  sizes.
+- **actions**: every action space must be ``Discrete`` with the same ``n`` (the learners share one
+  action count); learner action k is sent as ``k + space.start`` of that agent's space.
+- **acting**: an agent acts while it is in ``env.agents``. When it leaves (terminated or truncated)
+  it stops acting; its last transition is absorbing (no bootstrap) if it *terminated*, not if it was
+  *truncated* (the future it was cut off from still counts). An agent missing from the returned
+  observations keeps its previous one as s'.
+- **channel**: a `dcbrl.comms.channel.Channel` carries the learner's messages with the configured
+  delay and drop; ``range`` is ignored, since a foreign env has no positions.
+- **episode end**: when ``env.agents`` is empty (or after ``max_steps`` env steps, then treated as a
+  truncation of the agents still acting). Success is, by default, *every agent terminated and none
+  truncated*; pass ``success_fn(infos, returns) -> bool`` to decide otherwise, where ``infos`` maps
+  each agent to its last info dict of the episode and ``returns`` to its episode return.
+
+The same learner methods as `dcbrl.experiments.loop.train` run in the same order: act -> env step ->
+learn -> channel send -> deliver -> receive, and `end_episodes` when the episode is over.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+from pettingzoo import ParallelEnv
+
+from dcbrl.comms.channel import Channel, ChannelConfig
+from dcbrl.learners import Learner, make_learner, make_params
+from dcbrl.learners.base import Bool, F, I
+from dcbrl.learners.params import QParams
+from dcbrl.streams import world_generators
+
+SuccessFn = Callable[[dict[str, dict[str, Any]], dict[str, float]], bool]
+Episode = dict[str, Any]
+
+
+@dataclass(frozen=True)
+class SpaceMap:
+    """How one `ParallelEnv`'s agents and Discrete spaces map to learner indices and ints."""
+
+    agents: tuple[str, ...]
+    obs_start: tuple[int, ...]
+    action_start: tuple[int, ...]
+    n_obs: int
+    n_actions: int
+
+    @property
+    def n_agents(self) -> int:
+        return len(self.agents)
+
+    def index(self, agent: str) -> int:
+        return self.agents.index(agent)
+
+    def observations(self, obs: dict[str, Any], previous: I | None = None) -> I:
+        """[1, N] learner observations; agents absent from `obs` keep `previous` (or 0)."""
+        out = np.zeros((1, self.n_agents), dtype=np.int64) if previous is None else previous.copy()
+        for i, agent in enumerate(self.agents):
+            if agent in obs:
+                out[0, i] = int(obs[agent]) - self.obs_start[i]
+        return out
+
+    def env_actions(self, actions: I, acting: Bool) -> dict[str, int]:
+        """The env's action dict for the acting agents, from learner actions [1, N]."""
+        return {
+            agent: int(actions[0, i]) + self.action_start[i]
+            for i, agent in enumerate(self.agents)
+            if acting[0, i]
+        }
+
+
+def space_map(env: ParallelEnv) -> SpaceMap:
+    """Check that every agent has Discrete spaces (one action count) and build the mapping."""
+    agents = tuple(env.possible_agents)
+    if not agents:
+        raise ValueError("the env has no possible_agents")
+    obs_spaces = [env.observation_space(a) for a in agents]
+    act_spaces = [env.action_space(a) for a in agents]
+    for agent, o, a in zip(agents, obs_spaces, act_spaces, strict=True):
+        for what, space in (("observation", o), ("action", a)):
+            if not isinstance(space, spaces.Discrete):
+                raise ValueError(
+                    f"agent {agent!r}: {what} space {space} is not gymnasium.spaces.Discrete; "
+                    "the tabular learners need Discrete observation and action spaces"
+                )
+    counts = {int(a.n) for a in act_spaces}
+    if len(counts) != 1:
+        detail = ", ".join(f"{ag}: {int(a.n)}" for ag, a in zip(agents, act_spaces, strict=True))
+        raise ValueError(f"the agents' action spaces differ in size ({detail}); they must match")
+    return SpaceMap(
+        agents=agents,
+        obs_start=tuple(int(o.start) for o in obs_spaces),
+        action_start=tuple(int(a.start) for a in act_spaces),
+        n_obs=max(int(o.n) for o in obs_spaces),
+        n_actions=counts.pop(),
+    )
+
+
+def _acting(m: SpaceMap, env: ParallelEnv) -> Bool:
+    live = set(env.agents)
+    unknown = live - set(m.agents)
+    if unknown:
+        raise ValueError(f"env.agents holds agents not in possible_agents: {sorted(unknown)}")
+    return np.array([[a in live for a in m.agents]])
+
+
+def train_parallel_env(
+    env: ParallelEnv,
+    algorithm: str,
+    params: QParams | dict[str, Any] | None = None,
+    *,
+    episodes: int,
+    seed: int = 0,
+    channel: ChannelConfig | None = None,
+    success_fn: SuccessFn | None = None,
+    max_steps: int | None = None,
+) -> tuple[Learner, list[Episode]]:
+    """Train a team of `algorithm` ("dcbrl", "ma-ql", "ma-lql", "ma-hql") on `env` for `episodes`.
+
+    The env is reset with ``seed`` before the first episode and without a seed afterwards; the
+    learner's and channel's random streams come from ``seed`` as in `dcbrl.experiments.loop`.
+    Returns the learner (B = 1) and one dict per episode: ``return`` (sum of the agents' returns),
+    ``returns`` (per agent), ``steps`` (sum over agents of the steps each took), ``cycles`` (env
+    steps), ``success``, ``messages`` and ``bytes`` sent over the channel.
+    """
+    m = space_map(env)
+    p = params if isinstance(params, QParams) else make_params(algorithm, params)
+    learner = make_learner(
+        algorithm, p, m.n_agents, m.n_obs, m.n_actions, world_generators([seed], "learner")
+    )
+    link = Channel(
+        learner.message, m.n_agents, channel or ChannelConfig(), world_generators([seed], "channel")
+    )
+    history = []
+    for e in range(episodes):
+        history.append(_episode(env, m, learner, link, seed if e == 0 else None, success_fn,
+                                max_steps))
+    return learner, history
+
+
+def _episode(
+    env: ParallelEnv,
+    m: SpaceMap,
+    learner: Learner,
+    link: Channel,
+    seed: int | None,
+    success_fn: SuccessFn | None,
+    max_steps: int | None,
+) -> Episode:
+    """One training episode: the loop.py step order, then `end_episodes` for the one world."""
+    raw_obs, infos = env.reset(seed=seed)
+    obs = m.observations(raw_obs)
+    tracker = _Tracker(m, infos)
+    while env.agents:
+        acting = _acting(m, env)
+        actions = learner.act(obs, acting)
+        raw_next, rewards, terms, truncs, infos = env.step(m.env_actions(actions, acting))
+        next_obs = m.observations(raw_next, obs)
+        r, absorbing = tracker.step(acting, rewards, terms, truncs, infos)
+        out = learner.learn(obs, actions, r, next_obs, absorbing, acting)
+        link.send(out.mask & acting, out.payload)
+        learner.receive(link.deliver())
+        obs = next_obs
+        if max_steps is not None and tracker.cycles >= max_steps:
+            tracker.truncated |= _acting(m, env)[0]
+            break
+    success = tracker.success(success_fn)
+    learner.end_episodes(np.array([0]), np.array([success]), tracker.returns[None])
+    episode = tracker.record(success)
+    episode["messages"], episode["bytes"] = int(link.messages[0]), int(link.bytes[0])
+    link.reset_counts(np.array([True]))
+    return episode
+
+
+class _Tracker:
+    """An episode's per-agent bookkeeping: returns, steps, terminations, last infos."""
+
+    def __init__(self, m: SpaceMap, infos: dict[str, dict[str, Any]]) -> None:
+        self.m = m
+        n = m.n_agents
+        self.returns = np.zeros(n)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.terminated = np.zeros(n, dtype=bool)
+        self.truncated = np.zeros(n, dtype=bool)
+        self.infos: dict[str, dict[str, Any]] = {a: dict(infos.get(a, {})) for a in m.agents}
+        self.cycles = 0
+
+    def step(
+        self,
+        acting: Bool,
+        rewards: dict[str, float],
+        terms: dict[str, bool],
+        truncs: dict[str, bool],
+        infos: dict[str, dict[str, Any]],
+    ) -> tuple[F, Bool]:
+        """Rewards [1, N] and absorbing [1, N] of this step (absorbing = terminated, acting)."""
+        r = np.zeros((1, self.m.n_agents))
+        absorbing = np.zeros((1, self.m.n_agents), dtype=bool)
+        for i, agent in enumerate(self.m.agents):
+            if not acting[0, i]:
+                continue
+            r[0, i] = float(rewards.get(agent, 0.0))
+            term, trunc = bool(terms.get(agent, False)), bool(truncs.get(agent, False))
+            absorbing[0, i] = term
+            self.terminated[i] |= term
+            self.truncated[i] |= trunc and not term
+            if agent in infos:
+                self.infos[agent] = dict(infos[agent])
+        self.returns += r[0]
+        self.steps += acting[0]
+        self.cycles += 1
+        return r, absorbing
+
+    def success(self, success_fn: SuccessFn | None) -> bool:
+        if success_fn is not None:
+            returns = {a: float(x) for a, x in zip(self.m.agents, self.returns, strict=True)}
+            return bool(success_fn(self.infos, returns))
+        return bool(self.terminated.all() and not self.truncated.any())
+
+    def record(self, success: bool) -> Episode:
+        return {
+            "return": float(self.returns.sum()),
+            "returns": {a: float(x) for a, x in zip(self.m.agents, self.returns, strict=True)},
+            "steps": int(self.steps.sum()),
+            "cycles": self.cycles,
+            "success": success,
+        }
+
+
+def _rows(arr: NDArray[Any], obs: I) -> NDArray[Any]:
+    """arr[b, n, obs[b, n]] for every world and agent."""
+    b = np.arange(obs.shape[0])[:, None]
+    n = np.arange(obs.shape[1])[None, :]
+    return np.asarray(arr)[b, n, obs]
+
+
+def greedy_actions(learner: Learner, obs: I) -> I:
+    """The deterministic greedy policy [B, N]: the CB case's action where one exists (DCBRL),
+    else the first action of maximal Q. Reads `learner.state()`; the learner is not changed."""
+    arrays = learner.state()
+    actions: I = np.argmax(_rows(arrays["q"], obs), axis=-1).astype(np.int64)
+    if "cb_present" in arrays:
+        found = _rows(arrays["cb_present"], obs)
+        actions = np.where(found, _rows(arrays["cb_action"], obs), actions)
+    return actions
+
+
+def behaviour_actions(learner: Learner, obs: I, rng: np.random.Generator) -> I:
+    """The learner's exploring policy [B, N] drawn from `rng`, without changing the learner:
+    with probability p_cb the CB action where a case exists (DCBRL), else epsilon-greedy on Q."""
+    params: QParams = getattr(learner, "params")  # noqa: B009 - not in the Learner protocol
+    arrays = learner.state()
+    q = _rows(arrays["q"], obs)
+    explore = rng.random(obs.shape) < params.epsilon
+    actions: I = np.where(
+        explore, rng.integers(0, q.shape[-1], obs.shape), np.argmax(q, axis=-1)
+    ).astype(np.int64)
+    if "cb_present" in arrays:
+        p_cb = float(getattr(params, "p_cb", 0.0))
+        use_cb = _rows(arrays["cb_present"], obs) & (rng.random(obs.shape) < p_cb)
+        actions = np.where(use_cb, _rows(arrays["cb_action"], obs), actions)
+    return actions
+
+
+def play_episode(
+    env: ParallelEnv,
+    learner: Learner,
+    greedy: bool = True,
+    *,
+    seed: int | None = None,
+    rng: np.random.Generator | None = None,
+    success_fn: SuccessFn | None = None,
+    max_steps: int | None = None,
+) -> Episode:
+    """Play one episode without learning: `greedy_actions` or (greedy=False) `behaviour_actions`.
+
+    Returns the same per-episode dict as `train_parallel_env` (no messages: nothing is sent).
+    """
+    m = space_map(env)
+    gen = rng if rng is not None else np.random.default_rng(seed)
+    raw_obs, infos = env.reset(seed=seed)
+    obs = m.observations(raw_obs)
+    tracker = _Tracker(m, infos)
+    while env.agents:
+        acting = _acting(m, env)
+        actions = greedy_actions(learner, obs) if greedy else behaviour_actions(learner, obs, gen)
+        raw_next, rewards, terms, truncs, infos = env.step(m.env_actions(actions, acting))
+        tracker.step(acting, rewards, terms, truncs, infos)
+        obs = m.observations(raw_next, obs)
+        if max_steps is not None and tracker.cycles >= max_steps:
+            tracker.truncated |= _acting(m, env)[0]
+            break
+    episode = tracker.record(tracker.success(success_fn))
+    episode["messages"], episode["bytes"] = 0, 0
+    return episode
