@@ -105,6 +105,13 @@ class Scenario(_Model):
     rewards: Rewards = Rewards()
     options: Options = Options()
 
+    def __eq__(self, other: object) -> bool:
+        """Equal when every field is; the cached obstacle masks (NumPy arrays) are not compared,
+        they would make pydantic's default comparison raise."""
+        if not isinstance(other, Scenario):
+            return NotImplemented
+        return self.model_dump() == other.model_dump()
+
     # ---- derived quantities (cached; the model is frozen) -------------------------------------
     @property
     def n_agents(self) -> int:
