@@ -1,0 +1,37 @@
+# Two commands on a fresh machine with only Python and pip:
+#   make reproduce   set up .venv, install dcbrl, run the paper's experiment (results/paper)
+#   make test        set up .venv, install dcbrl with the dev and ray extras, run the tests
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+ARGS ?=
+
+.PHONY: reproduce test lint bench clean
+
+$(BIN)/.installed: pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e .
+	touch $@
+
+$(BIN)/.installed-dev: pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e ".[dev,ray]"
+	touch $(BIN)/.installed $@
+
+reproduce: $(BIN)/.installed
+	$(BIN)/dcbrl reproduce $(ARGS)
+
+test: $(BIN)/.installed-dev
+	$(BIN)/python -m pytest -n auto -q $(ARGS)
+
+lint: $(BIN)/.installed-dev
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/mypy
+
+bench: $(BIN)/.installed
+	$(BIN)/python benchmarks/throughput.py $(ARGS)
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
