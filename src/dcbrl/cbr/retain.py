@@ -37,6 +37,11 @@ def merge_shared(cb: Cases, others: Cases) -> None:
     adopt(cb, others)
 
 
+#: Slack in the removal test: trust values move in float steps (0.5 + 0.1 + 0.1 - 0.2 - 0.2 is
+#: 0.29999999999999993), and a case whose exact trust equals trust_min must not be removed.
+TRUST_TOLERANCE = 1e-9
+
+
 def forget(cb: Cases, trust_min: float) -> None:
     """Delete the cases whose trust value fell below trust_min [paper: trust-value removal]."""
-    cb.present &= cb.tv >= trust_min
+    cb.present &= cb.tv >= trust_min - TRUST_TOLERANCE
