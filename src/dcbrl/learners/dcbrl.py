@@ -71,6 +71,7 @@ class DCBRL:
         b, n = self._b, self._n
         self.tcb.present[b, n, obs] |= new_case
         self.tcb.action[b, n, obs] = np.where(new_case, actions, self.tcb.action[b, n, obs])
+        self.tcb.tv[b, n, obs] = np.where(new_case, p.tv0, self.tcb.tv[b, n, obs])
         self._reused = reusing
         return actions
 
@@ -91,8 +92,8 @@ class DCBRL:
         p = self.params
         cb = self.cb.take(worlds)
         revise(cb, self.used[worlds], success, returns, p.trust_up, p.trust_down)
-        retain_.retain(cb, self.tcb.take(worlds), success, returns)
-        retain_.merge_shared(cb, self.others.take(worlds))
+        retain_.retain(cb, self.tcb.take(worlds), success, returns, p.tv0)
+        retain_.merge_shared(cb, self.others.take(worlds), p.tv0)
         retain_.forget(cb, p.trust_min)
         self.cb.put(worlds, cb)
         self.tcb.clear(worlds)
