@@ -25,7 +25,7 @@ def world_generators(seeds: Sequence[int], purpose: str) -> list[np.random.Gener
 
 
 class UniformStream:
-    """Uniform [0, 1) draws of a fixed shape per step for each of B worlds: `next()` -> [B, *shape]."""
+    """Uniform [0, 1) draws of a fixed shape per step for B worlds: next() is [B, *shape]."""
 
     def __init__(
         self, generators: Sequence[np.random.Generator], shape: tuple[int, ...], block: int = 0
@@ -44,6 +44,6 @@ class UniformStream:
                 [g.random((self.block, *self.shape)) for g in self.generators], axis=1
             )
             self._i = 0
-        out = self._buffer[self._i]
+        out: NDArray[np.float64] = self._buffer[self._i]
         self._i += 1
         return out

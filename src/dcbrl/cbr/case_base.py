@@ -53,4 +53,5 @@ class Cases:
 
     def size(self) -> NDArray[np.int64]:
         """[B] cases held over the team."""
-        return self.present.sum(axis=(1, 2)).astype(np.int64)
+        size: NDArray[np.int64] = self.present.sum(axis=(1, 2)).astype(np.int64)
+        return size

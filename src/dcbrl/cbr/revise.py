@@ -1,4 +1,4 @@
-"""REVISE [paper]: raise the trust of the cases used in a successful episode, lower it on failure."""
+"""REVISE [paper]: raise the trust of the cases used in a successful episode, lower it if failed."""
 
 from __future__ import annotations
 

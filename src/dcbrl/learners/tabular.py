@@ -14,7 +14,7 @@ from dcbrl.comms.channel import Delivery
 from dcbrl.learners import consensus
 
 F = NDArray[np.float64]
-I = NDArray[np.int64]
+I = NDArray[np.int64]  # noqa: E741
 Bool = NDArray[np.bool_]
 
 
@@ -30,13 +30,16 @@ def epsilon_greedy(q_rows: F, epsilon: float, u_explore: F, u_pick: F) -> I:
     kth = (u_pick * n_max).astype(np.int64)  # which of the tied maxima
     greedy = np.argmax(np.cumsum(is_max, axis=-1) > kth[..., None], axis=-1)
     random = np.minimum((u_pick * n_actions).astype(np.int64), n_actions - 1)
-    return np.where(u_explore < epsilon, random, greedy)
+    chosen: I = np.where(u_explore < epsilon, random, greedy)
+    return chosen
 
 
 class QTables:
     """Q[b, n, o, a] for B worlds, N agents, O observations and A actions; Q starts at 0 [ours]."""
 
-    def __init__(self, n_worlds: int, n_agents: int, n_obs: int, n_actions: int, dtype: str) -> None:
+    def __init__(
+        self, n_worlds: int, n_agents: int, n_obs: int, n_actions: int, dtype: str
+    ) -> None:
         self.q = np.zeros((n_worlds, n_agents, n_obs, n_actions), dtype=dtype)
         self._b = np.arange(n_worlds)[:, None]
         self._n = np.arange(n_agents)[None, :]
