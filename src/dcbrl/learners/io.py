@@ -1,0 +1,255 @@
+"""Save and load a trained team: one world of a batched learner, as a documented ``.npz`` file.
+
+The file (``docs/team-file.md``) is a NumPy archive written by ``np.savez_compressed`` and read with
+``np.load(..., allow_pickle=False)``: data only, never code. It holds the learner's state arrays of
+one world (``learner.state()[name][k]``, shape [N, ...]) under their state names, plus ``meta``: a
+uint8 array of UTF-8 JSON with the format name and version, the algorithm, its parameters, the
+scenario, the seed, the episodes trained and the package version. Everything read is checked; a file
+that is not a valid team file raises `TeamFileError` naming the problem.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import ValidationError
+
+from dcbrl.envs.scenario import Scenario, format_validation_error
+from dcbrl.learners import Learner, make_learner, make_params
+from dcbrl.learners.params import ALGORITHMS, QParams
+from dcbrl.streams import world_generators
+
+FORMAT = "dcbrl-team"
+FORMAT_VERSION = 1
+META_KEY = "meta"
+META_FIELDS = (
+    "format", "format_version", "algorithm", "params", "scenario", "seed", "episodes_trained",
+    "package_version",
+)
+
+
+#: Axes of a state array [N, ...] in the file, by the learner's ndim [B, N, ...].
+_AXES = {3: "agents, observations", 4: "agents, observations, actions"}
+
+
+class TeamFileError(ValueError):
+    """A file that is not a readable, valid dcbrl team file; the message says what is wrong."""
+
+
+@dataclass(frozen=True)
+class LoadedTeam:
+    """A team read from a file: a B = 1 learner with the saved state, and what it came from."""
+
+    algorithm: str
+    params: QParams
+    scenario: Scenario
+    learner: Learner
+    meta: dict[str, Any]
+
+
+def package_version() -> str:
+    try:
+        return version("dcbrl")
+    except PackageNotFoundError:  # running from a source tree that is not installed
+        return "unknown"
+
+
+def team_arrays(learner: Learner, world: int) -> dict[str, NDArray[Any]]:
+    """World `world`'s state arrays [N, ...] (copies), by state name."""
+    arrays = learner.state()
+    n_worlds = next(iter(arrays.values())).shape[0]
+    if not 0 <= world < n_worlds:
+        raise IndexError(f"world {world} out of range: the learner has {n_worlds} worlds")
+    return {name: np.array(a[world]) for name, a in arrays.items()}
+
+
+def save_team(
+    path: str | Path,
+    learner: Learner,
+    algorithm: str,
+    params: QParams,
+    scenario: Scenario,
+    *,
+    world: int = 0,
+    seed: int | None = None,
+    episodes_trained: int = 0,
+) -> Path:
+    """Write world `world` of `learner` to `path` (exactly that name) and return the path.
+
+    The file is written to a temporary name beside `path` and renamed, so a crash never leaves a
+    half-written team file under the final name.
+    """
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algorithm!r} (known: {', '.join(ALGORITHMS)})")
+    arrays = team_arrays(learner, world)
+    if META_KEY in arrays:
+        raise ValueError(f"the learner has a state array named {META_KEY!r}, which is reserved")
+    meta = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "algorithm": algorithm,
+        "params": params.model_dump(mode="json"),
+        "scenario": scenario.model_dump(mode="json"),
+        "seed": seed,
+        "episodes_trained": episodes_trained,
+        "package_version": package_version(),
+    }
+    encoded = np.frombuffer(json.dumps(meta, sort_keys=True).encode("utf-8"), dtype=np.uint8)
+    target = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez_compressed(f, allow_pickle=False, **{META_KEY: encoded}, **arrays)
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return target
+
+
+def _read_archive(path: Path) -> dict[str, NDArray[Any]]:
+    """Every entry of the archive, read eagerly; any failure of zipfile/numpy -> TeamFileError."""
+    if not path.is_file():
+        raise TeamFileError(f"{path}: no such file")
+    try:
+        archive = np.load(path, allow_pickle=False)
+        if not isinstance(archive, np.lib.npyio.NpzFile):  # a plain .npy file gives an array
+            raise TeamFileError(f"{path}: a single .npy array, not an .npz team file")
+        with archive:
+            return {name: archive[name] for name in archive.files}
+    except TeamFileError:
+        raise
+    except Exception as err:  # zipfile.BadZipFile, zlib.error, EOFError, ValueError, OSError...
+        raise TeamFileError(
+            f"{path}: not a readable .npz team file (corrupt or truncated?): "
+            f"{_name(err)}: {err}"
+        ) from None
+
+
+def _name(err: BaseException) -> str:
+    """The exception's type, with its module unless builtin (``zlib.error``, ``EOFError``)."""
+    kind = type(err)
+    return kind.__name__ if kind.__module__ == "builtins" else f"{kind.__module__}.{kind.__name__}"
+
+
+def _read_meta(path: Path, entries: dict[str, NDArray[Any]]) -> dict[str, Any]:
+    """Decode and check the `meta` entry: format, version and the fields version 1 requires."""
+    if META_KEY not in entries:
+        keys = ", ".join(sorted(entries)) or "none"
+        raise TeamFileError(f"{path}: not a dcbrl team file: no {META_KEY!r} entry (keys: {keys})")
+    raw = entries[META_KEY]
+    if raw.dtype != np.uint8 or raw.ndim != 1:
+        raise TeamFileError(
+            f"{path}: 'meta' must be a 1-D uint8 array of UTF-8 JSON, got {raw.dtype} {raw.shape}"
+        )
+    try:
+        meta = json.loads(raw.tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise TeamFileError(f"{path}: 'meta' is not UTF-8 JSON ({err})") from None
+    if not isinstance(meta, dict):
+        raise TeamFileError(f"{path}: 'meta' must be a JSON object")
+    if meta.get("format") != FORMAT:
+        raise TeamFileError(
+            f"{path}: not a dcbrl team file: meta format is {meta.get('format')!r}, "
+            f"expected {FORMAT!r}"
+        )
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise TeamFileError(
+            f"{path}: team file format version {meta.get('format_version')!r} is not supported "
+            f"(this dcbrl reads version {FORMAT_VERSION})"
+        )
+    missing = [f for f in META_FIELDS if f not in meta]
+    if missing:
+        raise TeamFileError(f"{path}: meta lacks {', '.join(missing)}")
+    if meta["algorithm"] not in ALGORITHMS:
+        raise TeamFileError(
+            f"{path}: unknown algorithm {meta['algorithm']!r} (known: {', '.join(ALGORITHMS)})"
+        )
+    seed, episodes = meta["seed"], meta["episodes_trained"]
+    if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or seed < 0):
+        raise TeamFileError(
+            f"{path}: meta seed must be a non-negative integer or null, got {seed!r}"
+        )
+    if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 0:
+        raise TeamFileError(
+            f"{path}: meta episodes_trained must be a non-negative integer, got {episodes!r}"
+        )
+    return meta
+
+
+def _check_state(
+    path: Path, entries: dict[str, NDArray[Any]], expected: dict[str, NDArray[Any]], n_actions: int
+) -> None:
+    """The file's arrays must be exactly the learner's state names, shapes [N, ...] and dtypes."""
+    names = set(entries) - {META_KEY}
+    if names != set(expected):
+        raise TeamFileError(
+            f"{path}: state arrays {sorted(names)} do not match the {sorted(expected)} of this "
+            "algorithm"
+        )
+    for name, want in expected.items():
+        got = entries[name]
+        if got.shape != want.shape[1:]:
+            raise TeamFileError(
+                f"{path}: array {name!r} has shape {got.shape}, but the scenario and parameters "
+                f"give {want.shape[1:]} ({_AXES.get(want.ndim, 'agents, ...')})"
+            )
+        if got.dtype != want.dtype:
+            raise TeamFileError(
+                f"{path}: array {name!r} has dtype {got.dtype}, expected {want.dtype}"
+            )
+    if "q" in entries and not np.isfinite(entries["q"]).all():
+        raise TeamFileError(f"{path}: array 'q' holds non-finite values")
+    if "cb_action" in entries:
+        present = entries["cb_present"]
+        acts = entries["cb_action"][present]
+        if acts.size and (acts.min() < 0 or acts.max() >= n_actions):
+            raise TeamFileError(
+                f"{path}: array 'cb_action' holds actions outside 0..{n_actions - 1}"
+            )
+
+
+def load_team(path: str | Path) -> LoadedTeam:
+    """Read a team file into a B = 1 learner with the saved state; `TeamFileError` if invalid.
+
+    The learner's random streams are fresh, derived from the saved seed; the saved team's stream
+    position is not stored, so training on from a loaded team is not draw-for-draw the same as
+    training on without saving.
+    """
+    p = Path(path)
+    entries = _read_archive(p)
+    meta = _read_meta(p, entries)
+    algorithm: str = meta["algorithm"]
+    try:
+        params = make_params(algorithm, meta["params"])
+    except ValidationError as err:
+        detail = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())
+        raise TeamFileError(f"{p}: invalid {algorithm} parameters in meta: {detail}") from None
+    try:
+        scenario = Scenario.model_validate(meta["scenario"])
+    except ValidationError as err:
+        raise TeamFileError(format_validation_error(err, f"{p}: meta scenario")) from None
+    seed = meta["seed"]
+    generators = world_generators([seed], "learner") if seed is not None else [
+        np.random.default_rng()
+    ]
+    learner = make_learner(
+        algorithm,
+        params,
+        scenario.n_agents,
+        scenario.n_observations,
+        scenario.n_actions,
+        generators,
+    )
+    expected = learner.state()
+    _check_state(p, entries, expected, scenario.n_actions)
+    learner.load_state({name: entries[name][None] for name in expected})
+    return LoadedTeam(algorithm, params, scenario, learner, meta)

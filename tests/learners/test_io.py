@@ -1,0 +1,186 @@
+"""Team files: a round trip keeps every array and the meta; bad files fail with TeamFileError."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from dcbrl.envs.scenario import Scenario, load_scenario
+from dcbrl.experiments.loop import train
+from dcbrl.learners import make_params
+from dcbrl.learners.io import FORMAT_VERSION, TeamFileError, load_team, package_version, save_team
+from dcbrl.learners.pettingzoo_driver import greedy_actions
+
+ALGORITHMS = ["dcbrl", "ma-ql", "ma-lql", "ma-hql"]
+SEEDS = [11, 12]
+EPISODES = 60
+
+
+@pytest.fixture(scope="module")
+def paper() -> Scenario:
+    return load_scenario("paper")
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory: pytest.TempPathFactory, paper: Scenario) -> dict[str, Any]:
+    """Each algorithm trained briefly on the paper preset (2 worlds), world 1 saved."""
+    folder = tmp_path_factory.mktemp("teams")
+    out = {}
+    for algorithm in ALGORITHMS:
+        params = make_params(algorithm)
+        result = train(paper, algorithm, params, SEEDS, episodes=EPISODES)
+        path = save_team(folder / f"{algorithm}.npz", result.learner, algorithm, params, paper,
+                         world=1, seed=SEEDS[1], episodes_trained=EPISODES)
+        out[algorithm] = (path, result.learner, params)
+    return out
+
+
+def entries(path: Path) -> dict[str, np.ndarray]:
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def rewrite(src: Path, dst: Path, **changes: Any) -> Path:
+    """A copy of a team file with entries replaced (None removes one) or meta fields changed."""
+    e = entries(src)
+    meta = json.loads(e["meta"].tobytes())
+    for key, value in changes.items():
+        if key.startswith("meta_"):
+            meta[key.removeprefix("meta_")] = value
+        elif value is None:
+            del e[key]
+        else:
+            e[key] = value
+    e["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    with open(dst, "wb") as f:
+        np.savez_compressed(f, **e)
+    return dst
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_round_trip_keeps_arrays_and_meta(algorithm: str, saved: dict[str, Any],
+                                          paper: Scenario) -> None:
+    path, learner, params = saved[algorithm]
+    assert path.suffix == ".npz" and path.is_file()
+    team = load_team(path)
+    assert team.algorithm == algorithm and team.params == params
+    assert team.scenario == paper
+    assert Scenario.model_validate(team.meta["scenario"]) == paper
+    assert team.meta["format"] == "dcbrl-team" and team.meta["format_version"] == FORMAT_VERSION
+    assert team.meta["seed"] == SEEDS[1] and team.meta["episodes_trained"] == EPISODES
+    assert team.meta["package_version"] == package_version()
+    original, loaded = learner.state(), team.learner.state()
+    assert set(loaded) == set(original)
+    assert set(entries(path)) == set(original) | {"meta"}
+    for name, arr in original.items():
+        assert loaded[name].shape == (1, *arr.shape[1:])
+        np.testing.assert_array_equal(loaded[name][0], arr[1])  # world 1, not world 0
+        assert loaded[name].dtype == arr.dtype
+    assert not np.array_equal(original["q"][0], original["q"][1])  # the worlds do differ
+    if algorithm == "dcbrl":
+        assert loaded["cb_present"].any()
+        assert team.learner.case_base_size()[0] == learner.case_base_size()[1]
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_loaded_team_acts_like_the_original(algorithm: str, saved: dict[str, Any],
+                                            paper: Scenario) -> None:
+    path, learner, _ = saved[algorithm]
+    team = load_team(path)
+    cells = np.arange(paper.n_observations)
+    # greedy actions depend on each agent's own observation: cover every observation of each
+    pairs = np.concatenate([np.stack([cells, cells], 1), np.stack([cells, cells[::-1]], 1)])
+    for pair in pairs:
+        a_loaded = greedy_actions(team.learner, pair[None])
+        a_orig = greedy_actions(learner, np.stack([pair, pair]))[1]  # world 1 of 2
+        np.testing.assert_array_equal(a_loaded[0], a_orig)
+
+
+def test_save_writes_exactly_the_given_name(tmp_path: Path, saved: dict[str, Any],
+                                            paper: Scenario) -> None:
+    _, learner, params = saved["ma-ql"]
+    path = save_team(tmp_path / "team.bin", learner, "ma-ql", params, paper)
+    assert path == tmp_path / "team.bin" and path.is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["team.bin"]  # no temp file left
+    assert load_team(path).meta["seed"] is None
+    with pytest.raises(IndexError, match="world 2 out of range"):
+        save_team(tmp_path / "x.npz", learner, "ma-ql", params, paper, world=2)
+
+
+def test_random_bytes_are_refused(tmp_path: Path) -> None:
+    bad = tmp_path / "random.npz"
+    bad.write_bytes(np.random.default_rng(0).bytes(4096))
+    with pytest.raises(TeamFileError, match="not a readable .npz team file"):
+        load_team(bad)
+
+
+def test_truncated_file_is_refused(tmp_path: Path, saved: dict[str, Any]) -> None:
+    data = saved["dcbrl"][0].read_bytes()
+    cut = tmp_path / "half.npz"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(TeamFileError, match="corrupt or truncated"):
+        load_team(cut)
+
+
+def test_foreign_npz_is_refused(tmp_path: Path) -> None:
+    other = tmp_path / "other.npz"
+    np.savez(other, weights=np.zeros(3), bias=np.ones(2))
+    with pytest.raises(TeamFileError, match=r"no 'meta' entry \(keys: bias, weights\)"):
+        load_team(other)
+    npy = tmp_path / "plain.npy"
+    np.save(npy, np.arange(4))
+    with pytest.raises(TeamFileError, match="single .npy array"):
+        load_team(npy)
+    with pytest.raises(TeamFileError, match="no such file"):
+        load_team(tmp_path / "missing.npz")
+
+
+def test_wrong_format_or_version_is_refused(tmp_path: Path, saved: dict[str, Any]) -> None:
+    src = saved["ma-ql"][0]
+    with pytest.raises(TeamFileError, match="format version 2 is not supported"):
+        load_team(rewrite(src, tmp_path / "v2.npz", meta_format_version=2))
+    with pytest.raises(TeamFileError, match="meta format is 'something-else'"):
+        load_team(rewrite(src, tmp_path / "fmt.npz", meta_format="something-else"))
+    with pytest.raises(TeamFileError, match="unknown algorithm 'ppo'"):
+        load_team(rewrite(src, tmp_path / "alg.npz", meta_algorithm="ppo"))
+    with pytest.raises(TeamFileError, match="invalid ma-ql parameters in meta: alpha"):
+        load_team(rewrite(src, tmp_path / "par.npz", meta_params={"alpha": 7}))
+    with pytest.raises(TeamFileError, match="seed must be a non-negative integer"):
+        load_team(rewrite(src, tmp_path / "seed.npz", meta_seed="eleven"))
+    bad_json = tmp_path / "json.npz"
+    e = entries(src)
+    e["meta"] = np.frombuffer(b"{not json", dtype=np.uint8)
+    np.savez(bad_json, **e)
+    with pytest.raises(TeamFileError, match="'meta' is not UTF-8 JSON"):
+        load_team(bad_json)
+
+
+def test_arrays_that_do_not_fit_the_scenario_are_refused(
+    tmp_path: Path, saved: dict[str, Any], paper: Scenario
+) -> None:
+    src = saved["dcbrl"][0]
+    bigger = paper.model_dump(mode="json") | {"width": 6}
+    with pytest.raises(TeamFileError, match=r"'q' has shape \(2, 25, 4\).*give \(2, 30, 4\)"):
+        load_team(rewrite(src, tmp_path / "wide.npz", meta_scenario=bigger))
+    with pytest.raises(TeamFileError, match="invalid scenario"):
+        load_team(rewrite(src, tmp_path / "sc.npz", meta_scenario={"width": 5}))
+    with pytest.raises(TeamFileError, match="do not match"):
+        load_team(rewrite(src, tmp_path / "nocb.npz", cb_tv=None))
+    with pytest.raises(TeamFileError, match="'cb_er' has dtype float32"):
+        load_team(rewrite(src, tmp_path / "f32.npz",
+                          cb_er=entries(src)["cb_er"].astype(np.float32)))
+    actions = entries(src)["cb_action"].copy()
+    present = entries(src)["cb_present"]
+    actions[present] = 9
+    with pytest.raises(TeamFileError, match="outside 0..3"):
+        load_team(rewrite(src, tmp_path / "act.npz", cb_action=actions))
+    q = entries(src)["q"].copy()
+    q[0, 0, 0] = np.nan
+    with pytest.raises(TeamFileError, match="non-finite"):
+        load_team(rewrite(src, tmp_path / "nan.npz", q=q))
+    with pytest.raises(TeamFileError, match="'q' has shape"):
+        load_team(rewrite(saved["ma-lql"][0], tmp_path / "q1.npz", q=q[:1]))
