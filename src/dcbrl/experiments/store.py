@@ -86,9 +86,7 @@ class ResultsStore:
                     f"{meta.get('config_hash', '?')[:12]}, this one {config_hash[:12]}); "
                     "choose another output folder or remove that one"
                 )
-            self.db.execute("PRAGMA journal_mode=WAL")
             return
-        self.db.execute("PRAGMA journal_mode=WAL")
         with self.transaction() as db:
             for stmt in _SCHEMA.strip().split(";"):
                 if stmt.strip():

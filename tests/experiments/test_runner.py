@@ -1,0 +1,111 @@
+"""The runner: determinism across chunk sizes and workers, resume after kill -9, mixed stores."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from dcbrl.experiments.backends import make_backend
+from dcbrl.experiments.config import ExperimentConfig, plan
+from dcbrl.experiments.runner import run_plan
+from dcbrl.experiments.store import StoreError
+
+SMALL = {"dcbrl": {}, "ma-ql": {}, "ma-lql": {}, "ma-hql": {}}
+
+
+def episodes_table(folder: Path) -> list[tuple[object, ...]]:
+    with sqlite3.connect(folder / "results.sqlite") as db:
+        return db.execute("SELECT * FROM episodes ORDER BY run_id, episode").fetchall()
+
+
+def small_plan(**kw: object):  # type: ignore[no-untyped-def]
+    base: dict[str, object] = {"seeds": 3, "episodes": 40, "algorithms": SMALL}
+    return plan(ExperimentConfig.model_validate(base | kw))
+
+
+def test_same_records_for_every_chunk_size_and_worker_count(tmp_path: Path) -> None:
+    """Batch size (chunk) and workers change nothing in the episode records."""
+    p = small_plan(channel={"drop": 0.2, "delay": 1})
+    run_plan(p, tmp_path / "a", make_backend("local", 1), chunk=3, show_progress=False)
+    run_plan(p, tmp_path / "b", make_backend("local", 1), chunk=1, show_progress=False)
+    run_plan(p, tmp_path / "c", make_backend("local", 2), chunk=2, show_progress=False)
+    a = episodes_table(tmp_path / "a")
+    assert len(a) == 4 * 3 * 40
+    assert a == episodes_table(tmp_path / "b") == episodes_table(tmp_path / "c")
+
+
+def test_resume_skips_finished_runs(tmp_path: Path) -> None:
+    p = small_plan()
+    s1 = run_plan(p, tmp_path, show_progress=False)
+    assert (s1.stored, s1.skipped) == (12, 0)
+    s2 = run_plan(p, tmp_path, show_progress=False)
+    assert (s2.stored, s2.skipped) == (0, 12)
+
+
+def test_a_store_of_another_experiment_is_refused_untouched(tmp_path: Path) -> None:
+    run_plan(small_plan(), tmp_path, show_progress=False)
+    before = (tmp_path / "results.sqlite").read_bytes()
+    with pytest.raises(StoreError, match="different experiment"):
+        run_plan(small_plan(episodes=41), tmp_path, show_progress=False)
+    assert (tmp_path / "results.sqlite").read_bytes() == before
+
+
+def test_a_foreign_file_as_store_is_refused(tmp_path: Path) -> None:
+    (tmp_path / "results.sqlite").write_bytes(b"this is not a database" * 100)
+    with pytest.raises(StoreError, match="not a dcbrl results store"):
+        run_plan(small_plan(), tmp_path, show_progress=False)
+    assert (tmp_path / "results.sqlite").read_bytes() == b"this is not a database" * 100
+
+
+EXPERIMENT = """
+name = "killme"
+seeds = 4
+episodes = 200
+chunk = 1
+save_teams = 0
+[algorithms.dcbrl]
+[algorithms.ma-ql]
+[algorithms.ma-lql]
+[algorithms.ma-hql]
+"""
+
+
+def _dcbrl(*args: str) -> list[str]:
+    return [sys.executable, "-m", "dcbrl.cli", *args]
+
+
+def _stored_runs(folder: Path) -> int:
+    try:
+        with sqlite3.connect(folder / "results.sqlite", timeout=0.1) as db:
+            return int(db.execute("SELECT COUNT(*) FROM runs").fetchone()[0])
+    except sqlite3.Error:
+        return 0
+
+
+def test_kill_minus_9_then_the_same_command_resumes_to_the_same_store(tmp_path: Path) -> None:
+    exp = tmp_path / "exp.toml"
+    exp.write_text(EXPERIMENT)
+    killed, clean = tmp_path / "killed", tmp_path / "clean"
+    cmd = _dcbrl("run", str(exp), "--workers", "1", "--no-progress")
+    proc = subprocess.Popen([*cmd, "--out", str(killed)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while _stored_runs(killed) < 2 and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    partial = _stored_runs(killed)
+    assert 0 < partial < 16, "the kill should land mid-experiment"
+    done = subprocess.run([*cmd, "--out", str(killed)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert f"{16 - partial} runs stored, {partial} already" in done.stderr
+    subprocess.run([*cmd, "--out", str(clean)], check=True, capture_output=True)
+    assert episodes_table(killed) == episodes_table(clean)
+    assert (killed / "report.md").is_file() and (killed / "figure2.png").is_file()

@@ -1,0 +1,119 @@
+"""The command line: help everywhere, scenario commands, bad input -> exit 2 without traceback."""
+
+from __future__ import annotations
+
+import sqlite3
+from pathlib import Path
+
+import pytest
+
+from dcbrl.cli import build_parser, main
+
+COMMANDS = [
+    [], ["reproduce"], ["run"], ["report"], ["replay"], ["scenario"], ["scenario", "show"],
+    ["scenario", "check"], ["scenario", "list"], ["params"],
+]
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_command_has_help(command: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        main([*command, "--help"])
+    assert exit_.value.code == 0
+    assert "usage: dcbrl" in capsys.readouterr().out
+
+
+def test_study_commands_have_help(capsys: pytest.CaptureFixture[str]) -> None:
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    if "study" not in sub.choices:  # type: ignore[operator]
+        pytest.skip("no study commands in this build")
+    for study in ("channel", "team-size"):
+        with pytest.raises(SystemExit) as exit_:
+            main(["study", study, "--help"])
+        assert exit_.value.code == 0
+
+
+def test_scenario_show_prints_grids_and_shortest_paths(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["scenario", "show", "paper"]) == 0
+    out = capsys.readouterr().out
+    assert "phase 3 (episodes 2000...2999), shortest paths: agent 0: 8, agent 1: 6" in out
+    assert "# # # . ." in out  # phase 3's obstacles on row 2
+
+
+def test_scenario_check(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    good = tmp_path / "good.toml"
+    good.write_text('width = 3\nheight = 1\n[[agents]]\nstart = [0, 0]\ntarget = [0, 2]\n'
+                    "[[phases]]\nepisodes = 5\n")
+    assert main(["scenario", "check", str(good)]) == 0
+    bad = tmp_path / "bad.toml"
+    bad.write_text('width = 3\nheight = 1\n[[agents]]\nstart = [0, 0]\ntarget = [0, 2]\n'
+                   "[[phases]]\nepisodes = 5\nobstacles = [[0, 1]]\n")
+    assert main(["scenario", "check", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "unreachable" in err and "phases[0]" in err and "Traceback" not in err
+
+
+EXPERIMENTS = {
+    "malformed": ("seeds = [1,", "not valid TOML"),
+    "unknown-algorithm": ("[algorithms.sarsa]", "unknown algorithm"),
+    "unknown-parameter": ("[algorithms.dcbrl]\ngreed = 0.3", "greed: unknown parameter"),
+    "negative": ("seeds = -1", "seeds"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(EXPERIMENTS))
+def test_bad_experiment_exits_2_and_leaves_the_store_untouched(
+    case: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    good = tmp_path / "good.toml"
+    good.write_text("seeds = 1\nepisodes = 5\nsave_teams = 0\n[algorithms.ma-ql]\n")
+    assert main(["run", str(good), "--out", str(out), "--workers", "1", "--no-progress"]) == 0
+    store = out / "results.sqlite"
+    before = store.read_bytes()
+    capsys.readouterr()
+    text, needle = EXPERIMENTS[case]
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    assert main(["run", str(bad), "--out", str(out), "--workers", "1", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err
+    assert store.read_bytes() == before
+
+
+def test_another_experiment_into_a_used_folder_exits_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    exp = tmp_path / "e.toml"
+    exp.write_text("seeds = 1\nepisodes = 5\nsave_teams = 0\n[algorithms.ma-ql]\n")
+    out = tmp_path / "out"
+    assert main(["run", str(exp), "--out", str(out), "--workers", "1", "--no-progress"]) == 0
+    exp.write_text("seeds = 2\nepisodes = 5\nsave_teams = 0\n[algorithms.ma-ql]\n")
+    assert main(["run", str(exp), "--out", str(out), "--workers", "1", "--no-progress"]) == 2
+    assert "different experiment" in capsys.readouterr().err
+    with sqlite3.connect(out / "results.sqlite") as db:
+        assert db.execute("SELECT COUNT(*) FROM runs").fetchone()[0] == 1
+
+
+def test_unwritable_folder_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    exp = tmp_path / "e.toml"
+    exp.write_text("seeds = 1\nepisodes = 5\n[algorithms.ma-ql]\n")
+    assert main(["run", str(exp), "--out", str(blocker / "sub"), "--no-progress"]) == 2
+    assert "not writable" in capsys.readouterr().err
+
+
+def test_negative_seed_count_on_reproduce_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        main(["reproduce", "--seeds", "-4"])
+    assert exit_.value.code == 2
+    assert "must be positive" in capsys.readouterr().err
+
+
+def test_report_of_a_folder_without_store_exits_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["report", str(tmp_path)]) == 2
+    assert "Traceback" not in capsys.readouterr().err
