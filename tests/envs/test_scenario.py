@@ -1,0 +1,234 @@
+"""The paper preset's three phase properties (SPEC section 1), checked by BFS; scenario validation.
+
+Run with ``-s`` to see the preset's grids and shortest path lengths per phase and agent.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from dcbrl.envs.scenario import (
+    Scenario,
+    ScenarioError,
+    bfs_distance,
+    load_scenario,
+    preset_names,
+    shortest_path_cells,
+)
+
+Grid = tuple[int, int]
+
+
+def all_shortest_paths(
+    height: int, width: int, obstacles: NDArray[np.bool_], start: Grid, target: Grid
+) -> list[tuple[int, ...]]:
+    """Every shortest path (as cell indices) from start to target: our own BFS, independent of
+    `bfs_distance`, followed by a walk back along the BFS layers."""
+
+    def idx(cell: Grid) -> int:
+        return cell[0] * width + cell[1]
+
+    dist = {start: 0}
+    queue = deque([start])
+    while queue:
+        r, c = queue.popleft()
+        for nr, nc in ((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)):
+            inside = 0 <= nr < height and 0 <= nc < width
+            if inside and (nr, nc) not in dist and not obstacles[idx((nr, nc))]:
+                dist[(nr, nc)] = dist[(r, c)] + 1
+                queue.append((nr, nc))
+    if target not in dist:
+        return []
+
+    def back(cell: Grid) -> list[list[int]]:
+        if cell == start:
+            return [[idx(cell)]]
+        r, c = cell
+        out = []
+        for prev in ((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)):
+            if dist.get(prev) == dist[cell] - 1:
+                out += [p + [idx(cell)] for p in back(prev)]
+        return out
+
+    return [tuple(p) for p in back(target)]
+
+
+@pytest.fixture(scope="module")
+def paper() -> Scenario:
+    return load_scenario("paper")
+
+
+def test_paper_preset_is_shipped_and_matches_spec_layout(paper: Scenario) -> None:
+    assert "paper" in preset_names()
+    assert (paper.width, paper.height, paper.n_agents, len(paper.phases)) == (5, 5, 2, 3)
+    assert [a.start for a in paper.agents] == [(0, 0), (0, 4)]
+    assert [a.target for a in paper.agents] == [(4, 2), (4, 2)]
+    assert [p.episodes for p in paper.phases] == [1000, 1000, 1000]
+    assert paper.total_episodes == 3000
+    assert all(int(m.sum()) == 3 for m in paper.obstacle_masks)  # 3 obstacles [paper]
+    assert paper.n_actions == 4 and paper.n_observations == 25
+    assert paper.max_steps == 100
+
+
+def test_paper_preset_shortest_paths(paper: Scenario) -> None:
+    """Every phase solvable, and the lengths the SPEC states: 6,6 / 6,6 / 8,6."""
+    lengths = paper.shortest_paths()
+    for p in range(len(paper.phases)):
+        print(f"\nphase {p + 1}: shortest paths (agent 0, agent 1) = {tuple(lengths[p])}")
+        print(paper.ascii(p))
+    assert lengths == [[6, 6], [6, 6], [8, 6]]
+    for p, mask in enumerate(paper.obstacle_masks):  # our own BFS agrees with bfs_distance
+        for i, a in enumerate(paper.agents):
+            paths = all_shortest_paths(paper.height, paper.width, mask, a.start, a.target)
+            assert paths, f"agent {i} cannot reach its target in phase {p + 1}"
+            assert {len(path) - 1 for path in paths} == {lengths[p][i]}
+
+
+def test_paper_phase_2_is_minor(paper: Scenario) -> None:
+    """For every agent, some shortest path of phase 1 avoids every phase-2 obstacle."""
+    m1, m2 = paper.obstacle_masks[0], paper.obstacle_masks[1]
+    assert not np.array_equal(m1, m2)  # something does change
+    for i, a in enumerate(paper.agents):
+        d1 = bfs_distance(paper.height, paper.width, m1, a.start, a.target)
+        d2 = bfs_distance(paper.height, paper.width, m2, a.start, a.target)
+        assert d1 is not None and d2 == d1
+        paths1 = all_shortest_paths(paper.height, paper.width, m1, a.start, a.target)
+        free = [p for p in paths1 if not m2[list(p)].any()]
+        assert free, f"agent {i}: every phase-1 shortest path is blocked in phase 2"
+        # the same through the library's helper: a free phase-1 shortest path exists iff the
+        # distance through cells free in both phases equals phase 1's
+        assert bfs_distance(paper.height, paper.width, m1 | m2, a.start, a.target) == d1
+        assert set(free[0]) <= shortest_path_cells(paper.height, paper.width, m1, a.start, a.target)
+
+
+def test_paper_phase_3_is_drastic(paper: Scenario) -> None:
+    """For some agent every shortest path of phase 2 is blocked in phase 3, and its path grows."""
+    m2, m3 = paper.obstacle_masks[1], paper.obstacle_masks[2]
+    drastic = []
+    for i, a in enumerate(paper.agents):
+        paths2 = all_shortest_paths(paper.height, paper.width, m2, a.start, a.target)
+        all_blocked = all(m3[list(p)].any() for p in paths2)
+        d2 = bfs_distance(paper.height, paper.width, m2, a.start, a.target)
+        d3 = bfs_distance(paper.height, paper.width, m3, a.start, a.target)
+        assert d2 is not None and d3 is not None
+        if all_blocked:
+            assert d3 > d2
+            drastic.append(i)
+    assert drastic == [0]  # agent 0's corridor down column 0 is closed; agent 1 keeps its path
+
+
+# ---- validation: bad scenarios are refused with a message naming the field ---------------------
+
+GOOD = """
+width = 4
+height = 3
+max_steps = 20
+[[agents]]
+start = [0, 0]
+target = [2, 3]
+[[agents]]
+start = [0, 3]
+target = [2, 3]
+[[phases]]
+episodes = 2
+obstacles = [[1, 1]]
+[[phases]]
+episodes = 2
+obstacles = [[1, 2]]
+"""
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "scenario.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_good_scenario_loads(tmp_path: Path) -> None:
+    sc = load_scenario(write(tmp_path, GOOD))
+    assert (sc.width, sc.height, sc.n_agents, sc.phase_starts) == (4, 3, 2, [0, 2])
+    assert sc.shortest_paths() == [[5, 2], [5, 2]]
+    assert load_scenario(str(write(tmp_path, GOOD))) == sc  # a str path works too
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "field"),
+    [
+        # start / target on an obstacle or off the grid
+        ("start = [0, 0]", "start = [1, 1]", "agents[0].start"),
+        ("obstacles = [[1, 2]]", "obstacles = [[2, 3]]", "agents[0].target"),
+        ("start = [0, 0]", "start = [3, 0]", "agents[0].start"),
+        ("start = [0, 0]", "start = [0, -1]", "agents[0].start"),
+        ("target = [2, 3]\n[[agents]]", "target = [2, 4]\n[[agents]]", "agents[0].target"),
+        ("obstacles = [[1, 1]]", "obstacles = [[5, 1]]", "phases[0].obstacles"),
+        # target unreachable in some phase (phase 2 walls off column 3's bottom corner)
+        ("obstacles = [[1, 2]]", "obstacles = [[1, 3], [2, 2]]", "phases[1]"),
+        # max_steps shorter than a shortest path
+        ("max_steps = 20", "max_steps = 4", "max_steps"),
+        # non-positive sizes and counts
+        ("width = 4", "width = 0", "width"),
+        ("height = 3", "height = -2", "height"),
+        ("max_steps = 20", "max_steps = 0", "max_steps"),
+        ("episodes = 2\nobstacles = [[1, 1]]", "episodes = 0\nobstacles = [[1, 1]]", "episodes"),
+        # unknown keys, at the top and nested
+        ("width = 4", "width = 4\ncolour = 'red'", "colour"),
+        ("episodes = 2\nobstacles = [[1, 1]]", "episodes = 2\nobstacle = [[1, 1]]", "obstacle"),
+        # wrong types
+        ("width = 4", "width = '4'", "width"),
+        ("width = 4", "width = 4.0", "width"),
+        ("start = [0, 0]", "start = [0, 0.5]", "start"),
+        ("start = [0, 0]", "start = 'top-left'", "start"),
+        ("max_steps = 20", "max_steps = true", "max_steps"),
+    ],
+)
+def test_bad_scenario_names_the_field(tmp_path: Path, old: str, new: str, field: str) -> None:
+    assert old in GOOD
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(write(tmp_path, GOOD.replace(old, new, 1)))
+    assert field in str(err.value), str(err.value)
+
+
+def test_overlapping_starts_refused_only_with_collisions(tmp_path: Path) -> None:
+    shared = GOOD.replace("start = [0, 3]", "start = [0, 0]")
+    assert load_scenario(write(tmp_path, shared)).n_agents == 2  # agents may share a cell
+    with pytest.raises(ScenarioError, match="agents") as err:
+        load_scenario(write(tmp_path, shared + "[options]\ncollisions = true\n"))
+    assert "start" in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("text", "field"),
+    [
+        (GOOD.replace("[[agents]]\nstart = [0, 3]\ntarget = [2, 3]\n", ""), None),
+        ("width = 4\nheight = 3\nphases = [{episodes = 1}]\n", "agents"),
+        (GOOD.split("[[agents]]")[0] + "phases = [{episodes = 1}]\nagents = []\n", "agents"),
+        (GOOD.split("[[phases]]")[0], "phases"),
+        (GOOD + "[options]\nobservation = 'pixels'\n", "options.observation"),
+        (GOOD + "[rewards]\nstep = 'minus one'\n", "rewards.step"),
+    ],
+)
+def test_missing_or_bad_sections(tmp_path: Path, text: str, field: str | None) -> None:
+    if field is None:  # control: one agent fewer is still a valid scenario
+        assert load_scenario(write(tmp_path, text)).n_agents == 1
+        return
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(write(tmp_path, text))
+    assert field in str(err.value), str(err.value)
+
+
+def test_corrupt_toml_refused(tmp_path: Path) -> None:
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        load_scenario(write(tmp_path, GOOD + "\nwidth = = 3\n"))
+
+
+def test_missing_file_refused(tmp_path: Path) -> None:
+    with pytest.raises(ScenarioError, match="no such scenario file") as err:
+        load_scenario(tmp_path / "nope.toml")
+    assert "paper" in str(err.value)  # the message lists the presets
+    with pytest.raises(ScenarioError, match="no such scenario file"):
+        load_scenario("no-such-preset")
