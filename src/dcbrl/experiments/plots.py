@@ -1,0 +1,286 @@
+"""Figures from the stored episodes: the paper's Figure 2 and, for sweeps, success vs parameter.
+
+The figures take `GroupData` (the runs of one algorithm and variant, one per seed, as arrays read
+from the results store) and compute every plotted number with `dcbrl.experiments.stats`, so a
+figure shows exactly what the report tabulates. Matplotlib runs with the Agg backend (no
+display needed); each figure is saved as PNG (150 dpi) and SVG.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
+
+from dcbrl.experiments import stats  # noqa: E402
+from dcbrl.learners.params import LABELS  # noqa: E402
+
+Scalar = bool | int | float | str | None
+#: The per-episode columns of the store's `episodes` table that a run's arrays hold.
+FIELDS = ("phase", "success", "team_return", "steps", "messages", "bytes", "cb_size")
+DPI = 150
+PHASE_LINE: dict[str, Any] = {"color": "red", "linestyle": ":", "linewidth": 1.0}
+
+
+@dataclass(frozen=True)
+class RunData:
+    """One stored run (one seed): its per-episode arrays, keyed by the names in `FIELDS`."""
+
+    seed: int
+    arrays: Mapping[str, NDArray[np.float64]]
+
+    @property
+    def n_episodes(self) -> int:
+        return int(self.arrays["success"].size)
+
+    def metrics(self, n_phases: int) -> dict[str, float]:
+        """The per-seed metrics of `stats.seed_metrics` for this run."""
+        a = self.arrays
+        return stats.seed_metrics(
+            phase=a["phase"], success=a["success"], team_return=a["team_return"],
+            steps=a["steps"], messages=a["messages"], bytes_=a["bytes"], cb_size=a["cb_size"],
+            n_phases=n_phases,
+        )
+
+
+@dataclass(frozen=True)
+class GroupData:
+    """The runs of one (algorithm, variant): what one line, bar or table row summarises."""
+
+    algorithm: str
+    variant: Mapping[str, Scalar] = field(default_factory=dict)
+    runs: Sequence[RunData] = ()
+
+    @property
+    def label(self) -> str:
+        """Display name, e.g. ``DCBRL`` or ``DCBRL p_cb=0.5 channel.delay=2``."""
+        return group_label(self.algorithm, self.variant)
+
+    @property
+    def seeds(self) -> list[int]:
+        return [r.seed for r in self.runs]
+
+    def matrix(self, name: str) -> NDArray[np.float64]:
+        """The field `name` of every run as [seeds, episodes], NaN-padded to the longest run."""
+        n = max((r.n_episodes for r in self.runs), default=0)
+        out = np.full((len(self.runs), n), np.nan)
+        for i, r in enumerate(self.runs):
+            out[i, : r.n_episodes] = r.arrays[name]
+        return out
+
+    def success_interval(self) -> stats.Interval:
+        """Success rate over all episodes: mean over seeds and bootstrap interval."""
+        return stats.bootstrap_mean([stats.success_rate(r.arrays["success"]) for r in self.runs])
+
+
+def group_label(algorithm: str, variant: Mapping[str, Scalar]) -> str:
+    """The paper's display name of the algorithm, followed by the swept values, if any."""
+    name = LABELS.get(algorithm, algorithm)
+    parts = [f"{k}={_fmt_value(v)}" for k, v in sorted(variant.items())]
+    return " ".join([name, *parts])
+
+
+def _fmt_value(v: Scalar) -> str:
+    return json.dumps(v) if isinstance(v, str | bool) or v is None else f"{v:g}"
+
+
+def _save(fig: Any, out_dir: Path, stem: str) -> list[Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = [out_dir / f"{stem}.png", out_dir / f"{stem}.svg"]
+    fig.savefig(paths[0], dpi=DPI, bbox_inches="tight")
+    fig.savefig(paths[1], bbox_inches="tight")
+    plt.close(fig)
+    return paths
+
+
+def _colors(n: int) -> list[Any]:
+    cmap = plt.get_cmap("tab10" if n <= 10 else "tab20")
+    return [cmap(i % cmap.N) for i in range(n)]
+
+
+def _breaks(groups: Sequence[GroupData]) -> list[int]:
+    runs = [r for g in groups for r in g.runs]
+    if not runs:
+        return []
+    longest = max(runs, key=lambda r: r.n_episodes)
+    return stats.phase_breaks(longest.arrays["phase"])
+
+
+def floor_curve(
+    phase: NDArray[np.float64], shortest_paths: Sequence[Sequence[int | None]]
+) -> NDArray[np.float64]:
+    """Per episode, the sum over agents of the BFS shortest paths of its phase (NaN if unknown).
+
+    This is the fewest total steps any successful episode of that phase can take.
+    """
+    floors = np.array(
+        [np.nan if any(d is None for d in ph) else float(sum(d or 0 for d in ph))
+         for ph in shortest_paths] or [np.nan]
+    )
+    p = np.asarray(phase, dtype=np.float64)
+    ok = np.isfinite(p) & (p >= 0) & (p < len(shortest_paths))
+    out = np.full(p.shape, np.nan)
+    out[ok] = floors[p[ok].astype(int)]
+    return out
+
+
+def figure2(
+    groups: Sequence[GroupData],
+    out_dir: Path,
+    *,
+    shortest_paths: Sequence[Sequence[int | None]] | None = None,
+    paper_rates: Mapping[str, float] | None = None,
+    window: int = stats.WINDOW,
+    title: str | None = None,
+) -> list[Path]:
+    """The paper's Figure 2 from the stored runs; writes ``figure2.png`` and ``figure2.svg``.
+
+    (a) team return per episode, smoothed per seed by a trailing moving average of `window`
+    episodes (not crossing phase changes), mean over seeds with a 95 % pointwise bootstrap band;
+    (b) total steps of successful episodes, smoothed and summarised the same way, with the
+    shortest-path floor of each phase; (c) success rate over all episodes, mean over seeds with
+    a 95 % bootstrap interval, and the paper's reported rates (`paper_rates`, fractions keyed by
+    algorithm) as markers. Phase changes are thin dotted red vertical lines.
+    """
+    breaks = _breaks(groups)
+    colors = _colors(len(groups))
+    fig = plt.figure(figsize=(16, 5.2), layout="constrained")
+    gs = fig.add_gridspec(1, 3, width_ratios=[2.2, 2.2, max(1.2, 0.35 * len(groups))])
+    ax_r, ax_s, ax_b = (fig.add_subplot(gs[0, i]) for i in range(3))
+
+    for g, color in zip(groups, colors, strict=True):
+        ret = stats.moving_average(g.matrix("team_return"), window, breaks=breaks)
+        m, lo, hi = stats.bootstrap_band(ret)
+        x = np.arange(m.size)
+        ax_r.plot(x, m, color=color, linewidth=1.2, label=g.label)
+        ax_r.fill_between(x, lo, hi, color=color, alpha=0.2, linewidth=0)
+
+        st = stats.steps_of_successes(g.matrix("steps"), g.matrix("success") == 1)
+        st = stats.moving_average(st, window, breaks=breaks)
+        m, lo, hi = stats.bootstrap_band(st)
+        ax_s.plot(x, m, color=color, linewidth=1.2)
+        ax_s.fill_between(x, lo, hi, color=color, alpha=0.2, linewidth=0)
+
+    if shortest_paths and groups:
+        longest = max((r for g in groups for r in g.runs), key=lambda r: r.n_episodes)
+        floor = floor_curve(longest.arrays["phase"], shortest_paths)
+        ax_s.plot(np.arange(floor.size), floor, color="black", linewidth=1.0,
+                  drawstyle="steps-post", label="shortest-path floor (sum over agents)")
+
+    for ax in (ax_r, ax_s):
+        for i, b in enumerate(breaks):
+            ax.axvline(b, **PHASE_LINE, label="phase change" if i == 0 and ax is ax_r else None)
+        ax.set_xlabel("episode")
+        ax.grid(True, alpha=0.3)
+    ax_r.set_ylabel("team return (sum over agents)")
+    ax_r.set_title(f"(a) Average team reward, moving average of {window} episodes")
+    ax_s.set_ylabel("total steps of successful episodes")
+    ax_s.set_title(f"(b) Total steps to success, moving average of {window} episodes")
+
+    xs = np.arange(len(groups))
+    paper_drawn = False
+    for i, (g, color) in enumerate(zip(groups, colors, strict=True)):
+        iv = g.success_interval()
+        ax_b.bar(i, 100 * iv.mean, color=color, alpha=0.85)
+        yerr = [[100 * (iv.mean - iv.low)], [100 * (iv.high - iv.mean)]]
+        ax_b.errorbar(i, 100 * iv.mean, yerr=yerr, color="black", capsize=4, linewidth=1)
+        ax_b.text(i, 2, f"{100 * iv.mean:.1f}", ha="center", va="bottom", fontsize=8,
+                  color="white", fontweight="bold")
+        if paper_rates and g.algorithm in paper_rates:
+            ax_b.plot(i, 100 * paper_rates[g.algorithm], marker="D", color="black",
+                      markersize=6, linestyle="none", label=None if paper_drawn else "paper")
+            paper_drawn = True
+    ax_b.set_xticks(xs, [g.label for g in groups], rotation=30 if len(groups) > 4 else 0,
+                    ha="right" if len(groups) > 4 else "center", fontsize=8)
+    ax_b.set_ylim(0, 105)
+    ax_b.set_ylabel("success rate (%)")
+    ax_b.set_title("(c) Success rate, mean over seeds")
+    ax_b.grid(True, axis="y", alpha=0.3)
+    handles, labels = ax_r.get_legend_handles_labels()
+    h2, l2 = ax_s.get_legend_handles_labels()
+    h3, l3 = ax_b.get_legend_handles_labels()
+    h2, l2 = h2 + h3, l2 + [f"{lab} (reported success rate)" for lab in l3]
+    fig.legend(handles + h2, labels + l2, loc="outside lower center",
+               ncol=min(6, len(labels + l2)), fontsize=8, frameon=False)
+    n_seeds = sorted({len(g.runs) for g in groups})
+    caption = (
+        f"Bands and error bars: 95 % percentile bootstrap over seeds "
+        f"({'/'.join(map(str, n_seeds))} seeds per line; curves {stats.CURVE_RESAMPLES}, "
+        f"bars {stats.RESAMPLES} resamples). Smoothing restarts at each phase change."
+    )
+    fig.suptitle((title + "\n" if title else "") + caption, fontsize=9)
+    return _save(fig, out_dir, "figure2")
+
+
+def _sortable(v: Scalar) -> tuple[int, float, str]:
+    if isinstance(v, int | float) and not isinstance(v, bool):
+        return (0, float(v), "")
+    return (1, 0.0, json.dumps(v))
+
+
+def sweep_figure(groups: Sequence[GroupData], out_dir: Path) -> list[Path]:
+    """Success rate against each swept parameter's value, one line per algorithm (and the rest
+    of its variant), with 95 % bootstrap intervals over seeds; writes ``sweep.png``/``.svg``.
+
+    Groups without any swept value (e.g. the baselines when only DCBRL's ``p_cb`` varies) are
+    drawn in every panel as a dashed horizontal line with a shaded interval, for reference.
+    """
+    keys = sorted({k for g in groups for k in g.variant})
+    if not keys:
+        raise ValueError("sweep_figure needs groups with swept values (a non-empty variant)")
+    algos = list(dict.fromkeys(g.algorithm for g in groups))
+    algo_color = dict(zip(algos, _colors(len(algos)), strict=True))
+    fig, axes = plt.subplots(1, len(keys), figsize=(5.5 * len(keys), 4.6), squeeze=False,
+                             layout="constrained")
+    for ax, key in zip(axes[0], keys, strict=True):
+        values = sorted({g.variant[key] for g in groups if key in g.variant}, key=_sortable)
+        numeric = all(_sortable(v)[0] == 0 for v in values)
+        pos = {json.dumps(v): (float(v) if numeric else float(i))  # type: ignore[arg-type]
+               for i, v in enumerate(values)}
+        series: dict[tuple[str, str], list[tuple[float, stats.Interval]]] = {}
+        for g in groups:
+            if key not in g.variant:
+                continue
+            rest = {k: v for k, v in g.variant.items() if k != key}
+            series.setdefault((g.algorithm, group_label(g.algorithm, rest)), []).append(
+                (pos[json.dumps(g.variant[key])], g.success_interval()))
+        styles = ["-", "--", "-.", ":"]
+        per_algo: dict[str, int] = {}
+        for (algo, label), pts in series.items():
+            pts.sort(key=lambda p: p[0])
+            x = np.array([p[0] for p in pts])
+            m = np.array([100 * p[1].mean for p in pts])
+            err = np.array([[100 * (p[1].mean - p[1].low) for p in pts],
+                            [100 * (p[1].high - p[1].mean) for p in pts]])
+            k = per_algo.get(algo, 0)
+            per_algo[algo] = k + 1
+            ax.errorbar(x, m, yerr=err, color=algo_color[algo], linestyle=styles[k % 4],
+                        marker="o", capsize=3, label=label)
+        for g in groups:
+            if g.variant:
+                continue
+            iv = g.success_interval()
+            ax.axhline(100 * iv.mean, color=algo_color[g.algorithm], linestyle="--",
+                       linewidth=1, label=f"{g.label} (not swept)")
+            ax.axhspan(100 * iv.low, 100 * iv.high, color=algo_color[g.algorithm], alpha=0.1)
+        if not numeric:
+            ax.set_xticks(list(pos.values()), [_fmt_value(v) for v in values])
+        ax.set_xlabel(key)
+        ax.set_ylabel("success rate (%)")
+        ax.set_ylim(0, 105)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2,
+                  frameon=False)
+    fig.suptitle("Success rate vs swept value: mean over seeds, 95 % percentile bootstrap "
+                 f"interval ({stats.RESAMPLES} resamples)", fontsize=9)
+    return _save(fig, out_dir, "sweep")

@@ -1,0 +1,438 @@
+"""The report of an experiment folder: figures and ``report.md``, made from ``results.sqlite``.
+
+Everything in the report is computed from the store (schema: ``docs/results-store.md``), opened
+read-only, so a report can be made while an experiment is still running, and again at any time.
+The paper's success rates are shown beside ours, labelled as the paper's, only when the stored
+scenario is the paper preset.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sqlite3
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+from urllib.parse import quote
+
+import numpy as np
+
+from dcbrl.experiments import stats
+from dcbrl.experiments.plots import FIELDS, GroupData, RunData, Scalar, figure2, sweep_figure
+from dcbrl.learners.params import LABELS
+
+STORE = "results.sqlite"
+#: The paper's reported success rates over its 3000 episodes (fractions) [paper].
+PAPER_RATES = {"dcbrl": 0.9030, "ma-ql": 0.7993, "ma-lql": 0.5083, "ma-hql": 0.4080}
+PAPER_EPISODES = 3000
+SCHEMA_VERSION = "1"
+#: Columns each table must have (docs/results-store.md); more columns are tolerated.
+REQUIRED = {
+    "meta": ("key", "value"),
+    "runs": ("run_id", "algorithm", "seed", "params", "variant", "channel", "episodes", "status",
+             "wall_seconds", "package_version", "git_revision", "finished_at"),
+    "episodes": ("run_id", "algorithm", "seed", "episode", *FIELDS),
+}
+
+
+class ReportError(ValueError):
+    """The results store cannot be reported on; the message names the file and the problem."""
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """The descriptive columns of one stored run (everything but its episodes)."""
+
+    run_id: str
+    algorithm: str
+    seed: int
+    params: dict[str, Any]
+    variant: dict[str, Scalar]
+    channel: dict[str, Any]
+    episodes: int
+    wall_seconds: float
+    package_version: str
+    git_revision: str
+
+
+@dataclass(frozen=True)
+class Results:
+    """A results store read into memory: meta, the finished runs and their episodes by group."""
+
+    path: Path
+    meta: dict[str, str]
+    scenario: dict[str, Any]
+    shortest_paths: list[list[int | None]] | None
+    runs: list[RunInfo]
+    groups: list[GroupData]
+    n_phases: int
+    #: run_ids whose stored episode rows differ in number from `runs.episodes`.
+    incomplete: list[str]
+
+    @property
+    def scenario_name(self) -> str:
+        return str(self.scenario.get("name", "unknown"))
+
+    @property
+    def is_paper(self) -> bool:
+        """True when the stored scenario is the paper preset (the paper's rates apply)."""
+        return self.scenario_name == "paper"
+
+    @property
+    def is_sweep(self) -> bool:
+        return len({json.dumps(g.variant, sort_keys=True) for g in self.groups}) > 1
+
+    def group_runs(self, g: GroupData) -> list[RunInfo]:
+        key = json.dumps(g.variant, sort_keys=True)
+        return [r for r in self.runs
+                if r.algorithm == g.algorithm and json.dumps(r.variant, sort_keys=True) == key]
+
+
+# ---- reading the store -----------------------------------------------------------------------
+
+
+def _connect(path: Path) -> sqlite3.Connection:
+    if not path.exists():
+        raise ReportError(f"{path}: no results store here (run the experiment first)")
+    if not path.is_file():
+        raise ReportError(f"{path}: not a file")
+    try:
+        con = sqlite3.connect(f"file:{quote(str(path.resolve()))}?mode=ro", uri=True)
+        con.execute("SELECT name FROM sqlite_master").fetchall()
+    except sqlite3.DatabaseError as err:
+        raise ReportError(f"{path}: not an SQLite database ({err})") from None
+    return con
+
+
+def _check_schema(con: sqlite3.Connection, path: Path) -> None:
+    tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    missing = [t for t in REQUIRED if t not in tables]
+    if missing:
+        raise ReportError(
+            f"{path}: not a dcbrl results store (missing table(s): {', '.join(missing)}; "
+            "see docs/results-store.md)"
+        )
+    for table, cols in REQUIRED.items():
+        have = {r[1] for r in con.execute(f"PRAGMA table_info({table})")}
+        lacking = [c for c in cols if c not in have]
+        if lacking:
+            raise ReportError(
+                f"{path}: table {table} lacks column(s) {', '.join(lacking)}; "
+                "not the schema of docs/results-store.md"
+            )
+    row = con.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
+    if row is None:
+        raise ReportError(f"{path}: meta has no schema_version")
+    if str(row[0]) != SCHEMA_VERSION:
+        raise ReportError(
+            f"{path}: schema_version {row[0]!r}, this version of dcbrl reads {SCHEMA_VERSION!r}"
+        )
+
+
+def _json(text: str | None, what: str, path: Path) -> Any:
+    if text is None:
+        return None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ReportError(f"{path}: {what} is not valid JSON ({err})") from None
+
+
+def _sort_key(g: GroupData) -> tuple[int, str, list[tuple[str, int, float, str]]]:
+    order = list(LABELS)
+    rank = order.index(g.algorithm) if g.algorithm in order else len(order)
+    vals = []
+    for k, v in sorted(g.variant.items()):
+        if isinstance(v, int | float) and not isinstance(v, bool):
+            vals.append((k, 0, float(v), ""))
+        else:
+            vals.append((k, 1, 0.0, json.dumps(v)))
+    return rank, g.algorithm, vals
+
+
+def load_results(path: Path) -> Results:
+    """Read a results store (read-only); raise `ReportError` if it is missing or unusable."""
+    con = _connect(path)
+    try:
+        _check_schema(con, path)
+        meta = {str(k): str(v) for k, v in con.execute("SELECT key, value FROM meta")}
+        scenario = _json(meta.get("scenario"), "meta scenario", path) or {}
+        sp = _json(meta.get("shortest_paths"), "meta shortest_paths", path)
+        rows = con.execute(
+            "SELECT run_id, algorithm, seed, params, variant, channel, episodes, wall_seconds, "
+            "package_version, git_revision FROM runs WHERE status = 'done' "
+            "ORDER BY algorithm, variant, seed"
+        ).fetchall()
+        if not rows:
+            raise ReportError(f"{path}: no finished runs in the store (status 'done')")
+        runs = [
+            RunInfo(
+                run_id=str(r[0]), algorithm=str(r[1]), seed=int(r[2]),
+                params=_json(r[3], f"runs.params of {r[0]}", path) or {},
+                variant=_json(r[4], f"runs.variant of {r[0]}", path) or {},
+                channel=_json(r[5], f"runs.channel of {r[0]}", path) or {},
+                episodes=int(r[6] or 0), wall_seconds=float(r[7] or 0.0),
+                package_version=str(r[8]), git_revision=str(r[9]),
+            )
+            for r in rows
+        ]
+        data: dict[tuple[str, str], list[RunData]] = {}
+        incomplete: list[str] = []
+        cols = ", ".join(["episode", *FIELDS])
+        for info in runs:
+            ep = con.execute(
+                f"SELECT {cols} FROM episodes WHERE run_id = ? ORDER BY episode", (info.run_id,)
+            ).fetchall()
+            if len(ep) != info.episodes:
+                incomplete.append(info.run_id)
+            if not ep:
+                continue
+            arr = np.asarray(ep, dtype=np.float64)
+            idx = arr[:, 0].astype(int)
+            if idx[0] != 0 or np.any(np.diff(idx) != 1):
+                raise ReportError(
+                    f"{path}: run {info.run_id} has gaps in its episode indices"
+                )
+            arrays = {name: arr[:, i + 1] for i, name in enumerate(FIELDS)}
+            key = (info.algorithm, json.dumps(info.variant, sort_keys=True))
+            data.setdefault(key, []).append(RunData(info.seed, arrays))
+    except sqlite3.DatabaseError as err:
+        raise ReportError(f"{path}: cannot read the store ({err})") from None
+    finally:
+        con.close()
+    if not data:
+        raise ReportError(f"{path}: the finished runs have no episodes")
+    groups = sorted(
+        (GroupData(a, json.loads(v), sorted(rs, key=lambda r: r.seed))
+         for (a, v), rs in data.items()),
+        key=_sort_key,
+    )
+    phases = scenario.get("phases")
+    max_phase = max(int(np.max(r.arrays["phase"])) for g in groups for r in g.runs)
+    n_phases = max(len(phases) if isinstance(phases, list) else 0, max_phase + 1)
+    return Results(path, meta, scenario, sp, runs, groups, n_phases, incomplete)
+
+
+# ---- the summary -----------------------------------------------------------------------------
+
+
+def _group_summary(res: Results, g: GroupData) -> dict[str, stats.Interval]:
+    return stats.summarize([r.metrics(res.n_phases) for r in g.runs])
+
+
+def summary_rows(res: Results) -> list[dict[str, Any]]:
+    """One dict per (algorithm, variant): seeds, and each metric's mean, low and high.
+
+    Keys: ``algorithm``, ``variant`` (dict), ``label``, ``seeds``, ``paper_success`` (fraction or
+    None), then for each metric of `stats.seed_metrics` (``success``, ``success_phase_0``, ...)
+    the keys ``<metric>``, ``<metric>_low``, ``<metric>_high`` and ``<metric>_n`` (seeds with a
+    value). Rates are fractions in [0, 1]; intervals are 95 % bootstrap intervals over seeds.
+    """
+    rows: list[dict[str, Any]] = []
+    for g in res.groups:
+        row: dict[str, Any] = {
+            "algorithm": g.algorithm,
+            "variant": dict(g.variant),
+            "label": g.label,
+            "seeds": len(g.runs),
+            "paper_success": PAPER_RATES.get(g.algorithm) if res.is_paper else None,
+        }
+        for name, iv in _group_summary(res, g).items():
+            row[name], row[f"{name}_low"], row[f"{name}_high"], row[f"{name}_n"] = (
+                iv.mean, iv.low, iv.high, iv.n)
+        rows.append(row)
+    return rows
+
+
+def summary_table(out_dir: Path) -> list[dict[str, Any]]:
+    """The summary table of ``out_dir/results.sqlite`` as data (see `summary_rows`), for the CLI."""
+    return summary_rows(load_results(Path(out_dir) / STORE))
+
+
+# ---- formatting ------------------------------------------------------------------------------
+
+
+def _pct(v: float) -> str:
+    return "n/a" if not math.isfinite(v) else f"{100 * v:.2f} %"
+
+
+def _pct_iv(row: dict[str, Any], key: str) -> str:
+    m, lo, hi = row[key], row[f"{key}_low"], row[f"{key}_high"]
+    if not math.isfinite(m):
+        return "n/a"
+    return f"{100 * m:.2f} % [{100 * lo:.2f}, {100 * hi:.2f}]"
+
+
+def _num_iv(row: dict[str, Any], key: str, digits: int = 1) -> str:
+    m, lo, hi, n = row[key], row[f"{key}_low"], row[f"{key}_high"], row[f"{key}_n"]
+    if not math.isfinite(m):
+        return "n/a"
+    text = f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+    return text if n == row["seeds"] else f"{text} ({n} seeds)"
+
+
+def _table(header: Sequence[str], body: Sequence[Sequence[str]]) -> list[str]:
+    return [
+        "| " + " | ".join(header) + " |",
+        "| " + " | ".join("---" for _ in header) + " |",
+        *("| " + " | ".join(r) + " |" for r in body),
+    ]
+
+
+def _code(v: Any) -> str:
+    return f"`{json.dumps(v, sort_keys=True)}`"
+
+
+def _parameters(res: Results) -> list[str]:
+    out: list[str] = []
+    for algo in dict.fromkeys(g.algorithm for g in res.groups):
+        runs = [r for r in res.runs if r.algorithm == algo]
+        names = list(dict.fromkeys(k for r in runs for k in r.params))
+        body = []
+        for name in names:
+            vals = list(dict.fromkeys(json.dumps(r.params.get(name)) for r in runs))
+            body.append([f"`{name}`", ", ".join(f"`{v}`" for v in vals)
+                         + (" (swept)" if len(vals) > 1 else "")])
+        out += [f"### {LABELS.get(algo, algo)} (`{algo}`)", ""]
+        out += _table(["parameter", "value(s)"], body) if body else ["(no parameters stored)"]
+        out.append("")
+    return out
+
+
+def _markdown(res: Results, rows: list[dict[str, Any]], window: int, figures: list[Path]) -> str:
+    n_ph = res.n_phases
+    episodes = sorted({r.episodes for r in res.runs})
+    lines = [
+        f"# Experiment report: scenario `{res.scenario_name}`",
+        "",
+        f"Made from `{res.path.name}` (created {res.meta.get('created', 'unknown')}): "
+        f"{len(res.runs)} finished runs, {len(res.groups)} algorithm/variant group(s). "
+        "Every number below is computed from the store.",
+        "",
+        f"Scenario: `{res.scenario_name}`"
+        + (f": {res.scenario['description']}" if res.scenario.get("description") else "")
+        + f"; {n_ph} phase(s); episodes per run: {', '.join(map(str, episodes))}.",
+        "",
+        "## Method",
+        "",
+        "Each metric is computed per seed (one run) from its episodes, then summarised over "
+        f"seeds by its mean and a {int(100 * stats.LEVEL)} % percentile bootstrap interval: the "
+        f"per-seed values are resampled with replacement {stats.RESAMPLES} times "
+        f"(`numpy.random.default_rng({stats.BOOTSTRAP_SEED})`) and the "
+        f"{100 * (1 - stats.LEVEL) / 2:g}th and {100 * (1 + stats.LEVEL) / 2:g}th percentiles of "
+        "the resample means are the interval. Episodes are not resampled (they are not "
+        "independent within a run). Success rate = successful episodes / all episodes. Steps to "
+        "success = mean total steps (sum over agents) of the successful episodes only; a seed "
+        "without any success has no value and is left out (the cell then says how many seeds "
+        "had one).",
+        "",
+        f"Figure curves are smoothed per seed by a trailing moving average of {window} episodes "
+        "that restarts at each phase change, then averaged over seeds with a pointwise "
+        f"{int(100 * stats.LEVEL)} % percentile bootstrap band ({stats.CURVE_RESAMPLES} "
+        "resamples of the seeds).",
+        "",
+        "## Success rate and costs",
+        "",
+    ]
+    header = ["algorithm", "seeds", "success rate [95 % CI]"]
+    if res.is_paper:
+        header.append("paper's success rate")
+    header += ["steps to success", "messages / episode", "bytes / episode",
+               "messages / successful ep.", "bytes / successful ep.", "case base final",
+               "case base mean"]
+    body = []
+    for row in rows:
+        cells = [row["label"], str(row["seeds"]), _pct_iv(row, "success")]
+        if res.is_paper:
+            p = row["paper_success"]
+            cells.append(f"{100 * p:.2f} % (paper)" if p is not None else "n/a")
+        cells += [_num_iv(row, "steps_to_success"), _num_iv(row, "messages_per_episode"),
+                  _num_iv(row, "bytes_per_episode", 0), _num_iv(row, "messages_per_success"),
+                  _num_iv(row, "bytes_per_success", 0), _num_iv(row, "cb_final"),
+                  _num_iv(row, "cb_mean")]
+        body.append(cells)
+    lines += _table(header, body)
+    lines.append("")
+    if res.is_paper:
+        note = (f"The paper's rates are those it reports over its {PAPER_EPISODES} episodes "
+                "(the paper does not state how many seeds); they are shown for comparison, "
+                "not recomputed.")
+        if episodes != [PAPER_EPISODES]:
+            note += (f" These runs played {', '.join(map(str, episodes))} episodes, so the "
+                     "comparison is not like for like.")
+        lines += [note, ""]
+    else:
+        lines += [f"The scenario is `{res.scenario_name}`, not the paper preset, so the paper's "
+                  "success rates are not shown.", ""]
+
+    lines += ["## Per phase", "", "Success rate per phase [95 % CI]:", ""]
+    lines += _table(["algorithm", *(f"phase {k + 1}" for k in range(n_ph))],
+                    [[row["label"], *(_pct_iv(row, f"success_phase_{k}") for k in range(n_ph))]
+                     for row in rows])
+    lines += ["", "Steps to success per phase [95 % CI] (successful episodes only):", ""]
+    lines += _table(["algorithm", *(f"phase {k + 1}" for k in range(n_ph))],
+                    [[row["label"],
+                      *(_num_iv(row, f"steps_to_success_phase_{k}") for k in range(n_ph))]
+                     for row in rows])
+    lines += ["", "## Shortest-path floor", ""]
+    if res.shortest_paths:
+        n_agents = max(len(p) for p in res.shortest_paths)
+        body = []
+        for k, ph in enumerate(res.shortest_paths):
+            known = all(d is not None for d in ph)
+            body.append([f"phase {k + 1}", *("n/a" if d is None else str(d) for d in ph),
+                         str(sum(d or 0 for d in ph)) if known else "n/a"])
+        lines += ["BFS shortest path length of each agent to its target; their sum is the "
+                  "fewest total steps a successful episode of that phase can take.", ""]
+        lines += _table(["phase", *(f"agent {i}" for i in range(n_agents)), "floor (sum)"], body)
+    else:
+        lines.append("The store's meta has no `shortest_paths`.")
+    lines += ["", "## Parameters", ""]
+    lines += _parameters(res)
+    channels = list(dict.fromkeys(json.dumps(r.channel, sort_keys=True) for r in res.runs))
+    lines += ["### Channel", ""]
+    lines += [f"- `{c}`" for c in channels]
+    if res.is_sweep:
+        lines += ["", "Swept values per group:", ""]
+        lines += [f"- {g.label}: {_code(dict(g.variant))}" for g in res.groups]
+    versions = sorted({r.package_version for r in res.runs})
+    revisions = sorted({r.git_revision for r in res.runs})
+    wall = sum(r.wall_seconds for r in res.runs)
+    lines += [
+        "", "## Provenance", "",
+        f"- package version(s): {', '.join(f'`{v}`' for v in versions)}",
+        f"- git revision(s): {', '.join(f'`{v}`' for v in revisions)}",
+        f"- total wall time of the runs: {wall:.1f} s",
+        f"- config hash: `{res.meta.get('config_hash', 'unknown')}`",
+    ]
+    if res.incomplete:
+        lines.append(f"- warning: {len(res.incomplete)} run(s) store another number of episode "
+                     f"rows than `runs.episodes` says: {', '.join(res.incomplete)}")
+    lines += ["", "## Figures", ""]
+    lines += [f"![{p.stem}]({p.name})" for p in figures if p.suffix == ".png"]
+    lines.append("")
+    return "\n".join(lines)
+
+
+def build_report(out_dir: Path, *, window: int = stats.WINDOW) -> list[Path]:
+    """Read ``out_dir/results.sqlite`` and write the figures and ``report.md`` into `out_dir`.
+
+    Returns the written paths: ``figure2.png``, ``figure2.svg``, with a sweep also ``sweep.png``
+    and ``sweep.svg``, and ``report.md``. Raises `ReportError` when the store is missing, not
+    SQLite, not of the documented schema, or has no finished runs.
+    """
+    out_dir = Path(out_dir)
+    res = load_results(out_dir / STORE)
+    rows = summary_rows(res)
+    title = f"Scenario: {res.scenario_name}"
+    written = figure2(
+        res.groups, out_dir, shortest_paths=res.shortest_paths,
+        paper_rates=PAPER_RATES if res.is_paper else None, window=window, title=title,
+    )
+    if res.is_sweep:
+        written += sweep_figure(res.groups, out_dir)
+    md = out_dir / "report.md"
+    md.write_text(_markdown(res, rows, window, written), encoding="utf-8")
+    return [*written, md]

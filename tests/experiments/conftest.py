@@ -1,0 +1,127 @@
+"""A synthetic results store that follows docs/results-store.md exactly, for the report tests.
+
+The data are made up but plausible: each (algorithm, seed) has a success probability per phase,
+successful episodes take the shortest-path floor plus a few extra steps, DCBRL's case base grows
+and its runs send fewer messages. Nothing here calls the runner: the tests only rely on the schema.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sqlite3
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+SCHEMA = """
+CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT);
+CREATE TABLE runs (
+    run_id TEXT PRIMARY KEY, algorithm TEXT, seed INTEGER, params TEXT, variant TEXT,
+    channel TEXT, episodes INTEGER, status TEXT, wall_seconds REAL, package_version TEXT,
+    git_revision TEXT, finished_at TEXT
+);
+CREATE TABLE episodes (
+    run_id TEXT, algorithm TEXT, seed INTEGER, episode INTEGER, phase INTEGER, success INTEGER,
+    team_return REAL, steps INTEGER, messages INTEGER, bytes INTEGER, cb_size INTEGER,
+    PRIMARY KEY (run_id, episode)
+);
+"""
+
+ALGOS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
+#: Success probability per phase of each algorithm in the synthetic data.
+BASE = {"dcbrl": (0.9, 0.85, 0.8), "ma-ql": (0.8, 0.75, 0.6), "ma-lql": (0.55, 0.5, 0.4),
+        "ma-hql": (0.45, 0.4, 0.3)}
+SHORTEST = [[6, 6], [6, 6], [8, 6]]
+
+
+def make_store(
+    path: Path,
+    *,
+    scenario_name: str = "paper",
+    algorithms: Sequence[str] = ALGOS,
+    seeds: int = 3,
+    episodes: int = 60,
+    variants: Mapping[str, Sequence[dict[str, Any]]] | None = None,
+    extra_runs: Sequence[dict[str, Any]] = (),
+) -> Path:
+    """Write a store at `path` (3 equal phases) and return the path.
+
+    `variants` maps an algorithm to its swept values (one dict per variant); an algorithm not in it
+    has the single variant ``{}``. A ``p_cb`` value scales DCBRL's success probability.
+    """
+    n_phases = len(SHORTEST)
+    per_phase = episodes // n_phases
+    scenario = {
+        "name": scenario_name, "description": "synthetic test scenario", "width": 5, "height": 5,
+        "max_steps": 100,
+        "agents": [{"start": [0, 0], "target": [4, 2]}, {"start": [0, 4], "target": [4, 2]}],
+        "phases": [{"episodes": per_phase, "obstacles": [], "generator": None}] * n_phases,
+    }
+    config = json.dumps({"synthetic": True, "episodes": episodes}, sort_keys=True)
+    con = sqlite3.connect(path)
+    con.executescript(SCHEMA)
+    con.executemany("INSERT INTO meta VALUES (?, ?)", [
+        ("schema_version", "1"), ("config", config),
+        ("config_hash", hashlib.sha256(config.encode()).hexdigest()),
+        ("scenario", json.dumps(scenario)), ("shortest_paths", json.dumps(SHORTEST)),
+        ("created", "2024-06-01T12:00:00+00:00"),
+    ])
+    channel = {"delay": 0, "drop": 0.0, "range": None}
+    for algo in algorithms:
+        for variant in (variants or {}).get(algo, [{}]):
+            for seed in range(seeds):
+                _insert_run(con, algo, variant, seed, episodes, per_phase, channel)
+    for row in extra_runs:
+        con.execute("INSERT INTO runs VALUES (?,?,?,?,?,?,?,?,?,?,?,?)", tuple(row.values()))
+    con.commit()
+    con.close()
+    return path
+
+
+def _insert_run(
+    con: sqlite3.Connection, algo: str, variant: dict[str, Any], seed: int, episodes: int,
+    per_phase: int, channel: dict[str, Any],
+) -> None:
+    params: dict[str, Any] = {"alpha": 0.1, "gamma": 0.95, "epsilon": 0.1}
+    if algo == "dcbrl":
+        params |= {"p_cb": 0.9, "trust_min": 0.3}
+    params |= {k: v for k, v in variant.items() if not k.startswith("channel.")}
+    run_id = hashlib.sha256(json.dumps([algo, variant, seed], sort_keys=True).encode()).hexdigest()
+    run_id = run_id[:20]
+    rng = np.random.default_rng([seed, int(run_id, 16) % 2**32])
+    scale = float(variant.get("p_cb", 1.0))
+    rows = []
+    cb = 0
+    for e in range(episodes):
+        phase = min(e // per_phase, len(SHORTEST) - 1)
+        p = BASE[algo][phase] * scale * (0.9 + 0.2 * rng.random())
+        ok = bool(rng.random() < p)
+        floor = sum(SHORTEST[phase])
+        steps = floor + int(rng.geometric(0.3)) - 1 if ok else int(rng.integers(2, 30))
+        ret = (200.0 - steps) if ok else (-100.0 - steps)
+        msgs = int(rng.integers(0, steps + 1)) if algo == "dcbrl" else steps
+        if algo == "dcbrl":
+            cb = min(25, cb + int(ok))
+        rows.append((run_id, algo, seed, e, phase, int(ok), ret, steps, msgs, msgs * 24, cb))
+    con.execute("INSERT INTO runs VALUES (?,?,?,?,?,?,?,?,?,?,?,?)", (
+        run_id, algo, seed, json.dumps(params, sort_keys=True),
+        json.dumps(variant, sort_keys=True), json.dumps(channel, sort_keys=True), episodes,
+        "done", 0.5, "0.1.0", "abc1234", "2024-06-01T12:01:00+00:00",
+    ))
+    con.executemany("INSERT INTO episodes VALUES (?,?,?,?,?,?,?,?,?,?,?)", rows)
+
+
+@pytest.fixture(scope="module")
+def store_factory(tmp_path_factory: pytest.TempPathFactory) -> Callable[..., Path]:
+    """Call with make_store's keyword arguments; returns a new experiment folder with the store."""
+
+    def build(**kwargs: Any) -> Path:
+        out = tmp_path_factory.mktemp("exp")
+        make_store(out / "results.sqlite", **kwargs)
+        return out
+
+    return build
