@@ -184,6 +184,9 @@ class Scenario(_Model):
                         f"agents[{i}].{what} {list(cell)} is off the {self.height} x {self.width} "
                         "grid (rows 0..height-1, columns 0..width-1)"
                     )
+        for i, agent in enumerate(self.agents):
+            if agent.start == agent.target:
+                raise ValueError(f"agents[{i}].start {list(agent.start)} is its own target")
         for p, phase in enumerate(self.phases):
             for cell in phase.obstacles:
                 if not on_grid(cell):
@@ -218,8 +221,8 @@ class Scenario(_Model):
     def ascii(self, phase: int, positions: list[int] | None = None) -> str:
         """The grid of a phase as text: ``#`` obstacle, ``T`` target, digits agents (or starts)."""
         rows = [["." for _ in range(self.width)] for _ in range(self.height)]
-        for cell in np.flatnonzero(self.obstacle_masks[phase]):
-            rows[cell // self.width][cell % self.width] = "#"
+        for obstacle in np.flatnonzero(self.obstacle_masks[phase]):
+            rows[obstacle // self.width][obstacle % self.width] = "#"
         for a in self.agents:
             rows[a.target[0]][a.target[1]] = "T"
         cells = positions if positions is not None else [self.index(a.start) for a in self.agents]
