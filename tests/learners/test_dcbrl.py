@@ -356,3 +356,23 @@ def test_tv0_sets_the_trust_of_new_and_received_cases() -> None:
     end(d, True, [[90.0, 90.0]])
     assert d.cb.tv[0, 0, 1] == 0.4
     assert d.cb.tv[0, 0, 2] == 0.4
+
+
+def test_the_cb_is_tried_with_probability_p_cb() -> None:
+    """With a case for every agent's o, about p_cb = 0.9 of 20000 steps reuse it."""
+    n_agents, steps = 2000, 10
+    p = make_params("dcbrl", {})
+    assert isinstance(p, DCBRLParams)
+    d = DCBRL(p, n_agents, N_OBS, A, world_generators([5], "learner"))
+    d.cb.present[0, :, 0] = True
+    d.cb.action[0, :, 0] = 3
+    d.tables.q[0, :, 0] = [1.0, 0.0, 0.0, 0.0]  # the greedy solver would take 0
+    obs = np.zeros((1, n_agents), dtype=np.int64)
+    acting = np.ones((1, n_agents), dtype=bool)
+    reused = 0
+    for _ in range(steps):
+        d.act(obs, acting)
+        reused += int(d._reused.sum())
+    n = steps * n_agents
+    # binomial std sqrt(0.9 * 0.1 / 20000) = 0.0021; allow 4 std
+    assert abs(reused / n - 0.9) <= 4 * math.sqrt(0.9 * 0.1 / n)
