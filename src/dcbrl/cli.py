@@ -221,10 +221,13 @@ def _add_studies(sub: Any) -> None:
 
 def _bad_input_errors() -> tuple[type[BaseException], ...]:
     from dcbrl.envs.scenario import ScenarioError
+    from dcbrl.experiments.backends import BackendUnavailable
     from dcbrl.experiments.config import ConfigError
     from dcbrl.experiments.store import StoreError
 
-    errors: list[type[BaseException]] = [ScenarioError, ConfigError, StoreError, UsageError]
+    errors: list[type[BaseException]] = [
+        ScenarioError, ConfigError, StoreError, UsageError, BackendUnavailable,
+    ]
     for module, name in [("dcbrl.experiments.report", "ReportError"),
                          ("dcbrl.learners.io", "TeamFileError")]:
         try:
@@ -241,9 +244,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return func(args)
     except _bad_input_errors() as err:
-        print(f"dcbrl: error: {err}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except RuntimeError as err:  # e.g. the ray extra missing
         print(f"dcbrl: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

@@ -25,6 +25,10 @@ ResultFn = Callable[[JobResult], None]
 ProgressFn = Callable[[int], None]
 
 
+class BackendUnavailable(RuntimeError):
+    """The chosen backend cannot run here (e.g. the ray extra is not installed)."""
+
+
 class Backend(Protocol):
     def run(self, jobs: Sequence[Job], on_result: ResultFn, on_progress: ProgressFn) -> None:
         """Run every job, calling on_result in this process as each finishes."""
@@ -103,7 +107,7 @@ class RayBackend:
         try:
             import ray
         except ImportError:
-            raise RuntimeError(
+            raise BackendUnavailable(
                 "the ray backend needs the optional extra: pip install 'dcbrl[ray]'"
             ) from None
         self.ray = ray
