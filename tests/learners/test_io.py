@@ -57,7 +57,7 @@ def rewrite(src: Path, dst: Path, **changes: Any) -> Path:
             e[key] = value
     e["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     with open(dst, "wb") as f:
-        np.savez_compressed(f, **e)
+        np.savez_compressed(f, allow_pickle=False, **e)
     return dst
 
 
@@ -154,7 +154,7 @@ def test_wrong_format_or_version_is_refused(tmp_path: Path, saved: dict[str, Any
     bad_json = tmp_path / "json.npz"
     e = entries(src)
     e["meta"] = np.frombuffer(b"{not json", dtype=np.uint8)
-    np.savez(bad_json, **e)
+    np.savez(bad_json, allow_pickle=False, **e)
     with pytest.raises(TeamFileError, match="'meta' is not UTF-8 JSON"):
         load_team(bad_json)
 

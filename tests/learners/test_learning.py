@@ -15,6 +15,7 @@ from dcbrl.envs.grid import GridWorlds
 from dcbrl.envs.scenario import Scenario, load_scenario, shortest_path_cells
 from dcbrl.experiments.loop import train
 from dcbrl.learners import make_params
+from dcbrl.learners.params import DCBRLParams
 
 SCENARIO_TOML = """
 name = "wall"
@@ -50,7 +51,7 @@ def follow(scenario: Scenario, choose: Callable[[int], int | None]) -> tuple[int
     """Follow a deterministic policy from the start: (moves to the target or None, cells left)."""
     env = GridWorlds(scenario, 1)
     cell, target = int(env.starts[0]), int(env.targets[0])
-    cells = []
+    cells: list[int] = []
     for moves in range(1, scenario.max_steps + 1):
         action = choose(cell)
         if action is None:  # no case for this cell
@@ -86,7 +87,10 @@ def test_q_learning_greedy_path_is_a_shortest_path(scenario: Scenario) -> None:
     q = result.learner.state()["q"]
     cells_ok = on_shortest_paths(scenario)
     for b, seed in enumerate(seeds):
-        moves, cells = follow(scenario, lambda s, b=b: int(np.argmax(q[b, 0, s])))
+        def greedy(s: int, b: int = b) -> int | None:
+            return int(np.argmax(q[b, 0, s]))
+
+        moves, cells = follow(scenario, greedy)
         assert moves == SHORTEST, f"seed {seed}: greedy path {cells} ({moves} moves)"
         assert set(cells) <= cells_ok
     late = result.records.success[:, -100:].mean()
@@ -105,10 +109,10 @@ def test_dcbrl_case_base_holds_a_shortest_path(scenario: Scenario) -> None:
     0..15: 15 of 16 shortest; seeds 0..31: 27 of 32 (the others: 12 moves).
     """
     seeds = list(range(16))
-    params = make_params("dcbrl")
+    params = DCBRLParams()
     result = train(scenario, "dcbrl", params, seeds, episodes=600)
     st = result.learner.state()
-    present, action, tv = st["cb_present"], st["cb_action"], st["cb_tv"]
+    present, action, tv = st["cb_present"], st["cb_action"], st["cb_tv"].astype(np.float64)
     cells_ok = on_shortest_paths(scenario)
     shortest = 0
     for b, seed in enumerate(seeds):

@@ -145,8 +145,8 @@ def test_play_episode_does_not_change_the_learner() -> None:
     for k, v in learner.state().items():
         np.testing.assert_array_equal(v, before[k])
     obs = np.array([[0, 0]])
-    explore_free = learner.params.model_copy(update={"epsilon": 0.0, "p_cb": 1.0})
-    learner.params = explore_free
+    team: Any = learner  # `params` is not part of the Learner protocol
+    team.params = team.params.model_copy(update={"epsilon": 0.0, "p_cb": 1.0})
     np.testing.assert_array_equal(
         behaviour_actions(learner, obs, np.random.default_rng(0)), greedy_actions(learner, obs)
     )
@@ -166,10 +166,16 @@ def test_the_channel_carries_the_shared_q_values() -> None:
     assert all(e["messages"] == e["steps"] for e in h)  # one message per agent and step
     assert all(e["bytes"] == 9 * e["messages"] for e in h)
     assert all(e["messages"] == 0 for e in h_alone)
-    delayed, _ = train_parallel_env(
-        Corridors(), "dcbrl", episodes=20, seed=0, channel=ChannelConfig(delay=2, range=0)
+    # a foreign env has no positions: range is ignored; a delay changes what arrives when
+    ranged, _ = train_parallel_env(
+        Corridors(), "ma-ql", episodes=20, seed=0, channel=ChannelConfig(range=0)
     )
-    assert delayed.case_base_size()[0] > 0
+    np.testing.assert_array_equal(ranged.state()["q"], shared.state()["q"])
+    delayed, _ = train_parallel_env(
+        Corridors(), "ma-ql", episodes=20, seed=0, channel=ChannelConfig(delay=2)
+    )
+    assert not np.array_equal(delayed.state()["q"], shared.state()["q"])
+    assert not np.array_equal(delayed.state()["q"], alone.state()["q"])
 
 
 class Spy:
@@ -206,7 +212,7 @@ def test_leaving_agents_stop_acting_terminated_is_absorbing_truncated_is_not(
     import dcbrl.learners.pettingzoo_driver as driver
 
     spies: list[Spy] = []
-    real = driver.make_learner
+    real = driver.make_learner  # type: ignore[attr-defined]
 
     def make_spy(*args: Any) -> Spy:
         spies.append(Spy(real(*args)))
