@@ -223,18 +223,12 @@ def _bad_input_errors() -> tuple[type[BaseException], ...]:
     from dcbrl.envs.scenario import ScenarioError
     from dcbrl.experiments.backends import BackendUnavailable
     from dcbrl.experiments.config import ConfigError
+    from dcbrl.experiments.report import ReportError
     from dcbrl.experiments.store import StoreError
+    from dcbrl.learners.io import TeamFileError
 
-    errors: list[type[BaseException]] = [
-        ScenarioError, ConfigError, StoreError, UsageError, BackendUnavailable,
-    ]
-    for module, name in [("dcbrl.experiments.report", "ReportError"),
-                         ("dcbrl.learners.io", "TeamFileError")]:
-        try:
-            errors.append(getattr(__import__(module, fromlist=[name]), name))
-        except (ImportError, AttributeError):
-            pass
-    return tuple(errors)
+    return (ScenarioError, ConfigError, StoreError, UsageError, BackendUnavailable, ReportError,
+            TeamFileError)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -134,7 +134,7 @@ class RayBackend:
 
         counter = Counter.remote()  # type: ignore[attr-defined]
 
-        @ray.remote(num_cpus=1)
+        @ray.remote(num_cpus=1)  # type: ignore[untyped-decorator]
         def task(job: Job) -> JobResult:
             return run_job(job, lambda n: counter.add.remote(n))
 

@@ -50,7 +50,7 @@ class ExperimentConfig(BaseModel):
     )
     channel: dict[str, Scalar | list[Scalar]] = Field(default_factory=dict)
     algorithms: dict[str, dict[str, Scalar | list[Scalar]]] = Field(
-        default_factory=lambda: {name: {} for name in ALGORITHMS}
+        default_factory=lambda: {name: dict[str, Scalar | list[Scalar]]() for name in ALGORITHMS}
     )
 
     @field_validator("algorithms")

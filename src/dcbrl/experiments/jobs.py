@@ -72,7 +72,8 @@ def run_job(job: Job, progress: Callable[[int], None] | None = None) -> JobResul
             tick,
         )
     except Exception:
-        return JobResult(job, error=traceback.format_exc(), wall_seconds=time.perf_counter() - start)
+        wall = time.perf_counter() - start
+        return JobResult(job, error=traceback.format_exc(), wall_seconds=wall)
     if progress is not None and pending[0]:
         progress(int(pending[0]))
     state = result.learner.state()

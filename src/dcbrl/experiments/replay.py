@@ -9,6 +9,7 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,7 +28,7 @@ def replay(
     delay: float = 0.3,
     greedy: bool = True,
     scenario: str | None = None,
-    out: object = sys.stdout,
+    out: TextIO = sys.stdout,
 ) -> dict[str, object]:
     """Play one episode of phase `phase` (1-based; default the last); returns its outcome."""
     team = load_team(team_file)
@@ -50,9 +51,10 @@ def replay(
     env = GridWorldParallelEnv(sc, render_mode="ansi")
     env.reset(options={"phase": p - 1})
     frames: list[NDArray[np.uint8]] = [env.rgb_frame()]
-    write = getattr(out, "write")
+    write = out.write
     title = f"{team.algorithm} (seed {team.meta.get('seed')}) on {sc.name}, phase {p}"
-    total, steps, info = 0.0, 0, {}
+    total, steps = 0.0, 0
+    info: dict[str, object] = {}
     while env.agents:
         write(f"\x1b[2J\x1b[H{title}, step {steps}, team return {total:g}\n{env.render()}\n")
         obs = env.core.observe()
@@ -74,8 +76,8 @@ def replay(
     if gif is not None:
         from PIL import Image
 
-        images = [Image.fromarray(f).resize((f.shape[1] * 2, f.shape[0] * 2), Image.NEAREST)
-                  for f in frames]
+        big = Image.Resampling.NEAREST
+        images = [Image.fromarray(f).resize((f.shape[1] * 2, f.shape[0] * 2), big) for f in frames]
         images[0].save(gif, save_all=True, append_images=images[1:], duration=400, loop=0)
         write(f"saved {gif}\n")
     return {"outcome": outcome, "steps": steps, "team_return": total}

@@ -66,7 +66,8 @@ def prepare_folder(out_dir: Path) -> None:
         with tempfile.NamedTemporaryFile(dir=out_dir):
             pass
     except OSError as err:
-        raise ConfigError(f"output folder {out_dir}: not writable ({err.strerror or err})") from None
+        reason = err.strerror or str(err)
+        raise ConfigError(f"output folder {out_dir}: not writable ({reason})") from None
 
 
 def open_store(plan: Plan, out_dir: Path) -> ResultsStore:

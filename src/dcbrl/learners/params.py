@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class QParams(BaseModel):
@@ -39,6 +39,12 @@ class HystereticParams(QParams):
         0.01, gt=0, le=1, description="learning rate of negative TD errors, beta < alpha [lit]"
     )
 
+    @model_validator(mode="after")
+    def _beta_below_alpha(self) -> HystereticParams:
+        if self.beta > self.alpha:
+            raise ValueError(f"beta {self.beta} must not exceed alpha {self.alpha} (hysteresis)")
+        return self
+
 
 class LenientParams(QParams):
     """MA-LQL: lenient Q-learning [lit: Palmer et al. 2018] with Q-value sharing."""
@@ -53,7 +59,9 @@ class DCBRLParams(QParams):
 
     share: bool = Field(False, description="Q-value sharing; DCBRL shares cases instead [paper]")
     p_cb: float = Field(0.9, ge=0, le=1, description="probability of trying the CB first [ours]")
-    trust_up: float = Field(0.1, ge=0, le=1, description="tv increase of used cases on success [ours]")
+    trust_up: float = Field(
+        0.1, ge=0, le=1, description="tv increase of used cases on success [ours]"
+    )
     trust_down: float = Field(0.2, ge=0, le=1, description="tv decrease on failure [ours]")
     trust_min: float = Field(0.3, ge=0, le=1, description="cases with tv below are removed [ours]")
     tv0: float = Field(0.5, ge=0, le=1, description="trust value of a new or received case [paper]")
@@ -61,6 +69,12 @@ class DCBRLParams(QParams):
     q_update: Literal["always", "solver-only"] = Field(
         "always", description="update Q after every step, or only after solver steps [ours]"
     )
+
+    @model_validator(mode="after")
+    def _no_q_sharing(self) -> DCBRLParams:
+        if self.share:
+            raise ValueError("share: DCBRL shares cases, not Q-values (see share_cases)")
+        return self
 
 
 ALGORITHMS: dict[str, type[QParams]] = {
