@@ -1,4 +1,5 @@
-"""Seeded obstacle generators for large maps [ours]: crater fields and a sweeping dust-storm band.
+"""Seeded obstacle generators for large maps [ours]: crater fields and a sweeping dust-storm band,
+and helpers that build large scenarios (agents at a lander, any team size) and write them as TOML.
 
 The generator is data in the scenario (see `dcbrl.envs.scenario.Generator`), so a map is the same
 on every machine. Solvability is not guaranteed here: the scenario validator checks it with BFS
@@ -7,7 +8,8 @@ and refuses a layout in which some agent cannot reach its target.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+import json
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,8 +37,8 @@ def generate_obstacles(
         grid |= (rows - r) ** 2 + (cols - c) ** 2 <= gen.crater_radius**2
     if gen.storm_width > 0:
         lo, hi = gen.storm_offset, gen.storm_offset + gen.storm_width
-        band = (cols >= lo) & (cols < hi) if gen.storm_axis == "column" else (rows >= lo) & (rows < hi)
-        along = rows if gen.storm_axis == "column" else cols
+        across, along = (cols, rows) if gen.storm_axis == "column" else (rows, cols)
+        band = (across >= lo) & (across < hi)
         band &= (along % 8) >= gen.storm_gap
         grid |= band
     for r, c in keep:
@@ -44,3 +46,81 @@ def generate_obstacles(
             if 0 <= r + dr < height and 0 <= c + dc < width:
                 grid[r + dr, c + dc] = False
     return grid.reshape(-1)
+
+
+# ---- building large scenarios ------------------------------------------------------------------
+
+
+def lander_cells(
+    height: int, width: int, centre: tuple[int, int], n: int
+) -> list[tuple[int, int]]:
+    """`n` distinct cells clustered around `centre` (a lander): the cells of the grid ordered by
+    Manhattan distance to `centre`, then by row and column, so that agent 0 starts on the centre
+    and each further agent on the nearest cell still free. Raises ValueError if the grid has
+    fewer than `n` cells."""
+    if n > height * width:
+        raise ValueError(f"{n} agents do not fit on a {height} x {width} grid")
+    cells = [(r, c) for r in range(height) for c in range(width)]
+    cells.sort(key=lambda rc: (abs(rc[0] - centre[0]) + abs(rc[1] - centre[1]), rc))
+    return cells[:n]
+
+
+def with_team_size(base: dict[str, Any], n_agents: int, lander: tuple[int, int]) -> dict[str, Any]:
+    """A copy of the scenario mapping `base` with `n_agents` agents started at a lander.
+
+    Agents start on `lander_cells` around `lander`; the targets are the distinct targets of
+    `base`, assigned round-robin (agent i gets target i mod K), so with N < K only the first N
+    targets are used. Everything else (grid, phases, generators, rewards, options, channel) is
+    kept; the generator keeps the new starts and their 4-neighbours free. The result is a mapping
+    for `dcbrl.envs.scenario.parse_scenario`, which validates it (BFS).
+    """
+    targets = list(dict.fromkeys(tuple(a["target"]) for a in base["agents"]))
+    starts = lander_cells(int(base["height"]), int(base["width"]), lander, n_agents)
+    out = dict(base)
+    out["agents"] = [
+        {"start": list(s), "target": list(targets[i % len(targets)])} for i, s in enumerate(starts)
+    ]
+    return out
+
+
+def scenario_toml(data: dict[str, Any]) -> str:
+    """A scenario mapping (e.g. ``Scenario.model_dump(mode="json")``) as TOML text.
+
+    Only the shapes a scenario has are written: scalars, lists of cells, the tables `rewards`,
+    `options` and `channel`, and the arrays of tables `agents` and `phases` (each phase with an
+    optional `generator` table). None values are left out (TOML has no null).
+    """
+    lines: list[str] = []
+    for key, value in data.items():
+        table_like = isinstance(value, dict) or (
+            isinstance(value, list) and bool(value) and isinstance(value[0], dict)
+        )
+        if not table_like and value is not None:
+            lines.append(f"{key} = {_toml_value(value)}")
+    for key in ("rewards", "options", "channel"):
+        if isinstance(data.get(key), dict):
+            lines += ["", f"[{key}]", *_toml_table(data[key])]
+    for key in ("agents", "phases"):
+        for item in data.get(key) or []:
+            lines += ["", f"[[{key}]]", *_toml_table({k: v for k, v in item.items()
+                                                       if not isinstance(v, dict)})]
+            for sub, table in item.items():
+                if isinstance(table, dict):
+                    lines += [f"[{key}.{sub}]", *_toml_table(table)]
+    return "\n".join(lines) + "\n"
+
+
+def _toml_table(table: dict[str, Any]) -> list[str]:
+    return [f"{k} = {_toml_value(v)}" for k, v in table.items() if v is not None]
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)  # a JSON string is a valid TOML basic string
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {value!r} as a scenario TOML value")

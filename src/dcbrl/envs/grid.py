@@ -6,6 +6,11 @@ which agents reached their target [B, N], the step within the episode [B], the e
 The rules are SPEC section 1: -100 for moving into an obstacle (the whole team's episode ends, a
 failure), +100 for reaching the target (the agent then stops acting), -1 for any other move;
 success when every agent is at its target; truncation (a failure) at the step cap.
+
+With the scenario option ``targets = "team"`` (see `dcbrl.envs.scenario`, whose docstring gives
+the exact rule) an agent stops at whichever target cell it claims first, a cell being claimed
+once per episode ([B, K] array `claimed`), and success is every target cell claimed. The default
+``"own"`` rule is the code path above, unchanged.
 """
 
 from __future__ import annotations
@@ -28,7 +33,8 @@ class StepResult:
 
     ``next_obs`` is the observation after the move, before any reset: the s' of the transition.
     ``absorbing`` marks transitions after which the agent takes no further action in this episode
-    (it reached its target, or the episode ended by success or failure); truncation is not absorbing.
+    (it reached its target, or the episode ended by success or failure); truncation is not
+    absorbing.
     """
 
     next_obs: IntArray
@@ -57,6 +63,11 @@ class GridWorlds:
         self.n_agents = sc.n_agents
         self.starts = np.array([sc.index(a.start) for a in sc.agents], dtype=np.int64)
         self.targets = np.array([sc.index(a.target) for a in sc.agents], dtype=np.int64)
+        self.team = sc.team_targets
+        #: [K] the distinct target cells (sorted indices), and which are claimed [B, K] ("team").
+        self.target_cells = np.array([sc.index(c) for c in sc.target_cells], dtype=np.int64)
+        self.claimed = np.zeros((n_worlds, self.target_cells.size), dtype=bool)
+        self._earlier = np.tri(self.n_agents, k=-1, dtype=bool)  # [i, j]: j < i
         self.obstacles = sc.obstacle_masks  # [P, S]
         self.phase_starts = np.array(sc.phase_starts, dtype=np.int64)
         self.rewards = sc.rewards
@@ -115,6 +126,7 @@ class GridWorlds:
             self.episode[mask] += 1
         self.pos[mask] = self.starts
         self.at_target[mask] = False
+        self.claimed[mask] = False
         self.t[mask] = 0
         self.returns[mask] = 0.0
         self.steps[mask] = 0
@@ -132,7 +144,10 @@ class GridWorlds:
         hit = acting & self.obstacles[self.phase[:, None], proposed]
         if self.scenario.options.collisions:
             proposed = self._resolve_collisions(proposed, acting & ~hit)
-        arrived = acting & ~hit & (proposed == self.targets)
+        if self.team:
+            arrived = self._claim(proposed, acting & ~hit)
+        else:
+            arrived = acting & ~hit & (proposed == self.targets)
         r = self.rewards
         rewards = np.where(hit, r.obstacle, np.where(arrived, r.target, r.step)) * acting
         self.pos = proposed
@@ -141,7 +156,8 @@ class GridWorlds:
         self.returns += rewards
         self.steps += acting
         failure = hit.any(axis=1) & live_w
-        success = self.at_target.all(axis=1) & ~failure & live_w
+        done = self.claimed.all(axis=1) if self.team else self.at_target.all(axis=1)
+        success = done & ~failure & live_w
         truncated = (self.t >= self.scenario.max_steps) & ~success & ~failure & live_w
         absorbing = acting & (arrived | hit | (failure | success)[:, None])
         return StepResult(
@@ -155,16 +171,35 @@ class GridWorlds:
             truncated=truncated,
         )
 
+    def _claim(self, proposed: IntArray, moving: BoolArray) -> BoolArray:
+        """The "team" rule: [B, N] agents that claim a target cell this step (and mark it).
+
+        An agent claims the target cell it moves onto if the cell is unclaimed and no
+        lower-numbered agent moves onto it in the same step.
+        """
+        k = np.searchsorted(self.target_cells, proposed).clip(max=self.target_cells.size - 1)
+        on_target = moving & (self.target_cells[k] == proposed)
+        free = ~np.take_along_axis(self.claimed, k, axis=1)
+        candidate = on_target & free
+        rival = (k[:, :, None] == k[:, None, :]) & candidate[:, None, :] & self._earlier
+        arrived: BoolArray = candidate & ~rival.any(axis=2)
+        w, i = np.nonzero(arrived)
+        self.claimed[w, k[w, i]] = True
+        return arrived
+
     def _resolve_collisions(self, proposed: IntArray, acting: BoolArray) -> IntArray:
         """With collisions on [ours], a move into a cell another agent will hold is undone.
 
-        Agents at a target may share it. Repeats until no two agents hold the same cell (at most
-        N rounds, each undoing at least one move).
+        Agents at a target may share it (in the "team" mode: any target cell). Repeats until no
+        two agents hold the same cell (at most N rounds, each undoing at least one move).
         """
         for _ in range(self.n_agents):
             same = proposed[:, :, None] == proposed[:, None, :]
             same &= ~np.eye(self.n_agents, dtype=bool)
-            same &= proposed[:, :, None] != self.targets[None, :, None]
+            if self.team:
+                same &= ~np.isin(proposed, self.target_cells)[:, :, None]
+            else:
+                same &= proposed[:, :, None] != self.targets[None, :, None]
             clash = same.any(axis=2) & acting & (proposed != self.pos)
             if not clash.any():
                 break

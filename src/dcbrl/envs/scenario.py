@@ -3,6 +3,30 @@
 A scenario is a TOML file validated into the typed model `Scenario` (SPEC section 1). Cells are
 ``(row, column)`` with row 0 at the top; a cell's index is ``row * width + column`` (the agent's
 physical observation o^p). Presets ship as data files in ``dcbrl/envs/presets``.
+
+Target rules (``[options] targets``) [ours]:
+
+- ``"own"`` (default, the SPEC's rule): agent i must reach its own ``agents[i].target``; arriving
+  there gives it the target reward and it stops acting; the episode succeeds when every agent is
+  at its own target.
+- ``"team"``: the scenario's *target cells* are the distinct cells among all agents' ``target``
+  entries (K <= N of them). A target cell is *claimed* by the first agent that moves onto it while
+  it is unclaimed: that agent gets the target reward and stops there for the rest of the episode.
+  When several agents move onto the same unclaimed cell in one step, the lowest-numbered one claims
+  it and the others have made an ordinary move. Moving onto an already claimed target cell is an
+  ordinary move (step reward, the agent keeps acting). The episode succeeds as soon as every target
+  cell is claimed and no agent hit an obstacle in that step; every agent then stops. Agents that
+  claimed nothing get no target reward. Failure (an obstacle hit) and truncation (the step cap) are
+  as in ``"own"``. With collisions on, any target cell may be shared. Validation: no agent starts
+  on a target cell, and in every phase there is an assignment of distinct agents to the K target
+  cells in which each agent reaches its cell by BFS within ``max_steps`` (a bipartite matching,
+  which implies that every target is reachable by some agent). `Scenario.shortest_paths` gives,
+  in this mode, each agent's distance to its nearest target cell.
+
+A scenario may carry a ``[channel]`` table (`ChannelConfig`: ``delay``, ``drop``, ``range``): the
+default channel of experiments on it; an experiment's own ``[channel]`` keys override it key by
+key. New optional fields (``channel``, ``options.targets``) are left out of the serialized model
+while at their defaults, so existing scenarios keep their identity hashes (and stores resume).
 """
 
 from __future__ import annotations
@@ -20,12 +44,17 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    SerializationInfo,
+    SerializerFunctionWrapHandler,
     StrictBool,
     StrictFloat,
     StrictInt,
     ValidationError,
+    model_serializer,
     model_validator,
 )
+
+from dcbrl.comms.channel import ChannelConfig
 
 Cell = tuple[StrictInt, StrictInt]
 PositiveInt = Annotated[StrictInt, Field(gt=0)]
@@ -69,7 +98,7 @@ class Generator(_Model):
 
 
 class Phase(_Model):
-    """A phase of the obstacle schedule: how many episodes it lasts and its obstacle cells [paper]."""
+    """A phase of the obstacle schedule: how many episodes it lasts, its obstacle cells [paper]."""
 
     episodes: PositiveInt
     obstacles: list[Cell] = Field(default_factory=list)
@@ -90,6 +119,20 @@ class Options(_Model):
     stay_action: StrictBool = False
     collisions: StrictBool = False
     observation: Literal["cell", "cell+neighbors"] = "cell"
+    #: ``"own"``: each agent must reach its own target; ``"team"``: every target cell must be
+    #: claimed by some agent (the module docstring gives the exact rule).
+    targets: Literal["own", "team"] = "own"
+
+    @model_serializer(mode="wrap")
+    def _drop_defaults(
+        self, handler: SerializerFunctionWrapHandler, info: SerializationInfo
+    ) -> dict[str, Any]:
+        """Leave `targets` out while it is "own", so that scenarios written before the option
+        existed serialize (and hash) exactly as before."""
+        data: dict[str, Any] = handler(self)
+        if data.get("targets") == "own":
+            del data["targets"]
+        return data
 
 
 class Scenario(_Model):
@@ -104,6 +147,19 @@ class Scenario(_Model):
     phases: Annotated[list[Phase], Field(min_length=1)]
     rewards: Rewards = Rewards()
     options: Options = Options()
+    #: Default channel of experiments on this scenario (None: no faults); an experiment's
+    #: ``[channel]`` keys override it.
+    channel: ChannelConfig | None = None
+
+    @model_serializer(mode="wrap")
+    def _drop_defaults(
+        self, handler: SerializerFunctionWrapHandler, info: SerializationInfo
+    ) -> dict[str, Any]:
+        """Leave `channel` out while it is None (see the module docstring: stable hashes)."""
+        data: dict[str, Any] = handler(self)
+        if data.get("channel") is None:
+            data.pop("channel", None)
+        return data
 
     def __eq__(self, other: object) -> bool:
         """Equal when every field is; the cached obstacle masks (NumPy arrays) are not compared,
@@ -146,6 +202,16 @@ class Scenario(_Model):
     def index(self, cell: tuple[int, int]) -> int:
         return cell[0] * self.width + cell[1]
 
+    @property
+    def team_targets(self) -> bool:
+        """True in the "team" target mode (any agent may claim any target cell)."""
+        return self.options.targets == "team"
+
+    @property
+    def target_cells(self) -> list[tuple[int, int]]:
+        """The distinct target cells of the scenario, ordered by cell index."""
+        return sorted({(a.target[0], a.target[1]) for a in self.agents}, key=self.index)
+
     @cached_property
     def obstacle_masks(self) -> NDArray[np.bool_]:
         """Obstacles of every phase as a boolean array [P, W*H]."""
@@ -161,14 +227,28 @@ class Scenario(_Model):
         return masks
 
     def shortest_paths(self) -> list[list[int | None]]:
-        """BFS shortest path length (moves) of each agent to its target, per phase [P][N]."""
-        return [
-            [
-                bfs_distance(self.height, self.width, mask, a.start, a.target)
-                for a in self.agents
+        """BFS shortest path length (moves) of each agent to its target, per phase [P][N].
+
+        In the "team" mode: each agent's distance to its nearest target cell (None if it can
+        reach none).
+        """
+        if not self.team_targets:
+            return [
+                [
+                    bfs_distance(self.height, self.width, mask, a.start, a.target)
+                    for a in self.agents
+                ]
+                for mask in self.obstacle_masks
             ]
-            for mask in self.obstacle_masks
-        ]
+        out: list[list[int | None]] = []
+        for mask in self.obstacle_masks:
+            row: list[int | None] = []
+            for a in self.agents:
+                dist = _bfs_all(self.height, self.width, mask, a.start)
+                found = [dist[t] for t in self.target_cells if t in dist]
+                row.append(min(found) if found else None)
+            out.append(row)
+        return out
 
     # ---- validation that needs the whole model -----------------------------------------------
     @model_validator(mode="after")
@@ -196,6 +276,9 @@ class Scenario(_Model):
             if len(set(starts)) != len(starts):
                 raise ValueError("agents: two agents share a start cell while collisions are on")
         masks = self.obstacle_masks
+        if self.team_targets:
+            self._check_team(masks)
+            return self
         for p in range(len(self.phases)):
             for i, agent in enumerate(self.agents):
                 for what in ("start", "target"):
@@ -216,6 +299,45 @@ class Scenario(_Model):
                         f"({d}) in phases[{p}]"
                     )
         return self
+
+    def _check_team(self, masks: NDArray[np.bool_]) -> None:
+        """The "team" mode's layout rules (module docstring): no start on a target cell; in every
+        phase no start or target on an obstacle and a matching of distinct agents to all target
+        cells, each agent reaching its cell within `max_steps`."""
+        cells = self.target_cells
+        for i, agent in enumerate(self.agents):
+            if agent.start in cells:
+                raise ValueError(
+                    f"agents[{i}].start {list(agent.start)} is a target cell; with "
+                    "options.targets = \"team\" no agent may start on a target"
+                )
+        for p in range(len(self.phases)):
+            for i, agent in enumerate(self.agents):
+                for what in ("start", "target"):
+                    cell = getattr(agent, what)
+                    if masks[p, self.index(cell)]:
+                        raise ValueError(
+                            f"agents[{i}].{what} {list(cell)} is on an obstacle in phases[{p}]"
+                        )
+            reach: list[list[int]] = [[] for _ in cells]  # agents reaching target k in time
+            for i, agent in enumerate(self.agents):
+                dist = _bfs_all(self.height, self.width, masks[p], agent.start)
+                for k, cell in enumerate(cells):
+                    if cell in dist and dist[cell] <= self.max_steps:
+                        reach[k].append(i)
+            for k, cell in enumerate(cells):
+                if not reach[k]:
+                    raise ValueError(
+                        f"target cell {list(cell)} is reachable by no agent within max_steps "
+                        f"{self.max_steps} in phases[{p}]"
+                    )
+            unmatched = _unmatched_targets(reach, self.n_agents)
+            if unmatched:
+                shown = ", ".join(str(list(cells[k])) for k in unmatched)
+                raise ValueError(
+                    f"in phases[{p}] the target cells cannot all be claimed: no assignment of "
+                    f"distinct agents covers {shown} (options.targets = \"team\")"
+                )
 
     # ---- rendering ---------------------------------------------------------------------------
     def ascii(self, phase: int, positions: list[int] | None = None) -> str:
@@ -250,10 +372,10 @@ def bfs_distance(
         for dr, dc in MOVES[:4]:
             nr, nc = r + dr, c + dc
             nxt = (nr, nc)
-            if 0 <= nr < height and 0 <= nc < width and nxt not in dist:
-                if not obstacles[nr * width + nc]:
-                    dist[nxt] = dist[(r, c)] + 1
-                    queue.append(nxt)
+            inside = 0 <= nr < height and 0 <= nc < width
+            if inside and nxt not in dist and not obstacles[nr * width + nc]:
+                dist[nxt] = dist[(r, c)] + 1
+                queue.append(nxt)
     return None
 
 
@@ -286,11 +408,33 @@ def _bfs_all(
         r, c = queue.popleft()
         for dr, dc in MOVES[:4]:
             nr, nc = r + dr, c + dc
-            if 0 <= nr < height and 0 <= nc < width and (nr, nc) not in dist:
-                if not obstacles[nr * width + nc]:
-                    dist[(nr, nc)] = dist[(r, c)] + 1
-                    queue.append((nr, nc))
+            inside = 0 <= nr < height and 0 <= nc < width
+            if inside and (nr, nc) not in dist and not obstacles[nr * width + nc]:
+                dist[(nr, nc)] = dist[(r, c)] + 1
+                queue.append((nr, nc))
     return dist
+
+
+def _unmatched_targets(reach: list[list[int]], n_agents: int) -> list[int]:
+    """Targets left without an agent by a maximum bipartite matching (Kuhn's augmenting paths).
+
+    `reach[k]` lists the agents that can reach target k. Returns the indices of the targets not
+    matched; empty when every target can get its own distinct agent.
+    """
+    owner: list[int | None] = [None] * n_agents  # owner[i]: target matched to agent i
+
+    def augment(k: int, seen: set[int]) -> bool:
+        for i in reach[k]:
+            if i in seen:
+                continue
+            seen.add(i)
+            held = owner[i]
+            if held is None or augment(held, seen):
+                owner[i] = k
+                return True
+        return False
+
+    return [k for k in range(len(reach)) if not augment(k, set())]
 
 
 def format_validation_error(err: ValidationError, source: str) -> str:
@@ -316,7 +460,8 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario") -> Scenario:
 def preset_names() -> list[str]:
     """Names of the scenarios shipped with the package."""
     folder = resources.files("dcbrl.envs") / "presets"
-    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
+    names = (p.name for p in folder.iterdir())
+    return sorted(n.removesuffix(".toml") for n in names if n.endswith(".toml"))
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:

@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from dcbrl.comms.channel import ChannelConfig
 from dcbrl.envs.scenario import Scenario, ScenarioError, load_scenario
 from dcbrl.learners import ALGORITHMS, make_params
-from dcbrl.learners.params import QParams
+from dcbrl.learners.params import LearnerParams
 
 Scalar = bool | int | float | str | None
 
@@ -75,7 +75,7 @@ class Variant:
     """One point of a sweep for one algorithm: validated parameters and channel."""
 
     algorithm: str
-    params: QParams
+    params: LearnerParams
     channel: ChannelConfig
     values: dict[str, Scalar]  # the swept values, e.g. {"p_cb": 0.5, "channel.delay": 2}
 
@@ -134,11 +134,16 @@ def plan(config: ExperimentConfig, base_dir: Path | None = None) -> Plan:
     except ScenarioError as err:
         raise ConfigError(f"scenario: {err}") from None
     episodes = config.episodes or scenario.total_episodes
-    channels = _product(config.channel, "channel.")
+    # The scenario's [channel] is the default; the experiment's [channel] keys override it.
+    channel_values: dict[str, Scalar | list[Scalar]] = {}
+    if scenario.channel is not None:
+        channel_values.update(scenario.channel.model_dump(mode="json"))
+    channel_values.update(config.channel)
+    channels = _product(channel_values, "channel.")
     variants: list[Variant] = []
     for algorithm, raw in config.algorithms.items():
         swept = {k for k, v in raw.items() if isinstance(v, list)}
-        swept_ch = {k for k, v in config.channel.items() if isinstance(v, list)}
+        swept_ch = {k for k, v in channel_values.items() if isinstance(v, list)}
         for values in _product(raw, f"algorithms.{algorithm}."):
             try:
                 params = make_params(algorithm, values)
