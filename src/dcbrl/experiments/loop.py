@@ -17,7 +17,7 @@ from dcbrl.comms.channel import Channel, ChannelConfig
 from dcbrl.envs.grid import GridWorlds
 from dcbrl.envs.scenario import Scenario
 from dcbrl.learners import Learner, make_learner
-from dcbrl.learners.params import QParams
+from dcbrl.learners.params import LearnerParams
 from dcbrl.streams import world_generators
 
 #: Bytes of episode records per world and episode (the fields of EpisodeRecords).
@@ -73,7 +73,7 @@ class TrainResult:
 def train(
     scenario: Scenario,
     algorithm: str,
-    params: QParams,
+    params: LearnerParams,
     seeds: Sequence[int],
     episodes: int | None = None,
     channel: ChannelConfig | None = None,

@@ -9,7 +9,7 @@ import numpy as np
 from dcbrl.learners.base import Learner, Outgoing
 from dcbrl.learners.dcbrl import DCBRL
 from dcbrl.learners.independent import HystereticQ, IndependentQ, LenientQ
-from dcbrl.learners.params import ALGORITHMS, LABELS, QParams
+from dcbrl.learners.params import ALGORITHMS, LABELS, LearnerParams
 
 CLASSES: dict[str, type[Any]] = {
     "dcbrl": DCBRL,
@@ -21,7 +21,7 @@ CLASSES: dict[str, type[Any]] = {
 __all__ = ["ALGORITHMS", "CLASSES", "LABELS", "Learner", "Outgoing", "make_learner", "make_params"]
 
 
-def make_params(algorithm: str, values: dict[str, Any] | None = None) -> QParams:
+def make_params(algorithm: str, values: dict[str, Any] | None = None) -> LearnerParams:
     """Validate an algorithm's parameters (unknown names and bad values raise ValidationError)."""
     if algorithm not in ALGORITHMS:
         raise KeyError(f"unknown algorithm {algorithm!r} (known: {', '.join(ALGORITHMS)})")
@@ -30,7 +30,7 @@ def make_params(algorithm: str, values: dict[str, Any] | None = None) -> QParams
 
 def make_learner(
     algorithm: str,
-    params: QParams,
+    params: LearnerParams,
     n_agents: int,
     n_obs: int,
     n_actions: int,

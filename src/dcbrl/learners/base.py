@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 
 from dcbrl.comms.channel import Delivery
 from dcbrl.comms.messages import MessageKind
-from dcbrl.learners.params import QParams
+from dcbrl.learners.params import LearnerParams
 
 F = NDArray[np.float64]
 I = NDArray[np.int64]
@@ -29,7 +29,7 @@ class Learner(Protocol):
     """A team of N learning agents in each of B worlds; every method works on all of them."""
 
     message: MessageKind
-    params: QParams
+    params: LearnerParams
 
     def act(self, obs: I, acting: Bool) -> I:
         """Actions a^p [B, N] for observations o^p [B, N]; only `acting` agents' actions count."""

@@ -24,7 +24,7 @@ from pydantic import ValidationError
 
 from dcbrl.envs.scenario import Scenario, format_validation_error
 from dcbrl.learners import Learner, make_learner, make_params
-from dcbrl.learners.params import ALGORITHMS, QParams
+from dcbrl.learners.params import ALGORITHMS, LearnerParams
 from dcbrl.streams import world_generators
 
 FORMAT = "dcbrl-team"
@@ -49,7 +49,7 @@ class LoadedTeam:
     """A team read from a file: a B = 1 learner with the saved state, and what it came from."""
 
     algorithm: str
-    params: QParams
+    params: LearnerParams
     scenario: Scenario
     learner: Learner
     meta: dict[str, Any]
@@ -75,7 +75,7 @@ def save_team(
     path: str | Path,
     learner: Learner,
     algorithm: str,
-    params: QParams,
+    params: LearnerParams,
     scenario: Scenario,
     *,
     world: int = 0,

@@ -11,14 +11,22 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
-class QParams(BaseModel):
-    """MA-QL: independent tabular Q-learning with Q-value sharing (SPEC section 3)."""
+class LearnerParams(BaseModel):
+    """What every learner has: the epsilon-greedy tabular Q-learner (DCBRL's problem solver)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     alpha: float = Field(0.1, gt=0, le=1, description="learning rate [ours, same for all]")
     gamma: float = Field(0.95, ge=0, le=1, description="discount factor [ours]")
     epsilon: float = Field(0.1, ge=0, le=1, description="exploration rate, constant [ours]")
+    dtype: Literal["float64", "float32"] = Field(
+        "float64", description="Q-table precision; float32 halves memory on large maps [ours]"
+    )
+
+
+class QParams(LearnerParams):
+    """MA-QL: independent tabular Q-learning with Q-value sharing (SPEC section 3)."""
+
     share: bool = Field(True, description="broadcast each updated Q entry [paper]")
     alpha1: float = Field(0.7, ge=0, le=1, description="weight of the agent's own Q [paper]")
     alpha2: float = Field(0.3, ge=0, le=1, description="weight of a shared Q value [paper]")
@@ -26,9 +34,6 @@ class QParams(BaseModel):
         "convex",
         description="blend alpha1*Q_self + alpha2*Q_shared [ours], or the paper's printed "
         "(1-alpha1)*Q_self + alpha2*Q_shared",
-    )
-    dtype: Literal["float64", "float32"] = Field(
-        "float64", description="Q-table precision; float32 halves memory on large maps [ours]"
     )
 
 
@@ -54,10 +59,9 @@ class LenientParams(QParams):
     k: float = Field(2.0, gt=0, description="leniency 1 - exp(-K*T) moderation K [ours]")
 
 
-class DCBRLParams(QParams):
+class DCBRLParams(LearnerParams):
     """DCBRL: per-agent CBR cycle over a case base with an epsilon-greedy Q problem solver."""
 
-    share: bool = Field(False, description="Q-value sharing; DCBRL shares cases instead [paper]")
     p_cb: float = Field(0.9, ge=0, le=1, description="probability of trying the CB first [ours]")
     trust_up: float = Field(
         0.1, ge=0, le=1, description="tv increase of used cases on success [ours]"
@@ -70,14 +74,8 @@ class DCBRLParams(QParams):
         "always", description="update Q after every step, or only after solver steps [ours]"
     )
 
-    @model_validator(mode="after")
-    def _no_q_sharing(self) -> DCBRLParams:
-        if self.share:
-            raise ValueError("share: DCBRL shares cases, not Q-values (see share_cases)")
-        return self
 
-
-ALGORITHMS: dict[str, type[QParams]] = {
+ALGORITHMS: dict[str, type[LearnerParams]] = {
     "dcbrl": DCBRLParams,
     "ma-ql": QParams,
     "ma-lql": LenientParams,

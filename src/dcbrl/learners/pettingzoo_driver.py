@@ -39,7 +39,7 @@ from pettingzoo import ParallelEnv
 from dcbrl.comms.channel import Channel, ChannelConfig
 from dcbrl.learners import Learner, make_learner, make_params
 from dcbrl.learners.base import Bool, F, I
-from dcbrl.learners.params import QParams
+from dcbrl.learners.params import LearnerParams
 from dcbrl.streams import world_generators
 
 SuccessFn = Callable[[dict[str, dict[str, Any]], dict[str, float]], bool]
@@ -118,7 +118,7 @@ def _acting(m: SpaceMap, env: ParallelEnv) -> Bool:
 def train_parallel_env(
     env: ParallelEnv,
     algorithm: str,
-    params: QParams | dict[str, Any] | None = None,
+    params: LearnerParams | dict[str, Any] | None = None,
     *,
     episodes: int,
     seed: int = 0,
@@ -135,7 +135,7 @@ def train_parallel_env(
     steps), ``success``, ``messages`` and ``bytes`` sent over the channel.
     """
     m = space_map(env)
-    p = params if isinstance(params, QParams) else make_params(algorithm, params)
+    p = params if isinstance(params, LearnerParams) else make_params(algorithm, params)
     learner = make_learner(
         algorithm, p, m.n_agents, m.n_obs, m.n_actions, world_generators([seed], "learner")
     )
@@ -259,7 +259,7 @@ def greedy_actions(learner: Learner, obs: I) -> I:
 def behaviour_actions(learner: Learner, obs: I, rng: np.random.Generator) -> I:
     """The learner's exploring policy [B, N] drawn from `rng`, without changing the learner:
     with probability p_cb the CB action where a case exists (DCBRL), else epsilon-greedy on Q."""
-    params: QParams = getattr(learner, "params")  # noqa: B009 - not in the Learner protocol
+    params: LearnerParams = learner.params
     arrays = learner.state()
     q = _rows(arrays["q"], obs)
     explore = rng.random(obs.shape) < params.epsilon
