@@ -359,9 +359,9 @@ def study_team_size(args: argparse.Namespace, execute: Execute) -> int:
     base, lander, episodes = _team_base(args)
     plans: list[tuple[int, Path, ExperimentConfig]] = []
     for n in args.sizes:  # validate every scenario before running any
-        data = with_team_size(base, n, lander)
-        data["name"] = f"{base.get('name', 'custom')}-n{n}"
         try:
+            data = with_team_size(base, n, lander)
+            data["name"] = f"{base.get('name', 'custom')}-n{n}"
             parse_scenario(data, f"team size {n}")
         except (ScenarioError, ValueError) as err:
             raise ConfigError(f"team size {n}: {err}") from None

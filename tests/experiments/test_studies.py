@@ -1,0 +1,115 @@
+"""`dcbrl study channel` and `dcbrl study team-size` end to end through the CLI, tiny: outputs,
+resume (a second invocation stores nothing new) and refusal of bad options (exit 2)."""
+
+from __future__ import annotations
+
+import sqlite3
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from dcbrl.cli import main
+from dcbrl.envs.scenario import parse_scenario
+
+FAST = ["--workers", "1", "--no-progress"]
+
+
+def runs(store: Path) -> list[tuple[str, str, str]]:
+    con = sqlite3.connect(store)
+    try:
+        rows = con.execute("SELECT run_id, variant, finished_at FROM runs ORDER BY run_id")
+        return [(str(a), str(b), str(c)) for a, b, c in rows.fetchall()]
+    finally:
+        con.close()
+
+
+def test_channel_study_runs_reports_and_resumes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "ch"
+    argv = ["study", "channel", "--seeds", "2", "--episodes", "12", "--delays", "0,3",
+            "--drops", "0,0.5", "--out", str(out), *FAST]
+    assert main(argv) == 0
+    first = runs(out / "results.sqlite")
+    assert len(first) == 4 * 2 * 2 * 2  # algorithms x delays x drops x seeds
+    variants = {v for _, v, _ in first}
+    assert variants == {f'{{"channel.delay": {d}, "channel.drop": {p}}}'
+                        for d in (0, 3) for p in (0.0, 0.5)}
+    for name in ("channel.png", "channel.svg", "study.md", "report.md", "figure2.png"):
+        assert (out / name).is_file(), name
+    md = (out / "study.md").read_text()
+    for label in ("DCBRL", "MA-QL", "MA-LQL", "MA-HQL"):
+        assert f"### {label}" in md
+    assert "bytes / successful ep." in md and "messages / successful ep." in md
+    assert md.count("| MA-HQL | 3 | 0.5 | 2 |") == 1  # one row per (algorithm, delay, drop)
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert "0 runs stored, 32 already" in capsys.readouterr().err
+    assert runs(out / "results.sqlite") == first
+
+
+def test_team_size_study_one_store_per_size_then_aggregated(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "ts"
+    argv = ["study", "team-size", "--sizes", "1,3", "--seeds", "2", "--episodes", "6",
+            "--out", str(out), *FAST]
+    assert main(argv) == 0
+    for n in (1, 3):
+        sc = parse_scenario(tomllib.loads((out / f"n{n}" / "scenario.toml").read_text()))
+        assert sc.n_agents == n and (sc.width, sc.height) == (32, 32)
+        assert sc.total_episodes == 6
+        assert len(runs(out / f"n{n}" / "results.sqlite")) == 4 * 2
+    for name in ("team-size.png", "team-size.svg", "study.md"):
+        assert (out / name).is_file(), name
+    md = (out / "study.md").read_text()
+    assert "| MA-QL | 3 | 2 |" in md and "| DCBRL | 1 | 2 |" in md
+    assert "messages / agent / episode" in md and "µs / agent-step" in md
+    before = {n: runs(out / f"n{n}" / "results.sqlite") for n in (1, 3)}
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert capsys.readouterr().err.count("0 runs stored, 8 already") == 2
+    assert {n: runs(out / f"n{n}" / "results.sqlite") for n in (1, 3)} == before
+
+
+def test_team_size_on_another_scenario(tmp_path: Path) -> None:
+    out = tmp_path / "paper"
+    assert main(["study", "team-size", "--scenario", "paper", "--sizes", "3", "--seeds", "1",
+                 "--episodes", "4", "--out", str(out), *FAST]) == 0
+    sc = parse_scenario(tomllib.loads((out / "n3" / "scenario.toml").read_text()))
+    assert sc.n_agents == 3 and sc.width == 5 and sc.agents[0].start == (0, 0)
+
+
+@pytest.mark.parametrize("argv", [
+    ["study", "channel", "--seeds", "0"],
+    ["study", "channel", "--delays", "-1"],
+    ["study", "channel", "--delays", "1,x"],
+    ["study", "channel", "--delays", "1,1"],
+    ["study", "channel", "--drops", "1.5"],
+    ["study", "channel", "--drops", "nan"],
+    ["study", "team-size", "--sizes", "0"],
+    ["study", "team-size", "--sizes", "65"],
+    ["study", "team-size", "--episodes", "-3"],
+    ["study", "unknown"],
+])
+def test_bad_options_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert "error" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [
+    ["study", "channel", "--scenario", "no-such-scenario"],
+    ["study", "team-size", "--scenario", "no-such-scenario"],
+    ["study", "team-size", "--scenario", "paper", "--sizes", "30"],  # 30 > 25 cells
+])
+def test_bad_scenarios_exit_2_before_anything_is_written(
+    argv: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    assert main([*argv, "--out", str(out), *FAST]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("dcbrl: error:") and "Traceback" not in err
+    assert not (out / "results.sqlite").exists()
