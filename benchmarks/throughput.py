@@ -1,0 +1,180 @@
+"""Throughput of the batched core against a hand-written loop: agent-steps per second.
+
+An agent-step is one acting agent taking one step; it is counted from the records' ``steps``
+column (the sum over agents of the steps each took in an episode). Each cell runs
+``dcbrl.experiments.loop.train(paper preset, algorithm, make_params(algorithm), seeds, episodes)``
+with B = len(seeds) worlds, and is compared with the plain-Python reference
+(`benchmarks/plain_loop.py`: MA-QL with Q-value sharing, dict Q-tables, ``random.Random``),
+measured in the same run just before and just after each B row (its rate is the total of both
+measurements). Ratios are therefore taken under the same machine load.
+
+Peak memory is the ``tracemalloc`` peak of a cell (Python objects and NumPy array buffers, which
+NumPy reports to tracemalloc), measured in a second, untimed run of the same cell so that tracing
+does not slow the timed run. It excludes the interpreter and the imported modules.
+
+Run on demand, not in CI:  ``.venv/bin/python benchmarks/throughput.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import platform
+import sys
+import time
+import tracemalloc
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from dcbrl.envs.scenario import Scenario, load_scenario  # noqa: E402
+from dcbrl.experiments.loop import train  # noqa: E402
+from dcbrl.learners import LABELS, make_params  # noqa: E402
+from plain_loop import run as plain_run  # noqa: E402
+
+ALGORITHMS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
+#: Episodes per cell by B (a few seconds each on a 2-core laptop-class machine).
+EPISODES = {1: 3000, 30: 1000, 1000: 50}
+QUICK_EPISODES = {1: 600, 30: 200, 1000: 10}
+#: Targets: minimum ratio to the plain loop, by (B, algorithm); None = no target.
+TARGETS: dict[int, dict[str, float]] = {
+    1000: {"ma-ql": 30.0, "dcbrl": 15.0},
+    30: {a: 5.0 for a in ALGORITHMS},
+    1: {a: 0.5 for a in ALGORITHMS},
+}
+
+
+@dataclass
+class Cell:
+    name: str
+    b: int
+    episodes: int
+    agent_steps: int
+    seconds: float
+    success: float
+    peak_bytes: int | None = None
+
+    @property
+    def rate(self) -> float:
+        return self.agent_steps / self.seconds
+
+
+def run_train(sc: Scenario, alg: str, b: int, episodes: int) -> tuple[int, float]:
+    """(agent-steps, success rate) of one batched training run."""
+    res = train(sc, alg, make_params(alg), list(range(b)), episodes)
+    return int(res.records.steps.sum(dtype=np.int64)), float(res.records.success.mean())
+
+
+def run_plain(sc: Scenario, seeds: range, episodes: int) -> tuple[int, float]:
+    steps, wins, n = 0, 0, 0
+    for s in seeds:
+        r = plain_run(sc, s, episodes)
+        steps += r.agent_steps
+        wins += sum(r.success)
+        n += len(r.success)
+    return steps, wins / n
+
+
+def timed(fn: Callable[[], tuple[int, float]]) -> tuple[int, float, float]:
+    gc.collect()
+    t0 = time.perf_counter()
+    steps, success = fn()
+    return steps, success, time.perf_counter() - t0
+
+
+def peak(fn: Callable[[], object]) -> int:
+    gc.collect()
+    tracemalloc.start()
+    try:
+        fn()
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+def reference(sc: Scenario, b: int, episodes: int, min_seconds: float) -> tuple[int, float, float]:
+    """The plain loop on seeds 0, 1, ..., B-1, 0, ... (one at a time) for `min_seconds` or more."""
+    steps = wins = 0.0
+    seconds = 0.0
+    n = 0
+    while seconds < min_seconds or n == 0:
+        seed = n % max(b, 1)
+        s, w, dt = timed(partial(run_plain, sc, range(seed, seed + 1), episodes))
+        steps, wins, seconds, n = steps + s, wins + w, seconds + dt, n + 1
+    return int(steps), wins / n, seconds
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer episodes per cell (about 1/5)")
+    ap.add_argument("--episodes", type=int, default=None, help="episodes of every cell")
+    ap.add_argument("--batches", default="1,30,1000", help="comma-separated B values")
+    ap.add_argument("--algorithms", default=",".join(ALGORITHMS))
+    ap.add_argument("--no-memory", action="store_true", help="skip the tracemalloc pass")
+    ap.add_argument("--ref-seconds", type=float, default=1.0,
+                    help="minimum time of each reference measurement (two per B)")
+    args = ap.parse_args()
+    sc = load_scenario("paper")
+    algs = [a for a in args.algorithms.split(",") if a]
+    batches = [int(x) for x in args.batches.split(",") if x]
+    table = QUICK_EPISODES if args.quick else EPISODES
+
+    print(f"# dcbrl throughput: paper preset, python {platform.python_version()}, "
+          f"numpy {np.__version__}, {platform.machine()}")
+    for alg in algs:  # warm-up: first-call costs (imports, pydantic) out of the timings
+        run_train(sc, alg, 2, 2)
+    run_plain(sc, range(1), 2)
+
+    cells: list[Cell] = []
+    refs: dict[int, Cell] = {}
+    for b in batches:
+        episodes = args.episodes or table.get(b, max(10, 30_000 // b))
+        s1, w1, t1 = reference(sc, b, episodes, args.ref_seconds)
+        row: list[Cell] = []
+        for alg in algs:
+            steps, success, dt = timed(partial(run_train, sc, alg, b, episodes))
+            row.append(Cell(alg, b, episodes, steps, dt, success))
+            print(f"  B={b:<5} {alg:<7} {episodes:>5} episodes: {steps / dt:>12,.0f} agent-steps/s"
+                  f" ({dt:.2f} s)", file=sys.stderr)
+        s2, w2, t2 = reference(sc, b, episodes, args.ref_seconds)
+        ref = Cell("plain", b, episodes, s1 + s2, t1 + t2, (w1 + w2) / 2)
+        print(f"  B={b:<5} plain   {episodes:>5} episodes: {ref.rate:>12,.0f} agent-steps/s "
+              f"(before {s1 / t1:,.0f}, after {s2 / t2:,.0f})", file=sys.stderr)
+        if not args.no_memory:
+            ref.peak_bytes = peak(partial(plain_run, sc, 0, episodes))
+            for c in row:
+                c.peak_bytes = peak(partial(run_train, sc, c.name, b, episodes))
+        refs[b] = ref
+        cells += [ref, *row]
+
+    sys.stderr.flush()
+    print()
+    print("| algorithm | B | episodes | agent-steps | seconds | agent-steps/s | x plain loop "
+          "| target | met | success | peak MiB (tracemalloc) |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: |")
+    for c in cells:
+        ratio = c.rate / refs[c.b].rate
+        target = TARGETS.get(c.b, {}).get(c.name)
+        label = "plain loop (MA-QL, reference)" if c.name == "plain" else LABELS[c.name]
+        has_target = target is not None and c.name != "plain"
+        met = ("yes" if ratio >= target else "**no**") if has_target and target else ""
+        tgt = f">= {target:g}x" if has_target else ""
+        mem = "" if c.peak_bytes is None else f"{c.peak_bytes / 2**20:.1f}"
+        if c.name == "plain":
+            mem = f"{mem} (1 seed)" if mem else ""
+        print(f"| {label} | {c.b} | {c.episodes} | {c.agent_steps:,} | {c.seconds:.2f} "
+              f"| {c.rate:,.0f} | {ratio:.2f}x | {tgt} | {met} | {c.success:.3f} | {mem} |")
+    print()
+    print("The plain loop's seconds and agent-steps are the sum of its two measurements (before "
+          "and after the row, each at least --ref-seconds, seeds 0..B-1 in turn, one world at a "
+          "time). Memory: tracemalloc peak of a separate untimed run of the same cell (the plain "
+          "loop: one seed).")
+
+
+if __name__ == "__main__":
+    main()
