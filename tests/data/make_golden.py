@@ -1,0 +1,103 @@
+"""Regenerate `golden_records.npz`: per-episode records and final learner state of fixed runs.
+
+The file pins the results of the four algorithms so that speed work cannot change them
+(issue 6): `tests/experiments/test_golden.py` recomputes every case and compares bit for bit.
+Regenerate only when a rule changes on purpose, and say so in the commit:
+    .venv/bin/python tests/data/make_golden.py
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dcbrl.comms.channel import ChannelConfig
+from dcbrl.envs.scenario import Scenario, load_scenario, parse_scenario
+from dcbrl.experiments.loop import train
+from dcbrl.learners import ALGORITHMS, make_params
+
+HERE = Path(__file__).parent
+SEEDS = [0, 5, 11]
+EPISODES = 120
+
+#: 3 agents with collisions, neighbour observations, a stay action and team targets.
+RICH: dict[str, Any] = {
+    "name": "rich", "width": 6, "height": 5, "max_steps": 40,
+    "agents": [
+        {"start": [0, 0], "target": [4, 5]},
+        {"start": [0, 5], "target": [4, 0]},
+        {"start": [0, 2], "target": [4, 2]},
+    ],
+    "phases": [
+        {"episodes": 60, "obstacles": [[2, 1], [2, 2], [2, 4]]},
+        {"episodes": 60, "obstacles": [[2, 0], [2, 3], [2, 5]]},
+    ],
+    "options": {"collisions": True, "observation": "cell+neighbors", "stay_action": True,
+                "targets": "team"},
+}
+
+
+def scenarios() -> dict[str, Scenario]:
+    return {
+        "paper": load_scenario("paper"),
+        "corridor": load_scenario(HERE.parent.parent / "examples" / "corridor.toml"),
+        "rich": parse_scenario(RICH),
+    }
+
+
+CHANNELS = {
+    "perfect": ChannelConfig(),
+    "faulty": ChannelConfig(delay=2, drop=0.3, range=3),
+}
+PARAMS: dict[str, dict[str, Any]] = {
+    "dcbrl": {"q_update": "solver-only", "p_cb": 0.7},
+    "ma-ql": {"consensus": "as-printed"},
+    "ma-lql": {},
+    "ma-hql": {"dtype": "float32"},
+}
+
+
+def cases() -> list[tuple[str, str, str, dict[str, Any]]]:
+    out = []
+    for sc in scenarios():
+        for ch in CHANNELS:
+            for alg in ALGORITHMS:
+                out.append((sc, ch, alg, {}))
+                if PARAMS[alg] and sc == "paper":
+                    out.append((sc, ch, alg, PARAMS[alg]))
+    return out
+
+
+def key(sc: str, ch: str, alg: str, params: dict[str, Any]) -> str:
+    tag = ",".join(f"{k}={v}" for k, v in sorted(params.items())) or "default"
+    return f"{sc}|{ch}|{alg}|{tag}"
+
+
+def compute(sc: str, ch: str, alg: str, params: dict[str, Any]) -> dict[str, np.ndarray]:
+    scenario = scenarios()[sc]
+    res = train(scenario, alg, make_params(alg, params), SEEDS, EPISODES, CHANNELS[ch])
+    out = {f: np.asarray(getattr(res.records, f)) for f in
+           ("phase", "success", "team_return", "steps", "messages", "bytes", "cb_size")}
+    digest = hashlib.sha256()
+    for name, arr in sorted(res.learner.state().items()):
+        digest.update(name.encode())
+        digest.update(np.ascontiguousarray(arr).tobytes())
+    out["state_sha256"] = np.frombuffer(digest.digest(), dtype=np.uint8)
+    return out
+
+
+def main() -> None:
+    arrays: dict[str, np.ndarray] = {}
+    for case in cases():
+        k = key(*case)
+        for name, arr in compute(*case).items():
+            arrays[f"{k}/{name}"] = arr
+        print(k)
+    np.savez_compressed(HERE / "golden_records.npz", **arrays)
+
+
+if __name__ == "__main__":
+    main()
