@@ -9,16 +9,81 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from dcbrl._jit import jit, ufunc
 from dcbrl.cbr.case_base import INITIAL_TRUST, Cases
 
+#: Slack in the removal test: trust values move in float steps (0.5 + 0.1 + 0.1 - 0.2 - 0.2 is
+#: 0.29999999999999993), and a case whose exact trust equals trust_min must not be removed.
+TRUST_TOLERANCE = 1e-9
 
+
+@ufunc("boolean(boolean, float64, boolean, float64)")
+def better(present: bool, er: float, candidate_present: bool, candidate_er: float) -> bool:
+    """A candidate case is adopted where the slot is empty or holds a case of lower er."""
+    return candidate_present and (not present or candidate_er > er)
+
+
+@ufunc("boolean(float64, float64)")
+def trusted(tv: float, trust_min: float) -> bool:
+    """A case is kept while tv >= trust_min (removed when below) [paper: trust-value removal]."""
+    return tv >= trust_min - TRUST_TOLERANCE
+
+
+@jit
+def adopt_agent(
+    present: NDArray[np.bool_],
+    action: NDArray[np.int64],
+    tv: NDArray[np.float64],
+    er: NDArray[np.float64],
+    cand_present: NDArray[np.bool_],
+    cand_action: NDArray[np.int64],
+    cand_er: NDArray[np.float64],
+    tv0: float,
+) -> None:
+    """Adopt one agent's candidate cases [O] into its CB [O], each with trust tv0."""
+    for o in range(present.shape[0]):
+        if better(present[o], er[o], cand_present[o], cand_er[o]):
+            present[o] = True
+            action[o] = cand_action[o]
+            er[o] = cand_er[o]
+            tv[o] = tv0
+
+
+@jit
+def retain_agent(
+    present: NDArray[np.bool_],
+    action: NDArray[np.int64],
+    tv: NDArray[np.float64],
+    er: NDArray[np.float64],
+    tcb_present: NDArray[np.bool_],
+    tcb_action: NDArray[np.int64],
+    tcb_er: NDArray[np.float64],
+    success: bool,
+    episode_return: float,
+    tv0: float,
+) -> None:
+    """On success, one agent's TCB cases get er = its return and are adopted; else none."""
+    for o in range(tcb_present.shape[0]):
+        if tcb_present[o]:
+            tcb_er[o] = episode_return
+    if success:
+        adopt_agent(present, action, tv, er, tcb_present, tcb_action, tcb_er, tv0)
+
+
+@jit
+def forget_agent(present: NDArray[np.bool_], tv: NDArray[np.float64], trust_min: float) -> None:
+    """Delete one agent's cases whose tv fell below trust_min."""
+    for o in range(present.shape[0]):
+        if present[o] and not trusted(tv[o], trust_min):
+            present[o] = False
+
+
+# ---- the same rules over the stores of W worlds [W, N, O] ------------------------------------
 def adopt(cb: Cases, candidates: Cases, tv0: float = INITIAL_TRUST) -> None:
     """Store each candidate case where the slot is empty or holds a case of lower er; tv = tv0."""
-    better = candidates.present & (~cb.present | (candidates.er > cb.er))
-    cb.present |= better
-    cb.action = np.where(better, candidates.action, cb.action)
-    cb.er = np.where(better, candidates.er, cb.er)
-    cb.tv = np.where(better, tv0, cb.tv)
+    for w, n in np.ndindex(*cb.present.shape[:2]):
+        adopt_agent(cb.present[w, n], cb.action[w, n], cb.tv[w, n], cb.er[w, n],
+                    candidates.present[w, n], candidates.action[w, n], candidates.er[w, n], tv0)
 
 
 def retain(
@@ -28,12 +93,11 @@ def retain(
     returns: NDArray[np.float64],
     tv0: float = INITIAL_TRUST,
 ) -> None:
-    """On success, give each TCB case er = the agent's return and adopt it; on failure, nothing.
-
-    Arrays are over the ended worlds: cb, tcb [W, N, O], success [W], returns [W, N].
-    """
-    tcb.er = np.where(tcb.present, returns[:, :, None], tcb.er)
-    adopt(cb, Cases(tcb.present & success[:, None, None], tcb.action, tcb.tv, tcb.er), tv0)
+    """RETAIN for the ended worlds: cb, tcb [W, N, O], success [W], returns [W, N]."""
+    for w, n in np.ndindex(*returns.shape):
+        retain_agent(cb.present[w, n], cb.action[w, n], cb.tv[w, n], cb.er[w, n],
+                     tcb.present[w, n], tcb.action[w, n], tcb.er[w, n], bool(success[w]),
+                     returns[w, n], tv0)
 
 
 def merge_shared(cb: Cases, others: Cases, tv0: float = INITIAL_TRUST) -> None:
@@ -41,11 +105,7 @@ def merge_shared(cb: Cases, others: Cases, tv0: float = INITIAL_TRUST) -> None:
     adopt(cb, others, tv0)
 
 
-#: Slack in the removal test: trust values move in float steps (0.5 + 0.1 + 0.1 - 0.2 - 0.2 is
-#: 0.29999999999999993), and a case whose exact trust equals trust_min must not be removed.
-TRUST_TOLERANCE = 1e-9
-
-
 def forget(cb: Cases, trust_min: float) -> None:
     """Delete the cases whose trust value fell below trust_min [paper: trust-value removal]."""
-    cb.present &= cb.tv >= trust_min - TRUST_TOLERANCE
+    for w, n in np.ndindex(*cb.present.shape[:2]):
+        forget_agent(cb.present[w, n], cb.tv[w, n], trust_min)

@@ -1,11 +1,36 @@
-"""REVISE [paper]: raise the trust of the cases used in a successful episode, lower it if failed."""
+"""REVISE [paper]: raise the trust of the cases used in a successful episode, lower it on failure."""
 
 from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
 
+from dcbrl._jit import jit, ufunc
 from dcbrl.cbr.case_base import Cases
+
+
+@ufunc("float64(float64, boolean, float64, float64)")
+def revised_trust(tv: float, success: bool, trust_up: float, trust_down: float) -> float:
+    """tv + trust_up on success, tv - trust_down on failure, clipped to [0, 1]."""
+    return min(max(tv + (trust_up if success else -trust_down), 0.0), 1.0)
+
+
+@jit
+def revise_agent(
+    tv: NDArray[np.float64],
+    er: NDArray[np.float64],
+    used: NDArray[np.bool_],
+    success: bool,
+    episode_return: float,
+    trust_up: float,
+    trust_down: float,
+) -> None:
+    """One agent's REVISE over its CB [O]: each used case's tv, and on success er <- the return."""
+    for o in range(used.shape[0]):
+        if used[o]:
+            tv[o] = revised_trust(tv[o], success, trust_up, trust_down)
+            if success:
+                er[o] = episode_return
 
 
 def revise(
@@ -16,11 +41,7 @@ def revise(
     trust_up: float,
     trust_down: float,
 ) -> None:
-    """tv +/- of every used case, clipped to [0, 1]; on success er <- the agent's return [ours].
-
-    Arrays are over the ended worlds only: cb and used [W, N, O], success [W], returns [W, N].
-    """
-    won = success[:, None, None]
-    delta = np.where(won, trust_up, -trust_down)
-    cb.tv = np.where(used, np.clip(cb.tv + delta, 0.0, 1.0), cb.tv)
-    cb.er = np.where(used & won, returns[:, :, None], cb.er)
+    """REVISE for the ended worlds: cb and used [W, N, O], success [W], returns [W, N] [ours: er]."""
+    for w, n in np.ndindex(*returns.shape):
+        revise_agent(cb.tv[w, n], cb.er[w, n], used[w, n], bool(success[w]), returns[w, n],
+                     trust_up, trust_down)

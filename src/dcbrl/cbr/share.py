@@ -7,28 +7,47 @@ When several cases for one observation arrive in an episode, the one with the hi
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 
+from dcbrl._jit import jit
 from dcbrl.cbr.case_base import Cases
+from dcbrl.cbr.retain import better
 from dcbrl.comms.channel import Delivery
+
+
+@jit
+def collect_world(
+    present: NDArray[np.bool_],
+    action: NDArray[np.int64],
+    er: NDArray[np.float64],
+    received: NDArray[np.bool_],
+    payload: NDArray[np.float64],
+) -> None:
+    """One world's delivery: received [N_sender, N_receiver], payload [N, 4] = <o, a, tv, er>,
+    into the receivers' TCB_others [N, O]."""
+    n_agents = received.shape[0]
+    for r in range(n_agents):
+        for s in range(n_agents):
+            if not received[s, r]:
+                continue
+            o = int(payload[s, 0])
+            best = s  # the highest er for o among the senders from s on (first on ties)
+            for s2 in range(n_agents):
+                if received[s2, r] and int(payload[s2, 0]) == o and s2 != s:
+                    if s2 < s and payload[s2, 3] >= payload[s, 3]:
+                        best = -1  # an earlier sender with at least this er wins
+                        break
+                    if s2 > s and payload[s2, 3] > payload[s, 3]:
+                        best = -1  # a later sender with a strictly higher er wins
+                        break
+            if best >= 0 and better(present[r, o], er[r, o], True, payload[s, 3]):
+                present[r, o] = True
+                action[r, o] = int(payload[s, 1])
+                er[r, o] = payload[s, 3]
 
 
 def collect(others: Cases, delivery: Delivery) -> None:
     """Put each delivered case <o, a, tv, er> into the receiver's TCB_others [B, N, O]."""
-    b, sender, receiver = np.nonzero(delivery.received)
-    if b.size == 0:
-        return
-    msg = delivery.payload[b, sender]
-    o, a, er = msg[:, 0].astype(np.int64), msg[:, 1].astype(np.int64), msg[:, 3]
-    _, n_agents, n_obs = others.present.shape
-    key = (b * n_agents + receiver) * n_obs + o
-    order = np.lexsort((sender, -er, key))  # by key, then highest er first, then sender
-    first = np.ones(order.size, dtype=bool)
-    first[1:] = key[order][1:] != key[order][:-1]
-    pick = order[first]
-    bi, ri, oi = b[pick], receiver[pick], o[pick]
-    held = others.present[bi, ri, oi]
-    take = ~held | (er[pick] > others.er[bi, ri, oi])
-    bi, ri, oi = bi[take], ri[take], oi[take]
-    others.present[bi, ri, oi] = True
-    others.action[bi, ri, oi] = a[pick][take]
-    others.er[bi, ri, oi] = er[pick][take]
+    for b in range(others.present.shape[0]):
+        collect_world(others.present[b], others.action[b], others.er[b],
+                      delivery.received[b], delivery.payload[b])

@@ -17,20 +17,72 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl.cbr import retain as retain_
-from dcbrl.cbr import share
+from dcbrl._jit import jit
 from dcbrl.cbr.case_base import Cases
-from dcbrl.cbr.retrieve import retrieve
-from dcbrl.cbr.reuse import reuse
-from dcbrl.cbr.revise import revise
+from dcbrl.cbr.retain import adopt_agent, forget_agent, retain_agent
+from dcbrl.cbr.retrieve import retrieve_case
+from dcbrl.cbr.reuse import reuse_case
+from dcbrl.cbr.revise import revise_agent
+from dcbrl.cbr import share
 from dcbrl.comms.channel import Delivery
 from dcbrl.comms.messages import CASE
-from dcbrl.learners import qlearning
 from dcbrl.learners.base import Bool, F, I, Outgoing
-from dcbrl.learners.independent import N_UNIFORMS
+from dcbrl.learners.independent import NO_TEMPERATURE, N_UNIFORMS, RULE_Q, learn_world
 from dcbrl.learners.params import DCBRLParams
-from dcbrl.learners.tabular import QTables, epsilon_greedy
+from dcbrl.learners.tabular import QTables, Table, choose
 from dcbrl.streams import UniformStream
+
+
+@jit
+def act_world(
+    q: Table,
+    cb_present: Bool, cb_action: I, cb_tv: F, cb_er: F, used: Bool,
+    tcb_present: Bool, tcb_action: I, tcb_tv: F,
+    obs: I, acting: Bool, u: F, epsilon: float, p_cb: float, tv0: float,
+    actions: I, reused: Bool, message: F,
+) -> None:
+    """Steps 1-3 of SPEC section 4 for one world's agents (arrays [N, ...]).
+
+    With probability p_cb RETRIEVE the case for o^p and, if found, REUSE it (a^c in message);
+    otherwise the solver's epsilon-greedy a^p, and a new case <o^p, a^p, tv0, none> in the TCB.
+    """
+    for n in range(obs.shape[0]):
+        o = obs[n]
+        found, _ = retrieve_case(cb_present[n], cb_action[n], o)
+        reused[n] = acting[n] and u[n, 2] < p_cb and found
+        if reused[n]:
+            actions[n] = reuse_case(cb_action[n], cb_tv[n], cb_er[n], used[n], o, message[n])
+            continue
+        actions[n] = choose(q[n, o], epsilon, u[n, 0], u[n, 1])
+        if acting[n]:  # the TCB holds this episode's latest case for o
+            tcb_present[n, o] = True
+            tcb_action[n, o] = actions[n]
+            tcb_tv[n, o] = tv0
+
+
+@jit
+def end_world(
+    cb_present: Bool, cb_action: I, cb_tv: F, cb_er: F, used: Bool,
+    tcb_present: Bool, tcb_action: I, tcb_tv: F, tcb_er: F,
+    others_present: Bool, others_action: I, others_tv: F, others_er: F,
+    success: bool, returns: F,
+    trust_up: float, trust_down: float, trust_min: float, tv0: float,
+) -> None:
+    """Steps 5-8 of SPEC section 4 at one world's episode end, then its episode stores emptied:
+    REVISE the used cases, RETAIN the TCB (on success), merge TCB_others, remove low trust."""
+    for n in range(cb_present.shape[0]):
+        revise_agent(cb_tv[n], cb_er[n], used[n], success, returns[n], trust_up, trust_down)
+        retain_agent(cb_present[n], cb_action[n], cb_tv[n], cb_er[n], tcb_present[n],
+                     tcb_action[n], tcb_er[n], success, returns[n], tv0)
+        adopt_agent(cb_present[n], cb_action[n], cb_tv[n], cb_er[n], others_present[n],
+                    others_action[n], others_er[n], tv0)
+        forget_agent(cb_present[n], cb_tv[n], trust_min)
+    used[:] = False
+    for store_present, store_tv, store_er in ((tcb_present, tcb_tv, tcb_er),
+                                              (others_present, others_tv, others_er)):
+        store_present[:] = False
+        store_tv[:] = 0.5
+        store_er[:] = np.nan
 
 
 class DCBRL:
@@ -54,51 +106,46 @@ class DCBRL:
         self.others = Cases.empty(b, n_agents, n_obs)
         self.used = np.zeros((b, n_agents, n_obs), dtype=bool)
         self.uniforms = UniformStream(generators, (n_agents, N_UNIFORMS))
-        self._b = np.arange(b)[:, None]
-        self._n = np.arange(n_agents)[None, :]
+        self._u = np.zeros((b, n_agents, N_UNIFORMS))
         self._reused = np.zeros((b, n_agents), dtype=bool)
         self._case_msg = np.zeros((b, n_agents, len(CASE.fields)))
 
     def act(self, obs: I, acting: Bool) -> I:
         u = self.uniforms.next()
         p = self.params
-        found, cb_action = retrieve(self.cb, obs)
-        reusing = acting & (u[..., 2] < p.p_cb) & found
-        self._case_msg = reuse(self.cb, self.used, obs, reusing)
-        solver = epsilon_greedy(self.tables.rows(obs), p.epsilon, u[..., 0], u[..., 1])
-        actions = np.where(reusing, cb_action, solver)
-        new_case = acting & ~reusing  # <o^p, a^p, 0.5, none> into the TCB, replacing this o's
-        b, n = self._b, self._n
-        self.tcb.present[b, n, obs] |= new_case
-        self.tcb.action[b, n, obs] = np.where(new_case, actions, self.tcb.action[b, n, obs])
-        self.tcb.tv[b, n, obs] = np.where(new_case, p.tv0, self.tcb.tv[b, n, obs])
-        self._reused = reusing
+        actions = np.empty_like(obs)
+        for b in range(self.n_worlds):
+            act_world(self.tables.q[b], *self._cases(b, self.cb), self.used[b],
+                      *self._cases(b, self.tcb)[:3], obs[b], acting[b], u[b], p.epsilon,
+                      p.p_cb, p.tv0, actions[b], self._reused[b], self._case_msg[b])
+        self._u = u
         return actions
 
     def learn(self, obs: I, actions: I, rewards: F, next_obs: I, absorbing: Bool, acting: Bool
               ) -> Outgoing:
+        """The solver's Q-learning update; the message is the case reused at this step."""
         p = self.params
         update = acting if p.q_update == "always" else acting & ~self._reused
-        q_sa = self.tables.get(obs, actions)
-        q_next = self.tables.rows(next_obs).max(axis=-1)
-        target = qlearning.td_target(rewards, q_next, absorbing, p.gamma)
-        self.tables.set(obs, actions, qlearning.update(q_sa, target, p.alpha), update)
-        return Outgoing(self._reused & p.share_cases, self._case_msg)
+        unused = np.zeros(obs.shape[1], dtype=bool), np.zeros((obs.shape[1], 3))
+        for b in range(self.n_worlds):
+            learn_world(RULE_Q, self.tables.q[b], NO_TEMPERATURE, obs[b], actions[b], rewards[b],
+                        next_obs[b], absorbing[b], update[b], self._u[b], p.alpha, p.gamma,
+                        0.0, 0.0, 1.0, False, *unused)
+        return Outgoing(self._reused & p.share_cases, self._case_msg.copy())
 
     def receive(self, delivery: Delivery) -> None:
         share.collect(self.others, delivery)
 
     def end_episodes(self, worlds: I, success: Bool, returns: F) -> None:
         p = self.params
-        cb = self.cb.take(worlds)
-        revise(cb, self.used[worlds], success, returns, p.trust_up, p.trust_down)
-        retain_.retain(cb, self.tcb.take(worlds), success, returns, p.tv0)
-        retain_.merge_shared(cb, self.others.take(worlds), p.tv0)
-        retain_.forget(cb, p.trust_min)
-        self.cb.put(worlds, cb)
-        self.tcb.clear(worlds)
-        self.others.clear(worlds)
-        self.used[worlds] = False
+        for i, b in enumerate(worlds):
+            end_world(*self._cases(b, self.cb), self.used[b], *self._cases(b, self.tcb),
+                      *self._cases(b, self.others), bool(success[i]), returns[i],
+                      p.trust_up, p.trust_down, p.trust_min, p.tv0)
+
+    @staticmethod
+    def _cases(b: int, store: Cases) -> tuple[Bool, I, F, F]:
+        return store.present[b], store.action[b], store.tv[b], store.er[b]
 
     def case_base_size(self) -> I:
         return self.cb.size()

@@ -6,13 +6,11 @@ an agent is slow to unlearn what a teammate's exploration punished.
 
 from __future__ import annotations
 
-import numpy as np
-from numpy.typing import NDArray
-
-F = NDArray[np.float64]
+from dcbrl._jit import ufunc
 
 
-def update(q_sa: F, target: F, alpha: float, beta: float) -> F:
+@ufunc("float64(float64, float64, float64, float64)")
+def update(q_sa: float, target: float, alpha: float, beta: float) -> float:
     """Q += alpha * delta if delta >= 0 else beta * delta, with delta = target - Q."""
     delta = target - q_sa
-    return q_sa + np.where(delta >= 0, alpha, beta) * delta
+    return q_sa + (alpha if delta >= 0 else beta) * delta

@@ -1,7 +1,8 @@
 """MA-QL, MA-LQL and MA-HQL: independent Q-learners with Q-value sharing (SPEC section 3).
 
-The three differ only in `_update`, the rule that turns (Q(s,a), TD target) into the new Q(s,a).
-After each update an agent broadcasts the entry it updated, (o, a, Q(o,a)); receivers blend it.
+The three differ only in their update rule (`qlearning`, `hysteretic`, `lenient`), the function
+that turns (Q(s,a), TD target) into the new Q(s,a); `learn_world` applies the chosen one. After
+each update an agent broadcasts the entry it updated, (o, a, Q(o,a)); receivers blend it in.
 """
 
 from __future__ import annotations
@@ -11,22 +12,81 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from dcbrl._jit import jit
 from dcbrl.comms.channel import Delivery
 from dcbrl.comms.messages import Q_VALUE
 from dcbrl.learners import hysteretic, lenient, qlearning
 from dcbrl.learners.base import Bool, F, I, Outgoing
 from dcbrl.learners.params import HystereticParams, LenientParams, QParams
-from dcbrl.learners.tabular import QTables, epsilon_greedy
+from dcbrl.learners.tabular import QTables, Table, choose
 from dcbrl.streams import UniformStream
 
 #: Uniform draws per agent and step: explore?, which action, (DCBRL) CB?, (lenient) ignore?
 N_UNIFORMS = 4
+#: Update rules, as `learn_world` knows them.
+RULE_Q, RULE_HYSTERETIC, RULE_LENIENT = 0, 1, 2
+#: The temperature table of learners without one.
+NO_TEMPERATURE = np.ones((1, 1, 1))
+
+
+@jit
+def act_world(q: Table, obs: I, u: F, epsilon: float, actions: I) -> None:
+    """Each agent's epsilon-greedy a^p for its o^p; q [N, O, A], obs [N], u [N, 4] -> actions."""
+    for n in range(obs.shape[0]):
+        actions[n] = choose(q[n, obs[n]], epsilon, u[n, 0], u[n, 1])
+
+
+@jit
+def learn_world(
+    rule: int,
+    q: Table,
+    temperature: F,
+    obs: I,
+    actions: I,
+    rewards: F,
+    next_obs: I,
+    absorbing: Bool,
+    update: Bool,
+    u: F,
+    alpha: float,
+    gamma: float,
+    beta: float,
+    k: float,
+    nu: float,
+    share: bool,
+    send: Bool,
+    message: F,
+) -> None:
+    """One world's TD updates (s, a, r, s', absorbing) of the agents in `update` [N].
+
+    Each updated agent sends (o, a, new Q) when `share` (send [N], message [N, 3] are outputs).
+    """
+    for n in range(obs.shape[0]):
+        send[n] = False
+        if not update[n]:
+            continue
+        s, a = obs[n], actions[n]
+        q_sa = float(q[n, s, a])
+        target = qlearning.td_target(rewards[n], float(q[n, next_obs[n]].max()), absorbing[n],
+                                     gamma)
+        if rule == RULE_Q:
+            new = qlearning.update(q_sa, target, alpha)
+        elif rule == RULE_HYSTERETIC:
+            new = hysteretic.update(q_sa, target, alpha, beta)
+        else:
+            t = temperature[n, s, a]
+            new = lenient.update(q_sa, target, alpha, t, k, u[n, 3])
+            temperature[n, s, a] = lenient.decay(t, nu)
+        q[n, s, a] = new
+        send[n] = share
+        message[n, 0], message[n, 1], message[n, 2] = s, a, new
 
 
 class IndependentQ:
     """MA-QL: each agent's own epsilon-greedy Q-table, updated by Q-learning, entries shared."""
 
     message = Q_VALUE
+    rule = RULE_Q
     params: QParams
 
     def __init__(
@@ -43,23 +103,29 @@ class IndependentQ:
         self.uniforms = UniformStream(generators, (n_agents, N_UNIFORMS))
         self._u = np.zeros((self.n_worlds, n_agents, N_UNIFORMS))
 
+    def world_temperature(self, b: int) -> F:
+        """World b's leniency temperatures (none for MA-QL and MA-HQL)."""
+        return NO_TEMPERATURE
+
     def act(self, obs: I, acting: Bool) -> I:
         self._u = self.uniforms.next()
-        u = self._u
-        return epsilon_greedy(self.tables.rows(obs), self.params.epsilon, u[..., 0], u[..., 1])
+        actions = np.empty_like(obs)
+        for b in range(self.n_worlds):
+            act_world(self.tables.q[b], obs[b], self._u[b], self.params.epsilon, actions[b])
+        return actions
 
     def learn(self, obs: I, actions: I, rewards: F, next_obs: I, absorbing: Bool, acting: Bool
               ) -> Outgoing:
-        q_sa = self.tables.get(obs, actions)
-        q_next = self.tables.rows(next_obs).max(axis=-1)
-        target = qlearning.td_target(rewards, q_next, absorbing, self.params.gamma)
-        new = self._update(q_sa, target, obs, actions, acting)
-        self.tables.set(obs, actions, new, acting)
-        payload = np.stack([obs, actions, new], axis=-1).astype(np.float64)
-        return Outgoing(acting & self.params.share, payload)
-
-    def _update(self, q_sa: F, target: F, obs: I, actions: I, acting: Bool) -> F:
-        return qlearning.update(q_sa, target, self.params.alpha)
+        p = self.params
+        beta = getattr(p, "beta", 0.0)
+        k, nu = getattr(p, "k", 0.0), getattr(p, "nu", 1.0)
+        send = np.zeros(obs.shape, dtype=bool)
+        message = np.zeros((*obs.shape, len(Q_VALUE.fields)))
+        for b in range(self.n_worlds):
+            learn_world(self.rule, self.tables.q[b], self.world_temperature(b), obs[b], actions[b],
+                        rewards[b], next_obs[b], absorbing[b], acting[b], self._u[b], p.alpha,
+                        p.gamma, beta, k, nu, p.share, send[b], message[b])
+        return Outgoing(send, message)
 
     def receive(self, delivery: Delivery) -> None:
         p = self.params
@@ -81,28 +147,22 @@ class IndependentQ:
 class HystereticQ(IndependentQ):
     """MA-HQL: alpha for non-negative TD errors, beta for negative ones."""
 
+    rule = RULE_HYSTERETIC
     params: HystereticParams
-
-    def _update(self, q_sa: F, target: F, obs: I, actions: I, acting: Bool) -> F:
-        return hysteretic.update(q_sa, target, self.params.alpha, self.params.beta)
 
 
 class LenientQ(IndependentQ):
     """MA-LQL: negative TD errors ignored with probability 1 - exp(-K T(s,a)); T decays."""
 
+    rule = RULE_LENIENT
     params: LenientParams
 
     def __init__(self, params: LenientParams, *args: Any) -> None:
         super().__init__(params, *args)
         self.temperature = np.full(self.tables.q.shape, params.t0, dtype=np.float64)
 
-    def _update(self, q_sa: F, target: F, obs: I, actions: I, acting: Bool) -> F:
-        b, n = self.tables._b, self.tables._n
-        t = self.temperature[b, n, obs, actions]
-        p = self.params
-        new = lenient.update(q_sa, target, p.alpha, t, p.k, self._u[..., 3])
-        self.temperature[b, n, obs, actions] = np.where(acting, lenient.decay(t, p.nu), t)
-        return new
+    def world_temperature(self, b: int) -> F:
+        return self.temperature[b]
 
     def state(self) -> dict[str, NDArray[Any]]:
         return {"q": self.tables.q, "temperature": self.temperature}

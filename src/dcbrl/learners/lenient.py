@@ -7,24 +7,28 @@ is always applied. Early on, teammates' exploratory mistakes are forgiven; later
 
 from __future__ import annotations
 
-import numpy as np
-from numpy.typing import NDArray
+import math
 
-F = NDArray[np.float64]
+from dcbrl._jit import ufunc
 
 
-def leniency(temperature: F, k: float) -> F:
+@ufunc("float64(float64, float64)")
+def leniency(temperature: float, k: float) -> float:
     """l = 1 - exp(-K * T): the probability of ignoring a negative TD error."""
-    return 1.0 - np.exp(-k * temperature)
+    return 1.0 - math.exp(-k * temperature)
 
 
-def update(q_sa: F, target: F, alpha: float, temperature: F, k: float, u: F) -> F:
+@ufunc("float64(float64, float64, float64, float64, float64, float64)")
+def update(q_sa: float, target: float, alpha: float, temperature: float, k: float, u: float
+           ) -> float:
     """Apply alpha * delta unless delta < 0 and the uniform draw u falls below the leniency."""
     delta = target - q_sa
-    apply = (delta >= 0) | (u >= leniency(temperature, k))
-    return np.where(apply, q_sa + alpha * delta, q_sa)
+    if delta >= 0 or u >= leniency(temperature, k):
+        return q_sa + alpha * delta
+    return q_sa
 
 
-def decay(temperature: F, nu: float) -> F:
+@ufunc("float64(float64, float64)")
+def decay(temperature: float, nu: float) -> float:
     """T <- nu * T, after each update of the pair."""
     return temperature * nu

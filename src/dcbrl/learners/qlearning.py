@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-import numpy as np
-from numpy.typing import NDArray
-
-F = NDArray[np.float64]
+from dcbrl._jit import ufunc
 
 
-def td_target(reward: F, q_next_max: F, absorbing: NDArray[np.bool_], gamma: float) -> F:
+@ufunc("float64(float64, float64, boolean, float64)")
+def td_target(reward: float, q_next_max: float, absorbing: bool, gamma: float) -> float:
     """r + gamma * max_a' Q(s', a'), the max term being 0 after an absorbing transition."""
-    return reward + gamma * np.where(absorbing, 0.0, q_next_max)
+    return reward + gamma * (0.0 if absorbing else q_next_max)
 
 
-def update(q_sa: F, target: F, alpha: float) -> F:
+@ufunc("float64(float64, float64, float64)")
+def update(q_sa: float, target: float, alpha: float) -> float:
     """The Q-learning step: move Q(s,a) by alpha of the TD error."""
     return q_sa + alpha * (target - q_sa)

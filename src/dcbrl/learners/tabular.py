@@ -1,8 +1,8 @@
-"""The shared tabular core: Q-tables over (world, agent, observation, action) and their use.
+"""The shared tabular core: one agent's Q-table Q[o, a], epsilon-greedy choice, TD updates and
+the blend of shared entries, as compiled kernels over one world's agents.
 
-Everything is an array expression over all B worlds and N agents at once: the rows Q[b, n, o]
-of the current observations, epsilon-greedy choice with each world's own uniforms, the TD
-update of the entries that were acted on, and the blend of shared entries that arrived.
+The learner classes hold the tables of B worlds, Q[b, n, o, a]; the training kernel
+(`dcbrl.experiments.loop`) calls these same functions for each world.
 """
 
 from __future__ import annotations
@@ -10,28 +10,74 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from dcbrl._jit import jit
 from dcbrl.comms.channel import Delivery
 from dcbrl.learners import consensus
 
 F = NDArray[np.float64]
-I = NDArray[np.int64]  # noqa: E741
+I = NDArray[np.int64]
 Bool = NDArray[np.bool_]
+Table = NDArray[np.floating]
 
 
-def epsilon_greedy(q_rows: F, epsilon: float, u_explore: F, u_pick: F) -> I:
-    """Greedy action of each row [B, N, A] with probability 1 - epsilon, else a uniform one.
+@jit
+def choose(q_row: Table, epsilon: float, u_explore: float, u_pick: float) -> int:
+    """Greedy action of Q[o, :] with probability 1 - epsilon, else a uniform one.
 
     Ties among greedy actions are broken uniformly at random with the same draw `u_pick` [ours]
     (taking the first maximum would favour "up" while Q is still all zeros).
     """
-    n_actions = q_rows.shape[-1]
-    is_max = q_rows == q_rows.max(axis=-1, keepdims=True)
-    n_max = is_max.sum(axis=-1)
-    kth = (u_pick * n_max).astype(np.int64)  # which of the tied maxima
-    greedy = np.argmax(np.cumsum(is_max, axis=-1) > kth[..., None], axis=-1)
-    random = np.minimum((u_pick * n_actions).astype(np.int64), n_actions - 1)
-    chosen: I = np.where(u_explore < epsilon, random, greedy)
-    return chosen
+    n_actions = q_row.shape[0]
+    if u_explore < epsilon:
+        return min(int(u_pick * n_actions), n_actions - 1)
+    best = q_row.max()
+    n_max = 0
+    for a in range(n_actions):
+        n_max += q_row[a] == best
+    kth = int(u_pick * n_max)  # which of the tied maxima
+    for a in range(n_actions):
+        if q_row[a] == best:
+            if kth == 0:
+                return a
+            kth -= 1
+    return n_actions - 1
+
+
+@jit
+def blend_world(
+    q: Table, received: Bool, payload: F, w_self: float, alpha2: float
+) -> None:
+    """Blend each delivered (o, a, Q) into the receiver's entry [paper: consensus].
+
+    q [N, O, A] and received [N_sender, N_receiver], payload [N, 3] are one world's. When several
+    senders' values for one entry arrive in the same step, their mean is blended once [ours];
+    with one sender per entry (as with two agents) this is the paper's rule.
+    """
+    n_agents = received.shape[0]
+    for r in range(n_agents):
+        for s in range(n_agents):
+            if not received[s, r]:
+                continue
+            o, a = int(payload[s, 0]), int(payload[s, 1])
+            seen = False  # an earlier sender of the same entry: already blended
+            for s2 in range(s):
+                seen |= received[s2, r] and int(payload[s2, 0]) == o and int(payload[s2, 1]) == a
+            if seen:
+                continue
+            total, count = 0.0, 0
+            for s2 in range(s, n_agents):
+                if received[s2, r] and int(payload[s2, 0]) == o and int(payload[s2, 1]) == a:
+                    total += payload[s2, 2]
+                    count += 1
+            q[r, o, a] = consensus.weighted(float(q[r, o, a]), total / count, w_self, alpha2)
+
+
+def epsilon_greedy(q_rows: F, epsilon: float, u_explore: F, u_pick: F) -> I:
+    """`choose` for every row of q_rows [..., A] with the matching draws [...]."""
+    out = np.empty(q_rows.shape[:-1], dtype=np.int64)
+    for idx in np.ndindex(*out.shape):
+        out[idx] = choose(q_rows[idx], epsilon, u_explore[idx], u_pick[idx])
+    return out
 
 
 class QTables:
@@ -41,38 +87,17 @@ class QTables:
         self, n_worlds: int, n_agents: int, n_obs: int, n_actions: int, dtype: str
     ) -> None:
         self.q = np.zeros((n_worlds, n_agents, n_obs, n_actions), dtype=dtype)
-        self._b = np.arange(n_worlds)[:, None]
-        self._n = np.arange(n_agents)[None, :]
 
     def rows(self, obs: I) -> F:
         """Q[b, n, o^p] for every world and agent: [B, N, A]."""
-        return self.q[self._b, self._n, obs].astype(np.float64, copy=False)
-
-    def get(self, obs: I, actions: I) -> F:
-        return self.q[self._b, self._n, obs, actions].astype(np.float64, copy=False)
-
-    def set(self, obs: I, actions: I, values: F, where: Bool) -> None:
-        """Write values [B, N] into Q[b, n, o, a] where `where` holds (one entry per agent)."""
-        old = self.q[self._b, self._n, obs, actions]
-        self.q[self._b, self._n, obs, actions] = np.where(where, values, old)
+        b = np.arange(obs.shape[0])[:, None]
+        n = np.arange(obs.shape[1])[None, :]
+        return self.q[b, n, obs].astype(np.float64, copy=False)
 
     def blend_shared(
         self, delivery: Delivery, alpha1: float, alpha2: float, mode: consensus.Mode
     ) -> None:
-        """Blend each delivered (o, a, Q) into the receiver's entry [paper: consensus].
-
-        When several senders' values for one entry arrive in the same step, their mean is blended
-        once [ours]; with one sender per entry (as with two agents) this is the paper's rule.
-        """
-        b, sender, receiver = np.nonzero(delivery.received)
-        if b.size == 0:
-            return
-        o = delivery.payload[b, sender, 0].astype(np.int64)
-        a = delivery.payload[b, sender, 1].astype(np.int64)
-        shared = delivery.payload[b, sender, 2]
-        _, n_agents, n_obs, n_actions = self.q.shape
-        keys = ((b * n_agents + receiver) * n_obs + o) * n_actions + a
-        unique, inverse = np.unique(keys, return_inverse=True)
-        mean = np.bincount(inverse, weights=shared) / np.bincount(inverse)
-        flat = self.q.reshape(-1)
-        flat[unique] = consensus.blend(flat[unique].astype(np.float64), mean, alpha1, alpha2, mode)
+        """`blend_world` for every world."""
+        w_self = consensus.self_weight(alpha1, mode)
+        for b in range(self.q.shape[0]):
+            blend_world(self.q[b], delivery.received[b], delivery.payload[b], w_self, alpha2)
