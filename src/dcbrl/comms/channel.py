@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
+from dcbrl._jit import jit
 from dcbrl.comms.messages import MessageKind
 from dcbrl.streams import UniformStream
 
@@ -42,6 +43,58 @@ class Delivery:
         return bool(self.received.any())
 
 
+@jit
+def send_world(
+    ring_received: NDArray[np.bool_],
+    ring_payload: NDArray[np.float64],
+    due: int,
+    mask: NDArray[np.bool_],
+    payload: NDArray[np.float64],
+    pos: NDArray[np.int64],
+    width: int,
+    max_range: int,
+    drop: float,
+    u_drop: NDArray[np.float64],
+) -> tuple[int, int]:
+    """One world's broadcasts, due at step `due` (now + delay): sender s reaches receiver r != s
+    when within max_range (Manhattan, -1 for none) and its draw u_drop[s, r] >= drop.
+
+    The ring [delay + 1, N, ...] holds what is due at each step modulo delay + 1. Returns
+    (messages sent, deliveries).
+    """
+    slot = due % ring_received.shape[0]
+    n_agents = mask.shape[0]
+    sent, deliveries = 0, 0
+    for s in range(n_agents):
+        sent += mask[s]
+        for r in range(n_agents):
+            ok = mask[s] and s != r
+            if ok and max_range >= 0:
+                dist = abs(pos[s] // width - pos[r] // width) + abs(pos[s] % width - pos[r] % width)
+                ok = dist <= max_range
+            if ok and drop > 0:
+                ok = u_drop[s, r] >= drop
+            ring_received[slot, s, r] = ok
+            deliveries += ok
+        ring_payload[slot, s] = payload[s]
+    return sent, deliveries
+
+
+@jit
+def deliver_world(
+    ring_received: NDArray[np.bool_],
+    ring_payload: NDArray[np.float64],
+    t: int,
+    received: NDArray[np.bool_],
+    payload: NDArray[np.float64],
+) -> None:
+    """Copy one world's messages due at step t into received [N, N] and payload [N, F]."""
+    slot = t % ring_received.shape[0]
+    received[...] = ring_received[slot]
+    payload[...] = ring_payload[slot]
+    ring_received[slot] = False
+
+
 class Channel:
     """Delivery among the N agents of each of B worlds, with per-episode message and byte counts."""
 
@@ -59,11 +112,11 @@ class Channel:
         self.width = width
         self.n_agents = n_agents
         slots = config.delay + 1
-        self._received = np.zeros((slots, b, n_agents, n_agents), dtype=bool)
-        self._payload = np.zeros((slots, b, n_agents, len(kind.fields)), dtype=np.float64)
+        self._received = np.zeros((b, slots, n_agents, n_agents), dtype=bool)
+        self._payload = np.zeros((b, slots, n_agents, len(kind.fields)), dtype=np.float64)
         self._t = 0
-        self._others = ~np.eye(n_agents, dtype=bool)
         self._drops = UniformStream(generators, (n_agents, n_agents)) if config.drop > 0 else None
+        self._no_drops = np.ones((b, n_agents, n_agents))
         self.messages = np.zeros(b, dtype=np.int64)
         self.bytes = np.zeros(b, dtype=np.int64)
         self.delivered = np.zeros(b, dtype=np.int64)
@@ -75,26 +128,27 @@ class Channel:
         positions: NDArray[np.int64] | None = None,
     ) -> None:
         """Broadcast payload [B, N, F] from the senders in mask [B, N]; due after `delay` steps."""
-        received = mask[:, :, None] & self._others
-        if self.config.range is not None and positions is not None and self.width is not None:
-            r, c = np.divmod(positions, self.width)
-            dist = np.abs(r[:, :, None] - r[:, None, :]) + np.abs(c[:, :, None] - c[:, None, :])
-            received &= dist <= self.config.range
-        if self._drops is not None:
-            received &= self._drops.next() >= self.config.drop
-        slot = (self._t + self.config.delay) % len(self._received)
-        self._received[slot] = received
-        self._payload[slot] = payload
-        sent = mask.sum(axis=1)
-        self.messages += sent
-        self.bytes += sent * self.kind.size_bytes
-        self.delivered += received.sum(axis=(1, 2))
+        cfg = self.config
+        use_range = cfg.range is not None and positions is not None and self.width is not None
+        pos = positions if positions is not None else np.zeros(mask.shape, dtype=np.int64)
+        u = self._drops.next() if self._drops is not None else self._no_drops
+        for b in range(mask.shape[0]):
+            sent, deliveries = send_world(
+                self._received[b], self._payload[b], self._t + cfg.delay, mask[b], payload[b],
+                pos[b], self.width or 1, cfg.range if use_range and cfg.range is not None else -1,
+                cfg.drop, u[b],
+            )
+            self.messages[b] += sent
+            self.bytes[b] += sent * self.kind.size_bytes
+            self.delivered[b] += deliveries
 
     def deliver(self) -> Delivery:
         """The messages due at this step; advances the channel's clock by one step."""
-        slot = self._t % len(self._received)
-        out = Delivery(self._received[slot].copy(), self._payload[slot].copy())
-        self._received[slot] = False
+        b, _, n, f = self._payload.shape
+        out = Delivery(np.zeros((b, n, n), dtype=bool), np.zeros((b, n, f)))
+        for w in range(b):
+            deliver_world(self._received[w], self._payload[w], self._t, out.received[w],
+                          out.payload[w])
         self._t += 1
         return out
 

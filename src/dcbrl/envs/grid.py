@@ -15,11 +15,12 @@ once per episode ([B, K] array `claimed`), and success is every target cell clai
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
+from dcbrl._jit import jit
 from dcbrl.envs.scenario import MOVES, Scenario
 
 IntArray = NDArray[np.int64]
@@ -67,7 +68,6 @@ class GridWorlds:
         #: [K] the distinct target cells (sorted indices), and which are claimed [B, K] ("team").
         self.target_cells = np.array([sc.index(c) for c in sc.target_cells], dtype=np.int64)
         self.claimed = np.zeros((n_worlds, self.target_cells.size), dtype=bool)
-        self._earlier = np.tri(self.n_agents, k=-1, dtype=bool)  # [i, j]: j < i
         self.obstacles = sc.obstacle_masks  # [P, S]
         self.phase_starts = np.array(sc.phase_starts, dtype=np.int64)
         self.rewards = sc.rewards
@@ -135,73 +135,120 @@ class GridWorlds:
     # ---- dynamics ------------------------------------------------------------------------------
     def step(self, actions: IntArray, live: BoolArray | None = None) -> StepResult:
         """Move every acting agent of the `live` worlds (default all) by its action [B, N]."""
-        b = self.n_worlds
+        b, n = self.pos.shape
         live_w = np.ones(b, dtype=bool) if live is None else live
-        acting = ~self.at_target & live_w[:, None]
-        proposed = np.where(acting, self.next_cell[self.pos, actions], self.pos)
-        # A move into an obstacle is a hit whatever the other agents do: it is decided before
-        # collisions, which only undo moves between free cells.
-        hit = acting & self.obstacles[self.phase[:, None], proposed]
-        if self.scenario.options.collisions:
-            proposed = self._resolve_collisions(proposed, acting & ~hit)
-        if self.team:
-            arrived = self._claim(proposed, acting & ~hit)
-        else:
-            arrived = acting & ~hit & (proposed == self.targets)
-        r = self.rewards
-        rewards = np.where(hit, r.obstacle, np.where(arrived, r.target, r.step)) * acting
-        self.pos = proposed
-        self.at_target |= arrived
-        self.t += live_w
-        self.returns += rewards
-        self.steps += acting
-        failure = hit.any(axis=1) & live_w
-        done = self.claimed.all(axis=1) if self.team else self.at_target.all(axis=1)
-        success = done & ~failure & live_w
-        truncated = (self.t >= self.scenario.max_steps) & ~success & ~failure & live_w
-        absorbing = acting & (arrived | hit | (failure | success)[:, None])
-        return StepResult(
-            next_obs=self.observe(),
-            rewards=rewards,
-            acting=acting,
-            absorbing=absorbing,
-            hit=hit,
-            success=success,
-            failure=failure,
-            truncated=truncated,
+        out = StepResult(
+            next_obs=self.pos, rewards=np.zeros((b, n)), acting=np.zeros((b, n), dtype=bool),
+            absorbing=np.zeros((b, n), dtype=bool), hit=np.zeros((b, n), dtype=bool),
+            success=np.zeros(b, dtype=bool), failure=np.zeros(b, dtype=bool),
+            truncated=np.zeros(b, dtype=bool),
         )
+        phase = self.phase
+        r = self.rewards
+        for w in range(b):
+            if not live_w[w]:
+                continue
+            out.success[w], out.failure[w], out.truncated[w] = step_world(
+                self.pos[w], self.at_target[w], self.claimed[w], self.t[w : w + 1],
+                self.returns[w], self.steps[w], actions[w], int(phase[w]), self.next_cell,
+                self.obstacles, self.targets, self.target_cells, self.team,
+                self.scenario.options.collisions, float(r.obstacle), float(r.target),
+                float(r.step), self.scenario.max_steps, out.rewards[w], out.acting[w],
+                out.absorbing[w], out.hit[w],
+            )
+        return replace(out, next_obs=self.observe())
 
-    def _claim(self, proposed: IntArray, moving: BoolArray) -> BoolArray:
-        """The "team" rule: [B, N] agents that claim a target cell this step (and mark it).
 
-        An agent claims the target cell it moves onto if the cell is unclaimed and no
-        lower-numbered agent moves onto it in the same step.
-        """
-        k = np.searchsorted(self.target_cells, proposed).clip(max=self.target_cells.size - 1)
-        on_target = moving & (self.target_cells[k] == proposed)
-        free = ~np.take_along_axis(self.claimed, k, axis=1)
-        candidate = on_target & free
-        rival = (k[:, :, None] == k[:, None, :]) & candidate[:, None, :] & self._earlier
-        arrived: BoolArray = candidate & ~rival.any(axis=2)
-        w, i = np.nonzero(arrived)
-        self.claimed[w, k[w, i]] = True
-        return arrived
+@jit
+def step_world(
+    pos: IntArray, at_target: BoolArray, claimed: BoolArray, t: IntArray,
+    returns: FloatArray, steps: IntArray, actions: IntArray, phase: int,
+    next_cell: IntArray, obstacles: BoolArray, targets: IntArray, target_cells: IntArray,
+    team: bool, collisions: bool, r_obstacle: float, r_target: float, r_step: float,
+    max_steps: int, rewards: FloatArray, acting: BoolArray, absorbing: BoolArray, hit: BoolArray,
+) -> tuple[bool, bool, bool]:
+    """One step of one world (SPEC section 1): every acting agent moves at once.
 
-    def _resolve_collisions(self, proposed: IntArray, acting: BoolArray) -> IntArray:
-        """With collisions on [ours], a move into a cell another agent will hold is undone.
+    An agent moving into an obstacle hits it (-100; the team's episode ends, a failure); one
+    reaching its target (+100) stops there; any other move costs -1. Collisions (an option) undo
+    moves into a cell another agent will hold. Returns (success, failure, truncated).
+    """
+    n_agents = pos.shape[0]
+    proposed = pos.copy()
+    for n in range(n_agents):
+        acting[n] = not at_target[n]
+        if acting[n]:
+            proposed[n] = next_cell[pos[n], actions[n]]
+        # a move into an obstacle is a hit whatever the others do: decided before collisions
+        hit[n] = acting[n] and obstacles[phase, proposed[n]]
+    moving = acting & ~hit
+    if collisions:
+        _resolve_collisions(proposed, pos, moving, targets, target_cells, team)
+    arrived = _claim(proposed, moving, claimed, target_cells) if team else (
+        moving & (proposed == targets))
+    failure = False
+    for n in range(n_agents):
+        if acting[n]:
+            rewards[n] = r_obstacle if hit[n] else (r_target if arrived[n] else r_step)
+        pos[n] = proposed[n]
+        at_target[n] |= arrived[n]
+        returns[n] += rewards[n]
+        steps[n] += acting[n]
+        failure |= hit[n]
+    t[0] += 1
+    done = claimed.all() if team else at_target.all()
+    success = done and not failure
+    truncated = t[0] >= max_steps and not success and not failure
+    for n in range(n_agents):
+        absorbing[n] = acting[n] and (arrived[n] or hit[n] or failure or success)
+    return success, failure, truncated
 
-        Agents at a target may share it (in the "team" mode: any target cell). Repeats until no
-        two agents hold the same cell (at most N rounds, each undoing at least one move).
-        """
-        for _ in range(self.n_agents):
-            same = proposed[:, :, None] == proposed[:, None, :]
-            same &= ~np.eye(self.n_agents, dtype=bool)
-            if self.team:
-                same &= ~np.isin(proposed, self.target_cells)[:, :, None]
-            else:
-                same &= proposed[:, :, None] != self.targets[None, :, None]
-            clash = same.any(axis=2) & acting & (proposed != self.pos)
-            if not clash.any():
-                break
-            proposed = np.where(clash, self.pos, proposed)
-        return proposed
+
+@jit
+def _claim(proposed: IntArray, moving: BoolArray, claimed: BoolArray, target_cells: IntArray
+           ) -> BoolArray:
+    """The "team" rule: the agents that claim a target cell this step (and mark it claimed).
+
+    An agent claims the target cell it moves onto if the cell is unclaimed and no lower-numbered
+    agent moves onto it in the same step.
+    """
+    n_agents = proposed.shape[0]
+    k = np.minimum(np.searchsorted(target_cells, proposed), target_cells.shape[0] - 1)
+    candidate = np.zeros(n_agents, dtype=np.bool_)
+    for i in range(n_agents):
+        candidate[i] = moving[i] and target_cells[k[i]] == proposed[i] and not claimed[k[i]]
+    arrived = candidate.copy()
+    for i in range(n_agents):
+        for j in range(i):
+            if candidate[j] and k[j] == k[i]:
+                arrived[i] = False
+    for i in range(n_agents):
+        if arrived[i]:
+            claimed[k[i]] = True
+    return arrived
+
+
+@jit
+def _resolve_collisions(
+    proposed: IntArray, pos: IntArray, moving: BoolArray, targets: IntArray,
+    target_cells: IntArray, team: bool,
+) -> None:
+    """With collisions on [ours], a move into a cell another agent will hold is undone.
+
+    Agents at a target may share it (in the "team" mode: any target cell). Repeats until no two
+    agents hold the same cell (at most N rounds, each undoing at least one move).
+    """
+    n_agents = proposed.shape[0]
+    clash = np.zeros(n_agents, dtype=np.bool_)
+    for _ in range(n_agents):
+        for i in range(n_agents):
+            shared_ok = (proposed[i] in target_cells) if team else proposed[i] == targets[i]
+            clash[i] = False
+            if moving[i] and proposed[i] != pos[i] and not shared_ok:
+                for j in range(n_agents):
+                    clash[i] |= j != i and proposed[j] == proposed[i]
+        if not clash.any():
+            break
+        for i in range(n_agents):
+            if clash[i]:
+                proposed[i] = pos[i]
