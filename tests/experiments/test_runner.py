@@ -67,7 +67,7 @@ def test_a_foreign_file_as_store_is_refused(tmp_path: Path) -> None:
 EXPERIMENT = """
 name = "killme"
 seeds = 4
-episodes = 200
+episodes = 10000
 chunk = 1
 save_teams = 0
 [algorithms.dcbrl]

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
-from dcbrl._jit import jit
+from dcbrl._jit import jit, jit_inline
 from dcbrl.comms.messages import MessageKind
 from dcbrl.streams import UniformStream
 
@@ -43,7 +43,7 @@ class Delivery:
         return bool(self.received.any())
 
 
-@jit
+@jit_inline
 def send_world(
     ring_received: NDArray[np.bool_],
     ring_payload: NDArray[np.float64],
@@ -76,11 +76,12 @@ def send_world(
                 ok = u_drop[s, r] >= drop
             ring_received[slot, s, r] = ok
             deliveries += ok
-        ring_payload[slot, s] = payload[s]
+        for f in range(payload.shape[1]):
+            ring_payload[slot, s, f] = payload[s, f]
     return sent, deliveries
 
 
-@jit
+@jit_inline
 def deliver_world(
     ring_received: NDArray[np.bool_],
     ring_payload: NDArray[np.float64],
@@ -90,9 +91,12 @@ def deliver_world(
 ) -> None:
     """Copy one world's messages due at step t into received [N, N] and payload [N, F]."""
     slot = t % ring_received.shape[0]
-    received[...] = ring_received[slot]
-    payload[...] = ring_payload[slot]
-    ring_received[slot] = False
+    for s in range(received.shape[0]):
+        for r in range(received.shape[1]):
+            received[s, r] = ring_received[slot, s, r]
+            ring_received[slot, s, r] = False
+        for f in range(payload.shape[1]):
+            payload[s, f] = ring_payload[slot, s, f]
 
 
 class Channel:

@@ -174,6 +174,48 @@ def step_world(
     moves into a cell another agent will hold. Returns (success, failure, truncated).
     """
     n_agents = pos.shape[0]
+    if collisions or team:  # the rules that look at the other agents' moves
+        return _step_interacting(pos, at_target, claimed, t, returns, steps, actions, phase,
+                                 next_cell, obstacles, targets, target_cells, team, collisions,
+                                 r_obstacle, r_target, r_step, max_steps, rewards, acting,
+                                 absorbing, hit)
+    failure, done = False, True
+    for n in range(n_agents):
+        acting[n] = not at_target[n]
+        arrived = False
+        if acting[n]:
+            cell = next_cell[pos[n], actions[n]]
+            hit[n] = obstacles[phase, cell]
+            arrived = not hit[n] and cell == targets[n]
+            rewards[n] = r_obstacle if hit[n] else (r_target if arrived else r_step)
+            pos[n] = cell
+            at_target[n] = arrived
+            returns[n] += rewards[n]
+            steps[n] += 1
+        else:
+            hit[n] = False
+            rewards[n] = 0.0
+        absorbing[n] = arrived or hit[n]
+        failure |= hit[n]
+        done &= at_target[n]
+    t[0] += 1
+    success = done and not failure
+    truncated = t[0] >= max_steps and not success and not failure
+    for n in range(n_agents):
+        absorbing[n] |= acting[n] and (failure or success)
+    return success, failure, truncated
+
+
+@jit
+def _step_interacting(
+    pos: IntArray, at_target: BoolArray, claimed: BoolArray, t: IntArray,
+    returns: FloatArray, steps: IntArray, actions: IntArray, phase: int,
+    next_cell: IntArray, obstacles: BoolArray, targets: IntArray, target_cells: IntArray,
+    team: bool, collisions: bool, r_obstacle: float, r_target: float, r_step: float,
+    max_steps: int, rewards: FloatArray, acting: BoolArray, absorbing: BoolArray, hit: BoolArray,
+) -> tuple[bool, bool, bool]:
+    """`step_world` with collisions or team targets: all proposed moves first, then the rules."""
+    n_agents = pos.shape[0]
     proposed = pos.copy()
     for n in range(n_agents):
         acting[n] = not at_target[n]
@@ -188,6 +230,7 @@ def step_world(
         moving & (proposed == targets))
     failure = False
     for n in range(n_agents):
+        rewards[n] = 0.0
         if acting[n]:
             rewards[n] = r_obstacle if hit[n] else (r_target if arrived[n] else r_step)
         pos[n] = proposed[n]

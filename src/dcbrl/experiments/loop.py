@@ -37,6 +37,8 @@ from dcbrl.streams import world_generators
 RECORD_BYTES = 1 + 1 + 8 + 4 + 8 + 8 + 4
 #: Algorithm codes of the kernel: the three update rules, and DCBRL.
 DCBRL_CODE = 3
+#: Steps of uniforms drawn at once (the streams do not depend on it).
+BLOCK = 256
 
 
 @dataclass
@@ -106,17 +108,21 @@ def run_world(  # noqa: C901 - one step of the algorithm, read top to bottom
     actions = np.zeros(n_agents, np.int64)
     rewards, acting = np.zeros(n_agents), np.zeros(n_agents, np.bool_)
     absorbing, hit = np.zeros(n_agents, np.bool_), np.zeros(n_agents, np.bool_)
-    u, u_drop = np.empty((n_agents, 4)), np.ones((n_agents, n_agents))
+    u_block, u_drop = np.empty((BLOCK, n_agents, 4)), np.ones((n_agents, n_agents))
+    drop_block = np.ones((BLOCK, n_agents, n_agents))
     send, reused = np.zeros(n_agents, np.bool_), np.zeros(n_agents, np.bool_)
+    update = np.zeros(n_agents, np.bool_)
     message, solver_message = np.zeros((n_agents, n_fields)), np.zeros((n_agents, 3))
     received, payload = np.zeros((n_agents, n_agents), np.bool_), np.zeros((n_agents, n_fields))
     episode, t, messages = 0, 0, 0
     phase = np.searchsorted(phase_starts, episode, side="right") - 1
     _observe(pos, phase, codes, obs)
     while True:
-        for n in range(n_agents):  # the world's uniforms of this step, used or not
-            for j in range(4):
-                u[n, j] = learner_rng.random()
+        if t % BLOCK == 0:  # the world's uniforms, 4 per agent and step, used or not
+            u_block = learner_rng.random((BLOCK, n_agents, 4))
+            if drop > 0:
+                drop_block = channel_rng.random((BLOCK, n_agents, n_agents))
+        u = u_block[t % BLOCK]
         # act
         for n in range(n_agents):
             acting[n] = not at_target[n]
@@ -127,7 +133,6 @@ def run_world(  # noqa: C901 - one step of the algorithm, read top to bottom
         else:
             independent.act_world(q, obs, u, epsilon, actions)
         # env step
-        rewards[:] = 0.0
         success, failure, truncated = step_world(
             pos, at_target, claimed, t_episode, returns, steps, actions, phase, next_cell,
             obstacles, targets, target_cells, team, collisions, r_obstacle, r_target, r_step,
@@ -135,21 +140,22 @@ def run_world(  # noqa: C901 - one step of the algorithm, read top to bottom
         _observe(pos, phase, codes, next_obs)
         # learn
         if algorithm == DCBRL_CODE:
-            update = acting & ~reused if solver_only else acting.copy()
+            for n in range(n_agents):
+                update[n] = acting[n] and not (solver_only and reused[n])
             independent.learn_world(independent.RULE_Q, q, temperature, obs, actions, rewards,
                                     next_obs, absorbing, update, u, alpha, gamma, 0.0, 0.0, 1.0,
                                     False, send, solver_message)
-            send[:] = reused & share_cases
+            for n in range(n_agents):
+                send[n] = reused[n] and share_cases
         else:
             independent.learn_world(algorithm, q, temperature, obs, actions, rewards, next_obs,
                                     absorbing, acting, u, alpha, gamma, beta, k, nu, share, send,
                                     message)
         # communicate: send, deliver what is due, receive
-        send &= acting
+        for n in range(n_agents):
+            send[n] &= acting[n]
         if drop > 0:
-            for s in range(n_agents):
-                for r in range(n_agents):
-                    u_drop[s, r] = channel_rng.random()
+            u_drop = drop_block[t % BLOCK]
         sent, _ = send_world(ring_received, ring_payload, t + delay, send, message, pos, width,
                              max_range, drop, u_drop)
         messages += sent

@@ -18,7 +18,7 @@ from dcbrl.comms.messages import Q_VALUE
 from dcbrl.learners import hysteretic, lenient, qlearning
 from dcbrl.learners.base import Bool, F, I, Outgoing
 from dcbrl.learners.params import HystereticParams, LenientParams, QParams
-from dcbrl.learners.tabular import QTables, Table, choose
+from dcbrl.learners.tabular import QTables, Table, choose, row_max
 from dcbrl.streams import UniformStream
 
 #: Uniform draws per agent and step: explore?, which action, (DCBRL) CB?, (lenient) ignore?
@@ -67,8 +67,7 @@ def learn_world(
             continue
         s, a = obs[n], actions[n]
         q_sa = float(q[n, s, a])
-        target = qlearning.td_target(rewards[n], float(q[n, next_obs[n]].max()), absorbing[n],
-                                     gamma)
+        target = qlearning.td_target(rewards[n], row_max(q[n, next_obs[n]]), absorbing[n], gamma)
         if rule == RULE_Q:
             new = qlearning.update(q_sa, target, alpha)
         elif rule == RULE_HYSTERETIC:

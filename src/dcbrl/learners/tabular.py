@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import jit
+from dcbrl._jit import jit, jit_inline
 from dcbrl.comms.channel import Delivery
 from dcbrl.learners import consensus
 
@@ -20,7 +20,16 @@ Bool = NDArray[np.bool_]
 Table = NDArray[np.floating]
 
 
-@jit
+@jit_inline
+def row_max(q_row: Table) -> float:
+    """max_a Q[o, a]."""
+    best = q_row[0]
+    for a in range(1, q_row.shape[0]):
+        best = max(best, q_row[a])
+    return float(best)
+
+
+@jit_inline
 def choose(q_row: Table, epsilon: float, u_explore: float, u_pick: float) -> int:
     """Greedy action of Q[o, :] with probability 1 - epsilon, else a uniform one.
 
@@ -30,8 +39,7 @@ def choose(q_row: Table, epsilon: float, u_explore: float, u_pick: float) -> int
     n_actions = q_row.shape[0]
     if u_explore < epsilon:
         return min(int(u_pick * n_actions), n_actions - 1)
-    best = q_row.max()
-    n_max = 0
+    best, n_max = row_max(q_row), 0
     for a in range(n_actions):
         n_max += q_row[a] == best
     kth = int(u_pick * n_max)  # which of the tied maxima
@@ -43,7 +51,7 @@ def choose(q_row: Table, epsilon: float, u_explore: float, u_pick: float) -> int
     return n_actions - 1
 
 
-@jit
+@jit_inline
 def blend_world(
     q: Table, received: Bool, payload: F, w_self: float, alpha2: float
 ) -> None:
