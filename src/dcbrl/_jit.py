@@ -38,7 +38,7 @@ def _cache_dir() -> str:
 
 
 if not os.environ.get("NUMBA_CACHE_DIR"):
-    numba.config.CACHE_DIR = _cache_dir()
+    numba.config.CACHE_DIR = _cache_dir()  # type: ignore[attr-defined]
 
 
 def jit(fn: Fn) -> Fn:
@@ -52,11 +52,13 @@ def jit_inline(fn: Fn) -> Fn:
     return cast(Fn, numba.njit(cache=True, inline="always")(fn))
 
 
-def ufunc(*signatures: str) -> Callable[[Fn], Fn]:
+def ufunc(*signatures: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """Compile a scalar rule into a NumPy ufunc: it then takes scalars or arrays, in Python
     and in kernels alike, so one function states the rule for every caller."""
 
-    def wrap(fn: Fn) -> Fn:
-        return cast(Fn, numba.vectorize(list(signatures), cache=True)(fn))
+    def wrap(fn: Callable[..., Any]) -> Callable[..., Any]:
+        compiled: Callable[..., Any] = numba.vectorize(  # type: ignore[no-untyped-call]
+            list(signatures), cache=True)(fn)
+        return compiled
 
     return wrap

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import jit, ufunc
+from dcbrl._jit import jit_inline, ufunc
 from dcbrl.cbr.case_base import INITIAL_TRUST, Cases
 
 #: Slack in the removal test: trust values move in float steps (0.5 + 0.1 + 0.1 - 0.2 - 0.2 is
@@ -29,7 +29,7 @@ def trusted(tv: float, trust_min: float) -> bool:
     return tv >= trust_min - TRUST_TOLERANCE
 
 
-@jit
+@jit_inline
 def adopt_agent(
     present: NDArray[np.bool_],
     action: NDArray[np.int64],
@@ -49,7 +49,7 @@ def adopt_agent(
             tv[o] = tv0
 
 
-@jit
+@jit_inline
 def retain_agent(
     present: NDArray[np.bool_],
     action: NDArray[np.int64],
@@ -70,7 +70,7 @@ def retain_agent(
         adopt_agent(present, action, tv, er, tcb_present, tcb_action, tcb_er, tv0)
 
 
-@jit
+@jit_inline
 def forget_agent(present: NDArray[np.bool_], tv: NDArray[np.float64], trust_min: float) -> None:
     """Delete one agent's cases whose tv fell below trust_min."""
     for o in range(present.shape[0]):
@@ -97,7 +97,7 @@ def retain(
     for w, n in np.ndindex(*returns.shape):
         retain_agent(cb.present[w, n], cb.action[w, n], cb.tv[w, n], cb.er[w, n],
                      tcb.present[w, n], tcb.action[w, n], tcb.er[w, n], bool(success[w]),
-                     returns[w, n], tv0)
+                     float(returns[w, n]), tv0)
 
 
 def merge_shared(cb: Cases, others: Cases, tv0: float = INITIAL_TRUST) -> None:

@@ -8,11 +8,11 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import jit
+from dcbrl._jit import jit_inline
 from dcbrl.cbr.case_base import Cases
 
 
-@jit
+@jit_inline
 def retrieve_case(present: NDArray[np.bool_], action: NDArray[np.int64], o: int
                   ) -> tuple[bool, int]:
     """(found, action) of one agent's case for o^p; present and action are that agent's [O]."""

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import jit
+from dcbrl._jit import jit_inline
 from dcbrl.cbr.case_base import Cases
 
 
-@jit
+@jit_inline
 def reuse_case(
     action: NDArray[np.int64],
     tv: NDArray[np.float64],
@@ -34,7 +34,8 @@ def reuse(
     out = np.zeros((*obs.shape, 4))
     for b, n in np.ndindex(*obs.shape):
         if reusing[b, n]:
-            reuse_case(cb.action[b, n], cb.tv[b, n], cb.er[b, n], used[b, n], obs[b, n], out[b, n])
+            reuse_case(cb.action[b, n], cb.tv[b, n], cb.er[b, n], used[b, n], int(obs[b, n]),
+                       out[b, n])
         else:
             o = obs[b, n]
             out[b, n] = (o, cb.action[b, n, o], cb.tv[b, n, o], cb.er[b, n, o])

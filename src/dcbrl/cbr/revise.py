@@ -1,11 +1,11 @@
-"""REVISE [paper]: raise the trust of the cases used in a successful episode, lower it on failure."""
+"""REVISE [paper]: raise the trust of used cases after a success, lower it after a failure."""
 
 from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import jit, ufunc
+from dcbrl._jit import jit_inline, ufunc
 from dcbrl.cbr.case_base import Cases
 
 
@@ -15,7 +15,7 @@ def revised_trust(tv: float, success: bool, trust_up: float, trust_down: float) 
     return min(max(tv + (trust_up if success else -trust_down), 0.0), 1.0)
 
 
-@jit
+@jit_inline
 def revise_agent(
     tv: NDArray[np.float64],
     er: NDArray[np.float64],
@@ -41,7 +41,7 @@ def revise(
     trust_up: float,
     trust_down: float,
 ) -> None:
-    """REVISE for the ended worlds: cb and used [W, N, O], success [W], returns [W, N] [ours: er]."""
+    """REVISE for the ended worlds: cb, used [W, N, O], success [W], returns [W, N] [ours: er]."""
     for w, n in np.ndindex(*returns.shape):
-        revise_agent(cb.tv[w, n], cb.er[w, n], used[w, n], bool(success[w]), returns[w, n],
+        revise_agent(cb.tv[w, n], cb.er[w, n], used[w, n], bool(success[w]), float(returns[w, n]),
                      trust_up, trust_down)

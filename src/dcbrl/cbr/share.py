@@ -9,13 +9,13 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import jit
+from dcbrl._jit import jit_inline
 from dcbrl.cbr.case_base import Cases
 from dcbrl.cbr.retain import better
 from dcbrl.comms.channel import Delivery
 
 
-@jit
+@jit_inline
 def collect_world(
     present: NDArray[np.bool_],
     action: NDArray[np.int64],

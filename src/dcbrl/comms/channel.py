@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
-from dcbrl._jit import jit, jit_inline
+from dcbrl._jit import jit_inline
 from dcbrl.comms.messages import MessageKind
 from dcbrl.streams import UniformStream
 

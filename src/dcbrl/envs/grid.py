@@ -200,7 +200,7 @@ def step_world(
         done &= at_target[n]
     t[0] += 1
     success = done and not failure
-    truncated = t[0] >= max_steps and not success and not failure
+    truncated = bool(t[0] >= max_steps) and not success and not failure
     for n in range(n_agents):
         absorbing[n] |= acting[n] and (failure or success)
     return success, failure, truncated
@@ -239,9 +239,9 @@ def _step_interacting(
         steps[n] += acting[n]
         failure |= hit[n]
     t[0] += 1
-    done = claimed.all() if team else at_target.all()
+    done = bool(claimed.all()) if team else bool(at_target.all())
     success = done and not failure
-    truncated = t[0] >= max_steps and not success and not failure
+    truncated = bool(t[0] >= max_steps) and not success and not failure
     for n in range(n_agents):
         absorbing[n] = acting[n] and (arrived[n] or hit[n] or failure or success)
     return success, failure, truncated

@@ -25,9 +25,8 @@ from dcbrl.cbr.share import collect_world
 from dcbrl.comms.channel import ChannelConfig, deliver_world, send_world
 from dcbrl.envs.grid import GridWorlds, step_world
 from dcbrl.envs.scenario import Scenario
-from dcbrl.learners import Learner, make_learner
+from dcbrl.learners import Learner, independent, make_learner
 from dcbrl.learners import dcbrl as dcbrl_
-from dcbrl.learners import independent
 from dcbrl.learners.consensus import self_weight
 from dcbrl.learners.params import LearnerParams
 from dcbrl.learners.tabular import blend_world
@@ -115,7 +114,7 @@ def run_world(  # noqa: C901 - one step of the algorithm, read top to bottom
     message, solver_message = np.zeros((n_agents, n_fields)), np.zeros((n_agents, 3))
     received, payload = np.zeros((n_agents, n_agents), np.bool_), np.zeros((n_agents, n_fields))
     episode, t, messages = 0, 0, 0
-    phase = np.searchsorted(phase_starts, episode, side="right") - 1
+    phase = int(np.searchsorted(phase_starts, episode, side="right")) - 1
     _observe(pos, phase, codes, obs)
     while True:
         if t % BLOCK == 0:  # the world's uniforms, 4 per agent and step, used or not
@@ -190,7 +189,7 @@ def run_world(  # noqa: C901 - one step of the algorithm, read top to bottom
         t_episode[0] = 0
         returns[:] = 0.0
         steps[:] = 0
-        phase = np.searchsorted(phase_starts, episode, side="right") - 1
+        phase = int(np.searchsorted(phase_starts, episode, side="right")) - 1
         _observe(pos, phase, codes, obs)
 
 
@@ -235,7 +234,7 @@ def train(
     grid = GridWorlds(scenario, 1)  # the scenario's lookup tables
     learner = make_learner(algorithm, params, n_agents, scenario.n_observations,
                            scenario.n_actions, world_generators(seeds, "learner"))
-    code = DCBRL_CODE if algorithm == "dcbrl" else getattr(learner, "rule")
+    code = DCBRL_CODE if algorithm == "dcbrl" else getattr(learner, "rule")  # noqa: B009
     r = scenario.rewards
     codes = grid.neighbour_code if grid.neighbour_code is not None else np.zeros((1, 0), np.int64)
     env = (grid.starts, grid.targets, grid.target_cells, grid.team,
@@ -243,15 +242,17 @@ def train(
            float(r.obstacle), float(r.target), float(r.step), scenario.max_steps)
     kind = learner.message
     rec = EpisodeRecords.empty(n_worlds, n_episodes)
-    learner_rngs = world_generators(seeds, "learner")
-    channel_rngs = world_generators(seeds, "channel")
+    learner_rngs = getattr(learner, "uniforms").generators  # noqa: B009 - "learner" streams
+    # the channel's streams are drawn only with drop > 0 (the kernel's argument otherwise idle)
+    channel_rngs = world_generators(seeds, "channel") if cfg.drop > 0 else learner_rngs
+    values = _params(params)
     for b in range(n_worlds):
         ring = (np.zeros((cfg.delay + 1, n_agents, n_agents), np.bool_),
                 np.zeros((cfg.delay + 1, n_agents, len(kind.fields))))
         link = (cfg.delay, cfg.drop, -1 if cfg.range is None else cfg.range, scenario.width,
                 kind.size_bytes, *ring)
         run_world(code, learner_rngs[b], channel_rngs[b], env, _state(learner, b, n_agents),
-                  _params(params), link, tuple(getattr(rec, f.name)[b] for f in fields(rec)))
+                  values, link, tuple(getattr(rec, f.name)[b] for f in fields(rec)))
         if progress is not None:
             progress(n_episodes)
     return TrainResult(rec, learner)

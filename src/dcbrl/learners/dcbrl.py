@@ -17,23 +17,23 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import jit
+from dcbrl._jit import jit, jit_inline
+from dcbrl.cbr import share
 from dcbrl.cbr.case_base import Cases
 from dcbrl.cbr.retain import adopt_agent, forget_agent, retain_agent
 from dcbrl.cbr.retrieve import retrieve_case
 from dcbrl.cbr.reuse import reuse_case
 from dcbrl.cbr.revise import revise_agent
-from dcbrl.cbr import share
 from dcbrl.comms.channel import Delivery
 from dcbrl.comms.messages import CASE
 from dcbrl.learners.base import Bool, F, I, Outgoing
-from dcbrl.learners.independent import NO_TEMPERATURE, N_UNIFORMS, RULE_Q, learn_world
+from dcbrl.learners.independent import N_UNIFORMS, NO_TEMPERATURE, RULE_Q, learn_world
 from dcbrl.learners.params import DCBRLParams
 from dcbrl.learners.tabular import QTables, Table, choose
 from dcbrl.streams import UniformStream
 
 
-@jit
+@jit_inline
 def act_world(
     q: Table,
     cb_present: Bool, cb_action: I, cb_tv: F, cb_er: F, used: Bool,
@@ -77,12 +77,10 @@ def end_world(
         adopt_agent(cb_present[n], cb_action[n], cb_tv[n], cb_er[n], others_present[n],
                     others_action[n], others_er[n], tv0)
         forget_agent(cb_present[n], cb_tv[n], trust_min)
-    used[:] = False
-    for store_present, store_tv, store_er in ((tcb_present, tcb_tv, tcb_er),
-                                              (others_present, others_tv, others_er)):
-        store_present[:] = False
-        store_tv[:] = 0.5
-        store_er[:] = np.nan
+        for o in range(cb_present.shape[1]):  # the episode's stores emptied
+            used[n, o] = tcb_present[n, o] = others_present[n, o] = False
+            tcb_tv[n, o] = others_tv[n, o] = 0.5
+            tcb_er[n, o] = others_er[n, o] = np.nan
 
 
 class DCBRL:

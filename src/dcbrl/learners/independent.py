@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import jit
+from dcbrl._jit import jit_inline
 from dcbrl.comms.channel import Delivery
 from dcbrl.comms.messages import Q_VALUE
 from dcbrl.learners import hysteretic, lenient, qlearning
@@ -29,14 +29,14 @@ RULE_Q, RULE_HYSTERETIC, RULE_LENIENT = 0, 1, 2
 NO_TEMPERATURE = np.ones((1, 1, 1))
 
 
-@jit
+@jit_inline
 def act_world(q: Table, obs: I, u: F, epsilon: float, actions: I) -> None:
     """Each agent's epsilon-greedy a^p for its o^p; q [N, O, A], obs [N], u [N, 4] -> actions."""
     for n in range(obs.shape[0]):
         actions[n] = choose(q[n, obs[n]], epsilon, u[n, 0], u[n, 1])
 
 
-@jit
+@jit_inline
 def learn_world(
     rule: int,
     q: Table,
@@ -161,7 +161,8 @@ class LenientQ(IndependentQ):
         self.temperature = np.full(self.tables.q.shape, params.t0, dtype=np.float64)
 
     def world_temperature(self, b: int) -> F:
-        return self.temperature[b]
+        world: F = self.temperature[b]
+        return world
 
     def state(self) -> dict[str, NDArray[Any]]:
         return {"q": self.tables.q, "temperature": self.temperature}

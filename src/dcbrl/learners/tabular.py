@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import jit, jit_inline
+from dcbrl._jit import jit_inline
 from dcbrl.comms.channel import Delivery
 from dcbrl.learners import consensus
 
@@ -38,7 +38,7 @@ def choose(q_row: Table, epsilon: float, u_explore: float, u_pick: float) -> int
     """
     n_actions = q_row.shape[0]
     if u_explore < epsilon:
-        return min(int(u_pick * n_actions), n_actions - 1)
+        return int(min(int(u_pick * n_actions), n_actions - 1))
     best, n_max = row_max(q_row), 0
     for a in range(n_actions):
         n_max += q_row[a] == best
@@ -48,7 +48,7 @@ def choose(q_row: Table, epsilon: float, u_explore: float, u_pick: float) -> int
             if kth == 0:
                 return a
             kth -= 1
-    return n_actions - 1
+    return int(n_actions - 1)
 
 
 @jit_inline
@@ -84,7 +84,7 @@ def epsilon_greedy(q_rows: F, epsilon: float, u_explore: F, u_pick: F) -> I:
     """`choose` for every row of q_rows [..., A] with the matching draws [...]."""
     out = np.empty(q_rows.shape[:-1], dtype=np.int64)
     for idx in np.ndindex(*out.shape):
-        out[idx] = choose(q_rows[idx], epsilon, u_explore[idx], u_pick[idx])
+        out[idx] = choose(q_rows[idx], epsilon, float(u_explore[idx]), float(u_pick[idx]))
     return out
 
 
