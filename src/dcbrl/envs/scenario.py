@@ -363,20 +363,7 @@ def bfs_distance(
     """Length of the shortest 4-connected obstacle-free path from start to target, or None."""
     if obstacles[start[0] * width + start[1]]:
         return None
-    dist = {start: 0}
-    queue = deque([start])
-    while queue:
-        r, c = queue.popleft()
-        if (r, c) == target:
-            return dist[(r, c)]
-        for dr, dc in MOVES[:4]:
-            nr, nc = r + dr, c + dc
-            nxt = (nr, nc)
-            inside = 0 <= nr < height and 0 <= nc < width
-            if inside and nxt not in dist and not obstacles[nr * width + nc]:
-                dist[nxt] = dist[(r, c)] + 1
-                queue.append(nxt)
-    return None
+    return _bfs_all(height, width, obstacles, start).get(target)
 
 
 def shortest_path_cells(

@@ -36,6 +36,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from dcbrl.cli import _positive
 from dcbrl.envs.generate import scenario_toml, with_team_size  # noqa: E402
 from dcbrl.envs.scenario import ScenarioError, load_scenario, parse_scenario  # noqa: E402
 from dcbrl.experiments import stats  # noqa: E402
@@ -60,16 +61,6 @@ TARGET_DISTANCE = 8
 
 
 # ---- option parsing ------------------------------------------------------------------------------
-
-
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{value} must be positive")
-    return value
 
 
 def _list(kind: Callable[[str], float], what: str, low: float, high: float | None) -> Any:
