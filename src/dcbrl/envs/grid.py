@@ -1,6 +1,8 @@
-"""The batched dynamic grid world: B independent worlds of N agents stepped with array operations.
+"""The dynamic grid world: B independent worlds of N agents; `step_world` is one world's step.
 
-State is held in arrays over worlds and agents (DESIGN.md, "The core is batched"): positions [B, N],
+`step_world` is a compiled kernel; the training kernel calls it directly, and `GridWorlds.step`
+(the step-by-step API behind the PettingZoo façade) calls it for each of its worlds. State is
+held in arrays over worlds and agents (DESIGN.md, "The core is batched"): positions [B, N],
 which agents reached their target [B, N], the step within the episode [B], the episode index [B]
 (from which each world's obstacle phase follows), and the running returns and step counts [B, N].
 The rules are SPEC section 1: -100 for moving into an obstacle (the whole team's episode ends, a

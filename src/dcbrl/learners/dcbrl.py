@@ -1,13 +1,14 @@
 """DCBRL (SPEC section 4): each agent's own CBR cycle over its case base, a Q-learner as solver.
 
-One step, for every acting agent of every world at once:
+One step, for every acting agent (`act_world`, then the solver's update in `learn`):
   1. with probability p_cb try the CB: RETRIEVE the case for o^p; if found, REUSE its action and
      broadcast the case (the communication action a^c);
   2. otherwise the problem solver (epsilon-greedy Q) picks a^p and a new case <o^p, a^p, 0.5, none>
      goes into the TCB;
   3. the Q-table learns from the transition (always, or only after solver steps).
-Cases received from others go into TCB_others. At an episode's end: REVISE, RETAIN (on success),
-merge TCB_others, remove cases with tv < trust_min; then the episode's stores are emptied.
+Cases received from others go into TCB_others (`cbr.share`). At an episode's end (`end_world`):
+REVISE, RETAIN (on success), merge TCB_others, remove cases with tv < trust_min; then the
+episode's stores are emptied. Each phase is the function of its own `cbr` module.
 """
 
 from __future__ import annotations
