@@ -7,14 +7,24 @@ phases (agents may share cells: collisions are off, as in the paper preset), and
 ``max(100, 4 * (H + W))`` (the paper preset's 100 on 5 x 5). The scenario validator checks every
 start and target with BFS.
 
-Each cell trains B worlds (default 30) with `dcbrl.experiments.loop.train` for as many episodes as
-fill about ``--seconds`` (a short calibration run first), and reports agent-steps/s (from the
+Each cell trains B worlds (default 30) with `dcbrl.experiments.loop.train`. A calibration
+(2 episodes, then 4 times more until a call takes a quarter of ``--seconds`` or reaches
+``--max-episodes``) picks the episodes of a call that fills about ``--seconds``; the timed
+``train`` call is then repeated (same seeds) until ``--seconds`` are spent in total, and the cell
+reports the episodes per call, the calls (``runs``), agent-steps/s over all runs (from the
 records' ``steps`` column) and the learner's memory per agent:
 
 - ``state B/agent``: the arrays of ``learner.state()`` (what is saved), summed nbytes / (B * N);
 - ``working B/agent``: state plus the per-episode stores DCBRL keeps besides it (TCB,
-  TCB_others and the ``used`` marks), / (B * N). The random-number buffers (about 8 MiB per stream
-  whatever B and N, see `dcbrl.streams.UniformStream`) are not counted.
+  TCB_others and the ``used`` marks), / (B * N). Not counted: the kernel's per-world scratch
+  (among it a block of 256 steps x N x 4 uniforms, and 256 x N x N channel draws when the channel
+  drops messages), allocated for one world at a time; `train` leaves the learner's
+  `UniformStream` buffer empty (the kernel draws from its generators directly).
+
+`train` runs a compiled kernel (numba), compiled or loaded from numba's on-disk cache on its first
+call in a process; before the cells, one tiny untimed call per algorithm (B = 1, 1 episode, the
+algorithm's default parameters, hence float64 Q-tables) warms it up, and another one per scenario
+and algorithm precedes the calibration (its time is not counted).
 
 Cells whose learner arrays would exceed ``--max-mib`` are skipped and listed as such.
 Run on demand: ``.venv/bin/python benchmarks/scaling.py [--quick]``.
@@ -119,6 +129,24 @@ def run_cell(sc: Scenario, alg: str, b: int, episodes: int) -> tuple[int, float,
     return int(res.records.steps.sum(dtype=np.int64)), dt, res
 
 
+def measure(sc: Scenario, alg: str, b: int, budget: float, max_episodes: int
+            ) -> tuple[int, int, int, float, float, Any]:
+    """(episodes per call, runs, agent-steps, seconds, mean success, last result) of one cell."""
+    episodes = 2
+    _, dt, _ = run_cell(sc, alg, b, episodes)
+    while dt < budget / 4 and episodes < max_episodes:  # calibration, untimed
+        episodes = min(max_episodes, 4 * episodes)
+        _, dt, _ = run_cell(sc, alg, b, episodes)
+    if dt < budget:
+        episodes = int(min(max_episodes, max(2, episodes * budget / dt)))
+    total_steps, seconds, success, runs = 0, 0.0, 0.0, 0
+    while runs == 0 or seconds < budget:
+        steps, dt, res = run_cell(sc, alg, b, episodes)
+        total_steps, seconds, runs = total_steps + steps, seconds + dt, runs + 1
+        success += float(res.records.success.mean())
+    return episodes, runs, total_steps, seconds, success / runs, res
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="about 1 s per cell instead of 3")
@@ -135,7 +163,13 @@ def main() -> None:
     agents = [int(x) for x in args.agents.split(",")]
     sizes = [int(x) for x in args.sizes.split(",")]
     algs = args.algorithms.split(",")
-    train(make_scenario(2, 5), "ma-ql", make_params("ma-ql"), [0], 2)  # warm-up
+    warm = []
+    for alg in algs:  # warm-up: kernel compilation / cache loading out of the timings
+        t0 = time.perf_counter()
+        train(make_scenario(2, 5), alg, make_params(alg), [0], 1)
+        warm.append(f"{alg} {time.perf_counter() - t0:.2f} s")
+    print(f"warm-up before timing (untimed: one train call per algorithm, B=1, 1 episode, "
+          f"default params, float64 Q; then one per scenario and algorithm): {', '.join(warm)}")
 
     rows: list[str] = []
     notes: list[str] = []
@@ -149,20 +183,18 @@ def main() -> None:
                 if est > args.max_mib * 2**20:
                     notes.append(f"{label.replace(' | ', ', ')}: skipped, learner arrays would "
                                  f"take about {est / 2**20:,.0f} MiB at B={b}")
-                    rows.append(f"| {label} | {b} | skipped | | | | | |")
+                    rows.append(f"| {label} | {b} | skipped | | | | | | |")
                     continue
-                steps, dt, res = run_cell(sc, alg, b, 2)  # calibration
-                episodes = 2
-                if dt < budget:
-                    episodes = int(min(args.max_episodes, max(2, 2 * budget / dt)))
-                    steps, dt, res = run_cell(sc, alg, b, episodes)
+                train(sc, alg, make_params(alg), [0], 1)  # warm-up for this scenario
+                episodes, runs, steps, dt, ok, res = measure(sc, alg, b, budget,
+                                                             args.max_episodes)
                 state, working = learner_bytes(res.learner)
                 per = b * n
-                ok = float(res.records.success.mean())
-                print(f"  {label}: {episodes} episodes, {steps / dt:,.0f} agent-steps/s",
-                      file=sys.stderr)
+                print(f"  {label}: {episodes} episodes x {runs} runs, {dt:.2f} s, "
+                      f"{steps / dt:,.0f} agent-steps/s", file=sys.stderr)
                 rows.append(
-                    f"| {label} | {b} | {episodes} | {steps / (b * episodes * n):.1f} "
+                    f"| {label} | {b} | {episodes} | {runs} "
+                    f"| {steps / (b * episodes * runs * n):.1f} "
                     f"| {steps / dt:,.0f} | {state / per:,.0f} | {working / per:,.0f} "
                     f"| {ok:.3f} |"
                 )
@@ -171,9 +203,9 @@ def main() -> None:
                          f"{min(shortest)}..{max(shortest)}")
     sys.stderr.flush()
     print()
-    print("| algorithm | N | grid | B | episodes | steps/agent/episode | agent-steps/s "
+    print("| algorithm | N | grid | B | episodes | runs | steps/agent/episode | agent-steps/s "
           "| state B/agent | working B/agent | success |")
-    print("| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print("| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     print("\n".join(rows))
     print()
     for note in notes:
