@@ -30,6 +30,41 @@ def trusted(tv: float, trust_min: float) -> bool:
 
 
 @jit_inline
+def adopt_case(
+    present: NDArray[np.bool_],
+    action: NDArray[np.int64],
+    tv: NDArray[np.float64],
+    er: NDArray[np.float64],
+    o: int,
+    candidate_action: int,
+    candidate_er: float,
+    tv0: float,
+) -> int:
+    """Adopt one candidate case <o, a, er> into one agent's CB [O] if `better`, with trust tv0.
+
+    Returns 1 when the CB gained a case (the slot was empty), else 0.
+    """
+    if not better(present[o], er[o], True, candidate_er):
+        return 0
+    grew = 0 if present[o] else 1
+    present[o] = True
+    action[o] = candidate_action
+    er[o] = candidate_er
+    tv[o] = tv0
+    return grew
+
+
+@jit_inline
+def forget_case(present: NDArray[np.bool_], tv: NDArray[np.float64], o: int, trust_min: float
+                ) -> int:
+    """Delete one agent's case for o if its tv fell below trust_min; returns 1 if deleted."""
+    if present[o] and not trusted(tv[o], trust_min):
+        present[o] = False
+        return 1
+    return 0
+
+
+@jit_inline
 def adopt_agent(
     present: NDArray[np.bool_],
     action: NDArray[np.int64],
@@ -42,11 +77,8 @@ def adopt_agent(
 ) -> None:
     """Adopt one agent's candidate cases [O] into its CB [O], each with trust tv0."""
     for o in range(present.shape[0]):
-        if better(present[o], er[o], cand_present[o], cand_er[o]):
-            present[o] = True
-            action[o] = cand_action[o]
-            er[o] = cand_er[o]
-            tv[o] = tv0
+        if cand_present[o]:
+            adopt_case(present, action, tv, er, o, cand_action[o], cand_er[o], tv0)
 
 
 @jit_inline
@@ -74,8 +106,7 @@ def retain_agent(
 def forget_agent(present: NDArray[np.bool_], tv: NDArray[np.float64], trust_min: float) -> None:
     """Delete one agent's cases whose tv fell below trust_min."""
     for o in range(present.shape[0]):
-        if present[o] and not trusted(tv[o], trust_min):
-            present[o] = False
+        forget_case(present, tv, o, trust_min)
 
 
 # ---- the same rules over the stores of W worlds [W, N, O] ------------------------------------

@@ -16,6 +16,22 @@ def revised_trust(tv: float, success: bool, trust_up: float, trust_down: float) 
 
 
 @jit_inline
+def revise_case(
+    tv: NDArray[np.float64],
+    er: NDArray[np.float64],
+    o: int,
+    success: bool,
+    episode_return: float,
+    trust_up: float,
+    trust_down: float,
+) -> None:
+    """REVISE one used case (one agent's CB arrays [O], slot o): its tv, and on success its er."""
+    tv[o] = revised_trust(tv[o], success, trust_up, trust_down)
+    if success:
+        er[o] = episode_return
+
+
+@jit_inline
 def revise_agent(
     tv: NDArray[np.float64],
     er: NDArray[np.float64],
@@ -28,9 +44,7 @@ def revise_agent(
     """One agent's REVISE over its CB [O]: each used case's tv, and on success er <- the return."""
     for o in range(used.shape[0]):
         if used[o]:
-            tv[o] = revised_trust(tv[o], success, trust_up, trust_down)
-            if success:
-                er[o] = episode_return
+            revise_case(tv, er, o, success, episode_return, trust_up, trust_down)
 
 
 def revise(

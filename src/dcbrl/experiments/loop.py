@@ -113,7 +113,7 @@ def run_world(  # noqa: C901 - one step of the algorithm, read top to bottom
     update = np.zeros(n_agents, np.bool_)
     message, solver_message = np.zeros((n_agents, n_fields)), np.zeros((n_agents, 3))
     received, payload = np.zeros((n_agents, n_agents), np.bool_), np.zeros((n_agents, n_fields))
-    episode, t, messages = 0, 0, 0
+    episode, t, messages, cb_size = 0, 0, 0, int(cb_present.sum())
     phase = int(np.searchsorted(phase_starts, episode, side="right")) - 1
     _observe(pos, phase, codes, obs)
     while True:
@@ -169,16 +169,17 @@ def run_world(  # noqa: C901 - one step of the algorithm, read top to bottom
             continue
         # the episode's end
         if algorithm == DCBRL_CODE:
-            dcbrl_.end_world(cb_present, cb_action, cb_tv, cb_er, used, tcb_present, tcb_action,
-                             tcb_tv, tcb_er, oth_present, oth_action, oth_tv, oth_er, success,
-                             returns, trust_up, trust_down, trust_min, tv0)
+            cb_size += dcbrl_.end_world(cb_present, cb_action, cb_tv, cb_er, used, tcb_present,
+                                        tcb_action, tcb_tv, tcb_er, oth_present, oth_action,
+                                        oth_tv, oth_er, success, returns, trust_up, trust_down,
+                                        trust_min, tv0)
         rec_phase[episode] = phase
         rec_success[episode] = success
         rec_return[episode] = returns.sum()
         rec_steps[episode] = steps.sum()
         rec_messages[episode] = messages
         rec_bytes[episode] = messages * message_bytes
-        rec_cb[episode] = cb_present.sum()
+        rec_cb[episode] = cb_size
         messages = 0
         episode += 1
         if episode >= n_episodes:

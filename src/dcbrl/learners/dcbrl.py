@@ -21,10 +21,10 @@ from numpy.typing import NDArray
 from dcbrl._jit import jit, jit_inline
 from dcbrl.cbr import share
 from dcbrl.cbr.case_base import Cases
-from dcbrl.cbr.retain import adopt_agent, forget_agent, retain_agent
+from dcbrl.cbr.retain import adopt_case, forget_case
 from dcbrl.cbr.retrieve import retrieve_case
 from dcbrl.cbr.reuse import reuse_case
-from dcbrl.cbr.revise import revise_agent
+from dcbrl.cbr.revise import revise_case
 from dcbrl.comms.channel import Delivery
 from dcbrl.comms.messages import CASE
 from dcbrl.learners.base import Bool, F, I, Outgoing
@@ -68,20 +68,33 @@ def end_world(
     others_present: Bool, others_action: I, others_tv: F, others_er: F,
     success: bool, returns: F,
     trust_up: float, trust_down: float, trust_min: float, tv0: float,
-) -> None:
+) -> int:
     """Steps 5-8 of SPEC section 4 at one world's episode end, then its episode stores emptied:
-    REVISE the used cases, RETAIN the TCB (on success), merge TCB_others, remove low trust."""
+    REVISE the used cases, RETAIN the TCB (on success), merge TCB_others, remove low trust.
+
+    Only the slots this episode touched (a case used, made or received) can change, so only
+    those are visited; a stored case elsewhere keeps its tv, which passed the removal test
+    when it last changed. Returns the change in the number of stored cases.
+    """
+    change = 0
     for n in range(cb_present.shape[0]):
-        revise_agent(cb_tv[n], cb_er[n], used[n], success, returns[n], trust_up, trust_down)
-        retain_agent(cb_present[n], cb_action[n], cb_tv[n], cb_er[n], tcb_present[n],
-                     tcb_action[n], tcb_er[n], success, returns[n], tv0)
-        adopt_agent(cb_present[n], cb_action[n], cb_tv[n], cb_er[n], others_present[n],
-                    others_action[n], others_er[n], tv0)
-        forget_agent(cb_present[n], cb_tv[n], trust_min)
-        for o in range(cb_present.shape[1]):  # the episode's stores emptied
-            used[n, o] = tcb_present[n, o] = others_present[n, o] = False
+        present, action, tv, er = cb_present[n], cb_action[n], cb_tv[n], cb_er[n]
+        for o in range(cb_present.shape[1]):
+            if not (used[n, o] or tcb_present[n, o] or others_present[n, o]):
+                continue
+            if used[n, o]:
+                revise_case(tv, er, o, success, returns[n], trust_up, trust_down)
+            if tcb_present[n, o] and success:  # RETAIN: er = this episode's return
+                change += adopt_case(present, action, tv, er, o, tcb_action[n, o], returns[n],
+                                     tv0)
+            if others_present[n, o]:  # merge a received case
+                change += adopt_case(present, action, tv, er, o, others_action[n, o],
+                                     others_er[n, o], tv0)
+            change -= forget_case(present, tv, o, trust_min)
+            used[n, o] = tcb_present[n, o] = others_present[n, o] = False  # stores emptied
             tcb_tv[n, o] = others_tv[n, o] = 0.5
             tcb_er[n, o] = others_er[n, o] = np.nan
+    return change
 
 
 class DCBRL:
