@@ -276,9 +276,6 @@ class Scenario(_Model):
             if len(set(starts)) != len(starts):
                 raise ValueError("agents: two agents share a start cell while collisions are on")
         masks = self.obstacle_masks
-        if self.team_targets:
-            self._check_team(masks)
-            return self
         for p in range(len(self.phases)):
             for i, agent in enumerate(self.agents):
                 for what in ("start", "target"):
@@ -287,6 +284,11 @@ class Scenario(_Model):
                         raise ValueError(
                             f"agents[{i}].{what} {list(cell)} is on an obstacle in phases[{p}]"
                         )
+        if self.team_targets:
+            self._check_team(masks)
+            return self
+        for p in range(len(self.phases)):
+            for i, agent in enumerate(self.agents):
                 d = bfs_distance(self.height, self.width, masks[p], agent.start, agent.target)
                 if d is None:
                     raise ValueError(
@@ -302,8 +304,8 @@ class Scenario(_Model):
 
     def _check_team(self, masks: NDArray[np.bool_]) -> None:
         """The "team" mode's layout rules (module docstring): no start on a target cell; in every
-        phase no start or target on an obstacle and a matching of distinct agents to all target
-        cells, each agent reaching its cell within `max_steps`."""
+        phase a matching of distinct agents to all target cells, each agent reaching its cell
+        within `max_steps` (starts and targets are already checked to be off obstacles)."""
         cells = self.target_cells
         for i, agent in enumerate(self.agents):
             if agent.start in cells:
@@ -312,13 +314,6 @@ class Scenario(_Model):
                     "options.targets = \"team\" no agent may start on a target"
                 )
         for p in range(len(self.phases)):
-            for i, agent in enumerate(self.agents):
-                for what in ("start", "target"):
-                    cell = getattr(agent, what)
-                    if masks[p, self.index(cell)]:
-                        raise ValueError(
-                            f"agents[{i}].{what} {list(cell)} is on an obstacle in phases[{p}]"
-                        )
             reach: list[list[int]] = [[] for _ in cells]  # agents reaching target k in time
             for i, agent in enumerate(self.agents):
                 dist = _bfs_all(self.height, self.width, masks[p], agent.start)
