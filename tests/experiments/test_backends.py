@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import signal
-import sqlite3
 import subprocess
 import sys
 import time
@@ -11,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from store_queries import episodes_table, stored_runs
 
 import dcbrl.experiments.jobs as jobs
 from dcbrl.experiments.backends import make_backend
@@ -19,10 +19,6 @@ from dcbrl.experiments.runner import run_plan
 
 ALL = {"dcbrl": {}, "ma-ql": {}, "ma-lql": {}, "ma-hql": {}}
 
-
-def episodes_table(folder: Path) -> list[tuple[object, ...]]:
-    with sqlite3.connect(folder / "results.sqlite") as db:
-        return db.execute("SELECT * FROM episodes ORDER BY run_id, episode").fetchall()
 
 
 @pytest.mark.ray
@@ -77,13 +73,6 @@ save_teams = 0
 """
 
 
-def _runs(folder: Path) -> int:
-    try:
-        with sqlite3.connect(folder / "results.sqlite", timeout=0.1) as db:
-            return int(db.execute("SELECT COUNT(*) FROM runs").fetchone()[0])
-    except sqlite3.Error:
-        return 0
-
 
 def test_ctrl_c_stops_cleanly_keeping_finished_runs(tmp_path: Path) -> None:
     exp = tmp_path / "exp.toml"
@@ -93,11 +82,11 @@ def test_ctrl_c_stops_cleanly_keeping_finished_runs(tmp_path: Path) -> None:
            "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
-    while _runs(out) < 2 and time.monotonic() < deadline and proc.poll() is None:
+    while stored_runs(out) < 2 and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.02)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
-    kept = _runs(out)
+    kept = stored_runs(out)
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
     assert 0 < kept < 16

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import os
 import signal
-import sqlite3
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from store_queries import episodes_table, stored_runs
 
 from dcbrl.experiments.backends import make_backend
 from dcbrl.experiments.config import ExperimentConfig, plan
@@ -19,10 +19,6 @@ from dcbrl.experiments.store import StoreError
 
 SMALL = {"dcbrl": {}, "ma-ql": {}, "ma-lql": {}, "ma-hql": {}}
 
-
-def episodes_table(folder: Path) -> list[tuple[object, ...]]:
-    with sqlite3.connect(folder / "results.sqlite") as db:
-        return db.execute("SELECT * FROM episodes ORDER BY run_id, episode").fetchall()
 
 
 def small_plan(**kw: object):  # type: ignore[no-untyped-def]
@@ -81,13 +77,6 @@ def _dcbrl(*args: str) -> list[str]:
     return [sys.executable, "-m", "dcbrl.cli", *args]
 
 
-def _stored_runs(folder: Path) -> int:
-    try:
-        with sqlite3.connect(folder / "results.sqlite", timeout=0.1) as db:
-            return int(db.execute("SELECT COUNT(*) FROM runs").fetchone()[0])
-    except sqlite3.Error:
-        return 0
-
 
 def test_kill_minus_9_then_the_same_command_resumes_to_the_same_store(tmp_path: Path) -> None:
     exp = tmp_path / "exp.toml"
@@ -97,11 +86,11 @@ def test_kill_minus_9_then_the_same_command_resumes_to_the_same_store(tmp_path: 
     proc = subprocess.Popen([*cmd, "--out", str(killed)], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
-    while _stored_runs(killed) < 2 and time.monotonic() < deadline and proc.poll() is None:
+    while stored_runs(killed) < 2 and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.02)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    partial = _stored_runs(killed)
+    partial = stored_runs(killed)
     assert 0 < partial < 16, "the kill should land mid-experiment"
     done = subprocess.run([*cmd, "--out", str(killed)], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr

@@ -1,0 +1,21 @@
+"""Read-only queries on a results folder's store, shared by the runner and backend tests."""
+
+from __future__ import annotations
+
+import sqlite3
+from pathlib import Path
+
+
+def episodes_table(folder: Path) -> list[tuple[object, ...]]:
+    """Every episode row of the folder's store, in a fixed order."""
+    with sqlite3.connect(folder / "results.sqlite") as db:
+        return db.execute("SELECT * FROM episodes ORDER BY run_id, episode").fetchall()
+
+
+def stored_runs(folder: Path) -> int:
+    """How many runs the store holds (0 while it does not exist yet or is locked)."""
+    try:
+        with sqlite3.connect(folder / "results.sqlite", timeout=0.1) as db:
+            return int(db.execute("SELECT COUNT(*) FROM runs").fetchone()[0])
+    except sqlite3.Error:
+        return 0
