@@ -117,3 +117,18 @@ def test_report_of_a_folder_without_store_exits_2(
 ) -> None:
     assert main(["report", str(tmp_path)]) == 2
     assert "Traceback" not in capsys.readouterr().err
+
+
+def test_report_of_a_store_with_wrongly_typed_json_exits_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    exp = tmp_path / "e.toml"
+    exp.write_text("seeds = 1\nepisodes = 5\nsave_teams = 0\n[algorithms.ma-ql]\n")
+    out = tmp_path / "out"
+    assert main(["run", str(exp), "--out", str(out), "--workers", "1", "--no-progress"]) == 0
+    with sqlite3.connect(out / "results.sqlite") as db:
+        db.execute("UPDATE meta SET value = '[1, 2]' WHERE key = 'scenario'")
+    capsys.readouterr()
+    assert main(["report", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "meta scenario is not a JSON object" in err and "Traceback" not in err

@@ -42,7 +42,8 @@ def _add_backend(p: argparse.ArgumentParser) -> None:
     g.add_argument("--address", default=None,
                    help="Ray cluster address (default: $RAY_ADDRESS, else a local instance)")
     g.add_argument("--chunk", type=_positive, default=None,
-                   help="seeds per job, trained batched (default: the config's, 30)")
+                   help="seeds per job, run one after another in one process "
+                   "(default: the config's, 5)")
     g.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 

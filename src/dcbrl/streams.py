@@ -1,10 +1,10 @@
 """Per-world random streams that do not depend on the batch size, backend or worker count.
 
 Each world (one run's seed) owns a `numpy.random.Generator` derived from its seed with
-`SeedSequence` (DESIGN.md, "Randomness"). Drawing from B generators at every step would put a
-Python loop over worlds in the hot path, so each generator fills a block of `block` steps at once;
-because a Generator's stream does not depend on how draws are chunked, world b sees the same
-numbers whatever B and block are.
+`SeedSequence` (DESIGN.md, "Randomness"). `UniformStream` serves the step-by-step API: each
+generator fills a block of `block` steps at once (the training kernel draws its own blocks of
+256 steps); because a Generator's stream does not depend on how draws are chunked, world b sees
+the same numbers whatever B and block are.
 """
 
 from __future__ import annotations

@@ -67,6 +67,10 @@ def test_identity_ignores_output_and_chunk_but_not_parameters() -> None:
         ("colour = 'red'", "colour"),
         ("scenario = 'no-such-scenario'", "no-such-scenario"),
         ("seeds = 'many'", "seeds"),
+        ("seeds = []", "an empty list of seeds"),
+        ("seeds = [0, 3, 0]", "a seed is repeated"),
+        ("[algorithms.dcbrl]\np_cb = [0.5, 0.5]", "algorithms.dcbrl.p_cb: a value is repeated"),
+        ("[channel]\ndelay = [1, 2, 1]", "channel.delay: a value is repeated"),
     ],
 )
 def test_bad_configs_are_refused_naming_the_problem(tmp_path: Path, text: str, needle: str) -> None:

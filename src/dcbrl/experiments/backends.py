@@ -14,7 +14,6 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
-import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any, Protocol
@@ -168,17 +167,3 @@ def make_backend(name: str, workers: int | None = None, address: str | None = No
 def chunks(items: Sequence[Any], size: int) -> Iterator[Sequence[Any]]:
     for i in range(0, len(items), size):
         yield items[i : i + size]
-
-
-def throttled(fn: ProgressFn, seconds: float = 0.5) -> ProgressFn:
-    """A progress callback that forwards accumulated counts at most every `seconds`."""
-    state = {"n": 0, "t": time.monotonic()}
-
-    def call(n: int) -> None:
-        state["n"] += n
-        now = time.monotonic()
-        if now - state["t"] >= seconds:
-            fn(int(state["n"]))
-            state["n"], state["t"] = 0, now
-
-    return call

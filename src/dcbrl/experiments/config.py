@@ -2,7 +2,7 @@
 
 Any algorithm parameter, and any channel field, may be a list of values: the experiment is then
 the cartesian product of those values (a sweep), each combination a *variant*. A run is one
-(algorithm, variant, seed); runs are grouped into jobs of `chunk` seeds, each trained batched.
+(algorithm, variant, seed); runs are grouped into jobs of `chunk` seeds, each run in one process.
 See `docs/experiments.md` for the format.
 """
 
@@ -44,7 +44,9 @@ class ExperimentConfig(BaseModel):
         None, description="episodes per run; default: the scenario's phases summed"
     )
     out: str = Field("results/experiment", description="output folder")
-    chunk: Annotated[int, Field(gt=0)] = Field(30, description="seeds per job (batched)")
+    chunk: Annotated[int, Field(gt=0)] = Field(
+        5, description="seeds per job; a job runs its seeds one after another in one process"
+    )
     save_teams: Annotated[int, Field(ge=0)] = Field(
         1, description="save the trained teams of the first k seeds of each variant"
     )
@@ -63,6 +65,16 @@ class ExperimentConfig(BaseModel):
         for name in v:
             if name not in ALGORITHMS:
                 raise ValueError(f"unknown algorithm {name!r} (known: {', '.join(ALGORITHMS)})")
+        return v
+
+    @field_validator("seeds")
+    @classmethod
+    def _distinct_seeds(cls, v: int | list[int]) -> int | list[int]:
+        if isinstance(v, list):
+            if not v:
+                raise ValueError("an empty list of seeds")
+            if len(set(v)) != len(v):
+                raise ValueError("a seed is repeated")
         return v
 
     @property
@@ -112,6 +124,8 @@ def _product(values: dict[str, Scalar | list[Scalar]], prefix: str) -> list[dict
     for k, c in zip(keys, choices, strict=True):
         if not c:
             raise ConfigError(f"{prefix}{k}: an empty list of values")
+        if len({json.dumps(x) for x in c}) != len(c):
+            raise ConfigError(f"{prefix}{k}: a value is repeated in the list")
     return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*choices)]
 
 

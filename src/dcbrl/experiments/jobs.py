@@ -1,4 +1,4 @@
-"""A job: one variant's chunk of seeds, trained batched; what any backend's worker runs.
+"""A job: one variant's chunk of seeds, trained in one process; what any backend's worker runs.
 
 Jobs and their results are plain data (dicts and arrays) so that they travel to worker
 processes or Ray tasks and back; nothing in them is read from a user's file.
@@ -51,7 +51,7 @@ class JobResult:
 
 
 def run_job(job: Job, progress: Callable[[int], None] | None = None) -> JobResult:
-    """Train the job's seeds batched; an exception is returned as `error`, not raised."""
+    """Train the job's seeds (`train`); an exception is returned as `error`, not raised."""
     start = time.perf_counter()
     pending = [0, time.monotonic()]
 

@@ -32,8 +32,6 @@ from dcbrl.learners.params import LearnerParams
 from dcbrl.learners.tabular import blend_world
 from dcbrl.streams import world_generators
 
-#: Bytes of episode records per world and episode (the fields of EpisodeRecords).
-RECORD_BYTES = 1 + 1 + 8 + 4 + 8 + 8 + 4
 #: Algorithm codes of the kernel: the three update rules, and DCBRL.
 DCBRL_CODE = 3
 #: Steps of uniforms drawn at once (the streams do not depend on it).
@@ -59,6 +57,10 @@ class EpisodeRecords:
 
     def world(self, b: int) -> dict[str, NDArray[np.generic]]:
         return {f.name: getattr(self, f.name)[b] for f in fields(self)}
+
+
+#: Bytes of episode records per world and episode (34: the itemsizes of EpisodeRecords' fields).
+RECORD_BYTES = sum(a.itemsize for a in vars(EpisodeRecords.empty(1, 1)).values())
 
 
 @dataclass

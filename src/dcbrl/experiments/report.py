@@ -131,13 +131,17 @@ def _check_schema(con: sqlite3.Connection, path: Path) -> None:
         )
 
 
-def _json(text: str | None, what: str, path: Path) -> Any:
+def _json(text: str | None, what: str, path: Path, kind: type = dict) -> Any:
+    """Parse a JSON field of the store, which must hold a `kind` (an object or a list)."""
     if text is None:
         return None
     try:
-        return json.loads(text)
+        value = json.loads(text)
     except json.JSONDecodeError as err:
         raise ReportError(f"{path}: {what} is not valid JSON ({err})") from None
+    if not isinstance(value, kind):
+        raise ReportError(f"{path}: {what} is not a JSON {'object' if kind is dict else 'list'}")
+    return value
 
 
 def _sort_key(g: GroupData) -> tuple[int, str, list[tuple[str, int, float, str]]]:
@@ -159,7 +163,7 @@ def load_results(path: Path) -> Results:
         _check_schema(con, path)
         meta = {str(k): str(v) for k, v in con.execute("SELECT key, value FROM meta")}
         scenario = _json(meta.get("scenario"), "meta scenario", path) or {}
-        sp = _json(meta.get("shortest_paths"), "meta shortest_paths", path)
+        sp = _json(meta.get("shortest_paths"), "meta shortest_paths", path, list)
         rows = con.execute(
             "SELECT run_id, algorithm, seed, params, variant, channel, episodes, wall_seconds, "
             "package_version, git_revision FROM runs WHERE status = 'done' "

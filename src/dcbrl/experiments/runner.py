@@ -22,6 +22,7 @@ from dcbrl.experiments.backends import Backend, SerialBackend, chunks
 from dcbrl.experiments.config import ConfigError, Plan, Run
 from dcbrl.experiments.jobs import Job, JobResult
 from dcbrl.experiments.store import ResultsStore, dump_json
+from dcbrl.learners.io import package_version
 
 
 @dataclass
@@ -30,16 +31,6 @@ class RunSummary:
     skipped: int
     stored: int = 0
     failures: list[str] = field(default_factory=list)
-
-
-@functools.cache
-def package_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("dcbrl")
-    except PackageNotFoundError:
-        return "unknown"
 
 
 @functools.cache

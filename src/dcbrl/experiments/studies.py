@@ -441,7 +441,8 @@ def team_size_outputs(out: Path, sizes: Sequence[int]) -> list[Path]:
         "episodes. Steps to success = total steps of the successful episodes (sum over agents), "
         "shown also divided by N. Messages per agent per episode = messages / episode / N. Wall "
         "time per agent-step = `runs.wall_seconds` (the job's wall time divided by its seeds, "
-        "which run batched) / the run's total agent-steps (sum of `episodes.steps`). All: mean "
+        "run one after another in one process) / the run's total agent-steps (sum of "
+        "`episodes.steps`). All: mean "
         f"over seeds, {int(100 * stats.LEVEL)} % percentile bootstrap interval over seeds.",
         "",
         f"Episodes per run: {', '.join(str(e) for e in rows[0]['episodes'])}.",

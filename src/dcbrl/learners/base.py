@@ -1,4 +1,7 @@
-"""What the training loop asks of a learner team, batched over B worlds of N agents."""
+"""The step-by-step API of a learner team over B worlds of N agents (PettingZoo driver, replay).
+
+`dcbrl.experiments.loop.train` does not go through it: its kernel calls the same per-world
+functions directly."""
 
 from __future__ import annotations
 

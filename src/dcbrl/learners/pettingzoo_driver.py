@@ -21,8 +21,9 @@ environment is one world, so B = 1. The mapping from the PettingZoo side to the 
   truncated*; pass ``success_fn(infos, returns) -> bool`` to decide otherwise, where ``infos`` maps
   each agent to its last info dict of the episode and ``returns`` to its episode return.
 
-The same learner methods as `dcbrl.experiments.loop.train` run in the same order: act -> env step ->
-learn -> channel send -> deliver -> receive, and `end_episodes` when the episode is over.
+The learner's methods call the same per-world kernels as `dcbrl.experiments.loop.run_world`, in
+its step order: act -> env step -> learn -> channel send -> deliver -> receive, and
+`end_episodes` when the episode is over.
 """
 
 from __future__ import annotations

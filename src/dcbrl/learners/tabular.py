@@ -96,12 +96,6 @@ class QTables:
     ) -> None:
         self.q = np.zeros((n_worlds, n_agents, n_obs, n_actions), dtype=dtype)
 
-    def rows(self, obs: I) -> F:
-        """Q[b, n, o^p] for every world and agent: [B, N, A]."""
-        b = np.arange(obs.shape[0])[:, None]
-        n = np.arange(obs.shape[1])[None, :]
-        return self.q[b, n, obs].astype(np.float64, copy=False)
-
     def blend_shared(
         self, delivery: Delivery, alpha1: float, alpha2: float, mode: consensus.Mode
     ) -> None:
