@@ -41,6 +41,7 @@ from dcbrl.comms.channel import Channel, ChannelConfig
 from dcbrl.learners import Learner, make_learner, make_params
 from dcbrl.learners.base import Bool, F, I
 from dcbrl.learners.params import LearnerParams
+from dcbrl.learners.tabular import epsilon_greedy
 from dcbrl.streams import world_generators
 
 SuccessFn = Callable[[dict[str, dict[str, Any]], dict[str, float]], bool]
@@ -248,9 +249,11 @@ def _rows(arr: NDArray[Any], obs: I) -> NDArray[Any]:
 
 def greedy_actions(learner: Learner, obs: I) -> I:
     """The deterministic greedy policy [B, N]: the CB case's action where one exists (DCBRL),
-    else the first action of maximal Q. Reads `learner.state()`; the learner is not changed."""
+    else the first action of maximal Q (`tabular.choose` with epsilon 0 and a zero draw).
+    Reads `learner.state()`; the learner is not changed."""
     arrays = learner.state()
-    actions: I = np.argmax(_rows(arrays["q"], obs), axis=-1).astype(np.int64)
+    zero = np.zeros(obs.shape)
+    actions = epsilon_greedy(_rows(arrays["q"], obs).astype(np.float64), 0.0, zero, zero)
     if "cb_present" in arrays:
         found = _rows(arrays["cb_present"], obs)
         actions = np.where(found, _rows(arrays["cb_action"], obs), actions)
@@ -262,11 +265,8 @@ def behaviour_actions(learner: Learner, obs: I, rng: np.random.Generator) -> I:
     with probability p_cb the CB action where a case exists (DCBRL), else epsilon-greedy on Q."""
     params: LearnerParams = learner.params
     arrays = learner.state()
-    q = _rows(arrays["q"], obs)
-    explore = rng.random(obs.shape) < params.epsilon
-    actions: I = np.where(
-        explore, rng.integers(0, q.shape[-1], obs.shape), np.argmax(q, axis=-1)
-    ).astype(np.int64)
+    q = _rows(arrays["q"], obs).astype(np.float64)
+    actions = epsilon_greedy(q, params.epsilon, rng.random(obs.shape), rng.random(obs.shape))
     if "cb_present" in arrays:
         p_cb = float(getattr(params, "p_cb", 0.0))
         use_cb = _rows(arrays["cb_present"], obs) & (rng.random(obs.shape) < p_cb)
