@@ -42,6 +42,7 @@ def steps_loop(n: int, do_act: bool, env: Any, state: Any, u: Any, q: Any, obs: 
     pos, at_target, claimed, t_ep, returns, steps, actions, rewards, acting, absorbing, hit = state
     ends = 0
     n_agents = pos.shape[0]
+    arrived = np.zeros(n_agents, np.bool_)
     for i in range(n):
         for a in range(n_agents):
             acting[a] = not at_target[a]
@@ -51,7 +52,7 @@ def steps_loop(n: int, do_act: bool, env: Any, state: Any, u: Any, q: Any, obs: 
             actions[a] = (i + a) % 4
         s, f, tr = step_world(pos, at_target, claimed, t_ep, returns, steps, actions, 0,
                               next_cell, obstacles, targets, target_cells, team, collisions,
-                              ro, rt, rs, max_steps, rewards, acting, absorbing, hit)
+                              ro, rt, rs, max_steps, rewards, acting, absorbing, hit, arrived)
         if s or f or tr:
             pos[:] = starts
             at_target[:] = False

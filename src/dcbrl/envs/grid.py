@@ -147,6 +147,7 @@ class GridWorlds:
         )
         phase = self.phase
         r = self.rewards
+        arrived = np.zeros(n, dtype=bool)
         for w in range(b):
             if not live_w[w]:
                 continue
@@ -156,7 +157,7 @@ class GridWorlds:
                 self.obstacles, self.targets, self.target_cells, self.team,
                 self.scenario.options.collisions, float(r.obstacle), float(r.target),
                 float(r.step), self.scenario.max_steps, out.rewards[w], out.acting[w],
-                out.absorbing[w], out.hit[w],
+                out.absorbing[w], out.hit[w], arrived,
             )
         return replace(out, next_obs=self.observe())
 
@@ -168,68 +169,31 @@ def step_world(
     next_cell: IntArray, obstacles: BoolArray, targets: IntArray, target_cells: IntArray,
     team: bool, collisions: bool, r_obstacle: float, r_target: float, r_step: float,
     max_steps: int, rewards: FloatArray, acting: BoolArray, absorbing: BoolArray, hit: BoolArray,
+    arrived: BoolArray,
 ) -> tuple[bool, bool, bool]:
     """One step of one world (SPEC section 1): every acting agent moves at once.
 
     An agent moving into an obstacle hits it (-100; the team's episode ends, a failure); one
     reaching its target (+100) stops there; any other move costs -1. Collisions (an option) undo
-    moves into a cell another agent will hold. Returns (success, failure, truncated).
+    moves into a cell another agent will hold. Outputs [N]: rewards, acting, absorbing, hit,
+    arrived (reached its target this step). Returns (success, failure, truncated).
     """
     n_agents = pos.shape[0]
-    if collisions or team:  # the rules that look at the other agents' moves
-        return _step_interacting(pos, at_target, claimed, t, returns, steps, actions, phase,
-                                 next_cell, obstacles, targets, target_cells, team, collisions,
-                                 r_obstacle, r_target, r_step, max_steps, rewards, acting,
-                                 absorbing, hit)
-    failure, done = False, True
-    for n in range(n_agents):
-        acting[n] = not at_target[n]
-        arrived = False
-        if acting[n]:
-            cell = next_cell[pos[n], actions[n]]
-            hit[n] = obstacles[phase, cell]
-            arrived = not hit[n] and cell == targets[n]
-            rewards[n] = r_obstacle if hit[n] else (r_target if arrived else r_step)
-            pos[n] = cell
-            at_target[n] = arrived
-            returns[n] += rewards[n]
-            steps[n] += 1
-        else:
-            hit[n] = False
-            rewards[n] = 0.0
-        absorbing[n] = arrived or hit[n]
-        failure |= hit[n]
-        done &= at_target[n]
-    t[0] += 1
-    success = done and not failure
-    truncated = bool(t[0] >= max_steps) and not success and not failure
-    for n in range(n_agents):
-        absorbing[n] |= acting[n] and (failure or success)
-    return success, failure, truncated
-
-
-@jit
-def _step_interacting(
-    pos: IntArray, at_target: BoolArray, claimed: BoolArray, t: IntArray,
-    returns: FloatArray, steps: IntArray, actions: IntArray, phase: int,
-    next_cell: IntArray, obstacles: BoolArray, targets: IntArray, target_cells: IntArray,
-    team: bool, collisions: bool, r_obstacle: float, r_target: float, r_step: float,
-    max_steps: int, rewards: FloatArray, acting: BoolArray, absorbing: BoolArray, hit: BoolArray,
-) -> tuple[bool, bool, bool]:
-    """`step_world` with collisions or team targets: all proposed moves first, then the rules."""
-    n_agents = pos.shape[0]
-    proposed = pos.copy()
+    # collisions compare the proposed moves with the cells held now: only they need a copy
+    proposed = pos.copy() if collisions else pos
     for n in range(n_agents):
         acting[n] = not at_target[n]
         if acting[n]:
             proposed[n] = next_cell[pos[n], actions[n]]
         # a move into an obstacle is a hit whatever the others do: decided before collisions
         hit[n] = acting[n] and obstacles[phase, proposed[n]]
-    moving = acting & ~hit
     if collisions:
-        _resolve_collisions(proposed, pos, moving, targets, target_cells, team)
-    arrived = _claim(proposed, moving, claimed, target_cells) if team else (
-        moving & (proposed == targets))
+        _resolve_collisions(proposed, pos, acting & ~hit, targets, target_cells, team)
+    if team:
+        _claim(proposed, acting & ~hit, claimed, target_cells, arrived)
+    else:
+        for n in range(n_agents):
+            arrived[n] = acting[n] and not hit[n] and proposed[n] == targets[n]
     failure = False
     for n in range(n_agents):
         rewards[n] = 0.0
@@ -250,27 +214,25 @@ def _step_interacting(
 
 
 @jit
-def _claim(proposed: IntArray, moving: BoolArray, claimed: BoolArray, target_cells: IntArray
-           ) -> BoolArray:
-    """The "team" rule: the agents that claim a target cell this step (and mark it claimed).
-
-    An agent claims the target cell it moves onto if the cell is unclaimed and no lower-numbered
-    agent moves onto it in the same step.
+def _claim(proposed: IntArray, moving: BoolArray, claimed: BoolArray, target_cells: IntArray,
+           arrived: BoolArray) -> None:
+    """The "team" rule: which agents claim a target cell this step (into `arrived`; the cell is
+    marked claimed). An agent claims the target cell it moves onto if the cell is unclaimed and
+    no lower-numbered agent moves onto it in the same step.
     """
     n_agents = proposed.shape[0]
     k = np.minimum(np.searchsorted(target_cells, proposed), target_cells.shape[0] - 1)
     candidate = np.zeros(n_agents, dtype=np.bool_)
     for i in range(n_agents):
         candidate[i] = moving[i] and target_cells[k[i]] == proposed[i] and not claimed[k[i]]
-    arrived = candidate.copy()
     for i in range(n_agents):
+        arrived[i] = candidate[i]
         for j in range(i):
             if candidate[j] and k[j] == k[i]:
                 arrived[i] = False
     for i in range(n_agents):
         if arrived[i]:
             claimed[k[i]] = True
-    return arrived
 
 
 @jit

@@ -159,8 +159,6 @@ def make_backend(name: str, workers: int | None = None, address: str | None = No
         if workers == 1:
             return SerialBackend()
         return LocalBackend(workers)
-    if name == "serial":
-        return SerialBackend()
     raise ValueError(f"unknown backend {name!r} (known: local, ray)")
 
 

@@ -109,6 +109,7 @@ def run_world(  # noqa: C901 - one step of the algorithm, read top to bottom
     actions = np.zeros(n_agents, np.int64)
     rewards, acting = np.zeros(n_agents), np.zeros(n_agents, np.bool_)
     absorbing, hit = np.zeros(n_agents, np.bool_), np.zeros(n_agents, np.bool_)
+    arrived = np.zeros(n_agents, np.bool_)
     u_block, u_drop = np.empty((BLOCK, n_agents, 4)), np.ones((n_agents, n_agents))
     drop_block = np.ones((BLOCK, n_agents, n_agents))
     send, reused = np.zeros(n_agents, np.bool_), np.zeros(n_agents, np.bool_)
@@ -137,7 +138,7 @@ def run_world(  # noqa: C901 - one step of the algorithm, read top to bottom
         success, failure, truncated = step_world(
             pos, at_target, claimed, t_episode, returns, steps, actions, phase, next_cell,
             obstacles, targets, target_cells, team, collisions, r_obstacle, r_target, r_step,
-            max_steps, rewards, acting, absorbing, hit)
+            max_steps, rewards, acting, absorbing, hit, arrived)
         _observe(pos, phase, codes, next_obs)
         # learn
         if algorithm == DCBRL_CODE:
