@@ -25,6 +25,7 @@ from dcbrl.cbr.share import collect_world
 from dcbrl.comms.channel import ChannelConfig, deliver_world, send_world
 from dcbrl.envs.grid import GridWorlds, step_world
 from dcbrl.envs.scenario import Scenario
+from dcbrl.experiments.records import EpisodeRecords
 from dcbrl.learners import Learner, independent, make_learner
 from dcbrl.learners import dcbrl as dcbrl_
 from dcbrl.learners.consensus import self_weight
@@ -36,31 +37,6 @@ from dcbrl.streams import world_generators
 DCBRL_CODE = 3
 #: Steps of uniforms drawn at once (the streams do not depend on it).
 BLOCK = 256
-
-
-@dataclass
-class EpisodeRecords:
-    """Per-episode metrics [B, E] (SPEC section 5); `steps` sums over agents the steps each took."""
-
-    phase: NDArray[np.int8]
-    success: NDArray[np.bool_]
-    team_return: NDArray[np.float64]
-    steps: NDArray[np.int32]
-    messages: NDArray[np.int64]
-    bytes: NDArray[np.int64]
-    cb_size: NDArray[np.int32]
-
-    @classmethod
-    def empty(cls, n_worlds: int, n_episodes: int) -> EpisodeRecords:
-        dtypes = [np.int8, np.bool_, np.float64, np.int32, np.int64, np.int64, np.int32]
-        return cls(*(np.zeros((n_worlds, n_episodes), dtype=d) for d in dtypes))
-
-    def world(self, b: int) -> dict[str, NDArray[np.generic]]:
-        return {f.name: getattr(self, f.name)[b] for f in fields(self)}
-
-
-#: Bytes of episode records per world and episode (34: the itemsizes of EpisodeRecords' fields).
-RECORD_BYTES = sum(a.itemsize for a in vars(EpisodeRecords.empty(1, 1)).values())
 
 
 @dataclass
