@@ -1,0 +1,309 @@
+"""The rover world as a PettingZoo ``ParallelEnv``: a façade over `RoverWorlds` with B = 1.
+
+- Agents are ``rover_0 .. rover_{N-1}``; observations are float32 vectors in
+  ``Box(OBS_LOW, OBS_HIGH)`` (`dcbrl.envs.rover.dynamics` gives the layout), actions
+  ``Discrete(8)`` headings.
+- A rover that reaches its target is terminated and leaves ``self.agents``. When the episode
+  ends (success, failure, the step cap) every remaining rover is terminated (success, failure)
+  or truncated (step cap) and ``self.agents`` becomes empty.
+- The storm phase follows an episode counter, as in the grid façade: the first `reset` starts
+  episode 0, each `reset` after an ended episode the next one, a `reset` mid-episode restarts
+  the same one; ``options={"episode": k}`` or ``{"phase": p}`` choose; other keys are ignored.
+- ``reset(seed=s)`` seeds the slip-noise Generator (``world_rngs(s, 1)[0]``) and the agents'
+  spaces (rover i with ``s + i``); a reset without a seed continues the current generator. An
+  environment never seeded draws its generator from the OS's entropy, as Gymnasium's do.
+
+`register_rover` registers ``"dcbrl/Rover-v0"`` with PettingZoo's registries, then
+``pettingzoo.make("parallel", "dcbrl/Rover-v0", scenario="rover-crater")``.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import pettingzoo
+from gymnasium import spaces
+from numpy.typing import NDArray
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from dcbrl.envs.rover.dynamics import (
+    N_HEADINGS,
+    OBS_HIGH,
+    OBS_LOW,
+    RoverStepResult,
+    RoverWorlds,
+    in_hazard,
+    world_rngs,
+)
+from dcbrl.envs.rover.scenario import RoverScenario, load_rover_scenario
+
+#: The id under which `register_rover` registers the environment (parallel and AEC registries).
+ROVER_ENV_ID = "dcbrl/Rover-v0"
+
+#: Pixels per plane unit in ``rgb_array`` renders.
+UNIT_PX = 8
+
+_FREE = (200, 160, 120)
+_HAZARD = (60, 45, 40)
+_STORM = (150, 120, 90)
+_TARGET = (80, 190, 90)
+_ROVER = (40, 110, 220)
+_ROVER_DONE = (250, 250, 250)
+_GLYPHS = "0123456789abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ@$"
+
+
+class RoverParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo ships no types
+    """The continuous-state rover world of one scenario for PettingZoo's parallel API."""
+
+    metadata: ClassVar[dict[str, Any]] = {
+        "name": "dcbrl_rover_v0",
+        "render_modes": ["ansi", "rgb_array", "human"],
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self, scenario: str | Path | RoverScenario = "rover-crater",
+        render_mode: str | None = None,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode {render_mode!r} is not supported; "
+                f"use one of {self.metadata['render_modes']} or None"
+            )
+        self.scenario = (
+            scenario if isinstance(scenario, RoverScenario) else load_rover_scenario(scenario)
+        )
+        self.render_mode = render_mode
+        self.core = RoverWorlds(self.scenario, 1, rngs=[np.random.default_rng()])
+        self.possible_agents: list[str] = [f"rover_{i}" for i in range(self.scenario.n_agents)]
+        self._index = {name: i for i, name in enumerate(self.possible_agents)}
+        low, high = OBS_LOW.astype(np.float32), OBS_HIGH.astype(np.float32)
+        self._observation_spaces = {
+            a: spaces.Box(low, high, dtype=np.float32) for a in self.possible_agents
+        }
+        self._action_spaces = {a: spaces.Discrete(N_HEADINGS) for a in self.possible_agents}
+        self.agents: list[str] = []
+        self._started = False
+        self._ended = False
+        self.core.reset()
+
+    # ---- spaces (the same object on every call, so that seeding them works) ---------------------
+    def observation_space(self, agent: str) -> spaces.Box:
+        """Box of 12 floats: position, 8 ranges, bearing and distance to the target."""
+        return self._observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Discrete:
+        """Discrete(8): heading k * 45 degrees counter-clockwise from east."""
+        return self._action_spaces[agent]
+
+    # ---- episode state -----------------------------------------------------------------------
+    @property
+    def episode(self) -> int:
+        """Index (0-based) of the current episode; it selects the storm phase."""
+        return int(self.core.episode[0])
+
+    @property
+    def phase(self) -> int:
+        """Storm phase (0-based) of the current episode."""
+        return int(self.core.phase[0])
+
+    @property
+    def positions(self) -> NDArray[np.float64]:
+        """[N, 2] position of every rover, including those already at their target."""
+        return self.core.pos[0].copy()
+
+    def _observations(self, agents: list[str]) -> dict[str, NDArray[np.float32]]:
+        obs = self.core.observe()[0].astype(np.float32)
+        return {a: obs[self._index[a]] for a in agents}
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, NDArray[np.float32]], dict[str, dict[str, Any]]]:
+        """Start an episode (the next one after an ended episode; see the module docstring)."""
+        if seed is not None:
+            self.core.rngs = world_rngs(seed, 1)
+            for i, agent in enumerate(self.possible_agents):
+                self._action_spaces[agent].seed(seed + i)
+                self._observation_spaces[agent].seed(seed + i)
+        episode = self._next_episode(options or {})
+        self.core.episode[0] = episode
+        self.core.reset_worlds(np.ones(1, dtype=bool), advance=False)
+        self._started = True
+        self._ended = False
+        self.agents = self.possible_agents[:]
+        infos = {a: {"episode": episode, "phase": self.phase} for a in self.agents}
+        return self._observations(self.agents), infos
+
+    def _next_episode(self, options: dict[str, Any]) -> int:
+        """The episode index a reset starts, from the options or the counter."""
+        if "episode" in options:
+            k = options["episode"]
+            if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 0:
+                raise ValueError(f"options['episode'] must be an integer >= 0, got {k!r}")
+            return int(k)
+        if "phase" in options:
+            p = options["phase"]
+            n = len(self.scenario.phases)
+            if isinstance(p, bool) or not isinstance(p, int | np.integer) or not 0 <= p < n:
+                raise ValueError(f"options['phase'] must be an integer in 0..{n - 1}, got {p!r}")
+            return self.scenario.phase_starts[int(p)]
+        if not self._started:
+            return 0
+        return self.episode + 1 if self._ended else self.episode
+
+    def step(
+        self, actions: dict[str, Any]
+    ) -> tuple[
+        dict[str, NDArray[np.float32]],
+        dict[str, float],
+        dict[str, bool],
+        dict[str, bool],
+        dict[str, dict[str, Any]],
+    ]:
+        """Move every live rover along its heading; dicts are keyed by the rovers live before.
+
+        Every live rover needs an action; actions for rovers no longer live are ignored.
+        """
+        if not self.agents:
+            raise RuntimeError("step() called with no live agents: call reset() first")
+        acts = np.zeros((1, self.scenario.n_agents), dtype=np.int64)
+        for agent in self.agents:
+            if agent not in actions or actions[agent] is None:
+                raise ValueError(f"no action for live agent {agent!r}")
+            a = actions[agent]
+            if isinstance(a, bool) or not isinstance(a, int | np.integer) or not 0 <= a < 8:
+                raise ValueError(f"action for {agent!r} must be an integer in 0..7")
+            acts[0, self._index[agent]] = int(a)
+        res = self.core.step(acts)
+        live = self.agents
+        obs = res.next_obs[0].astype(np.float32)
+        observations, rewards, terminations, truncations, infos = {}, {}, {}, {}, {}
+        for agent in live:
+            i = self._index[agent]
+            observations[agent] = obs[i]
+            rewards[agent] = float(res.rewards[0, i])
+            terminations[agent] = bool(res.absorbing[0, i])
+            truncations[agent] = bool(res.truncated[0]) and not terminations[agent]
+            infos[agent] = self._step_info(res, i)
+        self._ended = bool(res.ended[0])
+        self.agents = [
+            a for a in live if not (terminations[a] or truncations[a]) and not self._ended
+        ]
+        if self.render_mode == "human":
+            self.render()
+        return observations, rewards, terminations, truncations, infos
+
+    def _step_info(self, res: RoverStepResult, i: int) -> dict[str, Any]:
+        """What a learner or a logger wants to know about rover i's step and the team's outcome."""
+        return {
+            "episode": self.episode,
+            "phase": self.phase,
+            "step": int(self.core.t[0]),
+            "hit_obstacle": bool(res.hit[0, i]),
+            "at_target": bool(self.core.at_target[0, i]),
+            "return": float(self.core.returns[0, i]),
+            "success": bool(res.success[0]),
+            "failure": bool(res.failure[0]),
+            "truncated": bool(res.truncated[0]),
+        }
+
+    # ---- rendering ---------------------------------------------------------------------------
+    def render(self) -> str | NDArray[np.uint8] | None:
+        """``ansi``: a character map; ``rgb_array``: an image; ``human``: the map printed."""
+        if self.render_mode is None:
+            warnings.warn("render() called with render_mode=None", stacklevel=2)
+            return None
+        if self.render_mode == "rgb_array":
+            return self.rgb_frame()
+        frame = self.ansi_frame()
+        if self.render_mode == "human":
+            print(frame + "\n")
+            return None
+        return frame
+
+    def _hazard_map(self, cols: int, rows: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        """[rows, cols] which sample points (cell centres, row 0 at the north edge) are in a
+        crater, and which in the storm band, in the current phase."""
+        sc = self.scenario
+        xs = (np.arange(cols) + 0.5) * sc.width / cols
+        ys = sc.height - (np.arange(rows) + 0.5) * sc.height / rows
+        crater = np.zeros((rows, cols), dtype=bool)
+        storm = np.zeros((rows, cols), dtype=bool)
+        empty = np.zeros((0, 3))
+        no_storm = np.zeros(1, dtype=np.int64)
+        for r, y in enumerate(ys):
+            for c, x in enumerate(xs):
+                crater[r, c] = in_hazard(
+                    x, y, 0, self.core.craters, self.core.storm, no_storm
+                )
+                storm[r, c] = in_hazard(
+                    x, y, self.phase, empty, self.core.storm, self.core.storm_count
+                )
+        return crater, storm
+
+    def _cell_of(self, point: NDArray[np.float64], cols: int, rows: int) -> tuple[int, int]:
+        sc = self.scenario
+        c = min(int(point[0] / sc.width * cols), cols - 1)
+        r = min(int((sc.height - point[1]) / sc.height * rows), rows - 1)
+        return r, c
+
+    def ansi_frame(self) -> str:
+        """One character per plane unit, north up: ``O`` crater, ``~`` storm, ``T`` target
+        centre, rovers by glyph (0-9, a-z, ...), ``.`` free ground."""
+        sc = self.scenario
+        cols, rows = max(int(round(sc.width)), 1), max(int(round(sc.height)), 1)
+        crater, storm = self._hazard_map(cols, rows)
+        grid = np.where(crater, "O", np.where(storm, "~", ".")).astype("<U1")
+        for t in sc.targets:
+            grid[self._cell_of(np.asarray(t.centre), cols, rows)] = "T"
+        for i, p in enumerate(self.core.pos[0]):
+            grid[self._cell_of(p, cols, rows)] = _GLYPHS[i % len(_GLYPHS)]
+        header = f"episode {self.episode} phase {self.phase} step {int(self.core.t[0])}"
+        return header + "\n" + "\n".join("".join(row) for row in grid)
+
+    def rgb_frame(self) -> NDArray[np.uint8]:
+        """An image, UNIT_PX pixels per plane unit, north up: hazards dark, the storm band grey,
+        target discs green, rovers blue squares (white once at their target)."""
+        sc = self.scenario
+        cols = max(int(round(sc.width * UNIT_PX)), 1)
+        rows = max(int(round(sc.height * UNIT_PX)), 1)
+        xs = (np.arange(cols) + 0.5) * sc.width / cols
+        ys = sc.height - (np.arange(rows) + 0.5) * sc.height / rows
+        gx, gy = np.meshgrid(xs, ys)
+        img = np.empty((rows, cols, 3), dtype=np.uint8)
+        img[:] = _FREE
+        rects, count = self.core.storm, self.core.storm_count
+        for x0, y0, x1, y1 in rects[self.phase, : int(count[self.phase])]:
+            img[(gx >= x0) & (gx <= x1) & (gy >= y0) & (gy <= y1)] = _STORM
+        for cx, cy, r in self.core.craters:
+            img[np.hypot(gx - cx, gy - cy) < r] = _HAZARD
+        for t in sc.targets:
+            img[np.hypot(gx - t.centre[0], gy - t.centre[1]) <= t.radius] = _TARGET
+        half = max(UNIT_PX // 3, 1)
+        for i, p in enumerate(self.core.pos[0]):
+            r, c = self._cell_of(p, cols, rows)
+            colour = _ROVER_DONE if self.core.at_target[0, i] else _ROVER
+            img[max(r - half, 0) : r + half + 1, max(c - half, 0) : c + half + 1] = colour
+        return img
+
+    def close(self) -> None:
+        """Nothing to release: rendering opens no window."""
+
+
+def rover_env(**kwargs: Any) -> Any:
+    """The AEC version (PettingZoo's ``parallel_to_aec`` over `RoverParallelEnv`)."""
+    return parallel_to_aec(RoverParallelEnv(**kwargs))
+
+
+def register_rover() -> None:
+    """Register ``dcbrl/Rover-v0`` in PettingZoo's parallel and AEC registries (idempotent)."""
+    if ROVER_ENV_ID not in pettingzoo.parallel_registry:
+        pettingzoo.register(
+            "parallel", ROVER_ENV_ID, entry_point=f"{__name__}:RoverParallelEnv"
+        )
+    if ROVER_ENV_ID not in pettingzoo.aec_registry:
+        pettingzoo.register("aec", ROVER_ENV_ID, entry_point=f"{__name__}:rover_env")
