@@ -73,7 +73,7 @@ class Rover(_Model):
 
 
 class Storm(_Model):
-    """The dust-storm band [ours]: a vertical strip ``width`` wide over the plane's full height,
+    """The dust-storm band [ours]: a vertical strip ``width`` wide over the plane's height,
     except the passable ``gaps`` (``[y_low, y_high]`` intervals); each phase gives its left edge.
     A rover whose position falls in the closed band outside the open gaps is lost as in a
     crater."""
@@ -203,16 +203,15 @@ class RoverScenario(_Model):
         return rects, count
 
     def _band_pieces(self) -> list[tuple[float, float]]:
-        """The y intervals of the band that the gaps leave closed; the first and last reach one
-        unit past the plane's edges."""
-        pieces, y = [], -1.0
+        """The y intervals of [0, height] that the gaps leave closed."""
+        pieces, y = [], 0.0
         for lo, hi in sorted(self.storm.gaps):
-            if lo > y:
+            if lo >= y and y <= self.height:
                 pieces.append((y, min(lo, self.height)))
             y = max(y, hi)
-        if y < self.height + 1.0:
-            pieces.append((y, self.height + 1.0))
-        return [(a, b) for a, b in pieces if b > a]
+        if y <= self.height:
+            pieces.append((y, self.height))
+        return pieces  # a piece may be a single line y = y0 (a gap's closed edge)
 
     # ---- validation -------------------------------------------------------------------------
     @model_validator(mode="after")
