@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numba
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
@@ -174,7 +175,7 @@ def _march(sc: RoverScenario, phase: int, x: float, y: float, k: int) -> float:
         inside |= np.hypot(px - c.centre[0], py - c.centre[1]) < c.radius
     sx = sc.phases[phase].storm_x
     if sx is not None:
-        band = (sx <= px) & (px <= sx + sc.storm.width) & (0 <= py) & (py <= sc.height)
+        band = (sx <= px) & (px <= sx + sc.storm.width) & (py >= 0) & (py <= sc.height)
         for lo, hi in sc.storm.gaps:
             band &= ~((lo < py) & (py < hi))
         inside |= band
@@ -245,3 +246,18 @@ def test_noise_blocks_equal_step_draws() -> None:
     a, b = world_rngs(5, 1)[0], world_rngs(5, 1)[0]
     block = a.standard_normal((7, 8, 2))
     assert np.array_equal(block, np.stack([b.standard_normal((8, 2)) for _ in range(7)]))
+
+
+def test_compiled_draws_equal_numpy_draws() -> None:
+    """A training kernel may draw the slip inside numba from the world's Generator: its draws
+    equal NumPy's, so the kernel and `RoverWorlds.step` see the same noise."""
+    @numba.njit
+    def draw(rng: np.random.Generator, n_steps: int, n: int) -> np.ndarray:
+        out = np.empty((n_steps, n, 2))
+        for k in range(n_steps):
+            out[k] = rng.standard_normal((n, 2))
+        return out
+
+    compiled = draw(world_rngs(9, 1)[0], 5, 8)
+    plain = world_rngs(9, 1)[0]
+    assert np.array_equal(compiled, np.stack([plain.standard_normal((8, 2)) for _ in range(5)]))

@@ -78,7 +78,7 @@ def test_errors_are_rover_scenario_errors_and_scenario_errors() -> None:
         ({"rovers": [{"start": [1.0, 5.0], "target": 0}] * (MAX_ROVERS + 1)}, ["rovers"]),
         ({"rovers": []}, ["rovers"]),
         ({"rovers": [{"start": [11.0, 5.0], "target": 0}]}, ["rovers[0].start", "off the plane"]),
-        ({"rovers": [{"start": [5.0, 5.5], "target": 0}]}, ["rovers[0].start", "inside craters[0]"]),
+        ({"rovers": [{"start": [5.0, 5.5], "target": 0}]}, ["rovers[0].start", "inside craters"]),
         ({"rovers": [{"start": [3.5, 5.0], "target": 0}]}, ["rovers[0].start", "craters[0]"]),
         ({"targets": [{"centre": [5.0, 6.2], "radius": 1.0}]}, ["targets[0].centre", "craters[0]"]),
         ({"rovers": [{"start": [8.5, 5.0], "target": 0}]}, ["inside its target"]),

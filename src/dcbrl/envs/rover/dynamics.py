@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import jit
+from dcbrl._jit import jit, jit_inline
 from dcbrl.envs.rover.scenario import RoverScenario
 
 IntArray = NDArray[np.int64]
@@ -213,7 +213,7 @@ def step_world(
     """
     n_rovers = pos.shape[0]
     failure = False
-    arrived = np.zeros(n_rovers, dtype=np.bool_)
+    arrived = absorbing  # holds "reached its target this step" until the last loop
     for n in range(n_rovers):
         acting[n] = not at_target[n]
         hit[n] = False
@@ -261,59 +261,70 @@ def step_worlds(
 
 
 @jit
-def ray_range(x: float, y: float, ux: float, uy: float, phase: int, craters: FloatArray,
-              storm: FloatArray, storm_count: IntArray, max_range: float) -> float:
-    """Distance from (x, y) along the unit vector (ux, uy) to the nearest hazard edge, clipped at
-    `max_range` (0 when the point is inside a hazard)."""
-    best = max_range
-    for c in range(craters.shape[0]):
-        px, py, r = x - craters[c, 0], y - craters[c, 1], craters[c, 2]
-        cc = px * px + py * py - r * r
-        if cc < 0.0:
-            return 0.0
-        b = ux * px + uy * py
-        disc = b * b - cc
-        if disc >= 0.0 and b < 0.0:
-            best = min(best, -b - math.sqrt(disc))
-    for k in range(storm_count[phase]):
-        t_in, t_out = 0.0, max_range
-        for axis in range(2):
-            p = x if axis == 0 else y
-            u = ux if axis == 0 else uy
-            lo, hi = storm[phase, k, axis], storm[phase, k, axis + 2]
-            if u == 0.0:
-                if p < lo or p > hi:
-                    t_in, t_out = 1.0, 0.0
-            else:
-                t0, t1 = (lo - p) / u, (hi - p) / u
-                t_in = max(t_in, min(t0, t1))
-                t_out = min(t_out, max(t0, t1))
-        if t_in <= t_out:
-            best = min(best, t_in)
-    return best
+def observe_world(pos: FloatArray, phase: int, headings: FloatArray, targets: FloatArray,
+                  craters: FloatArray, storm: FloatArray, storm_count: IntArray, width: float,
+                  height: float, sensor_range: float, out: FloatArray) -> None:
+    """o^p of every rover of one world into `out` [N, OBS_DIM] (module docstring).
 
-
-@jit
-def observe_world(pos: FloatArray, phase: int, targets: FloatArray, craters: FloatArray,
-                  storm: FloatArray, storm_count: IntArray, width: float, height: float,
-                  sensor_range: float, out: FloatArray) -> None:
-    """o^p of every rover of one world into `out` [N, OBS_DIM] (module docstring)."""
+    Each range finder k reads the distance along ``headings[k]`` to the nearest crater circle or
+    storm rectangle, clipped at `sensor_range` (0 inside a hazard); hazards further than the
+    range are skipped.
+    """
     diag = math.hypot(width, height)
+    big = sensor_range
     for n in range(pos.shape[0]):
         x, y = pos[n, 0], pos[n, 1]
         out[n, 0], out[n, 1] = x / width, y / height
+        ranges = out[n, 2 : 2 + N_RAYS]
+        ranges[:] = big
+        for c in range(craters.shape[0]):
+            px, py, r = x - craters[c, 0], y - craters[c, 1], craters[c, 2]
+            d2 = px * px + py * py
+            if d2 >= (big + r) * (big + r):
+                continue
+            cc = d2 - r * r
+            if cc < 0.0:
+                ranges[:] = 0.0
+                break
+            for k in range(N_RAYS):
+                b = headings[k, 0] * px + headings[k, 1] * py
+                disc = b * b - cc
+                if b < 0.0 and disc >= 0.0:
+                    ranges[k] = min(ranges[k], -b - math.sqrt(disc))
+        for q in range(storm_count[phase]):
+            x0, y0 = storm[phase, q, 0], storm[phase, q, 1]
+            x1, y1 = storm[phase, q, 2], storm[phase, q, 3]
+            if math.hypot(max(x0 - x, 0.0, x - x1), max(y0 - y, 0.0, y - y1)) > big:
+                continue
+            for k in range(N_RAYS):
+                ranges[k] = min(ranges[k], _slab(x, y, headings[k, 0], headings[k, 1],
+                                                  x0, y0, x1, y1, big))
         for k in range(N_RAYS):
-            ang = k * math.pi / 4
-            ux, uy = math.cos(ang), math.sin(ang)
-            if abs(ux) < 1e-12:
-                ux = 0.0
-            if abs(uy) < 1e-12:
-                uy = 0.0
-            rng = ray_range(x, y, ux, uy, phase, craters, storm, storm_count, sensor_range)
-            out[n, 2 + k] = rng / sensor_range
+            ranges[k] /= sensor_range
         dx, dy = targets[n, 0] - x, targets[n, 1] - y
         out[n, 2 + N_RAYS] = math.atan2(dy, dx) / math.pi
         out[n, 3 + N_RAYS] = min(math.hypot(dx, dy) / diag, 1.0)
+
+
+@jit_inline
+def _slab(x: float, y: float, ux: float, uy: float, x0: float, y0: float, x1: float, y1: float,
+          far: float) -> float:
+    """Distance along (ux, uy) from (x, y) into the closed rectangle [x0, x1] x [y0, y1] (0 if
+    inside), or `far` if the ray misses it within `far` (the slab method)."""
+    t_in, t_out = 0.0, far
+    if ux == 0.0:
+        if x < x0 or x > x1:
+            return far
+    else:
+        ta, tb = (x0 - x) / ux, (x1 - x) / ux
+        t_in, t_out = max(t_in, min(ta, tb)), min(t_out, max(ta, tb))
+    if uy == 0.0:
+        if y < y0 or y > y1:
+            return far
+    else:
+        ta, tb = (y0 - y) / uy, (y1 - y) / uy
+        t_in, t_out = max(t_in, min(ta, tb)), min(t_out, max(ta, tb))
+    return t_in if t_in <= t_out else far
 
 
 @jit
@@ -322,5 +333,5 @@ def observe_worlds(pos: FloatArray, phase: IntArray, targets: FloatArray, crater
                    sensor_range: float, out: FloatArray) -> None:
     """`observe_world` for every world (pos [B, N, 2], phase [B], out [B, N, OBS_DIM])."""
     for w in range(pos.shape[0]):
-        observe_world(pos[w], phase[w], targets, craters, storm, storm_count, width, height,
-                      sensor_range, out[w])
+        observe_world(pos[w], phase[w], HEADINGS, targets, craters, storm, storm_count, width,
+                      height, sensor_range, out[w])

@@ -114,7 +114,7 @@ class RoverParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo ships n
     @property
     def positions(self) -> NDArray[np.float64]:
         """[N, 2] position of every rover, including those already at their target."""
-        return self.core.pos[0].copy()
+        return np.array(self.core.pos[0], dtype=np.float64)
 
     def _observations(self, agents: list[str]) -> dict[str, NDArray[np.float32]]:
         obs = self.core.observe()[0].astype(np.float32)
