@@ -15,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from dcbrl.envs.rover.dynamics import OBS_DIM, RoverWorlds, world_rngs
+from dcbrl.envs.rover.dynamics import OBS_DIM, RoverWorlds, safe_headings, world_rngs
 from dcbrl.envs.rover.scenario import (
     RoverScenario,
     RoverScenarioError,
@@ -261,3 +261,31 @@ def test_compiled_draws_equal_numpy_draws() -> None:
     compiled = draw(world_rngs(9, 1)[0], 5, 8)
     plain = world_rngs(9, 1)[0]
     assert np.array_equal(compiled, np.stack([plain.standard_normal((8, 2)) for _ in range(5)]))
+
+
+def test_safe_headings_are_those_a_slip_free_stride_survives() -> None:
+    data = load_rover_scenario("rover-crater").model_dump()
+    data["dynamics"]["slip"] = 0.0
+    sc = parse_rover_scenario(data)
+    core = RoverWorlds(sc, 1)
+    obs = core.reset()
+    rng = np.random.default_rng(0)
+    checked = 0
+    for _ in range(200):
+        core.pos[0] = rng.uniform(0, 32, (sc.n_agents, 2))
+        core.t[0], core.at_target[0] = 0, False
+        obs = core.observe()
+        safe = safe_headings(obs[0], sc.dynamics.stride, sc.dynamics.sensor_range)
+        for i in range(sc.n_agents):
+            x, y = core.pos[0, i]
+            if hazard(sc, 0, x, y):
+                assert not safe[i].any()  # inside a hazard every reading is 0
+                continue
+            for k in range(8):
+                ang = k * math.pi / 4
+                nx = min(max(x + math.cos(ang), 0.0), sc.width)
+                ny = min(max(y + math.sin(ang), 0.0), sc.height)
+                if safe[i, k]:
+                    checked += 1
+                    assert not hazard(sc, 0, nx, ny)
+    assert checked > 1000

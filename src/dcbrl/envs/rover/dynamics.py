@@ -182,6 +182,15 @@ class RoverWorlds:
         return replace(out, next_obs=self.observe())
 
 
+def safe_headings(obs: FloatArray, stride: float, sensor_range: float) -> BoolArray:
+    """[..., 8] headings whose range-finder reading in o^p [..., OBS_DIM] is longer than one
+    stride (the ``sensed`` safety option, issue 16): a slip-free stride along them enters no
+    hazard (unless clipping at the plane's edge moves it off the ray). With slip this is a
+    filter, not a guarantee."""
+    ranges = np.asarray(obs)[..., 2 : 2 + N_RAYS] * sensor_range
+    return np.asarray(ranges > stride)
+
+
 @jit
 def in_hazard(x: float, y: float, phase: int, craters: FloatArray, storm: FloatArray,
               storm_count: IntArray) -> bool:
@@ -294,7 +303,8 @@ def observe_world(pos: FloatArray, phase: int, headings: FloatArray, targets: Fl
         for q in range(storm_count[phase]):
             x0, y0 = storm[phase, q, 0], storm[phase, q, 1]
             x1, y1 = storm[phase, q, 2], storm[phase, q, 3]
-            if math.hypot(max(x0 - x, 0.0, x - x1), max(y0 - y, 0.0, y - y1)) > big:
+            gx, gy = max(x0 - x, 0.0, x - x1), max(y0 - y, 0.0, y - y1)
+            if gx * gx + gy * gy > big * big:
                 continue
             for k in range(N_RAYS):
                 ranges[k] = min(ranges[k], _slab(x, y, headings[k, 0], headings[k, 1],
@@ -316,14 +326,20 @@ def _slab(x: float, y: float, ux: float, uy: float, x0: float, y0: float, x1: fl
         if x < x0 or x > x1:
             return far
     else:
-        ta, tb = (x0 - x) / ux, (x1 - x) / ux
-        t_in, t_out = max(t_in, min(ta, tb)), min(t_out, max(ta, tb))
+        inv = 1.0 / ux
+        ta, tb = (x0 - x) * inv, (x1 - x) * inv
+        if ta > tb:
+            ta, tb = tb, ta
+        t_in, t_out = max(t_in, ta), min(t_out, tb)
     if uy == 0.0:
         if y < y0 or y > y1:
             return far
     else:
-        ta, tb = (y0 - y) / uy, (y1 - y) / uy
-        t_in, t_out = max(t_in, min(ta, tb)), min(t_out, max(ta, tb))
+        inv = 1.0 / uy
+        ta, tb = (y0 - y) * inv, (y1 - y) * inv
+        if ta > tb:
+            ta, tb = tb, ta
+        t_in, t_out = max(t_in, ta), min(t_out, tb)
     return t_in if t_in <= t_out else far
 
 

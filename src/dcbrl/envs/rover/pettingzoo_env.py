@@ -136,6 +136,8 @@ class RoverParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo ships n
         self._ended = False
         self.agents = self.possible_agents[:]
         infos = {a: {"episode": episode, "phase": self.phase} for a in self.agents}
+        if self.render_mode == "human":
+            self.render()
         return self._observations(self.agents), infos
 
     def _next_episode(self, options: dict[str, Any]) -> int:
