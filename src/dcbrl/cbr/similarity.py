@@ -1,0 +1,320 @@
+"""DCBRL on vector observations (SPEC 6.5): similarity RETRIEVE, theta-gated retain, capacity.
+
+A vector case is c = <o, a, tv, er> [paper] whose o is a vector (a feature vector of
+`dcbrl.envs.features`, or a continuous one). One agent's case base is a set of C slots:
+
+    keys [C, D] float32   o of each case
+    action [C] int64      a
+    tv [C] float64        trust value
+    er [C] float64        episode reward (NaN while none)
+    uses [C] int64        times the case was reused (REUSE), over its life: the forgetting order
+    present [C] bool      which slots hold a case
+    code [C] int64        exact index of the key (discrete features), else -1
+
+and, for discrete features, an exact-code index ``slot_of [size] int64``: the slot holding the
+case whose key has that code, -1 where none (an empty array: no index, brute force only).
+
+Rules [SPEC 6.5, details ours where marked]:
+
+- Distance: weighted L1, sum_i w_i |x_i - y_i|, w_i > 0 [ours]. Default weights (`range_weights`)
+  are 1 / (high_i - low_i) over each feature's range (1 for a constant feature), so that every
+  feature's full range counts 1: for the grid features an obstacle bit counts 1, a step of a
+  direction sign 0.5 and one cell of clipped distance 1 / max_distance. For continuous vectors the
+  same rule applies to the space's bounds (a `Box`'s low and high); unbounded features get 1 and
+  should be normalised by the caller.
+- RETRIEVE: the nearest present case if its distance is <= theta, else none; among equally near
+  cases the lowest slot [ours]. theta = 0 is the paper's exact match.
+- Adoption (RETAIN of the TCB, merge of TCB_others): a candidate within theta of a retained case
+  competes with the nearest one (it replaces it where its er is higher, as with cells [ours]);
+  only a candidate with no retained case within theta makes a new case [lit: PI-SRL, Garcia and
+  Fernandez 2012]. So two present keys are never equal, and at theta = 0 this is the cell rule.
+- Capacity ``cb_capacity`` = C: when full, a new case replaces the case with the lowest trust,
+  then the least used, then the lowest slot [lit: Romdhane and Lamontagne, forgetting by usage].
+
+Every per-agent function is compiled (nopython, callable from other kernels: the training kernel
+calls them on the [C, ...] slices of its [B, N, C, ...] arrays). Retrieval is brute force with an
+early exit once a partial sum passes the best distance; with the exact-code index an exact hit is
+one lookup, and with theta = 0 a miss is final. `benchmarks/retrieval.py` measures both.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dcbrl._jit import jit, jit_inline
+from dcbrl.cbr.case_base import INITIAL_TRUST
+
+KeyArray = NDArray[np.float32]
+IntArray = NDArray[np.int64]
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+#: Slack in comparisons of trust values (they move in float steps, see `retain.TRUST_TOLERANCE`).
+TRUST_TOLERANCE = 1e-9
+#: Slack of the theta test, relative to max(theta, 1), so that a case exactly theta away in exact
+#: arithmetic (three cells of distance weight 1/3 against theta = 1) is within despite float32
+#: rounding. Keys of discrete features differ by at least the smallest weight, far above it.
+THETA_SLACK = 1e-5
+
+#: Outcomes of `adopt_vector`.
+KEPT, INSERTED, REPLACED, EVICTED = 0, 1, 2, 3
+
+
+def range_weights(low: NDArray[np.floating] | NDArray[np.integer],
+                  high: NDArray[np.floating] | NDArray[np.integer]) -> KeyArray:
+    """Default weights [D]: 1 / (high - low) per feature; 1 where the range is 0 or unbounded."""
+    span = np.asarray(high, dtype=np.float64) - np.asarray(low, dtype=np.float64)
+    ok = np.isfinite(span) & (span > 0)
+    weights: KeyArray = np.where(ok, 1.0 / np.where(ok, span, 1.0), 1.0).astype(np.float32)
+    return weights
+
+
+def check_weights(weights: NDArray[np.floating], n_features: int) -> KeyArray:
+    """Weights as float32 [D], each finite and > 0 (zero would let two keys be equally near)."""
+    w = np.asarray(weights, dtype=np.float32)
+    if w.shape != (n_features,):
+        raise ValueError(f"weights must have one value per feature ({n_features}), got {w.shape}")
+    if not (np.isfinite(w).all() and (w > 0).all()):
+        raise ValueError(f"weights must be finite and > 0, got {w.tolist()}")
+    return w
+
+
+# ---- distance and RETRIEVE -------------------------------------------------------------------
+@jit_inline
+def theta_bound(theta: float) -> float:
+    """The largest distance that counts as within theta: theta + THETA_SLACK * max(theta, 1)."""
+    return theta + THETA_SLACK * max(theta, 1.0)
+
+
+@jit_inline
+def weighted_distance(key: KeyArray, query: KeyArray, weights: KeyArray) -> float:
+    """sum_i w_i |key_i - query_i| (float32 arithmetic, in feature order)."""
+    d = np.float32(0.0)
+    for j in range(key.shape[0]):
+        d += weights[j] * abs(key[j] - query[j])
+    return float(d)
+
+
+@jit
+def nearest_brute(keys: KeyArray, present: BoolArray, weights: KeyArray, query: KeyArray,
+                  theta: float) -> tuple[int, float]:
+    """(slot, distance) of the nearest present case within theta, else (-1, inf); brute force.
+
+    A partial sum that already exceeds the bound (theta, then the best so far) stops early; ties
+    go to the lowest slot.
+    """
+    bound = np.float32(theta_bound(theta))
+    best_slot = -1
+    best = np.float32(np.inf)
+    n_features = keys.shape[1]
+    for c in range(keys.shape[0]):
+        if not present[c]:
+            continue
+        d = np.float32(0.0)
+        for j in range(n_features):
+            d += weights[j] * abs(keys[c, j] - query[j])
+            if d > bound:
+                break
+        if d <= bound and d < best:
+            best = d
+            best_slot = c
+            bound = d
+    if best_slot < 0:
+        return -1, np.inf
+    return best_slot, float(best)
+
+
+@jit
+def nearest(keys: KeyArray, present: BoolArray, weights: KeyArray, query: KeyArray,
+            theta: float, code: int, slot_of: IntArray) -> tuple[int, float]:
+    """RETRIEVE: (slot, distance) of the nearest case within theta, else (-1, inf).
+
+    With the exact-code index (slot_of non-empty, code >= 0) an exact hit is returned at once
+    (distance 0: the nearest, since keys are distinct and weights positive); with theta = 0 a
+    miss is final. Otherwise brute force.
+    """
+    if slot_of.shape[0] > 0 and code >= 0:
+        slot = slot_of[code]
+        if slot >= 0:
+            return slot, 0.0
+        if theta <= 0.0:
+            return -1, np.inf
+    return nearest_brute(keys, present, weights, query, theta)
+
+
+# ---- storing and forgetting ------------------------------------------------------------------
+@jit_inline
+def _less_kept(tv: FloatArray, uses: IntArray, a: int, b: int) -> bool:
+    """Is case a forgotten before case b? Lower trust, then fewer uses (then lower slot)."""
+    if tv[a] < tv[b] - TRUST_TOLERANCE:
+        return True
+    if tv[a] > tv[b] + TRUST_TOLERANCE:
+        return False
+    return bool(uses[a] < uses[b])
+
+
+@jit
+def victim(present: BoolArray, tv: FloatArray, uses: IntArray) -> int:
+    """The slot to forget when the case base is full: lowest tv, then least used, then lowest
+    slot [lit: Romdhane and Lamontagne]; -1 if no slot holds a case."""
+    worst = -1
+    for c in range(present.shape[0]):
+        if present[c] and (worst < 0 or _less_kept(tv, uses, c, worst)):
+            worst = c
+    return worst
+
+
+@jit
+def free_slot(present: BoolArray) -> int:
+    """The lowest empty slot, -1 when full."""
+    for c in range(present.shape[0]):
+        if not present[c]:
+            return c
+    return -1
+
+
+@jit
+def remove_case(present: BoolArray, code: IntArray, slot_of: IntArray, slot: int) -> None:
+    """Empty one slot (and its entry of the exact-code index)."""
+    if present[slot] and slot_of.shape[0] > 0 and code[slot] >= 0:
+        slot_of[code[slot]] = -1
+    present[slot] = False
+
+
+@jit
+def write_case(
+    keys: KeyArray, action: IntArray, tv: FloatArray, er: FloatArray, uses: IntArray,
+    present: BoolArray, code: IntArray, slot_of: IntArray, slot: int,
+    key: KeyArray, key_code: int, a: int, trust: float, reward: float,
+) -> None:
+    """Put case <key, a, trust, reward> into `slot` (whatever it held), uses = 0."""
+    remove_case(present, code, slot_of, slot)
+    keys[slot, :] = key
+    action[slot] = a
+    tv[slot] = trust
+    er[slot] = reward
+    uses[slot] = 0
+    code[slot] = key_code
+    present[slot] = True
+    if slot_of.shape[0] > 0 and key_code >= 0:
+        slot_of[key_code] = slot
+
+
+@jit
+def insert_case(
+    keys: KeyArray, action: IntArray, tv: FloatArray, er: FloatArray, uses: IntArray,
+    present: BoolArray, code: IntArray, slot_of: IntArray,
+    key: KeyArray, key_code: int, a: int, trust: float, reward: float,
+) -> tuple[int, bool]:
+    """Store a new case in a free slot, or when full over the `victim`; (slot, evicted)."""
+    slot = free_slot(present)
+    evicted = slot < 0
+    if evicted:
+        slot = victim(present, tv, uses)
+    write_case(keys, action, tv, er, uses, present, code, slot_of, slot, key, key_code, a,
+               trust, reward)
+    return slot, evicted
+
+
+@jit
+def adopt_vector(
+    keys: KeyArray, action: IntArray, tv: FloatArray, er: FloatArray, uses: IntArray,
+    present: BoolArray, code: IntArray, slot_of: IntArray, weights: KeyArray, theta: float,
+    key: KeyArray, key_code: int, a: int, reward: float, tv0: float,
+) -> int:
+    """Adopt one candidate case <key, a, er = reward> with trust tv0 (RETAIN, merge).
+
+    Within theta of a retained case it replaces the nearest one where its er is higher (else the
+    CB is unchanged); with none within theta it is a new case. Returns KEPT, REPLACED, INSERTED
+    or EVICTED (inserted over a forgotten case).
+    """
+    slot, _ = nearest(keys, present, weights, key, theta, key_code, slot_of)
+    if slot >= 0:
+        if not reward > er[slot]:
+            return KEPT
+        write_case(keys, action, tv, er, uses, present, code, slot_of, slot, key, key_code, a,
+                   tv0, reward)
+        return REPLACED
+    _, evicted = insert_case(keys, action, tv, er, uses, present, code, slot_of, key, key_code,
+                             a, tv0, reward)
+    return EVICTED if evicted else INSERTED
+
+
+@jit
+def forget_untrusted(present: BoolArray, tv: FloatArray, code: IntArray, slot_of: IntArray,
+                     trust_min: float) -> int:
+    """Removal [paper]: delete the cases with tv below trust_min; returns how many."""
+    removed = 0
+    for c in range(present.shape[0]):
+        if present[c] and tv[c] < trust_min - TRUST_TOLERANCE:
+            remove_case(present, code, slot_of, c)
+            removed += 1
+    return removed
+
+
+# ---- the stores of B worlds x N agents -------------------------------------------------------
+@dataclass
+class VectorCases:
+    """Vector case bases of B worlds x N agents, C slots each: keys [B, N, C, D], the rest
+    [B, N, C], and the exact-code index slot_of [B, N, size] (size 0: none)."""
+
+    keys: KeyArray
+    action: IntArray
+    tv: FloatArray
+    er: FloatArray
+    uses: IntArray
+    present: BoolArray
+    code: IntArray
+    slot_of: IntArray
+
+    @classmethod
+    def empty(cls, n_worlds: int, n_agents: int, capacity: int, n_features: int,
+              index_size: int = 0) -> VectorCases:
+        """Empty stores of `capacity` (cb_capacity) slots; index_size > 0 adds the exact-code
+        index over codes range(index_size) (`FeatureLayout.size`)."""
+        if capacity < 1:
+            raise ValueError(f"cb_capacity must be >= 1, got {capacity}")
+        shape = (n_worlds, n_agents, capacity)
+        return cls(
+            keys=np.zeros((*shape, n_features), dtype=np.float32),
+            action=np.zeros(shape, dtype=np.int64),
+            tv=np.full(shape, INITIAL_TRUST),
+            er=np.full(shape, np.nan),
+            uses=np.zeros(shape, dtype=np.int64),
+            present=np.zeros(shape, dtype=bool),
+            code=np.full(shape, -1, dtype=np.int64),
+            slot_of=np.full((n_worlds, n_agents, index_size), -1, dtype=np.int64),
+        )
+
+    @property
+    def capacity(self) -> int:
+        return int(self.present.shape[2])
+
+    def size(self) -> IntArray:
+        """[B] cases held over the team."""
+        size: IntArray = self.present.sum(axis=(1, 2)).astype(np.int64)
+        return size
+
+    def agent(self, w: int, n: int) -> tuple[NDArray[np.generic], ...]:
+        """One agent's arrays, in the argument order of the per-agent kernels."""
+        return tuple(getattr(self, f.name)[w, n] for f in fields(self))
+
+    def retrieve(self, queries: KeyArray, codes: IntArray, weights: KeyArray, theta: float
+                 ) -> tuple[BoolArray, IntArray, IntArray]:
+        """RETRIEVE for every agent: queries [B, N, D], codes [B, N] (-1: none) ->
+        (found [B, N], action [B, N], slot [B, N], -1 where none)."""
+        w32 = check_weights(weights, self.keys.shape[3])
+        q = np.ascontiguousarray(queries, dtype=np.float32)
+        n_worlds, n_agents = int(self.present.shape[0]), int(self.present.shape[1])
+        slots = np.full((n_worlds, n_agents), -1, dtype=np.int64)
+        for w, n in np.ndindex(n_worlds, n_agents):
+            slots[w, n] = nearest(self.keys[w, n], self.present[w, n], w32, q[w, n], float(theta),
+                                  int(codes[w, n]), self.slot_of[w, n])[0]
+        found = slots >= 0
+        b = np.arange(n_worlds)[:, None]
+        n_idx = np.arange(n_agents)[None, :]
+        action = np.where(found, self.action[b, n_idx, np.maximum(slots, 0)], -1)
+        return found, action, slots
