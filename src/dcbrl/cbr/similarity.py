@@ -3,7 +3,7 @@
 A vector case is c = <o, a, tv, er> [paper] whose o is a vector (a feature vector of
 `dcbrl.envs.features`, or a continuous one). One agent's case base is a set of C slots:
 
-    keys [C, D] float32   o of each case
+    keys [D, C] float32   o of each case, feature-major (one row per feature)
     action [C] int64      a
     tv [C] float64        trust value
     er [C] float64        episode reward (NaN while none)
@@ -12,7 +12,12 @@ A vector case is c = <o, a, tv, er> [paper] whose o is a vector (a feature vecto
     code [C] int64        exact index of the key (discrete features), else -1
 
 and, for discrete features, an exact-code index ``slot_of [size] int64``: the slot holding the
-case whose key has that code, -1 where none (an empty array: no index, brute force only).
+case whose key has that code, -1 where none (an empty array: no index, brute force only), with
+the space's ``lattice [3, D]`` (`lattice_of`: start, nvec, radix of the mixed-radix code).
+
+Keys are feature-major because brute force then sums all slots' distances one feature at a time
+in a loop that vectorises: measured 7x faster than case-major keys [C, D] with an early exit per
+case (1 000 cases, D = 10; `benchmarks/retrieval.py` and the report of issue 14).
 
 Rules [SPEC 6.5, details ours where marked]:
 
@@ -32,9 +37,10 @@ Rules [SPEC 6.5, details ours where marked]:
   then the least used, then the lowest slot [lit: Romdhane and Lamontagne, forgetting by usage].
 
 Every per-agent function is compiled (nopython, callable from other kernels: the training kernel
-calls them on the [C, ...] slices of its [B, N, C, ...] arrays). Retrieval is brute force with an
-early exit once a partial sum passes the best distance; with the exact-code index an exact hit is
-one lookup, and with theta = 0 a miss is final. `benchmarks/retrieval.py` measures both.
+calls them on one agent's slices of its [B, N, ...] arrays). RETRIEVE (`nearest`) with the
+exact-code index: an exact hit is one lookup; with theta = 0 a miss is final; a miss with theta
+> 0 walks the lattice points within theta when there are few (`ball_size`), else brute force.
+Without the index (continuous vectors): brute force. `benchmarks/retrieval.py` measures each.
 """
 
 from __future__ import annotations
@@ -90,11 +96,11 @@ def theta_bound(theta: float) -> float:
 
 
 @jit_inline
-def weighted_distance(key: KeyArray, query: KeyArray, weights: KeyArray) -> float:
-    """sum_i w_i |key_i - query_i| (float32 arithmetic, in feature order)."""
+def weighted_distance(keys: KeyArray, slot: int, query: KeyArray, weights: KeyArray) -> float:
+    """sum_i w_i |keys[i, slot] - query_i|, in float32 and in feature order (as brute force)."""
     d = np.float32(0.0)
-    for j in range(key.shape[0]):
-        d += weights[j] * abs(key[j] - query[j])
+    for j in range(keys.shape[0]):
+        d += weights[j] * abs(keys[j, slot] - query[j])
     return float(d)
 
 
@@ -103,38 +109,120 @@ def nearest_brute(keys: KeyArray, present: BoolArray, weights: KeyArray, query: 
                   theta: float) -> tuple[int, float]:
     """(slot, distance) of the nearest present case within theta, else (-1, inf); brute force.
 
-    A partial sum that already exceeds the bound (theta, then the best so far) stops early; ties
-    go to the lowest slot.
+    Feature-major: the distances of all C slots are summed one feature at a time (a loop over
+    slots that the compiler vectorises), the same float32 sums in the same order as
+    `weighted_distance`; ties go to the lowest slot.
     """
+    n_features, n_slots = keys.shape
+    dist = np.zeros(n_slots, dtype=np.float32)
+    for j in range(n_features):
+        qj = query[j]
+        wj = weights[j]
+        row = keys[j]
+        for c in range(n_slots):
+            dist[c] += wj * abs(row[c] - qj)
     bound = np.float32(theta_bound(theta))
     best_slot = -1
-    best = np.float32(np.inf)
-    n_features = keys.shape[1]
-    for c in range(keys.shape[0]):
-        if not present[c]:
-            continue
-        d = np.float32(0.0)
-        for j in range(n_features):
-            d += weights[j] * abs(keys[c, j] - query[j])
-            if d > bound:
-                break
-        if d <= bound and d < best:
-            best = d
+    for c in range(n_slots):
+        if present[c] and dist[c] <= bound and (best_slot < 0 or dist[c] < dist[best_slot]):
             best_slot = c
-            bound = d
     if best_slot < 0:
         return -1, np.inf
-    return best_slot, float(best)
+    return best_slot, float(dist[best_slot])
+
+
+def lattice_of(start: IntArray, nvec: IntArray) -> IntArray:
+    """The exact-code lattice [3, D] of a MultiDiscrete space: rows start, nvec and radix (the
+    mixed-radix weights of `dcbrl.envs.features.FeatureLayout.index`, feature 0 first)."""
+    radix = np.ones(len(nvec), dtype=np.int64)
+    radix[1:] = np.cumprod(np.asarray(nvec, dtype=np.int64)[:-1])
+    return np.stack([np.asarray(start, dtype=np.int64), np.asarray(nvec, dtype=np.int64), radix])
+
+
+#: No exact-code index: an empty lattice (with an empty slot_of).
+NO_LATTICE = np.zeros((3, 0), dtype=np.int64)
+#: A lattice walk that searches visits every point within theta.
+NO_LIMIT = 1 << 62
+
+
+@jit
+def _ball(lattice: IntArray, weights: KeyArray, query: KeyArray, theta: float, limit: int,
+          keys: KeyArray, present: BoolArray, slot_of: IntArray, search: bool
+          ) -> tuple[int, int, float]:
+    """Walk the lattice points within theta of query (a depth-first walk over the features,
+    each feature's values limited by the distance left): (points visited, stopping past
+    `limit`; and when `search`, the nearest present case's slot and distance, or -1, inf)."""
+    start, nvec, radix = lattice[0], lattice[1], lattice[2]
+    n_features = start.shape[0]
+    budget = theta_bound(theta) + THETA_SLACK  # a superset; the exact test is at the leaves
+    bound = np.float32(theta_bound(theta))
+    value = np.zeros(n_features, dtype=np.int64)
+    top = np.zeros(n_features, dtype=np.int64)
+    left = np.zeros(n_features + 1, dtype=np.float64)
+    part = np.zeros(n_features + 1, dtype=np.int64)
+    count, best_slot, best = 0, -1, np.float32(np.inf)
+    left[0] = budget
+    i = 0
+    span = int(np.floor(left[0] / weights[0])) if np.isfinite(left[0]) else nvec[0]
+    value[0] = max(start[0], int(query[0]) - span) - 1
+    top[0] = min(start[0] + nvec[0] - 1, int(query[0]) + span)
+    while i >= 0:
+        value[i] += 1
+        if value[i] > top[i]:
+            i -= 1
+            continue
+        cost = weights[i] * abs(value[i] - query[i])
+        if cost > left[i]:
+            continue
+        code = part[i] + (value[i] - start[i]) * radix[i]
+        if i < n_features - 1:
+            i += 1
+            part[i] = code
+            left[i] = left[i - 1] - cost
+            span = int(np.floor(left[i] / weights[i])) if np.isfinite(left[i]) else nvec[i]
+            value[i] = max(start[i], int(query[i]) - span) - 1
+            top[i] = min(start[i] + nvec[i] - 1, int(query[i]) + span)
+            continue
+        count += 1
+        if count > limit:
+            break
+        if search:
+            slot = slot_of[code]
+            if slot >= 0 and present[slot]:
+                d = np.float32(weighted_distance(keys, slot, query, weights))
+                if d <= bound and (d < best or (d == best and slot < best_slot)):
+                    best, best_slot = d, slot
+    if best_slot < 0:
+        return count, -1, np.inf
+    return count, best_slot, float(best)
+
+
+@jit
+def ball_size(lattice: IntArray, weights: KeyArray, theta: float, limit: int) -> int:
+    """Lattice points within theta of the space's centre (about the most of any query), counted
+    up to limit + 1: the cost of a lattice walk, to weigh against brute force over C slots."""
+    centre = (lattice[0] + lattice[1] // 2).astype(np.float32)
+    empty_keys = np.zeros((lattice.shape[1], 0), dtype=np.float32)
+    return _ball(lattice, weights, centre, theta, limit, empty_keys, np.zeros(0, np.bool_),
+                 np.zeros(0, np.int64), False)[0]
+
+
+#: The lattice walk is used where ball_size * BALL_COST <= C (the capacity): a lattice point
+#: (code, lookup, maybe one distance) costs about BALL_COST slots of vectorised brute force,
+#: measured with benchmarks/retrieval.py.
+BALL_COST = 8
 
 
 @jit
 def nearest(keys: KeyArray, present: BoolArray, weights: KeyArray, query: KeyArray,
-            theta: float, code: int, slot_of: IntArray) -> tuple[int, float]:
+            theta: float, code: int, slot_of: IntArray, lattice: IntArray, ball: int
+            ) -> tuple[int, float]:
     """RETRIEVE: (slot, distance) of the nearest case within theta, else (-1, inf).
 
-    With the exact-code index (slot_of non-empty, code >= 0) an exact hit is returned at once
-    (distance 0: the nearest, since keys are distinct and weights positive); with theta = 0 a
-    miss is final. Otherwise brute force.
+    With the exact-code index (slot_of non-empty and code >= 0, the query's exact index) an
+    exact hit is returned at once (distance 0: the nearest, since keys are distinct and weights
+    positive); with theta = 0 a miss is final; a miss with a small ball (`ball_size`, 0 when not
+    known) walks the lattice. Otherwise brute force. All paths give the same answer.
     """
     if slot_of.shape[0] > 0 and code >= 0:
         slot = slot_of[code]
@@ -142,6 +230,10 @@ def nearest(keys: KeyArray, present: BoolArray, weights: KeyArray, query: KeyArr
             return slot, 0.0
         if theta <= 0.0:
             return -1, np.inf
+        if ball > 0 and ball * BALL_COST <= present.shape[0]:
+            _, slot, d = _ball(lattice, weights, query, theta, NO_LIMIT, keys, present,
+                               slot_of, True)
+            return slot, d
     return nearest_brute(keys, present, weights, query, theta)
 
 
@@ -192,7 +284,7 @@ def write_case(
 ) -> None:
     """Put case <key, a, trust, reward> into `slot` (whatever it held), uses = 0."""
     remove_case(present, code, slot_of, slot)
-    keys[slot, :] = key
+    keys[:, slot] = key
     action[slot] = a
     tv[slot] = trust
     er[slot] = reward
@@ -222,8 +314,9 @@ def insert_case(
 @jit
 def adopt_vector(
     keys: KeyArray, action: IntArray, tv: FloatArray, er: FloatArray, uses: IntArray,
-    present: BoolArray, code: IntArray, slot_of: IntArray, weights: KeyArray, theta: float,
-    key: KeyArray, key_code: int, a: int, reward: float, tv0: float,
+    present: BoolArray, code: IntArray, slot_of: IntArray, lattice: IntArray, ball: int,
+    weights: KeyArray, theta: float, key: KeyArray, key_code: int, a: int, reward: float,
+    tv0: float,
 ) -> int:
     """Adopt one candidate case <key, a, er = reward> with trust tv0 (RETAIN, merge).
 
@@ -231,7 +324,7 @@ def adopt_vector(
     CB is unchanged); with none within theta it is a new case. Returns KEPT, REPLACED, INSERTED
     or EVICTED (inserted over a forgotten case).
     """
-    slot, _ = nearest(keys, present, weights, key, theta, key_code, slot_of)
+    slot, _ = nearest(keys, present, weights, key, theta, key_code, slot_of, lattice, ball)
     if slot >= 0:
         if not reward > er[slot]:
             return KEPT
@@ -258,8 +351,9 @@ def forget_untrusted(present: BoolArray, tv: FloatArray, code: IntArray, slot_of
 # ---- the stores of B worlds x N agents -------------------------------------------------------
 @dataclass
 class VectorCases:
-    """Vector case bases of B worlds x N agents, C slots each: keys [B, N, C, D], the rest
-    [B, N, C], and the exact-code index slot_of [B, N, size] (size 0: none)."""
+    """Vector case bases of B worlds x N agents, C slots each: keys [B, N, D, C] (feature-major,
+    see the module docstring), the rest [B, N, C], and the exact-code index slot_of [B, N, size]
+    (size 0: none)."""
 
     keys: KeyArray
     action: IntArray
@@ -279,7 +373,7 @@ class VectorCases:
             raise ValueError(f"cb_capacity must be >= 1, got {capacity}")
         shape = (n_worlds, n_agents, capacity)
         return cls(
-            keys=np.zeros((*shape, n_features), dtype=np.float32),
+            keys=np.zeros((n_worlds, n_agents, n_features, capacity), dtype=np.float32),
             action=np.zeros(shape, dtype=np.int64),
             tv=np.full(shape, INITIAL_TRUST),
             er=np.full(shape, np.nan),
@@ -302,17 +396,18 @@ class VectorCases:
         """One agent's arrays, in the argument order of the per-agent kernels."""
         return tuple(getattr(self, f.name)[w, n] for f in fields(self))
 
-    def retrieve(self, queries: KeyArray, codes: IntArray, weights: KeyArray, theta: float
+    def retrieve(self, queries: KeyArray, codes: IntArray, weights: KeyArray, theta: float,
+                 lattice: IntArray = NO_LATTICE, ball: int = 0
                  ) -> tuple[BoolArray, IntArray, IntArray]:
         """RETRIEVE for every agent: queries [B, N, D], codes [B, N] (-1: none) ->
         (found [B, N], action [B, N], slot [B, N], -1 where none)."""
-        w32 = check_weights(weights, self.keys.shape[3])
+        w32 = check_weights(weights, self.keys.shape[2])
         q = np.ascontiguousarray(queries, dtype=np.float32)
         n_worlds, n_agents = int(self.present.shape[0]), int(self.present.shape[1])
         slots = np.full((n_worlds, n_agents), -1, dtype=np.int64)
         for w, n in np.ndindex(n_worlds, n_agents):
             slots[w, n] = nearest(self.keys[w, n], self.present[w, n], w32, q[w, n], float(theta),
-                                  int(codes[w, n]), self.slot_of[w, n])[0]
+                                  int(codes[w, n]), self.slot_of[w, n], lattice, ball)[0]
         found = slots >= 0
         b = np.arange(n_worlds)[:, None]
         n_idx = np.arange(n_agents)[None, :]
