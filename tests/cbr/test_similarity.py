@@ -18,6 +18,7 @@ from dcbrl.cbr.similarity import (
     VectorCases,
     adopt_vector,
     ball_size,
+    case_message_bytes,
     check_weights,
     forget_untrusted,
     insert_case,
@@ -227,3 +228,8 @@ def test_batched_retrieve_and_input_checks() -> None:
     with pytest.raises(ValueError, match="cb_capacity"):
         VectorCases.empty(1, 1, 0, 2)
     assert range_weights(np.array([0, -1, 0]), np.array([1, 1, 0])).tolist() == [1.0, 0.5, 1.0]
+
+
+def test_case_message_bytes() -> None:
+    assert case_message_bytes(11, exact_code=True) == 13   # as the cell CASE message
+    assert case_message_bytes(10, exact_code=False) == 49  # 10 float32 + 1 + 4 + 4

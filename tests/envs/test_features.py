@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dcbrl.envs.features import DEFAULT_MAX_DISTANCE, N_FEATURES, FeatureLayout
+from dcbrl.envs.features import DEFAULT_MAX_DISTANCE, N_FEATURES, FeatureLayout, observe
 from dcbrl.envs.grid import GridWorlds
 from dcbrl.envs.scenario import parse_scenario
 
@@ -127,3 +127,25 @@ def test_bad_layout_and_codes_are_refused() -> None:
         FeatureLayout(3, 3, -1)
     with pytest.raises(ValueError, match="out of range"):
         FeatureLayout(3, 3, 1).decode(np.array([FeatureLayout(3, 3, 1).size]))
+
+
+def test_observe_grid_worlds_in_their_own_phase() -> None:
+    """`observe` encodes each world's agents in that world's phase, towards their own targets."""
+    sc = parse_scenario({
+        "width": 4, "height": 3,
+        "agents": [{"start": [1, 1], "target": [2, 3]}, {"start": [0, 0], "target": [0, 3]}],
+        "phases": [{"episodes": 1, "obstacles": [[0, 1]]}, {"episodes": 1, "obstacles": [[1, 2]]}],
+    })
+    env = GridWorlds(sc, 2)
+    env.reset()
+    env.episode[1] = 1  # world 1 in phase 1
+    layout = FeatureLayout.of(env, max_distance=2)
+    got = observe(env, layout)
+    assert got.shape == (2, 2, N_FEATURES)
+    for w in range(2):
+        expected = layout.encode(env.pos[w], env.targets, env.obstacles, int(env.phase[w]))
+        np.testing.assert_array_equal(got[w], expected)
+    # agent 0 at (1, 1): the obstacle (0, 1) is above it in phase 0, (1, 2) right of it in 1
+    assert got[0, 0, :8].tolist() == [0, 1, 0, 0, 0, 0, 0, 0]
+    assert got[1, 0, :8].tolist() == [0, 0, 0, 0, 1, 0, 0, 0]
+    assert got[0, 0, 8:].tolist() == [1, 1, 2]  # (2, 3) is 3 away, clipped to 2

@@ -69,6 +69,13 @@ THETA_SLACK = 1e-5
 KEPT, INSERTED, REPLACED, EVICTED = 0, 1, 2, 3
 
 
+def case_message_bytes(n_features: int, exact_code: bool) -> int:
+    """Size on the link of a vector case message <o, a, tv, er> [ours, as `comms.messages`]: o as
+    its exact code (uint32, 4 bytes; it determines the feature vector) or as D float32 values,
+    then a (uint8), tv and er (float32 each)."""
+    return (4 if exact_code else 4 * n_features) + 1 + 4 + 4
+
+
 def range_weights(low: NDArray[np.floating] | NDArray[np.integer],
                   high: NDArray[np.floating] | NDArray[np.integer]) -> KeyArray:
     """Default weights [D]: 1 / (high - low) per feature; 1 where the range is 0 or unbounded."""

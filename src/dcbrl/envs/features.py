@@ -21,12 +21,16 @@ bits of the index are the neighbour code of ``"cell+neighbors"``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from gymnasium.spaces import MultiDiscrete
 from numpy.typing import NDArray
 
 from dcbrl._jit import jit, jit_inline
+
+if TYPE_CHECKING:
+    from dcbrl.envs.grid import GridWorlds
 
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
@@ -154,6 +158,11 @@ class FeatureLayout:
         """Number of distinct feature vectors: the rows of a Q-table over features."""
         return int(np.prod(self.nvec))
 
+    @classmethod
+    def of(cls, worlds: GridWorlds, max_distance: int = DEFAULT_MAX_DISTANCE) -> FeatureLayout:
+        """The layout of a `GridWorlds`' grid."""
+        return cls(worlds.scenario.height, worlds.scenario.width, max_distance)
+
     def space(self) -> MultiDiscrete:
         """The Gymnasium space of one agent's feature vector (the PettingZoo façade's)."""
         return MultiDiscrete(self.nvec, dtype=np.int64, start=self.start)
@@ -182,3 +191,16 @@ class FeatureLayout:
         out = np.empty((flat.shape[0], N_FEATURES), dtype=np.int64)
         decode_rows(flat, self.start, self.nvec, out)
         return out.reshape((*np.shape(codes), N_FEATURES))
+
+
+def observe(worlds: GridWorlds, layout: FeatureLayout, pos: IntArray | None = None) -> IntArray:
+    """Feature vectors [B, N, D] of every agent of B worlds (at `pos` [B, N], default their
+    positions), each world in its own phase, towards each agent's own target cell."""
+    p = worlds.pos if pos is None else pos
+    phase = worlds.phase
+    out = np.empty((*p.shape, N_FEATURES), dtype=np.int64)
+    for w in range(p.shape[0]):
+        encode_world(np.ascontiguousarray(p[w], dtype=np.int64), worlds.targets,
+                     worlds.obstacles, int(phase[w]), layout.height, layout.width,
+                     layout.max_distance, out[w])
+    return out
