@@ -47,6 +47,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -111,6 +112,16 @@ def weighted_distance(keys: KeyArray, slot: int, query: KeyArray, weights: KeyAr
     return float(d)
 
 
+@numba.njit(cache=True, fastmath={"nnan", "nsz", "reassoc"})
+def _min_value(dist: KeyArray) -> float:
+    """The smallest value of dist (a reduction the compiler may vectorise: a minimum is exact in
+    any order; no NaN is assumed, inf is allowed)."""
+    m = np.float32(np.inf)
+    for c in range(dist.shape[0]):
+        m = min(m, dist[c])
+    return float(m)
+
+
 @jit
 def nearest_brute(keys: KeyArray, present: BoolArray, weights: KeyArray, query: KeyArray,
                   theta: float) -> tuple[int, float]:
@@ -118,24 +129,26 @@ def nearest_brute(keys: KeyArray, present: BoolArray, weights: KeyArray, query: 
 
     Feature-major: the distances of all C slots are summed one feature at a time (a loop over
     slots that the compiler vectorises), the same float32 sums in the same order as
-    `weighted_distance`; ties go to the lowest slot.
+    `weighted_distance`; an empty slot's distance is inf. Then the minimum, and the lowest slot
+    holding it. Keys and queries must be finite (no NaN).
     """
     n_features, n_slots = keys.shape
-    dist = np.zeros(n_slots, dtype=np.float32)
+    dist = np.empty(n_slots, dtype=np.float32)
+    for c in range(n_slots):
+        dist[c] = 0.0 if present[c] else np.inf
     for j in range(n_features):
         qj = query[j]
         wj = weights[j]
         row = keys[j]
         for c in range(n_slots):
             dist[c] += wj * abs(row[c] - qj)
-    bound = np.float32(theta_bound(theta))
-    best_slot = -1
-    for c in range(n_slots):
-        if present[c] and dist[c] <= bound and (best_slot < 0 or dist[c] < dist[best_slot]):
-            best_slot = c
-    if best_slot < 0:
+    best = np.float32(_min_value(dist))
+    if not (best <= np.float32(theta_bound(theta)) and best < np.inf):
         return -1, np.inf
-    return best_slot, float(dist[best_slot])
+    for c in range(n_slots):
+        if dist[c] == best:
+            return c, float(best)
+    return -1, np.inf  # not reached
 
 
 def lattice_of(start: IntArray, nvec: IntArray) -> IntArray:
