@@ -165,56 +165,81 @@ NO_LATTICE = np.zeros((3, 0), dtype=np.int64)
 NO_LIMIT = 1 << 62
 
 
+@jit_inline
+def _visit(code: int, keys: KeyArray, present: BoolArray, slot_of: IntArray, query: KeyArray,
+           weights: KeyArray, bound: float, best: float, best_slot: int) -> tuple[float, int]:
+    """One lattice point of the walk: the nearer of the best so far and the case with that code
+    (by the exact float32 distance, ties to the lower slot)."""
+    slot = slot_of[code]
+    if slot >= 0 and present[slot]:
+        d = weighted_distance(keys, slot, query, weights)
+        if d <= bound and (d < best or (d == best and slot < best_slot)):
+            return d, slot
+    return best, best_slot
+
+
 @jit
 def _ball(lattice: IntArray, weights: KeyArray, query: KeyArray, theta: float, limit: int,
           keys: KeyArray, present: BoolArray, slot_of: IntArray, search: bool
           ) -> tuple[int, int, float]:
     """Walk the lattice points within theta of query (a depth-first walk over the features,
-    each feature's values limited by the distance left): (points visited, stopping past
+    each feature's values limited by the distance left; where what is left is below every later
+    weight, the one point that keeps the query's later values): (points visited, stopping past
     `limit`; and when `search`, the nearest present case's slot and distance, or -1, inf)."""
     start, nvec, radix = lattice[0], lattice[1], lattice[2]
     n_features = start.shape[0]
-    budget = theta_bound(theta) + THETA_SLACK  # a superset; the exact test is at the leaves
-    bound = np.float32(theta_bound(theta))
+    budget = theta_bound(theta) + THETA_SLACK  # a superset; the exact test is at the points
+    bound = float(np.float32(theta_bound(theta)))
+    q = np.empty(n_features, dtype=np.int64)
+    suffix = np.zeros(n_features + 1, dtype=np.int64)  # the query's code over features >= i
+    min_w = np.full(n_features + 1, np.inf)  # the smallest weight of features >= i
+    for k in range(n_features - 1, -1, -1):
+        q[k] = int(query[k])
+        suffix[k] = suffix[k + 1] + (q[k] - start[k]) * radix[k]
+        min_w[k] = min(min_w[k + 1], weights[k])
+    best, best_slot = np.inf, -1
+    if budget < min_w[0]:  # the ball is the query's own point
+        if search:
+            best, best_slot = _visit(suffix[0], keys, present, slot_of, query, weights, bound,
+                                     best, best_slot)
+        return 1, best_slot, best
     value = np.zeros(n_features, dtype=np.int64)
     top = np.zeros(n_features, dtype=np.int64)
-    left = np.zeros(n_features + 1, dtype=np.float64)
-    part = np.zeros(n_features + 1, dtype=np.int64)
-    count, best_slot, best = 0, -1, np.float32(np.inf)
-    left[0] = budget
+    left = np.zeros(n_features, dtype=np.float64)
+    part = np.zeros(n_features, dtype=np.int64)
+    count = 0
     i = 0
-    span = int(np.floor(left[0] / weights[0])) if np.isfinite(left[0]) else nvec[0]
-    value[0] = max(start[0], int(query[0]) - span) - 1
-    top[0] = min(start[0] + nvec[0] - 1, int(query[0]) + span)
+    left[0] = budget
+    span = int(np.floor(budget / weights[0])) if np.isfinite(budget) else nvec[0]
+    value[0] = max(start[0], q[0] - span) - 1
+    top[0] = min(start[0] + nvec[0] - 1, q[0] + span)
     while i >= 0:
         value[i] += 1
         if value[i] > top[i]:
             i -= 1
             continue
-        cost = weights[i] * abs(value[i] - query[i])
+        cost = weights[i] * abs(value[i] - q[i])
         if cost > left[i]:
             continue
         code = part[i] + (value[i] - start[i]) * radix[i]
-        if i < n_features - 1:
+        rest = left[i] - cost
+        if i < n_features - 1 and rest >= min_w[i + 1]:
             i += 1
             part[i] = code
-            left[i] = left[i - 1] - cost
-            span = int(np.floor(left[i] / weights[i])) if np.isfinite(left[i]) else nvec[i]
-            value[i] = max(start[i], int(query[i]) - span) - 1
-            top[i] = min(start[i] + nvec[i] - 1, int(query[i]) + span)
+            left[i] = rest
+            span = int(np.floor(rest / weights[i])) if np.isfinite(rest) else nvec[i]
+            value[i] = max(start[i], q[i] - span) - 1
+            top[i] = min(start[i] + nvec[i] - 1, q[i] + span)
             continue
         count += 1
         if count > limit:
             break
         if search:
-            slot = slot_of[code]
-            if slot >= 0 and present[slot]:
-                d = np.float32(weighted_distance(keys, slot, query, weights))
-                if d <= bound and (d < best or (d == best and slot < best_slot)):
-                    best, best_slot = d, slot
+            best, best_slot = _visit(code + suffix[i + 1], keys, present, slot_of, query,
+                                     weights, bound, best, best_slot)
     if best_slot < 0:
         return count, -1, np.inf
-    return count, best_slot, float(best)
+    return count, best_slot, best
 
 
 @jit
