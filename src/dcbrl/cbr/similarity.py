@@ -234,9 +234,12 @@ def _ball(lattice: IntArray, weights: KeyArray, query: KeyArray, theta: float, l
         count += 1
         if count > limit:
             break
-        if search:
-            best, best_slot = _visit(code + suffix[i + 1], keys, present, slot_of, query,
-                                     weights, bound, best, best_slot)
+        if search:  # `_visit`, written out: a call per point measured 3x slower
+            slot = slot_of[code + suffix[i + 1]]
+            if slot >= 0 and present[slot]:
+                d = weighted_distance(keys, slot, query, weights)
+                if d <= bound and (d < best or (d == best and slot < best_slot)):
+                    best, best_slot = d, slot
     if best_slot < 0:
         return count, -1, np.inf
     return count, best_slot, best
