@@ -26,6 +26,7 @@ from dcbrl.cbr.similarity import (
     nearest,
     nearest_brute,
     range_weights,
+    reuse_vector,
     theta_bound,
     victim,
 )
@@ -233,3 +234,15 @@ def test_batched_retrieve_and_input_checks() -> None:
 def test_case_message_bytes() -> None:
     assert case_message_bytes(11, exact_code=True) == 13   # as the cell CASE message
     assert case_message_bytes(10, exact_code=False) == 49  # 10 float32 + 1 + 4 + 4
+
+
+def test_reuse_marks_counts_and_writes_the_code() -> None:
+    keys, action, tv, er, uses, present, code, slot_of = store(2, 11, FeatureLayout(3, 3).size)
+    insert_case(keys, action, tv, er, uses, present, code, slot_of, np.zeros(11, np.float32),
+                42, 3, 0.7, 12.0)
+    used = np.zeros(2, dtype=bool)
+    message = np.zeros(4)
+    assert reuse_vector(action, tv, er, uses, used, code, 0, message) == 3
+    assert reuse_vector(action, tv, er, uses, used, code, 0, message) == 3
+    assert used.tolist() == [True, False] and uses[0] == 2 and slot_of[42] == 0
+    assert message.tolist() == [42.0, 3.0, 0.7, 12.0]

@@ -16,8 +16,10 @@ case whose key has that code, -1 where none (an empty array: no index, brute for
 the space's ``lattice [3, D]`` (`lattice_of`: start, nvec, radix of the mixed-radix code).
 
 Keys are feature-major because brute force then sums all slots' distances one feature at a time
-in a loop that vectorises: measured 7x faster than case-major keys [C, D] with an early exit per
-case (1 000 cases, D = 10; `benchmarks/retrieval.py` and the report of issue 14).
+in a loop that vectorises: `benchmarks/retrieval.py` measured 0.03 M queries/s with case-major
+keys [C, D] and an early exit per case, 0.2 M/s feature-major (1 000 cases, D = 10, a shared
+machine). numba-kdtree (a static tree, rebuilt on every change) was slower at 100 and 1 000
+cases and no faster at 10 000 with theta = 0.5, so it is not used.
 
 Rules [SPEC 6.5, details ours where marked]:
 
@@ -382,6 +384,22 @@ def adopt_vector(
     _, evicted = insert_case(keys, action, tv, er, uses, present, code, slot_of, key, key_code,
                              a, tv0, reward)
     return EVICTED if evicted else INSERTED
+
+
+@jit_inline
+def reuse_vector(action: IntArray, tv: FloatArray, er: FloatArray, uses: IntArray,
+                 used: BoolArray, code: IntArray, slot: int, message: FloatArray) -> int:
+    """REUSE the retrieved case in `slot`: mark it used this episode (for REVISE), count the
+    use (the forgetting order), write a^c = <o, a, tv, er> into message [4] with o the key's
+    exact code (`comms.messages.CASE`; -1 for a continuous key, whose message carries the
+    vector: `case_message_bytes`), and return its action."""
+    used[slot] = True
+    uses[slot] += 1
+    message[0] = code[slot]
+    message[1] = action[slot]
+    message[2] = tv[slot]
+    message[3] = er[slot]
+    return int(action[slot])
 
 
 @jit
