@@ -246,3 +246,46 @@ def test_reuse_marks_counts_and_writes_the_code() -> None:
     assert reuse_vector(action, tv, er, uses, used, code, 0, message) == 3
     assert used.tolist() == [True, False] and uses[0] == 2 and slot_of[42] == 0
     assert message.tolist() == [42.0, 3.0, 0.7, 12.0]
+
+
+def test_kernels_are_callable_from_another_kernel() -> None:
+    """The training kernel will call the encoder and the case-base kernels from nopython code:
+    a compiled loop that encodes, adopts and retrieves gives the same stores as Python calls."""
+    import numba
+
+    from dcbrl.envs.features import encode_agent, feature_index
+
+    layout = FeatureLayout(4, 4, max_distance=3)
+    w = range_weights(layout.start, layout.start + layout.nvec - 1)
+    lattice = lattice_of(layout.start, layout.nvec)
+    obstacles = np.zeros((1, 16), dtype=bool)
+    obstacles[0, [5, 10]] = True
+
+    @numba.njit
+    def run(cb: tuple, cells: np.ndarray, start: np.ndarray, radix: np.ndarray) -> np.ndarray:
+        keys, action, tv, er, uses, present, code, slot_of = cb
+        vec = np.zeros(11, dtype=np.int64)
+        found = np.empty(cells.shape[0], dtype=np.int64)
+        for i in range(cells.shape[0]):
+            encode_agent(cells[i], 15, obstacles, 0, 4, 4, 3, vec)
+            c = feature_index(vec, start, radix)
+            key = vec.astype(np.float32)
+            adopt_vector(keys, action, tv, er, uses, present, code, slot_of, lattice, 1, w, 1.0,
+                         key, c, i % 4, float(i), 0.5)
+            found[i] = nearest(keys, present, w, key, 1.0, c, slot_of, lattice, 1)[0]
+        return found
+
+    cells = np.arange(16)
+    compiled = VectorCases.empty(1, 1, 6, 11, layout.size)
+    found = run(compiled.agent(0, 0), cells, layout.start, layout.radix)
+    plain = VectorCases.empty(1, 1, 6, 11, layout.size)
+    vecs = layout.encode(cells, np.full(16, 15), obstacles, 0)
+    for i, vec in enumerate(vecs):
+        key = vec.astype(np.float32)
+        adopt_vector(*plain.agent(0, 0), lattice, 1, w, 1.0, key, int(layout.index(vec)), i % 4,
+                     float(i), 0.5)
+        assert found[i] == nearest(plain.keys[0, 0], plain.present[0, 0], w, key, 1.0,
+                                   int(layout.index(vec)), plain.slot_of[0, 0], lattice, 1)[0]
+        assert found[i] >= 0  # just adopted or matched within theta
+    for a, b in zip(compiled.agent(0, 0), plain.agent(0, 0), strict=True):
+        np.testing.assert_array_equal(a, b)
