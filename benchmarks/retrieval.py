@@ -138,7 +138,7 @@ def main() -> None:
         codes = rng.choice(layout.size, size=size, replace=False)
         keys = np.ascontiguousarray(layout.decode(codes).astype(np.float32).T)
         present = np.ones(size, dtype=bool)
-        slot_of = np.full(layout.size, -1, dtype=np.int64)
+        slot_of = np.full(layout.size, -1, dtype=np.int32)
         slot_of[codes] = np.arange(size)
         n = n_queries(size, args.quick)
         for mix in ("hits", "random"):

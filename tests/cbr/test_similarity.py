@@ -32,7 +32,7 @@ from dcbrl.cbr.similarity import (
 )
 from dcbrl.envs.features import FeatureLayout
 
-NO_INDEX = np.zeros(0, dtype=np.int64)
+NO_INDEX = np.zeros(0, dtype=np.int32)
 
 
 def distance32(key: np.ndarray, query: np.ndarray, weights: np.ndarray) -> np.float32:

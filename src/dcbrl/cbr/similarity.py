@@ -11,9 +11,10 @@ A vector case is c = <o, a, tv, er> [paper] whose o is a vector (a feature vecto
     present [C] bool      which slots hold a case
     code [C] int64        exact index of the key (discrete features), else -1
 
-and, for discrete features, an exact-code index ``slot_of [size] int64``: the slot holding the
-case whose key has that code, -1 where none (an empty array: no index, brute force only), with
-the space's ``lattice [3, D]`` (`lattice_of`: start, nvec, radix of the mixed-radix code).
+and, for discrete features, an exact-code index ``slot_of [size] int32`` (the largest array,
+hence int32): the slot holding the case whose key has that code, -1 where none (an empty array:
+no index, brute force only), with the space's ``lattice [3, D]`` (`lattice_of`: start, nvec,
+radix of the mixed-radix code).
 
 Keys are feature-major because brute force then sums all slots' distances one feature at a time
 in a loop that vectorises: `benchmarks/retrieval.py` measured 0.03 M queries/s with case-major
@@ -58,6 +59,7 @@ from dcbrl.cbr.case_base import INITIAL_TRUST
 
 KeyArray = NDArray[np.float32]
 IntArray = NDArray[np.int64]
+SlotArray = NDArray[np.int32]
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
@@ -168,11 +170,11 @@ NO_LIMIT = 1 << 62
 
 
 @jit_inline
-def _visit(code: int, keys: KeyArray, present: BoolArray, slot_of: IntArray, query: KeyArray,
+def _visit(code: int, keys: KeyArray, present: BoolArray, slot_of: SlotArray, query: KeyArray,
            weights: KeyArray, bound: float, best: float, best_slot: int) -> tuple[float, int]:
     """One lattice point of the walk: the nearer of the best so far and the case with that code
     (by the exact float32 distance, ties to the lower slot)."""
-    slot = slot_of[code]
+    slot = int(slot_of[code])
     if slot >= 0 and present[slot]:
         d = weighted_distance(keys, slot, query, weights)
         if d <= bound and (d < best or (d == best and slot < best_slot)):
@@ -182,7 +184,7 @@ def _visit(code: int, keys: KeyArray, present: BoolArray, slot_of: IntArray, que
 
 @jit
 def _ball(lattice: IntArray, weights: KeyArray, query: KeyArray, theta: float, limit: int,
-          keys: KeyArray, present: BoolArray, slot_of: IntArray, search: bool
+          keys: KeyArray, present: BoolArray, slot_of: SlotArray, search: bool
           ) -> tuple[int, int, float]:
     """Walk the lattice points within theta of query (a depth-first walk over the features,
     each feature's values limited by the distance left; where what is left is below every later
@@ -237,7 +239,7 @@ def _ball(lattice: IntArray, weights: KeyArray, query: KeyArray, theta: float, l
         if count > limit:
             break
         if search:  # `_visit`, written out: a call per point measured 3x slower
-            slot = slot_of[code + suffix[i + 1]]
+            slot = int(slot_of[code + suffix[i + 1]])
             if slot >= 0 and present[slot]:
                 d = weighted_distance(keys, slot, query, weights)
                 if d <= bound and (d < best or (d == best and slot < best_slot)):
@@ -254,7 +256,7 @@ def ball_size(lattice: IntArray, weights: KeyArray, theta: float, limit: int) ->
     centre = (lattice[0] + lattice[1] // 2).astype(np.float32)
     empty_keys = np.zeros((lattice.shape[1], 0), dtype=np.float32)
     return _ball(lattice, weights, centre, theta, limit, empty_keys, np.zeros(0, np.bool_),
-                 np.zeros(0, np.int64), False)[0]
+                 np.zeros(0, np.int32), False)[0]
 
 
 #: The lattice walk is used where ball_size * BALL_COST <= C (the capacity): a lattice point
@@ -265,7 +267,7 @@ BALL_COST = 8
 
 @jit
 def nearest(keys: KeyArray, present: BoolArray, weights: KeyArray, query: KeyArray,
-            theta: float, code: int, slot_of: IntArray, lattice: IntArray, ball: int
+            theta: float, code: int, slot_of: SlotArray, lattice: IntArray, ball: int
             ) -> tuple[int, float]:
     """RETRIEVE: (slot, distance) of the nearest case within theta, else (-1, inf).
 
@@ -275,7 +277,7 @@ def nearest(keys: KeyArray, present: BoolArray, weights: KeyArray, query: KeyArr
     known) walks the lattice. Otherwise brute force. All paths give the same answer.
     """
     if slot_of.shape[0] > 0 and code >= 0:
-        slot = slot_of[code]
+        slot = int(slot_of[code])
         if slot >= 0:
             return slot, 0.0
         if theta <= 0.0:
@@ -319,7 +321,7 @@ def free_slot(present: BoolArray) -> int:
 
 
 @jit
-def remove_case(present: BoolArray, code: IntArray, slot_of: IntArray, slot: int) -> None:
+def remove_case(present: BoolArray, code: IntArray, slot_of: SlotArray, slot: int) -> None:
     """Empty one slot (and its entry of the exact-code index)."""
     if present[slot] and slot_of.shape[0] > 0 and code[slot] >= 0:
         slot_of[code[slot]] = -1
@@ -329,7 +331,7 @@ def remove_case(present: BoolArray, code: IntArray, slot_of: IntArray, slot: int
 @jit
 def write_case(
     keys: KeyArray, action: IntArray, tv: FloatArray, er: FloatArray, uses: IntArray,
-    present: BoolArray, code: IntArray, slot_of: IntArray, slot: int,
+    present: BoolArray, code: IntArray, slot_of: SlotArray, slot: int,
     key: KeyArray, key_code: int, a: int, trust: float, reward: float,
 ) -> None:
     """Put case <key, a, trust, reward> into `slot` (whatever it held), uses = 0."""
@@ -348,7 +350,7 @@ def write_case(
 @jit
 def insert_case(
     keys: KeyArray, action: IntArray, tv: FloatArray, er: FloatArray, uses: IntArray,
-    present: BoolArray, code: IntArray, slot_of: IntArray,
+    present: BoolArray, code: IntArray, slot_of: SlotArray,
     key: KeyArray, key_code: int, a: int, trust: float, reward: float,
 ) -> tuple[int, bool]:
     """Store a new case in a free slot, or when full over the `victim`; (slot, evicted)."""
@@ -364,7 +366,7 @@ def insert_case(
 @jit
 def adopt_vector(
     keys: KeyArray, action: IntArray, tv: FloatArray, er: FloatArray, uses: IntArray,
-    present: BoolArray, code: IntArray, slot_of: IntArray, lattice: IntArray, ball: int,
+    present: BoolArray, code: IntArray, slot_of: SlotArray, lattice: IntArray, ball: int,
     weights: KeyArray, theta: float, key: KeyArray, key_code: int, a: int, reward: float,
     tv0: float,
 ) -> int:
@@ -403,7 +405,7 @@ def reuse_vector(action: IntArray, tv: FloatArray, er: FloatArray, uses: IntArra
 
 
 @jit
-def forget_untrusted(present: BoolArray, tv: FloatArray, code: IntArray, slot_of: IntArray,
+def forget_untrusted(present: BoolArray, tv: FloatArray, code: IntArray, slot_of: SlotArray,
                      trust_min: float) -> int:
     """Removal [paper]: delete the cases with tv below trust_min; returns how many."""
     removed = 0
@@ -428,7 +430,7 @@ class VectorCases:
     uses: IntArray
     present: BoolArray
     code: IntArray
-    slot_of: IntArray
+    slot_of: SlotArray
 
     @classmethod
     def empty(cls, n_worlds: int, n_agents: int, capacity: int, n_features: int,
@@ -446,7 +448,7 @@ class VectorCases:
             uses=np.zeros(shape, dtype=np.int64),
             present=np.zeros(shape, dtype=bool),
             code=np.full(shape, -1, dtype=np.int64),
-            slot_of=np.full((n_worlds, n_agents, index_size), -1, dtype=np.int64),
+            slot_of=np.full((n_worlds, n_agents, index_size), -1, dtype=np.int32),
         )
 
     @property
