@@ -7,16 +7,26 @@ intended change of a rule, and say so in the commit.
 
 from __future__ import annotations
 
-import sys
+import importlib.util
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import pytest
 
 DATA = Path(__file__).parent.parent / "data"
-sys.path.insert(0, str(DATA))
-import make_golden  # noqa: E402
 
+
+def _load(path: Path) -> ModuleType:
+    """Import tests/data/make_golden.py by its path (tests/data is not a package)."""
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+make_golden = _load(DATA / "make_golden.py")
 GOLDEN = np.load(DATA / "golden_records.npz", allow_pickle=False)
 
 

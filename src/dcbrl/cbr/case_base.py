@@ -2,56 +2,70 @@
 
 A case is c = <o, a, tv, er> [paper]: the observation is the slot's index, the action, the trust
 value tv and the episode reward er (NaN while none). Three stores per agent [paper]: the case base
-CB, the temporary case base TCB (cases made this episode) and TCB_others (cases received this
-episode). `used` marks the CB cases reused this episode, for REVISE.
+CB, the temporary case base TCB (cases made this episode: o and a; RETAIN gives them tv0 and the
+episode's return) and TCB_others (cases received this episode: o, a and the sender's er; merged
+with tv0). `used` marks the CB cases reused this episode, for REVISE. Every store is a NamedTuple
+of arrays [..., O]: [B, N, O] in a learner, [N, O] for one world in the kernels (`world`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
 
-#: tv of a new case, and of a received one when merged [paper: tv = 0.5].
+from dcbrl.arrays import Bool, F, I
+
+#: tv of a new case, and of a received one when merged [paper: tv = 0.5]; the default of `tv0`.
 INITIAL_TRUST = 0.5
 
 
-@dataclass
-class Cases:
-    """A store of cases [B, N, O]: which slots hold a case, and its a, tv and er."""
+class CaseBase(NamedTuple):
+    """The CB: which slots hold a case, and its a, tv and er."""
 
-    present: NDArray[np.bool_]
-    action: NDArray[np.int64]
-    tv: NDArray[np.float64]
-    er: NDArray[np.float64]
+    present: Bool
+    action: I
+    tv: F
+    er: F
 
-    @classmethod
-    def empty(cls, n_worlds: int, n_agents: int, n_obs: int) -> Cases:
-        shape = (n_worlds, n_agents, n_obs)
-        return cls(
-            present=np.zeros(shape, dtype=bool),
-            action=np.zeros(shape, dtype=np.int64),
-            tv=np.full(shape, INITIAL_TRUST),
-            er=np.full(shape, np.nan),
-        )
 
-    def take(self, worlds: NDArray[np.int64]) -> Cases:
-        """A copy of the given worlds' stores (for end-of-episode work on those worlds only)."""
-        return Cases(*(getattr(self, f.name)[worlds] for f in fields(self)))
+class NewCases(NamedTuple):
+    """The TCB: the episode's latest solver case <o^p, a^p> per observation."""
 
-    def put(self, worlds: NDArray[np.int64], part: Cases) -> None:
-        """Write back the stores of `take`."""
-        for f in fields(self):
-            getattr(self, f.name)[worlds] = getattr(part, f.name)
+    present: Bool
+    action: I
 
-    def clear(self, worlds: NDArray[np.int64]) -> None:
-        """Empty the stores of the given worlds (TCB and TCB_others at an episode's end)."""
-        self.present[worlds] = False
-        self.tv[worlds] = INITIAL_TRUST
-        self.er[worlds] = np.nan
 
-    def size(self) -> NDArray[np.int64]:
-        """[B] cases held over the team."""
-        size: NDArray[np.int64] = self.present.sum(axis=(1, 2)).astype(np.int64)
-        return size
+class Received(NamedTuple):
+    """TCB_others: the best case <o, a, er> received this episode per observation."""
+
+    present: Bool
+    action: I
+    er: F
+
+
+class CaseStores(NamedTuple):
+    """One agent team's case stores: CB, the CB cases used this episode, TCB and TCB_others."""
+
+    cb: CaseBase
+    used: Bool
+    tcb: NewCases
+    others: Received
+
+
+def empty_stores(shape: tuple[int, ...]) -> CaseStores:
+    """Empty stores of slot shape `shape` ([B, N, O]; O = 0 for learners without cases)."""
+    return CaseStores(
+        cb=CaseBase(np.zeros(shape, np.bool_), np.zeros(shape, np.int64),
+                    np.full(shape, INITIAL_TRUST), np.full(shape, np.nan)),
+        used=np.zeros(shape, np.bool_),
+        tcb=NewCases(np.zeros(shape, np.bool_), np.zeros(shape, np.int64)),
+        others=Received(np.zeros(shape, np.bool_), np.zeros(shape, np.int64),
+                        np.full(shape, np.nan)),
+    )
+
+
+def size(cb: CaseBase) -> I:
+    """[B] cases held over the team, for a CB [B, N, O]."""
+    out: I = cb.present.sum(axis=(1, 2)).astype(np.int64)
+    return out

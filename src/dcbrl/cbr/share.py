@@ -6,23 +6,14 @@ When several cases for one observation arrive in an episode, the one with the hi
 
 from __future__ import annotations
 
-import numpy as np
-from numpy.typing import NDArray
-
 from dcbrl._jit import jit_inline
-from dcbrl.cbr.case_base import Cases
+from dcbrl.arrays import Bool, F
+from dcbrl.cbr.case_base import Received
 from dcbrl.cbr.retain import better
-from dcbrl.comms.channel import Delivery
 
 
 @jit_inline
-def collect_world(
-    present: NDArray[np.bool_],
-    action: NDArray[np.int64],
-    er: NDArray[np.float64],
-    received: NDArray[np.bool_],
-    payload: NDArray[np.float64],
-) -> None:
+def collect_world(others: Received, received: Bool, payload: F) -> None:
     """One world's delivery: received [N_sender, N_receiver], payload [N, 4] = <o, a, tv, er>,
     into the receivers' TCB_others [N, O]."""
     n_agents = received.shape[0]
@@ -40,14 +31,7 @@ def collect_world(
                     if s2 > s and payload[s2, 3] > payload[s, 3]:
                         best = -1  # a later sender with a strictly higher er wins
                         break
-            if best >= 0 and better(present[r, o], er[r, o], True, payload[s, 3]):
-                present[r, o] = True
-                action[r, o] = int(payload[s, 1])
-                er[r, o] = payload[s, 3]
-
-
-def collect(others: Cases, delivery: Delivery) -> None:
-    """Put each delivered case <o, a, tv, er> into the receiver's TCB_others [B, N, O]."""
-    for b in range(others.present.shape[0]):
-        collect_world(others.present[b], others.action[b], others.er[b],
-                      delivery.received[b], delivery.payload[b])
+            if best >= 0 and better(others.present[r, o], others.er[r, o], payload[s, 3]):
+                others.present[r, o] = True
+                others.action[r, o] = int(payload[s, 1])
+                others.er[r, o] = payload[s, 3]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,65 +39,68 @@ class Delivery:
     received: NDArray[np.bool_]  # [B, N_sender, N_receiver]
     payload: NDArray[np.float64]  # [B, N_sender, F]
 
-    @property
-    def any(self) -> bool:
-        return bool(self.received.any())
+
+class Link(NamedTuple):
+    """One world's channel as the kernels read it: the faults, the message size, and the ring
+    of messages in flight ([delay + 1, N, ...]: what is due at each step modulo delay + 1)."""
+
+    delay: int  #: steps between sending and delivery [ours]
+    drop: float  #: probability a receiver misses a message [ours]
+    max_range: int  #: max Manhattan distance in cells, -1 for none [ours]
+    width: int  #: the grid's width (positions are cell indices row * width + col)
+    message_bytes: int  #: size of one message on the link (`MessageKind.size_bytes`)
+    ring_received: NDArray[np.bool_]  #: [delay + 1, N_sender, N_receiver]
+    ring_payload: NDArray[np.float64]  #: [delay + 1, N_sender, F]
+
+
+def make_link(config: ChannelConfig, kind: MessageKind, n_agents: int, width: int | None
+              ) -> Link:
+    """An empty link for one world; without a width (a foreign env) `range` is ignored."""
+    slots = config.delay + 1
+    max_range = -1 if config.range is None or width is None else config.range
+    return Link(config.delay, config.drop, max_range, width or 1, kind.size_bytes,
+                np.zeros((slots, n_agents, n_agents), np.bool_),
+                np.zeros((slots, n_agents, len(kind.fields))))
 
 
 @jit_inline
-def send_world(
-    ring_received: NDArray[np.bool_],
-    ring_payload: NDArray[np.float64],
-    due: int,
-    mask: NDArray[np.bool_],
-    payload: NDArray[np.float64],
-    pos: NDArray[np.int64],
-    width: int,
-    max_range: int,
-    drop: float,
-    u_drop: NDArray[np.float64],
-) -> tuple[int, int]:
+def send_world(link: Link, due: int, mask: NDArray[np.bool_], payload: NDArray[np.float64],
+               pos: NDArray[np.int64], u_drop: NDArray[np.float64]) -> tuple[int, int]:
     """One world's broadcasts, due at step `due` (now + delay): sender s reaches receiver r != s
-    when within max_range (Manhattan, -1 for none) and its draw u_drop[s, r] >= drop.
+    when within max_range (Manhattan) and its draw u_drop[s, r] >= drop.
 
-    The ring [delay + 1, N, ...] holds what is due at each step modulo delay + 1. Returns
-    (messages sent, deliveries).
+    Returns (messages sent, deliveries).
     """
-    slot = due % ring_received.shape[0]
-    n_agents = mask.shape[0]
+    slot = due % link.ring_received.shape[0]
+    n_agents, width = mask.shape[0], link.width
     sent, deliveries = 0, 0
     for s in range(n_agents):
         sent += mask[s]
         for r in range(n_agents):
             ok = mask[s] and s != r
-            if ok and max_range >= 0:
+            if ok and link.max_range >= 0:
                 dist = abs(pos[s] // width - pos[r] // width) + abs(pos[s] % width - pos[r] % width)
-                ok = dist <= max_range
-            if ok and drop > 0:
-                ok = u_drop[s, r] >= drop
-            ring_received[slot, s, r] = ok
+                ok = dist <= link.max_range
+            if ok and link.drop > 0:
+                ok = u_drop[s, r] >= link.drop
+            link.ring_received[slot, s, r] = ok
             deliveries += ok
         for f in range(payload.shape[1]):
-            ring_payload[slot, s, f] = payload[s, f]
+            link.ring_payload[slot, s, f] = payload[s, f]
     return sent, deliveries
 
 
 @jit_inline
-def deliver_world(
-    ring_received: NDArray[np.bool_],
-    ring_payload: NDArray[np.float64],
-    t: int,
-    received: NDArray[np.bool_],
-    payload: NDArray[np.float64],
-) -> None:
+def deliver_world(link: Link, t: int, received: NDArray[np.bool_], payload: NDArray[np.float64]
+                  ) -> None:
     """Copy one world's messages due at step t into received [N, N] and payload [N, F]."""
-    slot = t % ring_received.shape[0]
+    slot = t % link.ring_received.shape[0]
     for s in range(received.shape[0]):
         for r in range(received.shape[1]):
-            received[s, r] = ring_received[slot, s, r]
-            ring_received[slot, s, r] = False
+            received[s, r] = link.ring_received[slot, s, r]
+            link.ring_received[slot, s, r] = False
         for f in range(payload.shape[1]):
-            payload[s, f] = ring_payload[slot, s, f]
+            payload[s, f] = link.ring_payload[slot, s, f]
 
 
 class Channel:
@@ -115,9 +119,7 @@ class Channel:
         self.config = config
         self.width = width
         self.n_agents = n_agents
-        slots = config.delay + 1
-        self._received = np.zeros((b, slots, n_agents, n_agents), dtype=bool)
-        self._payload = np.zeros((b, slots, n_agents, len(kind.fields)), dtype=np.float64)
+        self._links = [make_link(config, kind, n_agents, width) for _ in range(b)]
         self._t = 0
         self._drops = UniformStream(generators, (n_agents, n_agents)) if config.drop > 0 else None
         self._no_drops = np.ones((b, n_agents, n_agents))
@@ -131,28 +133,27 @@ class Channel:
         payload: NDArray[np.float64],
         positions: NDArray[np.int64] | None = None,
     ) -> None:
-        """Broadcast payload [B, N, F] from the senders in mask [B, N]; due after `delay` steps."""
-        cfg = self.config
-        use_range = cfg.range is not None and positions is not None and self.width is not None
+        """Broadcast payload [B, N, F] from the senders in mask [B, N]; due after `delay` steps.
+
+        Without positions (or a width) the range is not applied."""
+        links = self._links
+        if positions is None and self.config.range is not None:
+            links = [link._replace(max_range=-1) for link in links]
         pos = positions if positions is not None else np.zeros(mask.shape, dtype=np.int64)
         u = self._drops.next() if self._drops is not None else self._no_drops
         for b in range(mask.shape[0]):
-            sent, deliveries = send_world(
-                self._received[b], self._payload[b], self._t + cfg.delay, mask[b], payload[b],
-                pos[b], self.width or 1, cfg.range if use_range and cfg.range is not None else -1,
-                cfg.drop, u[b],
-            )
+            sent, deliveries = send_world(links[b], self._t + self.config.delay, mask[b],
+                                          payload[b], pos[b], u[b])
             self.messages[b] += sent
             self.bytes[b] += sent * self.kind.size_bytes
             self.delivered[b] += deliveries
 
     def deliver(self) -> Delivery:
         """The messages due at this step; advances the channel's clock by one step."""
-        b, _, n, f = self._payload.shape
+        b, n, f = len(self._links), self.n_agents, len(self.kind.fields)
         out = Delivery(np.zeros((b, n, n), dtype=bool), np.zeros((b, n, f)))
         for w in range(b):
-            deliver_world(self._received[w], self._payload[w], self._t, out.received[w],
-                          out.payload[w])
+            deliver_world(self._links[w], self._t, out.received[w], out.payload[w])
         self._t += 1
         return out
 

@@ -18,16 +18,85 @@ once per episode ([B, K] array `claimed`), and success is every target cell clai
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
 
-from dcbrl._jit import jit
+from dcbrl._jit import jit, jit_inline
+from dcbrl.arrays import Bool, F, I
 from dcbrl.envs.scenario import MOVES, Scenario
 
-IntArray = NDArray[np.int64]
-BoolArray = NDArray[np.bool_]
-FloatArray = NDArray[np.float64]
+
+class EnvSpec(NamedTuple):
+    """A scenario's lookup tables, what `step_world` reads (built by `GridWorlds`, never changed)."""
+
+    starts: I  #: [N] start cell of each agent
+    targets: I  #: [N] own target cell of each agent
+    target_cells: I  #: [K] the distinct target cells, sorted ("team" targets)
+    team: bool  #: targets = "team": any unclaimed target cell stops an agent
+    collisions: bool  #: moves into a cell another agent will hold are undone [ours]
+    next_cell: I  #: [S, A] the cell reached by action a from s (off the grid: stays)
+    obstacles: Bool  #: [P, S] obstacle cells of each phase
+    phase_starts: I  #: [P] first episode of each phase
+    codes: I  #: [P, S] neighbour code of each cell, or [1, 0] when o^p is the cell alone
+    r_obstacle: float  #: reward of a move into an obstacle (-100)
+    r_target: float  #: reward of reaching the target (+100)
+    r_step: float  #: reward of any other move (-1)
+    max_steps: int  #: the step cap of an episode (truncation)
+
+
+class WorldState(NamedTuple):
+    """One world's episode state, arrays [N] unless marked; `GridWorlds` holds them over B."""
+
+    pos: I  #: cell of each agent
+    at_target: Bool  #: reached its target (no longer acting)
+    claimed: Bool  #: [K] target cells claimed this episode ("team")
+    t: I  #: [1] step within the episode
+    episode: I  #: [1] episode index (the obstacle phase follows from it)
+    returns: F  #: episode return of each agent
+    steps: I  #: steps each agent took this episode
+
+
+class StepOut(NamedTuple):
+    """What `step_world` writes, one world's arrays [N]."""
+
+    rewards: F
+    acting: Bool  #: the agent moved this step (it had not reached its target)
+    absorbing: Bool  #: no further action after this transition (arrived, hit, episode over)
+    hit: Bool  #: moved into an obstacle
+    arrived: Bool  #: reached its target this step
+
+
+@jit_inline
+def step_out(n_agents: int) -> StepOut:
+    """Zeroed `StepOut` arrays for N agents."""
+    return StepOut(np.zeros(n_agents), np.zeros(n_agents, np.bool_), np.zeros(n_agents, np.bool_),
+                   np.zeros(n_agents, np.bool_), np.zeros(n_agents, np.bool_))
+
+
+@jit_inline
+def phase_of(env: EnvSpec, episode: int) -> int:
+    """The obstacle phase of an episode [paper: pre-defined schedule]."""
+    return int(np.searchsorted(env.phase_starts, episode, side="right")) - 1
+
+
+@jit_inline
+def observe_world(env: EnvSpec, pos: I, phase: int, obs: I) -> None:
+    """o^p of one world's agents into obs [N]: the cell, times 256 plus the neighbour code when
+    the scenario observes neighbours."""
+    for n in range(pos.shape[0]):
+        obs[n] = pos[n] if env.codes.shape[1] == 0 else pos[n] * 256 + env.codes[phase, pos[n]]
+
+
+@jit_inline
+def reset_world(env: EnvSpec, s: WorldState) -> None:
+    """Start an episode in one world (its `episode` index set by the caller): agents at start."""
+    s.pos[:] = env.starts
+    s.at_target[:] = False
+    s.claimed[:] = False
+    s.t[0] = 0
+    s.returns[:] = 0.0
+    s.steps[:] = 0
 
 
 @dataclass(frozen=True)
@@ -40,17 +109,17 @@ class StepResult:
     absorbing.
     """
 
-    next_obs: IntArray
-    rewards: FloatArray
-    acting: BoolArray
-    absorbing: BoolArray
-    hit: BoolArray
-    success: BoolArray  # [B]
-    failure: BoolArray  # [B] an agent hit an obstacle
-    truncated: BoolArray  # [B] step cap reached without success or failure
+    next_obs: I
+    rewards: F
+    acting: Bool
+    absorbing: Bool
+    hit: Bool
+    success: Bool  # [B]
+    failure: Bool  # [B] an agent hit an obstacle
+    truncated: Bool  # [B] step cap reached without success or failure
 
     @property
-    def ended(self) -> BoolArray:
+    def ended(self) -> Bool:
         """[B] worlds whose episode is over after this step."""
         return self.success | self.failure | self.truncated
 
@@ -82,6 +151,8 @@ class GridWorlds:
             inside = (nr >= 0) & (nr < h) & (nc >= 0) & (nc < w)
             self.next_cell[:, a] = np.where(inside, nr * w + nc, cells)
         self.neighbour_code = self._neighbour_codes() if sc.options.observation != "cell" else None
+        #: what the kernels read of the scenario
+        self.spec = self._spec()
         self.pos = np.zeros((n_worlds, self.n_agents), dtype=np.int64)
         self.at_target = np.zeros((n_worlds, self.n_agents), dtype=bool)
         self.t = np.zeros(n_worlds, dtype=np.int64)
@@ -103,39 +174,52 @@ class GridWorlds:
                 codes[:, s] |= np.where(blocked, 1 << bit, 0)
         return codes
 
+    def _spec(self) -> EnvSpec:
+        """The scenario's lookup tables as the kernels read them."""
+        r = self.rewards
+        none = np.zeros((1, 0), np.int64)
+        codes = self.neighbour_code if self.neighbour_code is not None else none
+        return EnvSpec(self.starts, self.targets, self.target_cells, self.team,
+                       self.scenario.options.collisions, self.next_cell, self.obstacles,
+                       self.phase_starts, codes, float(r.obstacle), float(r.target), float(r.step),
+                       self.scenario.max_steps)
+
+    def world(self, w: int) -> WorldState:
+        """World w's state arrays (views: the kernels write into this object's arrays)."""
+        return WorldState(self.pos[w], self.at_target[w], self.claimed[w], self.t[w : w + 1],
+                          self.episode[w : w + 1], self.returns[w], self.steps[w])
+
     # ---- observations and the schedule ---------------------------------------------------------
     @property
-    def phase(self) -> IntArray:
+    def phase(self) -> I:
         """[B] obstacle phase of each world, from its own episode count [paper: pre-defined]."""
-        return np.searchsorted(self.phase_starts, self.episode, side="right") - 1
+        spec = self.spec
+        return np.array([phase_of(spec, int(e)) for e in self.episode], dtype=np.int64)
 
-    def observe(self, pos: IntArray | None = None) -> IntArray:
+    def observe(self, pos: I | None = None) -> I:
         """o^p of every agent [B, N]: the cell index, with the neighbour code if enabled."""
         p = self.pos if pos is None else pos
-        if self.neighbour_code is None:
-            return p.copy()
-        return p * 256 + self.neighbour_code[self.phase[:, None], p]
+        spec, out = self.spec, np.empty_like(p)
+        for w in range(p.shape[0]):
+            observe_world(spec, p[w], phase_of(spec, int(self.episode[w])), out[w])
+        return out
 
-    def reset(self) -> IntArray:
+    def reset(self) -> I:
         """Start episode 0 in every world; returns the observations [B, N]."""
         self.episode[:] = 0
         self.reset_worlds(np.ones(self.n_worlds, dtype=bool), advance=False)
         return self.observe()
 
-    def reset_worlds(self, mask: BoolArray, advance: bool = True) -> IntArray:
+    def reset_worlds(self, mask: Bool, advance: bool = True) -> I:
         """Start the next episode in the worlds of `mask` (automatic reset); returns all obs."""
-        if advance:
-            self.episode[mask] += 1
-        self.pos[mask] = self.starts
-        self.at_target[mask] = False
-        self.claimed[mask] = False
-        self.t[mask] = 0
-        self.returns[mask] = 0.0
-        self.steps[mask] = 0
+        spec = self.spec
+        for w in np.flatnonzero(mask):
+            self.episode[w] += advance
+            reset_world(spec, self.world(int(w)))
         return self.observe()
 
     # ---- dynamics ------------------------------------------------------------------------------
-    def step(self, actions: IntArray, live: BoolArray | None = None) -> StepResult:
+    def step(self, actions: I, live: Bool | None = None) -> StepResult:
         """Move every acting agent of the `live` worlds (default all) by its action [B, N]."""
         b, n = self.pos.shape
         live_w = np.ones(b, dtype=bool) if live is None else live
@@ -145,77 +229,66 @@ class GridWorlds:
             success=np.zeros(b, dtype=bool), failure=np.zeros(b, dtype=bool),
             truncated=np.zeros(b, dtype=bool),
         )
-        phase = self.phase
-        r = self.rewards
+        spec = self.spec
         arrived = np.zeros(n, dtype=bool)
         for w in range(b):
             if not live_w[w]:
                 continue
+            moved = StepOut(out.rewards[w], out.acting[w], out.absorbing[w], out.hit[w], arrived)
             out.success[w], out.failure[w], out.truncated[w] = step_world(
-                self.pos[w], self.at_target[w], self.claimed[w], self.t[w : w + 1],
-                self.returns[w], self.steps[w], actions[w], int(phase[w]), self.next_cell,
-                self.obstacles, self.targets, self.target_cells, self.team,
-                self.scenario.options.collisions, float(r.obstacle), float(r.target),
-                float(r.step), self.scenario.max_steps, out.rewards[w], out.acting[w],
-                out.absorbing[w], out.hit[w], arrived,
-            )
+                spec, self.world(w), actions[w], phase_of(spec, int(self.episode[w])), moved)
         return replace(out, next_obs=self.observe())
 
 
 @jit
-def step_world(
-    pos: IntArray, at_target: BoolArray, claimed: BoolArray, t: IntArray,
-    returns: FloatArray, steps: IntArray, actions: IntArray, phase: int,
-    next_cell: IntArray, obstacles: BoolArray, targets: IntArray, target_cells: IntArray,
-    team: bool, collisions: bool, r_obstacle: float, r_target: float, r_step: float,
-    max_steps: int, rewards: FloatArray, acting: BoolArray, absorbing: BoolArray, hit: BoolArray,
-    arrived: BoolArray,
-) -> tuple[bool, bool, bool]:
+def step_world(env: EnvSpec, s: WorldState, actions: I, phase: int, out: StepOut
+               ) -> tuple[bool, bool, bool]:
     """One step of one world (SPEC section 1): every acting agent moves at once.
 
     An agent moving into an obstacle hits it (-100; the team's episode ends, a failure); one
     reaching its target (+100) stops there; any other move costs -1. Collisions (an option) undo
-    moves into a cell another agent will hold. Outputs [N]: rewards, acting, absorbing, hit,
-    arrived (reached its target this step). Returns (success, failure, truncated).
+    moves into a cell another agent will hold. Writes `out`; returns (success, failure, truncated).
     """
+    pos, at_target, acting, hit, arrived = s.pos, s.at_target, out.acting, out.hit, out.arrived
     n_agents = pos.shape[0]
     # collisions compare the proposed moves with the cells held now: only they need a copy
-    proposed = pos.copy() if collisions else pos
+    proposed = pos.copy() if env.collisions else pos
     for n in range(n_agents):
         acting[n] = not at_target[n]
         if acting[n]:
-            proposed[n] = next_cell[pos[n], actions[n]]
+            proposed[n] = env.next_cell[pos[n], actions[n]]
         # a move into an obstacle is a hit whatever the others do: decided before collisions
-        hit[n] = acting[n] and obstacles[phase, proposed[n]]
-    if collisions:
-        _resolve_collisions(proposed, pos, acting & ~hit, targets, target_cells, team)
-    if team:
-        _claim(proposed, acting & ~hit, claimed, target_cells, arrived)
+        hit[n] = acting[n] and env.obstacles[phase, proposed[n]]
+    if env.collisions:
+        _resolve_collisions(proposed, pos, acting & ~hit, env.targets, env.target_cells, env.team)
+    if env.team:
+        _claim(proposed, acting & ~hit, s.claimed, env.target_cells, arrived)
     else:
         for n in range(n_agents):
-            arrived[n] = acting[n] and not hit[n] and proposed[n] == targets[n]
+            arrived[n] = acting[n] and not hit[n] and proposed[n] == env.targets[n]
     failure = False
     for n in range(n_agents):
-        rewards[n] = 0.0
+        out.rewards[n] = 0.0
         if acting[n]:
-            rewards[n] = r_obstacle if hit[n] else (r_target if arrived[n] else r_step)
+            out.rewards[n] = (env.r_obstacle if hit[n] else
+                              (env.r_target if arrived[n] else env.r_step))
         pos[n] = proposed[n]
         at_target[n] |= arrived[n]
-        returns[n] += rewards[n]
-        steps[n] += acting[n]
+        s.returns[n] += out.rewards[n]
+        s.steps[n] += acting[n]
         failure |= hit[n]
-    t[0] += 1
-    done = bool(claimed.all()) if team else bool(at_target.all())
+    s.t[0] += 1
+    done = bool(s.claimed.all()) if env.team else bool(at_target.all())
     success = done and not failure
-    truncated = bool(t[0] >= max_steps) and not success and not failure
+    truncated = bool(s.t[0] >= env.max_steps) and not success and not failure
     for n in range(n_agents):
-        absorbing[n] = acting[n] and (arrived[n] or hit[n] or failure or success)
+        out.absorbing[n] = acting[n] and (arrived[n] or hit[n] or failure or success)
     return success, failure, truncated
 
 
 @jit
-def _claim(proposed: IntArray, moving: BoolArray, claimed: BoolArray, target_cells: IntArray,
-           arrived: BoolArray) -> None:
+def _claim(proposed: I, moving: Bool, claimed: Bool, target_cells: I,
+           arrived: Bool) -> None:
     """The "team" rule: which agents claim a target cell this step (into `arrived`; the cell is
     marked claimed). An agent claims the target cell it moves onto if the cell is unclaimed and
     no lower-numbered agent moves onto it in the same step.
@@ -237,8 +310,8 @@ def _claim(proposed: IntArray, moving: BoolArray, claimed: BoolArray, target_cel
 
 @jit
 def _resolve_collisions(
-    proposed: IntArray, pos: IntArray, moving: BoolArray, targets: IntArray,
-    target_cells: IntArray, team: bool,
+    proposed: I, pos: I, moving: Bool, targets: I,
+    target_cells: I, team: bool,
 ) -> None:
     """With collisions on [ours], a move into a cell another agent will hold is undone.
 

@@ -7,9 +7,8 @@ from typing import Any
 import numpy as np
 
 from dcbrl.learners.base import Learner, Outgoing
-from dcbrl.learners.dcbrl import DCBRL
-from dcbrl.learners.independent import HystereticQ, IndependentQ, LenientQ
 from dcbrl.learners.params import ALGORITHMS, LABELS, LearnerParams
+from dcbrl.learners.team import DCBRL, HystereticQ, IndependentQ, LenientQ
 
 CLASSES: dict[str, type[Any]] = {
     "dcbrl": DCBRL,

@@ -1,23 +1,127 @@
-"""The step-by-step API of a learner team over B worlds of N agents (PettingZoo driver, replay).
+"""What the kernels and the step-by-step API share: algorithm codes, the kernel's parameters
+(`LearnParams`), a team's learned arrays (`TeamState`), one step's work arrays (`StepBuffers`),
+and the `Learner` protocol of a team over B worlds (PettingZoo driver, replay).
 
-`dcbrl.experiments.loop.train` does not go through it: its kernel calls the same per-world
-functions directly."""
+Every structure is a NamedTuple, which numba compiles as a typed record: a kernel reads
+``p.alpha``, never a position. Adding a parameter is adding one field (with its neutral default)
+to `LearnParams` and one line to `learn_params`; adding a learned array is one field of
+`TeamState` and one line of `Team.__init__` (`dcbrl.learners.team`).
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from enum import IntEnum
+from typing import Any, NamedTuple, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
+from dcbrl.arrays import Bool, F, I, Table
+from dcbrl.cbr.case_base import CaseStores
+from dcbrl.cbr.cycle import TrustRules
 from dcbrl.comms.channel import Delivery
 from dcbrl.comms.messages import MessageKind
-from dcbrl.learners.params import LearnerParams
+from dcbrl.learners.consensus import self_weight
+from dcbrl.learners.params import (
+    DCBRLParams,
+    HystereticParams,
+    LearnerParams,
+    LenientParams,
+    QParams,
+)
+from dcbrl.streams import UniformStream
 
-F = NDArray[np.float64]
-I = NDArray[np.int64]
-Bool = NDArray[np.bool_]
+#: Uniform draws per agent and step: explore?, which action, (DCBRL) CB?, (lenient) ignore?
+N_UNIFORMS = 4
+
+
+class Algorithm(IntEnum):
+    """The kernel's algorithm codes: the baselines by their update rule, and DCBRL."""
+
+    Q = 0  #: MA-QL: Q-learning [paper]
+    HYSTERETIC = 1  #: MA-HQL [lit: Matignon et al. 2007]
+    LENIENT = 2  #: MA-LQL [lit: Palmer et al. 2018]
+    DCBRL = 3  #: DCBRL, whose problem solver learns by Q-learning [paper]
+
+
+class LearnParams(NamedTuple):
+    """Every parameter the kernels read (SPEC sections 3-4; `dcbrl.learners.params` documents
+    each). A field an algorithm lacks keeps its default, which that algorithm never reads."""
+
+    algorithm: int  #: an `Algorithm` code
+    epsilon: float  #: exploration rate [ours] (LearnerParams.epsilon)
+    alpha: float  #: learning rate [ours] (LearnerParams.alpha)
+    gamma: float  #: discount factor [ours] (LearnerParams.gamma)
+    share: bool = False  #: broadcast each updated Q entry [paper] (QParams.share)
+    w_self: float = 1.0  #: weight of Q_self in the blend [paper] (QParams.alpha1, consensus)
+    alpha2: float = 0.0  #: weight of a shared Q value [paper] (QParams.alpha2)
+    beta: float = 0.0  #: negative-TD learning rate [lit] (HystereticParams.beta)
+    k: float = 0.0  #: leniency moderation K [ours] (LenientParams.k)
+    nu: float = 1.0  #: temperature decay [ours] (LenientParams.nu)
+    p_cb: float = 0.0  #: probability of trying the CB [ours] (DCBRLParams.p_cb)
+    solver_only: bool = False  #: Q learns only after solver steps [ours] (DCBRLParams.q_update)
+    share_cases: bool = False  #: broadcast each reused case a^c [paper] (DCBRLParams.share_cases)
+    #: REVISE/RETAIN/removal trust values [ours; tv0 paper] (DCBRLParams.trust_*, tv0)
+    trust: TrustRules = TrustRules(0.0, 0.0, 0.0, 0.0)
+
+
+def learn_params(algorithm: Algorithm, p: LearnerParams) -> LearnParams:
+    """The kernel's parameters of `algorithm` from its validated `LearnerParams`."""
+    out = LearnParams(int(algorithm), p.epsilon, p.alpha, p.gamma)
+    if isinstance(p, QParams):
+        out = out._replace(share=p.share, w_self=self_weight(p.alpha1, p.consensus),
+                           alpha2=p.alpha2)
+    if isinstance(p, HystereticParams):
+        out = out._replace(beta=p.beta)
+    if isinstance(p, LenientParams):
+        out = out._replace(k=p.k, nu=p.nu)
+    if isinstance(p, DCBRLParams):
+        out = out._replace(p_cb=p.p_cb, solver_only=p.q_update == "solver-only",
+                           share_cases=p.share_cases,
+                           trust=TrustRules(p.trust_up, p.trust_down, p.trust_min, p.tv0))
+    return out
+
+
+class TeamState(NamedTuple):
+    """A team's learned arrays: [B, N, ...] in a learner, [N, ...] for one world (`world`)."""
+
+    q: Table  #: Q[o, a] of each agent, starting at 0 [ours]
+    temperature: F  #: lenient T(s, a) (MA-LQL; [1, 1, 1] per world for the others)
+    cases: CaseStores  #: CB, used, TCB, TCB_others (DCBRL; O = 0 for the others)
+
+
+class Transition(NamedTuple):
+    """One step's transitions (s, a, r, s', absorbing) of one world's agents, arrays [N]."""
+
+    obs: I
+    actions: I
+    rewards: F
+    next_obs: I
+    absorbing: Bool
+
+
+class StepBuffers(NamedTuple):
+    """One step's work arrays ([B, N, ...] in a learner, [N, ...] per world)."""
+
+    actions: I  #: a^p
+    reused: Bool  #: DCBRL: the action came from a CB case
+    update: Bool  #: whose Q-table learns this step
+    new_q: F  #: the updated Q(s, a), before rounding to the table's dtype
+    send: Bool  #: who broadcasts its message this step
+    message: F  #: [N, fields] a^c (a case) or the shared (o, a, Q)
+
+
+T = TypeVar("T")
+
+
+def world(tree: T, b: int) -> T:
+    """World b's slice of every array of a (nested) NamedTuple of [B, ...] arrays."""
+    if isinstance(tree, np.ndarray):
+        out: Any = tree[b]
+        return out
+    fields_: Any = tree
+    return type(tree)(*(world(x, b) for x in fields_))  # type: ignore[call-arg]
 
 
 @dataclass(frozen=True)
@@ -29,10 +133,18 @@ class Outgoing:
 
 
 class Learner(Protocol):
-    """A team of N learning agents in each of B worlds; every method works on all of them."""
+    """A team of N learning agents in each of B worlds; every method works on all of them.
 
+    `dcbrl.experiments.loop.train` reads `algorithm`, `kernel_params`, `team` and `uniforms`
+    and runs the same per-world step (`dcbrl.learners.step`) in its compiled loop.
+    """
+
+    algorithm: Algorithm
     message: MessageKind
     params: LearnerParams
+    kernel_params: LearnParams
+    team: TeamState
+    uniforms: UniformStream
 
     def act(self, obs: I, acting: Bool) -> I:
         """Actions a^p [B, N] for observations o^p [B, N]; only `acting` agents' actions count."""

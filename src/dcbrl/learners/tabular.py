@@ -1,23 +1,17 @@
 """The shared tabular core: one agent's Q-table Q[o, a], epsilon-greedy choice, TD updates and
 the blend of shared entries, as compiled kernels over one world's agents.
 
-The learner classes hold the tables of B worlds, Q[b, n, o, a]; the training kernel
-(`dcbrl.experiments.loop`) calls these same functions for each world.
+The learners hold the tables of B worlds, Q[b, n, o, a] (`TeamState.q`); the per-world step
+(`dcbrl.learners.step`) calls these functions for each world.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
 from dcbrl._jit import jit_inline
-from dcbrl.comms.channel import Delivery
+from dcbrl.arrays import Bool, F, I, Table
 from dcbrl.learners import consensus
-
-F = NDArray[np.float64]
-I = NDArray[np.int64]
-Bool = NDArray[np.bool_]
-Table = NDArray[np.floating]
 
 
 @jit_inline
@@ -86,20 +80,3 @@ def epsilon_greedy(q_rows: F, epsilon: float, u_explore: F, u_pick: F) -> I:
     for idx in np.ndindex(*out.shape):
         out[idx] = choose(q_rows[idx], epsilon, float(u_explore[idx]), float(u_pick[idx]))
     return out
-
-
-class QTables:
-    """Q[b, n, o, a] for B worlds, N agents, O observations and A actions; Q starts at 0 [ours]."""
-
-    def __init__(
-        self, n_worlds: int, n_agents: int, n_obs: int, n_actions: int, dtype: str
-    ) -> None:
-        self.q = np.zeros((n_worlds, n_agents, n_obs, n_actions), dtype=dtype)
-
-    def blend_shared(
-        self, delivery: Delivery, alpha1: float, alpha2: float, mode: consensus.Mode
-    ) -> None:
-        """`blend_world` for every world."""
-        w_self = consensus.self_weight(alpha1, mode)
-        for b in range(self.q.shape[0]):
-            blend_world(self.q[b], delivery.received[b], delivery.payload[b], w_self, alpha2)

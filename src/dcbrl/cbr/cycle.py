@@ -1,0 +1,49 @@
+"""The end of DCBRL's CBR cycle (SPEC section 4, steps 5-8), composed from the per-case rules.
+
+At a world's episode end, for every agent and every slot the episode touched (a case used, made
+or received): REVISE the used case (`revise`), RETAIN the TCB case on success (`retain`), merge
+the TCB_others case (`retain.adopt_case`), remove the case if its tv fell below trust_min; then
+the episode's stores are emptied. A stored case elsewhere keeps its tv, which passed the removal
+test when it last changed, so visiting only the touched slots gives the same CB.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from dcbrl._jit import jit
+from dcbrl.arrays import F
+from dcbrl.cbr.case_base import CaseBase, CaseStores
+from dcbrl.cbr.retain import adopt_case, forget_case
+from dcbrl.cbr.revise import revise_case
+
+
+class TrustRules(NamedTuple):
+    """The trust-value parameters of steps 5-8 (`dcbrl.learners.params.DCBRLParams`)."""
+
+    trust_up: float  #: tv increase of a used case after a success [ours]
+    trust_down: float  #: tv decrease of a used case after a failure [ours]
+    trust_min: float  #: cases with tv below are removed [ours]
+    tv0: float  #: tv of a retained or merged case [paper: 0.5]
+
+
+@jit
+def end_episode(stores: CaseStores, success: bool, returns: F, rules: TrustRules) -> int:
+    """Steps 5-8 for one world's agents (stores [N, O], returns [N]); returns the change in the
+    number of stored cases."""
+    change = 0
+    for n in range(stores.cb.present.shape[0]):
+        cb = CaseBase(stores.cb.present[n], stores.cb.action[n], stores.cb.tv[n], stores.cb.er[n])
+        used, tcb, others = stores.used[n], stores.tcb, stores.others
+        for o in range(cb.present.shape[0]):
+            if not (used[o] or tcb.present[n, o] or others.present[n, o]):
+                continue
+            if used[o]:  # 5. REVISE
+                revise_case(cb, o, success, returns[n], rules.trust_up, rules.trust_down)
+            if tcb.present[n, o] and success:  # 6. RETAIN, er = this episode's return
+                change += adopt_case(cb, o, tcb.action[n, o], returns[n], rules.tv0)
+            if others.present[n, o]:  # 7. merge TCB_others
+                change += adopt_case(cb, o, others.action[n, o], others.er[n, o], rules.tv0)
+            change -= forget_case(cb, o, rules.trust_min)  # 8. removal
+            used[o] = tcb.present[n, o] = others.present[n, o] = False  # the stores emptied
+    return change

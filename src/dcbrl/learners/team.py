@@ -1,0 +1,171 @@
+"""The four learner teams' step-by-step API over B worlds (`base.Learner`): each method runs the
+per-world step of `dcbrl.learners.step` for every world, the code the training kernel runs.
+
+`Team` holds a `TeamState` [B, N, ...]; the classes differ in their algorithm code, message kind
+and saved arrays: DCBRL (CB, TCB, TCB_others and a Q-table per agent) and the MA-QL, MA-HQL and
+MA-LQL baselines (a Q-table, and MA-LQL's temperatures).
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dcbrl.arrays import Bool, F, I, Table
+from dcbrl.cbr.case_base import CaseBase, NewCases, Received, empty_stores, size
+from dcbrl.comms.channel import Delivery
+from dcbrl.comms.messages import CASE, Q_VALUE, MessageKind
+from dcbrl.learners.base import (
+    N_UNIFORMS,
+    Algorithm,
+    Outgoing,
+    StepBuffers,
+    TeamState,
+    Transition,
+    learn_params,
+    world,
+)
+from dcbrl.learners.params import (
+    DCBRLParams,
+    HystereticParams,
+    LearnerParams,
+    LenientParams,
+    QParams,
+)
+from dcbrl.learners.step import act_world, end_world, learn_world, receive_world
+from dcbrl.streams import UniformStream
+
+
+class Team:
+    """A team of N agents in each of B worlds, learning by `algorithm`."""
+
+    algorithm: ClassVar[Algorithm]
+    message: ClassVar[MessageKind]
+    #: the state arrays saved by `state`, by name: (TeamState path)
+    saved: ClassVar[tuple[str, ...]] = ("q",)
+
+    def __init__(
+        self,
+        params: LearnerParams,
+        n_agents: int,
+        n_obs: int,
+        n_actions: int,
+        generators: list[np.random.Generator],
+    ) -> None:
+        self.params = params
+        self.kernel_params = learn_params(self.algorithm, params)
+        b = self.n_worlds = len(generators)
+        shape = (b, n_agents, n_obs, n_actions)
+        temperature = (np.full(shape, params.t0) if isinstance(params, LenientParams)
+                       else np.ones((b, 1, 1, 1)))
+        slots = n_obs if self.algorithm == Algorithm.DCBRL else 0
+        self.team = TeamState(np.zeros(shape, dtype=params.dtype), temperature,
+                              empty_stores((b, n_agents, slots)))
+        self.uniforms = UniformStream(generators, (n_agents, N_UNIFORMS))
+        self._u = np.zeros((b, n_agents, N_UNIFORMS))
+        self._buf = StepBuffers(np.zeros((b, n_agents), np.int64), np.zeros((b, n_agents), bool),
+                                np.zeros((b, n_agents), bool), np.zeros((b, n_agents)),
+                                np.zeros((b, n_agents), bool),
+                                np.zeros((b, n_agents, len(self.message.fields))))
+
+    @property
+    def q(self) -> Table:
+        """Q[b, n, o, a]."""
+        return self.team.q
+
+    def act(self, obs: I, acting: Bool) -> I:
+        self._u = self.uniforms.next()
+        for b in range(self.n_worlds):
+            act_world(self.kernel_params, world(self.team, b), obs[b], acting[b], self._u[b],
+                      world(self._buf, b))
+        return self._buf.actions.copy()
+
+    def learn(self, obs: I, actions: I, rewards: F, next_obs: I, absorbing: Bool, acting: Bool
+              ) -> Outgoing:
+        self._buf.actions[...] = actions
+        for b in range(self.n_worlds):
+            tr = Transition(obs[b], actions[b], rewards[b], next_obs[b], absorbing[b])
+            learn_world(self.kernel_params, world(self.team, b), tr, acting[b], self._u[b],
+                        world(self._buf, b))
+        return Outgoing(self._buf.send.copy(), self._buf.message.copy())
+
+    def receive(self, delivery: Delivery) -> None:
+        for b in range(self.n_worlds):
+            receive_world(self.kernel_params, world(self.team, b), delivery.received[b],
+                          delivery.payload[b])
+
+    def end_episodes(self, worlds: I, success: Bool, returns: F) -> None:
+        for i, b in enumerate(worlds):
+            end_world(self.kernel_params, world(self.team, int(b)), bool(success[i]), returns[i])
+
+    def case_base_size(self) -> I:
+        return size(self.team.cases.cb)
+
+    def _arrays(self) -> dict[str, NDArray[Any]]:
+        cb = self.team.cases.cb
+        return {"q": self.team.q, "temperature": self.team.temperature,
+                "cb_present": cb.present, "cb_action": cb.action, "cb_tv": cb.tv, "cb_er": cb.er}
+
+    def state(self) -> dict[str, NDArray[Any]]:
+        arrays = self._arrays()
+        return {name: arrays[name] for name in self.saved}
+
+    def load_state(self, arrays: dict[str, NDArray[Any]]) -> None:
+        mine = self._arrays()
+        for name in self.saved:
+            mine[name][...] = arrays[name]
+
+
+class IndependentQ(Team):
+    """MA-QL: each agent's own epsilon-greedy Q-table, updated by Q-learning, entries shared."""
+
+    algorithm = Algorithm.Q
+    message = Q_VALUE
+    params: QParams
+
+
+class HystereticQ(IndependentQ):
+    """MA-HQL: alpha for non-negative TD errors, beta for negative ones."""
+
+    algorithm = Algorithm.HYSTERETIC
+    params: HystereticParams
+
+
+class LenientQ(IndependentQ):
+    """MA-LQL: negative TD errors ignored with probability 1 - exp(-K T(s,a)); T decays."""
+
+    algorithm = Algorithm.LENIENT
+    params: LenientParams
+    saved = ("q", "temperature")
+
+    @property
+    def temperature(self) -> F:
+        """T[b, n, s, a]."""
+        return self.team.temperature
+
+
+class DCBRL(Team):
+    """A DCBRL team in each of B worlds: CB, TCB, TCB_others and a Q-table per agent."""
+
+    algorithm = Algorithm.DCBRL
+    message = CASE
+    params: DCBRLParams
+    saved = ("q", "cb_present", "cb_action", "cb_tv", "cb_er")
+
+    @property
+    def cb(self) -> CaseBase:
+        return self.team.cases.cb
+
+    @property
+    def used(self) -> Bool:
+        return self.team.cases.used
+
+    @property
+    def tcb(self) -> NewCases:
+        return self.team.cases.tcb
+
+    @property
+    def others(self) -> Received:
+        return self.team.cases.others
