@@ -1,163 +1,167 @@
-"""The CBR phases as functions on case arrays [W, N, O]: RETRIEVE, REUSE, REVISE, RETAIN, share."""
+"""The CBR phases as the kernels run them: the per-case rules (RETRIEVE, REUSE, REVISE, RETAIN,
+removal), receiving into TCB_others, and the end of the cycle (`cbr.cycle.end_episode`) on one
+world's stores [N, O]."""
 
 from __future__ import annotations
 
-import math
+from collections.abc import Sequence
 
 import numpy as np
 import pytest
 
-from dcbrl.cbr.case_base import Cases
-from dcbrl.cbr.retain import adopt, forget, merge_shared, retain
-from dcbrl.cbr.retrieve import retrieve
-from dcbrl.cbr.reuse import reuse
-from dcbrl.cbr.revise import revise
-from dcbrl.cbr.share import collect
-from dcbrl.comms.channel import Delivery
+from dcbrl.cbr.case_base import CaseBase, CaseStores, empty_stores, size
+from dcbrl.cbr.cycle import TrustRules, end_episode
+from dcbrl.cbr.retain import adopt_case, forget_case
+from dcbrl.cbr.retrieve import retrieve_case
+from dcbrl.cbr.reuse import reuse_case
+from dcbrl.cbr.share import collect_world
 from dcbrl.comms.messages import CASE
 
+RULES = TrustRules(trust_up=0.1, trust_down=0.2, trust_min=0.3, tv0=0.5)
 
-def cases(w: int, n: int, o: int, entries: list[tuple[int, int, int, int, float, float]]
-          ) -> Cases:
-    """A store holding (world, agent, obs, action, tv, er) entries."""
-    c = Cases.empty(w, n, o)
-    for b, k, obs, act, tv, er in entries:
-        c.present[b, k, obs] = True
-        c.action[b, k, obs] = act
-        c.tv[b, k, obs] = tv
-        c.er[b, k, obs] = er
-    return c
+
+def stores(n: int, o: int, cb: Sequence[tuple[int, int, int, float, float]] = ()
+           ) -> CaseStores:
+    """One world's stores of n agents and o observations, the CB holding (agent, obs, a, tv, er)."""
+    s = empty_stores((n, o))
+    for k, obs, act, tv, er in cb:
+        s.cb.present[k, obs] = True
+        s.cb.action[k, obs] = act
+        s.cb.tv[k, obs] = tv
+        s.cb.er[k, obs] = er
+    return s
+
+
+def agent(cb: CaseBase, k: int) -> CaseBase:
+    return CaseBase(cb.present[k], cb.action[k], cb.tv[k], cb.er[k])
 
 
 def test_retrieve_is_an_exact_match_on_the_observation() -> None:
     """RETRIEVE finds the agent's own case for exactly o, nothing for other o or other agents."""
-    cb = cases(2, 2, 5, [(0, 0, 3, 2, 0.5, 10.0), (1, 1, 1, 3, 0.5, 10.0)])
-    found, action = retrieve(cb, np.array([[3, 3], [1, 1]]))
-    assert found.tolist() == [[True, False], [False, True]]
-    assert action[0, 0] == 2 and action[1, 1] == 3
-    found, _ = retrieve(cb, np.array([[2, 4], [0, 2]]))
-    assert not found.any()
+    s = stores(2, 5, ((0, 3, 2, 0.5, 10.0),))
+    assert retrieve_case(s.cb.present[0], 3)
+    assert not retrieve_case(s.cb.present[1], 3)
+    assert not retrieve_case(s.cb.present[0], 2)
 
 
 def test_reuse_marks_used_and_builds_the_case_message() -> None:
-    """REUSE marks only the reusing agents' cases and returns <o, a, tv, er> in CASE's order."""
-    cb = cases(1, 2, 5, [(0, 0, 3, 2, 0.7, 42.0), (0, 1, 4, 1, 0.6, 12.0)])
-    used = np.zeros((1, 2, 5), dtype=bool)
-    payload = reuse(cb, used, np.array([[3, 4]]), np.array([[True, False]]))
-    assert np.argwhere(used).tolist() == [[0, 0, 3]]
+    """REUSE marks the case used, returns its action and writes <o, a, tv, er> in CASE's order."""
+    s = stores(2, 5, ((0, 3, 2, 0.7, 42.0),))
+    message = np.zeros(len(CASE.fields))
+    assert reuse_case(agent(s.cb, 0), s.used[0], 3, message) == 2
+    assert np.argwhere(s.used).tolist() == [[0, 3]]
     assert CASE.fields == ("observation", "action", "tv", "er")
-    assert payload.shape == (1, 2, len(CASE.fields))
-    assert payload[0, 0].tolist() == pytest.approx([3, 2, 0.7, 42.0])
-
-
-def test_revise_moves_trust_of_used_cases_by_outcome_and_clips() -> None:
-    """Success: tv + 0.1 (at most 1), er = return; failure: tv - 0.2 (at least 0), er kept."""
-    cb = cases(2, 1, 4, [
-        (0, 0, 0, 0, 0.5, 10.0), (0, 0, 1, 0, 0.95, 10.0), (0, 0, 2, 0, 0.5, 10.0),
-        (1, 0, 0, 0, 0.5, 10.0), (1, 0, 1, 0, 0.1, 10.0),
-    ])
-    used = np.zeros((2, 1, 4), dtype=bool)
-    used[0, 0, [0, 1]] = True  # world 0's case 2 is stored but not used
-    used[1, 0, [0, 1]] = True
-    revise(cb, used, np.array([True, False]), np.array([[77.0], [-103.0]]), 0.1, 0.2)
-    # world 0 (success): 0.5 + 0.1 = 0.6; min(1, 0.95 + 0.1) = 1; unused stays 0.5
-    assert cb.tv[0, 0, :3] == pytest.approx([0.6, 1.0, 0.5])
-    assert cb.er[0, 0, :3].tolist() == [77.0, 77.0, 10.0]
-    # world 1 (failure): 0.5 - 0.2 = 0.3; max(0, 0.1 - 0.2) = 0; er unchanged
-    assert cb.tv[1, 0, :2] == pytest.approx([0.3, 0.0])
-    assert cb.er[1, 0, :2].tolist() == [10.0, 10.0]
-
-
-def test_retain_stores_tcb_cases_only_after_success() -> None:
-    """RETAIN: on success TCB cases get er = their agent's return, tv 0.5; on failure none."""
-    cb = Cases.empty(2, 2, 3)
-    tcb = cases(2, 2, 3, [(0, 0, 1, 2, 0.5, math.nan), (0, 1, 2, 3, 0.5, math.nan),
-                          (1, 0, 1, 1, 0.5, math.nan)])
-    retain(cb, tcb, np.array([True, False]), np.array([[95.0, 90.0], [50.0, 50.0]]))
-    assert np.argwhere(cb.present).tolist() == [[0, 0, 1], [0, 1, 2]]
-    assert (cb.action[0, 0, 1], cb.er[0, 0, 1], cb.tv[0, 0, 1]) == (2, 95.0, 0.5)
-    assert (cb.action[0, 1, 2], cb.er[0, 1, 2], cb.tv[0, 1, 2]) == (3, 90.0, 0.5)
+    assert message.tolist() == pytest.approx([3, 2, 0.7, 42.0])
 
 
 @pytest.mark.parametrize(("er", "replaced"), [(49.0, False), (50.0, False), (51.0, True)])
 def test_adopt_replaces_only_a_case_of_lower_er(er: float, replaced: bool) -> None:
-    """A candidate replaces the stored case for its o only when its er is strictly higher."""
-    cb = cases(1, 1, 3, [(0, 0, 1, 2, 0.9, 50.0)])
-    adopt(cb, cases(1, 1, 3, [(0, 0, 1, 3, 0.2, er), (0, 0, 0, 1, 0.2, -5.0)]))
-    assert cb.present[0, 0].tolist() == [True, True, False]  # an empty slot always takes it
-    assert (cb.action[0, 0, 0], cb.tv[0, 0, 0], cb.er[0, 0, 0]) == (1, 0.5, -5.0)
-    got = (cb.action[0, 0, 1], cb.tv[0, 0, 1], cb.er[0, 0, 1])
+    """A candidate replaces the stored case for its o only when its er is strictly higher; an
+    empty slot always takes it; the adopted case gets tv0."""
+    s = stores(1, 3, ((0, 1, 2, 0.9, 50.0),))
+    cb = agent(s.cb, 0)
+    assert adopt_case(cb, 0, 1, -5.0, 0.35) == 1  # an empty slot: the CB grows
+    assert (cb.action[0], cb.tv[0], cb.er[0]) == (1, 0.35, -5.0)
+    assert adopt_case(cb, 1, 3, er, 0.5) == 0  # a replacement does not grow the CB
+    got = (cb.action[1], cb.tv[1], cb.er[1])
     assert got == ((3, 0.5, er) if replaced else (2, 0.9, 50.0))
-
-
-def test_merge_shared_resets_trust_to_initial() -> None:
-    """Received cases enter with tv 0.5 whatever trust the sender had (or tv0 if given)."""
-    cb = Cases.empty(1, 1, 3)
-    others = cases(1, 1, 3, [(0, 0, 2, 1, 1.0, 60.0)])
-    merge_shared(cb, others)
-    assert (cb.action[0, 0, 2], cb.tv[0, 0, 2], cb.er[0, 0, 2]) == (1, 0.5, 60.0)
-    cb = Cases.empty(1, 1, 3)
-    merge_shared(cb, others, tv0=0.35)
-    assert cb.tv[0, 0, 2] == 0.35
 
 
 def test_forget_removes_only_cases_strictly_below_trust_min() -> None:
     """tv < trust_min is deleted; tv = trust_min (also after float drift) stays."""
     drifted = 0.5 + 0.1 + 0.1 - 0.2 - 0.2  # 0.29999999999999993, exactly 0.3 on paper
-    cb = cases(1, 1, 4, [(0, 0, 0, 0, 0.3, 1.0), (0, 0, 1, 0, drifted, 1.0),
-                         (0, 0, 2, 0, 0.29, 1.0), (0, 0, 3, 0, 0.0, 1.0)])
-    forget(cb, 0.3)
-    assert cb.present[0, 0].tolist() == [True, True, False, False]
+    s = stores(1, 4, [(0, 0, 0, 0.3, 1.0), (0, 1, 0, drifted, 1.0), (0, 2, 0, 0.29, 1.0),
+                      (0, 3, 0, 0.0, 1.0)])
+    cb = agent(s.cb, 0)
+    assert [forget_case(cb, o, 0.3) for o in range(4)] == [0, 0, 1, 1]
+    assert cb.present.tolist() == [True, True, False, False]
 
 
-def _delivery(n: int, sends: list[tuple[int, int, int, int, float]], w: int = 1) -> Delivery:
-    """(world, sender, receiver, a, er) cases, all for o = 2."""
-    received = np.zeros((w, n, n), dtype=bool)
-    payload = np.zeros((w, n, 4))
-    for b, s, r, act, er in sends:
-        received[b, s, r] = True
-        payload[b, s] = (2, act, 0.5, er)
-    return Delivery(received, payload)
+# ---- the end of the cycle: SPEC 4 steps 5-8 ------------------------------------------------------
+def test_revise_moves_trust_of_used_cases_by_outcome_and_clips() -> None:
+    """Success: tv + 0.1 (at most 1), er = return; failure: tv - 0.2 (at least 0), er kept."""
+    won = stores(1, 4, [(0, 0, 0, 0.5, 10.0), (0, 1, 0, 0.95, 10.0), (0, 2, 0, 0.5, 10.0)])
+    won.used[0, [0, 1]] = True  # case 2 is stored but not used
+    assert end_episode(won, True, np.array([77.0]), RULES) == 0
+    assert won.cb.tv[0, :3] == pytest.approx([0.6, 1.0, 0.5])
+    assert won.cb.er[0, :3].tolist() == [77.0, 77.0, 10.0]
+    lost = stores(1, 4, [(0, 0, 0, 0.6, 10.0), (0, 1, 0, 0.1, 10.0)])
+    lost.used[0, [0, 1]] = True
+    # 0.6 - 0.2 = 0.4 stays; max(0, 0.1 - 0.2) = 0 < trust_min: removed; er unchanged
+    assert end_episode(lost, False, np.array([-103.0]), RULES) == -1
+    assert lost.cb.tv[0, :2] == pytest.approx([0.4, 0.0])
+    assert lost.cb.present[0, :2].tolist() == [True, False]
+    assert lost.cb.er[0, 0] == 10.0
+
+
+def test_retain_stores_tcb_cases_only_after_success() -> None:
+    """RETAIN: on success the TCB cases get er = their agent's return and tv0; on failure none."""
+    for success, grown in ((True, 2), (False, 0)):
+        s = stores(2, 3)
+        s.tcb.present[0, 1], s.tcb.action[0, 1] = True, 2
+        s.tcb.present[1, 2], s.tcb.action[1, 2] = True, 3
+        assert end_episode(s, success, np.array([95.0, 90.0]), RULES) == grown
+        assert size(CaseBase(*(x[None] for x in s.cb))).tolist() == [grown]
+        if success:
+            assert (s.cb.action[0, 1], s.cb.er[0, 1], s.cb.tv[0, 1]) == (2, 95.0, 0.5)
+            assert (s.cb.action[1, 2], s.cb.er[1, 2], s.cb.tv[1, 2]) == (3, 90.0, 0.5)
+        assert not (s.tcb.present.any() or s.used.any() or s.others.present.any())
+
+
+def test_received_cases_are_merged_with_tv0_whatever_the_outcome() -> None:
+    """Step 7: TCB_others cases enter the CB with tv0 and the sender's er, after a failure too."""
+    s = stores(1, 3)
+    s.others.present[0, 2], s.others.action[0, 2], s.others.er[0, 2] = True, 1, 60.0
+    assert end_episode(s, False, np.array([-100.0]), RULES._replace(tv0=0.35)) == 1
+    assert (s.cb.action[0, 2], s.cb.tv[0, 2], s.cb.er[0, 2]) == (1, 0.35, 60.0)
+
+
+def test_a_used_case_revised_and_replaced_in_one_episode() -> None:
+    """Steps in order on one slot: REVISE the used case, then a retained case of higher er
+    replaces it with tv0."""
+    s = stores(1, 2, ((0, 1, 0, 0.4, 10.0),))
+    s.used[0, 1] = True
+    s.tcb.present[0, 1], s.tcb.action[0, 1] = True, 3
+    end_episode(s, True, np.array([50.0]), RULES)
+    # REVISE set er = 50 (tv 0.5); the TCB case's er 50 is not higher: the revised case stays
+    assert (s.cb.action[0, 1], s.cb.er[0, 1]) == (0, 50.0)
+    assert s.cb.tv[0, 1] == pytest.approx(0.5)
+
+
+# ---- receiving ------------------------------------------------------------------------------------
+def _deliver(s: CaseStores, n: int, sends: list[tuple[int, int, int, float]]) -> None:
+    """(sender, receiver, a, er) cases, all for o = 2, into the receivers' TCB_others."""
+    received = np.zeros((n, n), dtype=bool)
+    payload = np.zeros((n, 4))
+    for snd, r, act, er in sends:
+        received[snd, r] = True
+        payload[snd] = (2, act, 0.5, er)
+    collect_world(s.others, received, payload)
 
 
 def test_collect_keeps_the_higher_er_per_observation() -> None:
     """Two cases for one o (same step or not): TCB_others keeps the one with the higher er."""
-    others = Cases.empty(1, 3, 4)
-    collect(others, _delivery(3, [(0, 1, 0, 1, 40.0), (0, 2, 0, 3, 70.0)]))
-    assert (others.action[0, 0, 2], others.er[0, 0, 2]) == (3, 70.0)
-    collect(others, _delivery(3, [(0, 1, 0, 2, 60.0)]))  # lower than held: ignored
-    assert (others.action[0, 0, 2], others.er[0, 0, 2]) == (3, 70.0)
-    collect(others, _delivery(3, [(0, 1, 0, 2, 80.0)]))  # higher: replaces
-    assert (others.action[0, 0, 2], others.er[0, 0, 2]) == (2, 80.0)
-    assert np.argwhere(others.present).tolist() == [[0, 0, 2]]
+    s = stores(3, 4)
+    _deliver(s, 3, [(1, 0, 1, 40.0), (2, 0, 3, 70.0)])
+    assert (s.others.action[0, 2], s.others.er[0, 2]) == (3, 70.0)
+    _deliver(s, 3, [(1, 0, 2, 60.0)])  # lower than held: ignored
+    assert (s.others.action[0, 2], s.others.er[0, 2]) == (3, 70.0)
+    _deliver(s, 3, [(1, 0, 2, 80.0)])  # higher: replaces
+    assert (s.others.action[0, 2], s.others.er[0, 2]) == (2, 80.0)
+    assert np.argwhere(s.others.present).tolist() == [[0, 2]]
 
 
 def test_collect_ties_keep_the_held_case_then_the_lowest_sender() -> None:
     """Equal er: the case already held stays; in one step, the lower sender index wins."""
-    others = Cases.empty(1, 3, 4)
-    collect(others, _delivery(3, [(0, 2, 0, 3, 50.0), (0, 1, 0, 1, 50.0)]))
-    assert others.action[0, 0, 2] == 1
-    collect(others, _delivery(3, [(0, 2, 0, 3, 50.0)]))
-    assert others.action[0, 0, 2] == 1
+    s = stores(3, 4)
+    _deliver(s, 3, [(2, 0, 3, 50.0), (1, 0, 1, 50.0)])
+    assert s.others.action[0, 2] == 1
+    _deliver(s, 3, [(2, 0, 3, 50.0)])
+    assert s.others.action[0, 2] == 1
 
 
-def test_collect_keeps_receivers_and_worlds_apart() -> None:
-    """A case goes to each receiver that got it, in its own world only."""
-    others = Cases.empty(2, 3, 4)
-    collect(others, _delivery(3, [(0, 0, 1, 1, 10.0), (0, 0, 2, 1, 10.0), (1, 2, 0, 3, 5.0)],
-                              w=2))
-    assert np.argwhere(others.present).tolist() == [[0, 1, 2], [0, 2, 2], [1, 0, 2]]
-    assert others.action[1, 0, 2] == 3
-
-
-def test_take_put_clear_and_size() -> None:
-    """Stores of chosen worlds are copied out, written back, emptied; size counts the team."""
-    c = cases(3, 2, 4, [(0, 0, 1, 2, 0.8, 5.0), (1, 1, 3, 1, 0.6, 7.0), (1, 0, 0, 0, 0.5, 1.0)])
-    assert c.size().tolist() == [1, 2, 0]
-    part = c.take(np.array([1]))
-    part.tv[0, 1, 3] = 0.9
-    assert c.tv[1, 1, 3] == 0.6  # a copy
-    c.put(np.array([1]), part)
-    assert c.tv[1, 1, 3] == 0.9
-    c.clear(np.array([0]))
-    assert c.size().tolist() == [0, 2, 0]
+def test_collect_goes_to_each_receiver_that_got_it() -> None:
+    """A case goes to each receiver that got it, never to the sender."""
+    s = stores(3, 4)
+    _deliver(s, 3, [(0, 1, 1, 10.0), (0, 2, 1, 10.0)])
+    assert np.argwhere(s.others.present).tolist() == [[1, 2], [2, 2]]

@@ -10,8 +10,7 @@ from numpy.typing import NDArray
 
 from dcbrl.comms.channel import Channel, ChannelConfig
 from dcbrl.comms.messages import CASE, Q_VALUE
-from dcbrl.learners.dcbrl import DCBRL
-from dcbrl.learners.independent import IndependentQ
+from dcbrl.learners.team import DCBRL, IndependentQ
 from dcbrl.streams import world_generators
 
 WIDTH = 5
@@ -41,7 +40,7 @@ def test_a_message_arrives_exactly_delay_steps_later(delay: int) -> None:
         mask = np.array([[t == 2, False]])
         ch.send(mask, payload_of(t))
         got = ch.deliver()
-        if got.any:
+        if got.received.any():
             arrivals.append((t, got.received[0].tolist(), got.payload[0, 0, 0]))
     assert arrivals == [(2 + delay, [[False, True], [False, False]], 2.0)]
 
@@ -53,7 +52,7 @@ def test_a_message_every_step_keeps_its_own_payload(delay: int) -> None:
     for t in range(10):
         ch.send(np.array([[True, True]]), payload_of(t))
         got = ch.deliver()
-        assert got.any == (t >= delay)
+        assert got.received.any() == (t >= delay)
         if t >= delay:
             assert got.payload[0, :, 0].tolist() == [t - delay, t - delay]
             assert got.received[0].tolist() == [[False, True], [True, False]]
@@ -93,11 +92,11 @@ def test_nothing_crosses_the_manhattan_range_at_send_time() -> None:
     # (1, 2): 3 from (0, 0), within; (4, 4): 8 from (0, 0)
     pos = np.array([[0, 12, 7, 24]])
     ch.send(np.array([[True, False, False, False]]), payload_of(0, 1, 4), pos)
-    assert not ch.deliver().any
+    assert not ch.deliver().received.any()
     # at the next steps the agents are all on one cell: the range check was made at send time
     same = np.zeros((1, 4), dtype=np.int64)
     ch.send(none_sending(1, 4), payload_of(1, 1, 4), same)
-    assert not ch.deliver().any
+    assert not ch.deliver().received.any()
     ch.send(none_sending(1, 4), payload_of(2, 1, 4), same)
     got = ch.deliver().received[0]
     assert got[0].tolist() == [False, False, True, False]
@@ -116,7 +115,7 @@ def test_range_is_inclusive_and_symmetric() -> None:
     ch.send(np.array([[True, True]]), payload_of(0), np.array([[6, 8]]))  # (1, 1), (1, 3)
     assert ch.deliver().received[0].tolist() == [[False, True], [True, False]]
     ch.send(np.array([[True, True]]), payload_of(0), np.array([[6, 9]]))  # 3 apart
-    assert not ch.deliver().any
+    assert not ch.deliver().received.any()
 
 
 def test_no_self_delivery() -> None:

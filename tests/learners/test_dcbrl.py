@@ -11,8 +11,8 @@ from numpy.typing import NDArray
 from dcbrl.comms.channel import Delivery
 from dcbrl.learners import make_params
 from dcbrl.learners.base import Outgoing
-from dcbrl.learners.dcbrl import DCBRL
-from dcbrl.learners.independent import N_UNIFORMS
+from dcbrl.learners.team import DCBRL
+from dcbrl.learners.base import N_UNIFORMS
 from dcbrl.learners.params import DCBRLParams
 from dcbrl.streams import UniformStream, world_generators
 
@@ -86,20 +86,18 @@ def deliver(n_agents: int, sends: list[tuple[int, int, tuple[float, float, float
 
 
 def test_new_case_goes_into_the_tcb_with_trust_half_and_no_er() -> None:
-    """No case for o: the solver acts and <o, a, 0.5, none> enters the TCB (not the CB)."""
+    """No case for o: the solver acts and <o, a> enters the TCB (not the CB)."""
     d, s = make()
-    d.tables.q[0, 0, 1] = [0, 0, 5, 0]  # the solver's greedy action for agent 0 at o = 1: 2
+    d.q[0, 0, 1] = [0, 0, 5, 0]  # the solver's greedy action for agent 0 at o = 1: 2
     actions, out = step(d, s, [[1, 4]], TRY_CB)
     assert actions.tolist() == [[2, 0]]
     assert d.tcb.present[0, 0, 1] and d.tcb.present[0, 1, 4]
     assert d.tcb.present.sum() == 2
     assert d.tcb.action[0, 0, 1] == 2
-    assert d.tcb.tv[0, 0, 1] == 0.5
-    assert math.isnan(d.tcb.er[0, 0, 1])
     assert d.case_base_size().tolist() == [0]
     assert not out.mask.any()
     # a later solver step at the same o replaces this episode's TCB case
-    d.tables.q[0, 0, 1] = [0, 0, 5, 9]
+    d.q[0, 0, 1] = [0, 0, 5, 9]
     step(d, s, [[1, 4]], TRY_CB)
     assert d.tcb.action[0, 0, 1] == 3
     assert d.tcb.present.sum() == 2
@@ -146,7 +144,7 @@ def test_retained_case_replaces_a_stored_one_only_when_its_er_is_higher(
     """A TCB case for an o the CB holds replaces that case only if its er is strictly higher."""
     d, s = make()
     store(d, 0, 1, action=2, tv=0.8, er=50.0)
-    d.tables.q[0, 0, 1] = [0, 0, 0, 7]  # the solver picks 3
+    d.q[0, 0, 1] = [0, 0, 0, 7]  # the solver picks 3
     actions, _ = step(d, s, [[1, 4]], SOLVER)  # the draw chose the solver over the stored case
     assert actions[0, 0] == 3
     end(d, True, [[ret, 90.0]])
@@ -164,7 +162,7 @@ def test_reuse_acts_on_the_stored_action_and_success_raises_trust() -> None:
     """A reused case: its action is taken; on success tv += 0.1 and er = the episode's return."""
     d, s = make()
     store(d, 0, 1, action=2, tv=0.5, er=50.0)
-    d.tables.q[0, 0, 1] = [9, 0, 0, 0]  # the solver would pick 0
+    d.q[0, 0, 1] = [9, 0, 0, 0]  # the solver would pick 0
     actions, _ = step(d, s, [[1, 4]], TRY_CB)
     assert actions[0, 0] == 2
     assert not d.tcb.present[0, 0].any()  # a reused step makes no new case
@@ -220,7 +218,7 @@ def test_cases_below_trust_min_are_removed() -> None:
     step(d, s, [[1, 4]], TRY_CB)
     end(d, False, [[-101.0, -1.0]])
     assert not d.cb.present[0, 0, 1]
-    d.tables.q[0, 0, 1] = [0, 9, 0, 0]
+    d.q[0, 0, 1] = [0, 9, 0, 0]
     actions, out = step(d, s, [[1, 4]], TRY_CB)
     assert actions[0, 0] == 1  # the solver, since the case is gone
     assert not out.mask.any()
@@ -326,11 +324,11 @@ def test_q_update_mode(mode: str, cb_step_updates: bool) -> None:
     """'solver-only' leaves Q untouched after CB steps; 'always' learns from every step."""
     d, s = make(q_update=mode)
     store(d, 0, 1, action=2, tv=0.5, er=50.0)
-    d.tables.q[0, :, 5] = [10.0, 0.0, 0.0, 0.0]
+    d.q[0, :, 5] = [10.0, 0.0, 0.0, 0.0]
     step(d, s, [[1, 4]], TRY_CB, next_obs=[[5, 5]])
     # target -1 + 0.95 * 10 = 8.5: Q = 0.85 for agent 0's (1, 2) and agent 1's (4, 0)
-    assert d.tables.q[0, 1, 4, 0] == pytest.approx(0.85)
-    assert d.tables.q[0, 0, 1, 2] == pytest.approx(0.85 if cb_step_updates else 0.0)
+    assert d.q[0, 1, 4, 0] == pytest.approx(0.85)
+    assert d.q[0, 0, 1, 2] == pytest.approx(0.85 if cb_step_updates else 0.0)
 
 
 def test_episode_end_touches_only_the_ended_worlds() -> None:
@@ -351,7 +349,6 @@ def test_tv0_sets_the_trust_of_new_and_received_cases() -> None:
     """The tv0 parameter is the trust of a new case and of a merged received one."""
     d, s = make(tv0=0.4)
     step(d, s, [[1, 4]], TRY_CB)
-    assert d.tcb.tv[0, 0, 1] == 0.4
     d.receive(deliver(2, [(1, 0, (2, 1, 0.9, 70.0))]))
     end(d, True, [[90.0, 90.0]])
     assert d.cb.tv[0, 0, 1] == 0.4
@@ -366,13 +363,13 @@ def test_the_cb_is_tried_with_probability_p_cb() -> None:
     d = DCBRL(p, n_agents, N_OBS, A, world_generators([5], "learner"))
     d.cb.present[0, :, 0] = True
     d.cb.action[0, :, 0] = 3
-    d.tables.q[0, :, 0] = [1.0, 0.0, 0.0, 0.0]  # the greedy solver would take 0
+    d.q[0, :, 0] = [1.0, 0.0, 0.0, 0.0]  # the greedy solver would take 0
     obs = np.zeros((1, n_agents), dtype=np.int64)
     acting = np.ones((1, n_agents), dtype=bool)
     reused = 0
     for _ in range(steps):
         d.act(obs, acting)
-        reused += int(d._reused.sum())
+        reused += int(d._buf.reused.sum())
     n = steps * n_agents
     # binomial std sqrt(0.9 * 0.1 / 20000) = 0.0021; allow 4 std
     assert abs(reused / n - 0.9) <= 4 * math.sqrt(0.9 * 0.1 / n)

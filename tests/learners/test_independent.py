@@ -10,7 +10,8 @@ from numpy.typing import NDArray
 
 from dcbrl.comms.channel import Delivery
 from dcbrl.learners import make_learner, make_params
-from dcbrl.learners.independent import N_UNIFORMS, IndependentQ, LenientQ
+from dcbrl.learners.base import N_UNIFORMS
+from dcbrl.learners.team import IndependentQ, LenientQ
 from dcbrl.streams import UniformStream, world_generators
 
 B, N, N_OBS, A = 2, 2, 5, 4
@@ -54,17 +55,17 @@ ACTING = np.array([[True, False], [False, True]])
 def test_ma_ql_updates_only_acting_agents_and_broadcasts_the_new_entry() -> None:
     """Only acting agents' (o, a) entries change; each sends (o, a, new Q) when sharing."""
     ql = team("ma-ql")
-    ql.tables.q[0, 0, 1, 2] = 2.0
-    ql.tables.q[0, 0, 3] = [10.0, 0.0, -5.0, 1.0]
-    ql.tables.q[1, 1, 0] = [50.0, 50.0, 50.0, 50.0]
-    before = ql.tables.q.copy()
+    ql.q[0, 0, 1, 2] = 2.0
+    ql.q[0, 0, 3] = [10.0, 0.0, -5.0, 1.0]
+    ql.q[1, 1, 0] = [50.0, 50.0, 50.0, 50.0]
+    before = ql.q.copy()
     ql.act(OBS, ACTING)
     out = ql.learn(OBS, ACTIONS, REWARDS, NEXT, ABSORBING, ACTING)
     # world 0 agent 0: target -1 + 0.95 * 10 = 8.5 -> 2 + 0.1 * 6.5 = 2.65
-    assert ql.tables.q[0, 0, 1, 2] == pytest.approx(2.65)
+    assert ql.q[0, 0, 1, 2] == pytest.approx(2.65)
     # world 1 agent 1: absorbing, target 100 (the 50s of s' ignored) -> 0 + 0.1 * 100 = 10
-    assert ql.tables.q[1, 1, 4, 0] == pytest.approx(10.0)
-    changed = sorted(map(tuple, np.argwhere(ql.tables.q != before).tolist()))
+    assert ql.q[1, 1, 4, 0] == pytest.approx(10.0)
+    changed = sorted(map(tuple, np.argwhere(ql.q != before).tolist()))
     assert changed == [(0, 0, 1, 2), (1, 1, 4, 0)]
     assert out.mask.tolist() == ACTING.tolist()
     assert out.payload[0, 0] == pytest.approx([1, 2, 2.65])
@@ -77,30 +78,30 @@ def test_no_broadcast_without_sharing() -> None:
     ql.act(OBS, ACTING)
     out = ql.learn(OBS, ACTIONS, REWARDS, NEXT, ABSORBING, ACTING)
     assert not out.mask.any()
-    assert ql.tables.q[1, 1, 4, 0] == pytest.approx(10.0)
+    assert ql.q[1, 1, 4, 0] == pytest.approx(10.0)
 
 
 def test_ma_hql_applies_alpha_up_and_beta_down() -> None:
     """MA-HQL: a positive TD error at rate alpha, a negative one at rate beta."""
     hql = team("ma-hql")
-    hql.tables.q[0, 0, 1, 2] = 2.0
-    hql.tables.q[0, 0, 3, 0] = 10.0
-    hql.tables.q[0, 1, 2, 1] = 5.0
+    hql.q[0, 0, 1, 2] = 2.0
+    hql.q[0, 0, 3, 0] = 10.0
+    hql.q[0, 1, 2, 1] = 5.0
     acting = np.array([[True, True], [False, False]])
     hql.act(OBS, acting)
     hql.learn(OBS, ACTIONS, REWARDS, NEXT, ABSORBING, acting)
     # agent 0: target 8.5, delta +6.5 -> 2 + 0.1 * 6.5 = 2.65
-    assert hql.tables.q[0, 0, 1, 2] == pytest.approx(2.65)
+    assert hql.q[0, 0, 1, 2] == pytest.approx(2.65)
     # agent 1: s' = 0 with Q 0, target -1, delta -6 -> 5 + 0.01 * (-6) = 4.94
-    assert hql.tables.q[0, 1, 2, 1] == pytest.approx(4.94)
+    assert hql.q[0, 1, 2, 1] == pytest.approx(4.94)
 
 
 def test_ma_lql_uses_the_lenient_draw_and_decays_only_the_updated_pair() -> None:
     """MA-LQL: a negative delta is skipped when u < 1 - exp(-K T); T(s, a) decays per update."""
     lql = team("ma-lql")
     assert isinstance(lql, LenientQ)
-    lql.tables.q[0, 0, 1, 2] = 5.0
-    lql.tables.q[0, 1, 2, 1] = 5.0
+    lql.q[0, 0, 1, 2] = 5.0
+    lql.q[0, 1, 2, 1] = 5.0
     acting = np.array([[True, True], [False, False]])
     # leniency at T = 1, K = 2: 0.8647; agent 0 draws 0.5 (ignored), agent 1 0.9 (applied)
     u = draws(lenient=0.99)
@@ -110,8 +111,8 @@ def test_ma_lql_uses_the_lenient_draw_and_decays_only_the_updated_pair() -> None
     lql.act(OBS, acting)
     lql.learn(OBS, ACTIONS, REWARDS, next_obs, ABSORBING, acting)
     # agent 0: target -1, delta -6 ignored -> 5;  agent 1: 5 + 0.1 * (-6) = 4.4
-    assert lql.tables.q[0, 0, 1, 2] == pytest.approx(5.0)
-    assert lql.tables.q[0, 1, 2, 1] == pytest.approx(4.4)
+    assert lql.q[0, 0, 1, 2] == pytest.approx(5.0)
+    assert lql.q[0, 1, 2, 1] == pytest.approx(4.4)
     t = lql.temperature
     assert t[0, 0, 1, 2] == pytest.approx(0.995)
     assert t[0, 1, 2, 1] == pytest.approx(0.995)
@@ -124,7 +125,7 @@ def test_ma_lql_uses_the_lenient_draw_and_decays_only_the_updated_pair() -> None
     assert t[0, 1, 2, 1] == pytest.approx(0.995)
     assert np.count_nonzero(t != 1.0) == 2
     # its draw 0.0 < leniency 1 - exp(-2 * 0.995) = 0.863: the negative delta is ignored again
-    assert lql.tables.q[0, 0, 1, 2] == pytest.approx(5.0)
+    assert lql.q[0, 0, 1, 2] == pytest.approx(5.0)
 
 
 def test_ma_lql_ignores_negative_updates_at_the_leniency_rate() -> None:
@@ -136,7 +137,7 @@ def test_ma_lql_ignores_negative_updates_at_the_leniency_rate() -> None:
         obs = np.full((B, n_agents), s)
         lql.act(obs, acting)
         lql.learn(obs, np.zeros_like(obs), np.full((B, n_agents), -1.0), obs, acting, acting)
-    q = lql.tables.q[..., 0]
+    q = lql.q[..., 0]
     assert set(np.unique(q)) == {0.0, -0.1}
     n = B * n_agents * steps
     p = 1 - math.exp(-2.0)
@@ -148,24 +149,24 @@ def test_ma_lql_ignores_negative_updates_at_the_leniency_rate() -> None:
 def test_receive_blends_with_the_configured_consensus(mode: str, expected: float) -> None:
     """A received (o, a, Q) is blended into the receiver's entry by the team's consensus mode."""
     ql = team("ma-ql", consensus=mode)
-    ql.tables.q[1, 0, 3, 2] = 10.0
+    ql.q[1, 0, 3, 2] = 10.0
     received = np.zeros((B, N, N), dtype=bool)
     received[1, 1, 0] = True
     payload = np.zeros((B, N, 3))
     payload[1, 1] = (3, 2, 20.0)
     ql.receive(Delivery(received, payload))
     # convex 0.7 * 10 + 0.3 * 20 = 13; as-printed 0.3 * 10 + 0.3 * 20 = 9
-    assert ql.tables.q[1, 0, 3, 2] == pytest.approx(expected)
-    assert np.count_nonzero(ql.tables.q) == 1
+    assert ql.q[1, 0, 3, 2] == pytest.approx(expected)
+    assert np.count_nonzero(ql.q) == 1
 
 
 def test_act_is_epsilon_greedy_per_agent() -> None:
     """With epsilon = 0 each agent takes its own row's argmax."""
     ql = team("ma-ql", epsilon=0.0)
-    ql.tables.q[0, 0, 1] = [0, 0, 0, 1]
-    ql.tables.q[0, 1, 2] = [0, 2, 0, 1]
-    ql.tables.q[1, 0, 3] = [-1, -1, 0, -1]
-    ql.tables.q[1, 1, 4] = [3, 0, 0, 0]
+    ql.q[0, 0, 1] = [0, 0, 0, 1]
+    ql.q[0, 1, 2] = [0, 2, 0, 1]
+    ql.q[1, 0, 3] = [-1, -1, 0, -1]
+    ql.q[1, 1, 4] = [3, 0, 0, 0]
     assert ql.act(OBS, ACTING).tolist() == [[3, 1], [2, 0]]
 
 
@@ -173,7 +174,7 @@ def test_act_explores_at_rate_epsilon() -> None:
     """Off the unique greedy action epsilon * 3/4 of the time, over 20000 draws."""
     n_agents = 1000
     ql = team("ma-ql", n_agents=n_agents)
-    ql.tables.q[..., 1] = 1.0
+    ql.q[..., 1] = 1.0
     obs = np.zeros((B, n_agents), dtype=np.int64)
     acting = np.ones((B, n_agents), dtype=bool)
     off = sum(int((ql.act(obs, acting) != 1).sum()) for _ in range(10))

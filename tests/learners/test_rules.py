@@ -9,7 +9,10 @@ import pytest
 
 from dcbrl.comms.channel import Delivery
 from dcbrl.learners import consensus, hysteretic, lenient, qlearning
-from dcbrl.learners.tabular import QTables, epsilon_greedy
+from dcbrl.learners import make_learner, make_params
+from dcbrl.learners.base import Learner
+from dcbrl.learners.tabular import epsilon_greedy
+from dcbrl.streams import world_generators
 
 
 def a(*values: float) -> np.ndarray:
@@ -128,6 +131,14 @@ def _delivery(n_worlds: int, n_agents: int, sends: list[tuple[int, int, list[int
     return Delivery(received, payload)
 
 
+def _team(n_worlds: int, n_agents: int, mode: consensus.Mode) -> Learner:
+    """An MA-QL team (alpha1 0.7, alpha2 0.3) over 5 observations and 4 actions; its `receive`
+    runs the per-world blend of the training kernel."""
+    params = make_params("ma-ql", {"alpha1": 0.7, "alpha2": 0.3, "consensus": mode})
+    return make_learner("ma-ql", params, n_agents, 5, 4,
+                        world_generators(list(range(n_worlds)), "learner"))
+
+
 @pytest.mark.parametrize(
     ("mode", "expected_r2", "expected_r0"),
     # receiver 2: own 4, senders 0 and 1 send 10 and 20 -> mean 15
@@ -140,31 +151,31 @@ def test_blend_shared_blends_the_mean_of_simultaneous_messages_once(
     mode: consensus.Mode, expected_r2: float, expected_r0: float
 ) -> None:
     """Values for one entry arriving in the same step are averaged, then blended once."""
-    tables = QTables(2, 3, 5, 4, "float64")
-    tables.q[0, 2, 2, 1] = 4.0
-    tables.q[0, 0, 2, 1] = 6.0
-    tables.q[0, 1, 2, 1] = 20.0
-    tables.q[1, 2, 2, 1] = 4.0
-    before = tables.q.copy()
-    delivery = _delivery(2, 3, [(0, 0, [2], 2, 1, 10.0), (0, 1, [0, 2], 2, 1, 20.0)])
-    tables.blend_shared(delivery, 0.7, 0.3, mode)
-    assert tables.q[0, 2, 2, 1] == pytest.approx(expected_r2)
-    assert tables.q[0, 0, 2, 1] == pytest.approx(expected_r0)
-    changed = np.argwhere(tables.q != before)
+    team = _team(2, 3, mode)
+    q = team.team.q
+    q[0, 2, 2, 1] = 4.0
+    q[0, 0, 2, 1] = 6.0
+    q[0, 1, 2, 1] = 20.0
+    q[1, 2, 2, 1] = 4.0
+    before = q.copy()
+    team.receive(_delivery(2, 3, [(0, 0, [2], 2, 1, 10.0), (0, 1, [0, 2], 2, 1, 20.0)]))
+    assert q[0, 2, 2, 1] == pytest.approx(expected_r2)
+    assert q[0, 0, 2, 1] == pytest.approx(expected_r0)
+    changed = np.argwhere(q != before)
     assert sorted(map(tuple, changed.tolist())) == [(0, 0, 2, 1), (0, 2, 2, 1)]
 
 
 def test_blend_shared_keeps_entries_and_worlds_apart() -> None:
     """Messages for different entries, receivers or worlds are never averaged together."""
-    tables = QTables(2, 2, 5, 4, "float64")
-    delivery = _delivery(2, 2, [(0, 0, [1], 3, 0, 10.0), (0, 1, [0], 3, 2, 20.0),
-                                (1, 0, [1], 3, 0, 30.0)])
-    tables.blend_shared(delivery, 0.7, 0.3, "convex")
+    team = _team(2, 2, "convex")
+    team.receive(_delivery(2, 2, [(0, 0, [1], 3, 0, 10.0), (0, 1, [0], 3, 2, 20.0),
+                                  (1, 0, [1], 3, 0, 30.0)]))
+    q = team.team.q
     # each from Q = 0: 0.3 * 10 = 3, 0.3 * 20 = 6, 0.3 * 30 = 9
-    assert tables.q[0, 1, 3, 0] == pytest.approx(3.0)
-    assert tables.q[0, 0, 3, 2] == pytest.approx(6.0)
-    assert tables.q[1, 1, 3, 0] == pytest.approx(9.0)
-    assert np.count_nonzero(tables.q) == 3
+    assert q[0, 1, 3, 0] == pytest.approx(3.0)
+    assert q[0, 0, 3, 2] == pytest.approx(6.0)
+    assert q[1, 1, 3, 0] == pytest.approx(9.0)
+    assert np.count_nonzero(q) == 3
 
 
 # ---- epsilon-greedy -----------------------------------------------------------------------------
