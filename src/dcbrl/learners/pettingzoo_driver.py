@@ -17,14 +17,23 @@ environment is one world, so B = 1. The mapping from the PettingZoo side to the 
 - **channel**: a `dcbrl.comms.channel.Channel` carries the learner's messages with the configured
   delay and drop; ``range`` is ignored, since a foreign env has no positions.
 - **episode end**: when ``env.agents`` is empty (or after ``max_steps`` env steps, then treated as a
-  truncation of the agents still acting). Success is, by default, *every agent terminated and none
-  truncated*; pass ``success_fn(infos, returns) -> bool`` to decide otherwise, where ``infos`` maps
-  each agent to its last info dict of the episode and ``returns`` to its episode return.
+  truncation of the agents still acting).
+- **success** (which DCBRL's RETAIN and REVISE depend on), in this order: ``success_fn(infos,
+  returns) -> bool`` when given (``infos`` maps each agent to its last info dict of the episode,
+  ``returns`` to its episode return); else the env's own verdict, ``info["success"]`` or else
+  ``info["is_success"]``, from the last step whose infos carry one (all agents that carry it must
+  say True; `dcbrl.envs.GridWorldParallelEnv` gives it); else, for an env that gives neither,
+  *every agent terminated and none truncated*. That last rule cannot tell a termination by failure
+  (e.g. an obstacle hit) from one by success, so such an env should report ``success`` or pass a
+  ``success_fn``.
 
-The learner's methods call the same per-world kernels as `dcbrl.experiments.loop.run_world`, in
-its step order: act -> env step -> learn -> channel send -> deliver -> receive, and
-`end_episodes` when the episode is over.
+The learner's methods run the per-world step of `dcbrl.learners.step`, the code of
+`dcbrl.experiments.loop.run_world`, in its step order: act -> env step -> learn -> channel send ->
+deliver -> receive, and `end_episodes` when the episode is over; on `GridWorldParallelEnv` with
+the default arguments the episodes equal `train`'s, bit for bit
+(tests/learners/test_driver_equals_train.py).
 """
+
 
 from __future__ import annotations
 
@@ -44,6 +53,8 @@ from dcbrl.learners.params import LearnerParams
 from dcbrl.learners.tabular import epsilon_greedy
 from dcbrl.streams import world_generators
 
+#: The info keys read as the env's own success verdict, in order of preference.
+SUCCESS_KEYS = ("success", "is_success")
 SuccessFn = Callable[[dict[str, dict[str, Any]], dict[str, float]], bool]
 Episode = dict[str, Any]
 
@@ -197,6 +208,8 @@ class _Tracker:
         self.truncated = np.zeros(n, dtype=bool)
         self.infos: dict[str, dict[str, Any]] = {a: dict(infos.get(a, {})) for a in m.agents}
         self.cycles = 0
+        #: the env's latest success verdict (`SUCCESS_KEYS`), None while it gave none
+        self.verdict: bool | None = None
 
     def step(
         self,
@@ -222,12 +235,18 @@ class _Tracker:
         self.returns += r[0]
         self.steps += acting[0]
         self.cycles += 1
+        verdicts = [_verdict(info) for info in infos.values()]
+        given = [v for v in verdicts if v is not None]
+        if given:
+            self.verdict = all(given)
         return r, absorbing
 
     def success(self, success_fn: SuccessFn | None) -> bool:
         if success_fn is not None:
             returns = {a: float(x) for a, x in zip(self.m.agents, self.returns, strict=True)}
             return bool(success_fn(self.infos, returns))
+        if self.verdict is not None:
+            return self.verdict
         return bool(self.terminated.all() and not self.truncated.any())
 
     def record(self, success: bool) -> Episode:
@@ -238,6 +257,14 @@ class _Tracker:
             "cycles": self.cycles,
             "success": success,
         }
+
+
+def _verdict(info: dict[str, Any]) -> bool | None:
+    """The env's success verdict in one info dict (`SUCCESS_KEYS`), None when it gives none."""
+    for key in SUCCESS_KEYS:
+        if key in info:
+            return bool(info[key])
+    return None
 
 
 def _rows(arr: NDArray[Any], obs: I) -> NDArray[Any]:

@@ -1,0 +1,31 @@
+"""The step-by-step API and the compiled loop are one implementation: on the grid world's
+PettingZoo env, `train_parallel_env` with its default arguments gives `train`'s episodes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dcbrl.envs import GridWorldParallelEnv, load_scenario
+from dcbrl.experiments.loop import train
+from dcbrl.learners import ALGORITHMS, make_params
+from dcbrl.learners.pettingzoo_driver import train_parallel_env
+
+EPISODES = 60
+
+
+@pytest.mark.parametrize("algorithm", list(ALGORITHMS))
+@pytest.mark.parametrize("seed", [0, 3, 17])
+def test_train_parallel_env_gives_the_records_of_train(algorithm: str, seed: int) -> None:
+    expected = train(load_scenario("paper"), algorithm, make_params(algorithm), [seed], EPISODES)
+    learner, history = train_parallel_env(GridWorldParallelEnv("paper"), algorithm,
+                                          episodes=EPISODES, seed=seed)
+    rec = expected.records
+    assert [e["success"] for e in history] == rec.success[0].tolist()
+    assert 0 < rec.success[0].sum() < EPISODES  # both outcomes occur, so the rule is exercised
+    assert [e["return"] for e in history] == rec.team_return[0].tolist()
+    assert [e["steps"] for e in history] == rec.steps[0].tolist()
+    assert [e["messages"] for e in history] == rec.messages[0].tolist()
+    assert [e["bytes"] for e in history] == rec.bytes[0].tolist()
+    for name, arr in expected.learner.state().items():
+        np.testing.assert_array_equal(learner.state()[name], arr, err_msg=name)
