@@ -128,7 +128,7 @@ def test_a_used_case_revised_and_replaced_in_one_episode() -> None:
     assert s.cb.tv[0, 1] == pytest.approx(0.5)
 
 
-# ---- receiving ------------------------------------------------------------------------------------
+# ---- receiving -----------------------------------------------------------------------------------
 def _deliver(s: CaseStores, n: int, sends: list[tuple[int, int, int, float]]) -> None:
     """(sender, receiver, a, er) cases, all for o = 2, into the receivers' TCB_others."""
     received = np.zeros((n, n), dtype=bool)

@@ -10,10 +10,9 @@ from numpy.typing import NDArray
 
 from dcbrl.comms.channel import Delivery
 from dcbrl.learners import make_params
-from dcbrl.learners.base import Outgoing
-from dcbrl.learners.team import DCBRL
-from dcbrl.learners.base import N_UNIFORMS
+from dcbrl.learners.base import N_UNIFORMS, Outgoing
 from dcbrl.learners.params import DCBRLParams
+from dcbrl.learners.team import DCBRL
 from dcbrl.streams import UniformStream, world_generators
 
 N_OBS, A = 6, 4

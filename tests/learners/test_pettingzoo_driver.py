@@ -145,7 +145,7 @@ def test_play_episode_does_not_change_the_learner() -> None:
     for k, v in learner.state().items():
         np.testing.assert_array_equal(v, before[k])
     obs = np.array([[0, 0]])
-    team: Any = learner  # `params` is not part of the Learner protocol
+    team: Any = learner  # params are frozen: replaced whole
     team.params = team.params.model_copy(update={"epsilon": 0.0, "p_cb": 1.0})
     np.testing.assert_array_equal(
         behaviour_actions(learner, obs, np.random.default_rng(0)), greedy_actions(learner, obs)
@@ -265,3 +265,11 @@ def test_non_discrete_spaces_are_refused() -> None:
         train_parallel_env(BoxObs(), "ma-ql", episodes=1)
     with pytest.raises(ValueError, match="action spaces differ in size"):
         train_parallel_env(TwoSizes(), "dcbrl", episodes=1)
+
+
+def test_greedy_actions_break_ties_by_the_training_rule_given_draws() -> None:
+    """All-zero Q: without draws the first maximum; with a draw, `choose`'s tie rule."""
+    learner, _ = train_parallel_env(Corridors(), "ma-ql", episodes=0, seed=0)
+    obs = np.zeros((1, 2), dtype=np.int64)
+    assert greedy_actions(learner, obs).tolist() == [[0, 0]]
+    assert greedy_actions(learner, obs, np.array([[0.99, 0.5]])).tolist() == [[2, 1]]

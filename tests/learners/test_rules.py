@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from dcbrl.comms.channel import Delivery
-from dcbrl.learners import consensus, hysteretic, lenient, qlearning
-from dcbrl.learners import make_learner, make_params
+from dcbrl.learners import consensus, hysteretic, lenient, make_learner, make_params, qlearning
 from dcbrl.learners.base import Learner
 from dcbrl.learners.tabular import epsilon_greedy
 from dcbrl.streams import world_generators

@@ -1,10 +1,12 @@
 """The dynamic grid world: B independent worlds of N agents; `step_world` is one world's step.
 
-`step_world` is a compiled kernel; the training kernel calls it directly, and `GridWorlds.step`
-(the step-by-step API behind the PettingZoo façade) calls it for each of its worlds. State is
-held in arrays over worlds and agents (DESIGN.md, "The core is batched"): positions [B, N],
-which agents reached their target [B, N], the step within the episode [B], the episode index [B]
-(from which each world's obstacle phase follows), and the running returns and step counts [B, N].
+The per-world kernels (`step_world`, `reset_world`, `phase_of`, `observe_world`) read the
+scenario's lookup tables as an `EnvSpec` and one world's `WorldState`; the training kernel calls
+them directly, and `GridWorlds` (the step-by-step API behind the PettingZoo façade) calls them for
+each of its worlds. `GridWorlds` holds the state in arrays over worlds and agents (DESIGN.md, "The
+core is batched"): positions [B, N], which agents reached their target [B, N], the step within
+the episode [B], the episode index [B] (from which each world's obstacle phase follows), and the
+running returns and step counts [B, N]; `GridWorlds.world(b)` is world b's `WorldState` (views).
 The rules are SPEC section 1: -100 for moving into an obstacle (the whole team's episode ends, a
 failure), +100 for reaching the target (the agent then stops acting), -1 for any other move;
 success when every agent is at its target; truncation (a failure) at the step cap.
@@ -28,7 +30,7 @@ from dcbrl.envs.scenario import MOVES, Scenario
 
 
 class EnvSpec(NamedTuple):
-    """A scenario's lookup tables, what `step_world` reads (built by `GridWorlds`, never changed)."""
+    """A scenario's lookup tables, what the kernels read (`GridWorlds.spec`, never changed)."""
 
     starts: I  #: [N] start cell of each agent
     targets: I  #: [N] own target cell of each agent
@@ -160,7 +162,7 @@ class GridWorlds:
         self.returns = np.zeros((n_worlds, self.n_agents), dtype=np.float64)
         self.steps = np.zeros((n_worlds, self.n_agents), dtype=np.int64)
 
-    def _neighbour_codes(self) -> NDArray[np.int64]:
+    def _neighbour_codes(self) -> I:
         """[P, S] 8-bit code of which of the 8 surrounding cells are obstacles or off the grid."""
         sc = self.scenario
         h, w = sc.height, sc.width

@@ -1,4 +1,10 @@
-"""The four learners: DCBRL and the MA-QL, MA-LQL, MA-HQL baselines, batched over worlds."""
+"""The four learners: DCBRL and the MA-QL, MA-LQL, MA-HQL baselines, batched over worlds.
+
+`base` (algorithm codes, `LearnParams`, `TeamState`, the `Learner` protocol), `step` (the
+per-world step every caller runs), `team` (the teams' step-by-step API), `dcbrl` and
+`independent` (each algorithm's part of the step), `tabular` (Q-table rules), the update rules
+`qlearning`, `hysteretic`, `lenient`, `consensus`, and `params`, `io`, `pettingzoo_driver`.
+"""
 
 from __future__ import annotations
 

@@ -117,11 +117,10 @@ T = TypeVar("T")
 
 def world(tree: T, b: int) -> T:
     """World b's slice of every array of a (nested) NamedTuple of [B, ...] arrays."""
-    if isinstance(tree, np.ndarray):
-        out: Any = tree[b]
-        return out
-    fields_: Any = tree
-    return type(tree)(*(world(x, b) for x in fields_))  # type: ignore[call-arg]
+    node: Any = tree
+    if isinstance(node, np.ndarray):
+        return node[b]  # type: ignore[no-any-return]
+    return type(node)(*(world(x, b) for x in node))  # type: ignore[no-any-return]
 
 
 @dataclass(frozen=True)

@@ -46,10 +46,10 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
+from dcbrl.arrays import Bool, F, I
 from dcbrl.comms.channel import Channel, ChannelConfig
 from dcbrl.learners import Learner, make_learner, make_params
-from dcbrl.learners.base import Bool, F, I
-from dcbrl.learners.params import LearnerParams
+from dcbrl.learners.params import DCBRLParams, LearnerParams
 from dcbrl.learners.tabular import epsilon_greedy
 from dcbrl.streams import world_generators
 
@@ -274,13 +274,16 @@ def _rows(arr: NDArray[Any], obs: I) -> NDArray[Any]:
     return np.asarray(arr)[b, n, obs]
 
 
-def greedy_actions(learner: Learner, obs: I) -> I:
-    """The deterministic greedy policy [B, N]: the CB case's action where one exists (DCBRL),
-    else the first action of maximal Q (`tabular.choose` with epsilon 0 and a zero draw).
+def greedy_actions(learner: Learner, obs: I, u_pick: F | None = None) -> I:
+    """The greedy policy [B, N]: the CB case's action where one exists (DCBRL), else an action of
+    maximal Q, chosen among tied maxima by the training rule (`tabular.choose`, epsilon 0) with
+    the draws `u_pick` [B, N]. Without draws the draw is 0, which picks the first maximum, so the
+    policy is deterministic (replay; SPEC 6.1's evaluation passes draws of its own stream).
     Reads `learner.state()`; the learner is not changed."""
     arrays = learner.state()
     zero = np.zeros(obs.shape)
-    actions = epsilon_greedy(_rows(arrays["q"], obs).astype(np.float64), 0.0, zero, zero)
+    pick = zero if u_pick is None else u_pick
+    actions = epsilon_greedy(_rows(arrays["q"], obs).astype(np.float64), 0.0, zero, pick)
     if "cb_present" in arrays:
         found = _rows(arrays["cb_present"], obs)
         actions = np.where(found, _rows(arrays["cb_action"], obs), actions)
@@ -295,7 +298,7 @@ def behaviour_actions(learner: Learner, obs: I, rng: np.random.Generator) -> I:
     q = _rows(arrays["q"], obs).astype(np.float64)
     actions = epsilon_greedy(q, params.epsilon, rng.random(obs.shape), rng.random(obs.shape))
     if "cb_present" in arrays:
-        p_cb = float(getattr(params, "p_cb", 0.0))
+        p_cb = params.p_cb if isinstance(params, DCBRLParams) else 0.0
         use_cb = _rows(arrays["cb_present"], obs) & (rng.random(obs.shape) < p_cb)
         actions = np.where(use_cb, _rows(arrays["cb_action"], obs), actions)
     return actions
