@@ -70,7 +70,9 @@ class DCBRLParams(LearnerParams):
     )
     trust_down: float = Field(0.2, ge=0, le=1, description="tv decrease on failure [ours]")
     trust_min: float = Field(0.3, ge=0, le=1, description="cases with tv below are removed [ours]")
-    tv0: float = Field(INITIAL_TRUST, ge=0, le=1, description="trust value of a new or received case [paper]")
+    tv0: float = Field(
+        INITIAL_TRUST, ge=0, le=1, description="trust value of a new or received case [paper]"
+    )
     share_cases: bool = Field(True, description="broadcast each case reused from the CB [paper]")
     q_update: Literal["always", "solver-only"] = Field(
         "always", description="update Q after every step, or only after solver steps [ours]"
