@@ -16,6 +16,7 @@ from dcbrl.cbr.retain import better
 def collect_world(others: Received, received: Bool, payload: F) -> None:
     """One world's delivery: received [N_sender, N_receiver], payload [N, 4] = <o, a, tv, er>,
     into the receivers' TCB_others [N, O]."""
+    present, action, er = others.present, others.action, others.er
     n_agents = received.shape[0]
     for r in range(n_agents):
         for s in range(n_agents):
@@ -31,7 +32,7 @@ def collect_world(others: Received, received: Bool, payload: F) -> None:
                     if s2 > s and payload[s2, 3] > payload[s, 3]:
                         best = -1  # a later sender with a strictly higher er wins
                         break
-            if best >= 0 and better(others.present[r, o], others.er[r, o], payload[s, 3]):
-                others.present[r, o] = True
-                others.action[r, o] = int(payload[s, 1])
-                others.er[r, o] = payload[s, 3]
+            if best >= 0 and better(present[r, o], er[r, o], payload[s, 3]):
+                present[r, o] = True
+                action[r, o] = int(payload[s, 1])
+                er[r, o] = payload[s, 3]

@@ -71,22 +71,23 @@ def send_world(link: Link, due: int, mask: NDArray[np.bool_], payload: NDArray[n
 
     Returns (messages sent, deliveries).
     """
-    slot = due % link.ring_received.shape[0]
-    n_agents, width = mask.shape[0], link.width
+    ring_received, ring_payload = link.ring_received, link.ring_payload
+    slot = due % ring_received.shape[0]
+    n_agents, width, max_range, drop = mask.shape[0], link.width, link.max_range, link.drop
     sent, deliveries = 0, 0
     for s in range(n_agents):
         sent += mask[s]
         for r in range(n_agents):
             ok = mask[s] and s != r
-            if ok and link.max_range >= 0:
+            if ok and max_range >= 0:
                 dist = abs(pos[s] // width - pos[r] // width) + abs(pos[s] % width - pos[r] % width)
-                ok = dist <= link.max_range
-            if ok and link.drop > 0:
-                ok = u_drop[s, r] >= link.drop
-            link.ring_received[slot, s, r] = ok
+                ok = dist <= max_range
+            if ok and drop > 0:
+                ok = u_drop[s, r] >= drop
+            ring_received[slot, s, r] = ok
             deliveries += ok
         for f in range(payload.shape[1]):
-            link.ring_payload[slot, s, f] = payload[s, f]
+            ring_payload[slot, s, f] = payload[s, f]
     return sent, deliveries
 
 
@@ -94,13 +95,14 @@ def send_world(link: Link, due: int, mask: NDArray[np.bool_], payload: NDArray[n
 def deliver_world(link: Link, t: int, received: NDArray[np.bool_], payload: NDArray[np.float64]
                   ) -> None:
     """Copy one world's messages due at step t into received [N, N] and payload [N, F]."""
-    slot = t % link.ring_received.shape[0]
+    ring_received, ring_payload = link.ring_received, link.ring_payload
+    slot = t % ring_received.shape[0]
     for s in range(received.shape[0]):
         for r in range(received.shape[1]):
-            received[s, r] = link.ring_received[slot, s, r]
-            link.ring_received[slot, s, r] = False
+            received[s, r] = ring_received[slot, s, r]
+            ring_received[slot, s, r] = False
         for f in range(payload.shape[1]):
-            payload[s, f] = link.ring_payload[slot, s, f]
+            payload[s, f] = ring_payload[slot, s, f]
 
 
 class Channel:

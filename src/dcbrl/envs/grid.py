@@ -86,8 +86,9 @@ def phase_of(env: EnvSpec, episode: int) -> int:
 def observe_world(env: EnvSpec, pos: I, phase: int, obs: I) -> None:
     """o^p of one world's agents into obs [N]: the cell, times 256 plus the neighbour code when
     the scenario observes neighbours."""
+    codes = env.codes
     for n in range(pos.shape[0]):
-        obs[n] = pos[n] if env.codes.shape[1] == 0 else pos[n] * 256 + env.codes[phase, pos[n]]
+        obs[n] = pos[n] if codes.shape[1] == 0 else pos[n] * 256 + codes[phase, pos[n]]
 
 
 @jit_inline
@@ -242,7 +243,7 @@ class GridWorlds:
         return replace(out, next_obs=self.observe())
 
 
-@jit
+@jit_inline
 def step_world(env: EnvSpec, s: WorldState, actions: I, phase: int, out: StepOut
                ) -> tuple[bool, bool, bool]:
     """One step of one world (SPEC section 1): every acting agent moves at once.
@@ -251,40 +252,42 @@ def step_world(env: EnvSpec, s: WorldState, actions: I, phase: int, out: StepOut
     reaching its target (+100) stops there; any other move costs -1. Collisions (an option) undo
     moves into a cell another agent will hold. Writes `out`; returns (success, failure, truncated).
     """
+    # the arrays as locals: reading a NamedTuple's array field in a loop costs a reference count
     pos, at_target, acting, hit, arrived = s.pos, s.at_target, out.acting, out.hit, out.arrived
+    rewards, absorbing, returns, steps = out.rewards, out.absorbing, s.returns, s.steps
+    next_cell, obstacles, targets = env.next_cell, env.obstacles, env.targets
     n_agents = pos.shape[0]
     # collisions compare the proposed moves with the cells held now: only they need a copy
     proposed = pos.copy() if env.collisions else pos
     for n in range(n_agents):
         acting[n] = not at_target[n]
         if acting[n]:
-            proposed[n] = env.next_cell[pos[n], actions[n]]
+            proposed[n] = next_cell[pos[n], actions[n]]
         # a move into an obstacle is a hit whatever the others do: decided before collisions
-        hit[n] = acting[n] and env.obstacles[phase, proposed[n]]
+        hit[n] = acting[n] and obstacles[phase, proposed[n]]
     if env.collisions:
-        _resolve_collisions(proposed, pos, acting & ~hit, env.targets, env.target_cells, env.team)
+        _resolve_collisions(proposed, pos, acting & ~hit, targets, env.target_cells, env.team)
     if env.team:
         _claim(proposed, acting & ~hit, s.claimed, env.target_cells, arrived)
     else:
         for n in range(n_agents):
-            arrived[n] = acting[n] and not hit[n] and proposed[n] == env.targets[n]
+            arrived[n] = acting[n] and not hit[n] and proposed[n] == targets[n]
     failure = False
     for n in range(n_agents):
-        out.rewards[n] = 0.0
+        rewards[n] = 0.0
         if acting[n]:
-            out.rewards[n] = (env.r_obstacle if hit[n] else
-                              (env.r_target if arrived[n] else env.r_step))
+            rewards[n] = env.r_obstacle if hit[n] else (env.r_target if arrived[n] else env.r_step)
         pos[n] = proposed[n]
         at_target[n] |= arrived[n]
-        s.returns[n] += out.rewards[n]
-        s.steps[n] += acting[n]
+        returns[n] += rewards[n]
+        steps[n] += acting[n]
         failure |= hit[n]
     s.t[0] += 1
     done = bool(s.claimed.all()) if env.team else bool(at_target.all())
     success = done and not failure
     truncated = bool(s.t[0] >= env.max_steps) and not success and not failure
     for n in range(n_agents):
-        out.absorbing[n] = acting[n] and (arrived[n] or hit[n] or failure or success)
+        absorbing[n] = acting[n] and (arrived[n] or hit[n] or failure or success)
     return success, failure, truncated
 
 

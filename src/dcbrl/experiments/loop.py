@@ -89,6 +89,7 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
     payload = np.zeros((n_agents, link.ring_payload.shape[2]))
     episode, t, messages, cb_size = 0, 0, 0, int(team.cases.cb.present.sum())
     phase = phase_of(env, episode)
+    at_target = s.at_target
     observe_world(env, s.pos, phase, obs)
     while True:
         if t % BLOCK == 0:  # the world's uniforms, 4 per agent and step, used or not
@@ -98,7 +99,7 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         u = u_block[t % BLOCK]
         # act
         for n in range(n_agents):
-            acting[n] = not s.at_target[n]
+            acting[n] = not at_target[n]
         act_world(p, team, obs, acting, u, buf)
         # env step
         success, failure, truncated = step_world(env, s, buf.actions, phase, moved)

@@ -26,15 +26,17 @@ def act_cases(p: LearnParams, team: TeamState, obs: I, acting: Bool, u: F, buf: 
               ) -> None:
     """Steps 1-2 for one world's agents: the reused case's action (a^c into buf.message) or the
     solver's epsilon-greedy a^p, recorded as the TCB's case for o^p."""
-    cases = team.cases
+    # the arrays as locals: reading a NamedTuple's array field in a loop costs a reference count
+    (present, action, tv, er), used, tcb = team.cases.cb, team.cases.used, team.cases.tcb
+    q, actions, reused, message = team.q, buf.actions, buf.reused, buf.message
     for n in range(obs.shape[0]):
         o = obs[n]
-        cb = CaseBase(cases.cb.present[n], cases.cb.action[n], cases.cb.tv[n], cases.cb.er[n])
-        buf.reused[n] = acting[n] and u[n, 2] < p.p_cb and retrieve_case(cb.present, o)
-        if buf.reused[n]:
-            buf.actions[n] = reuse_case(cb, cases.used[n], o, buf.message[n])
+        reused[n] = acting[n] and u[n, 2] < p.p_cb and retrieve_case(present[n], o)
+        if reused[n]:
+            cb = CaseBase(present[n], action[n], tv[n], er[n])
+            actions[n] = reuse_case(cb, used[n], o, message[n])
             continue
-        buf.actions[n] = choose(team.q[n, o], p.epsilon, u[n, 0], u[n, 1])
+        actions[n] = choose(q[n, o], p.epsilon, u[n, 0], u[n, 1])
         if acting[n]:  # the TCB holds this episode's latest case for o
-            cases.tcb.present[n, o] = True
-            cases.tcb.action[n, o] = buf.actions[n]
+            tcb.present[n, o] = True
+            tcb.action[n, o] = actions[n]

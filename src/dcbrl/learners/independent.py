@@ -27,13 +27,14 @@ def td_update_world(rule: int, p: LearnParams, q: Table, temperature: F, tr: Tra
                     update: Bool, u: F, new_q: F) -> None:
     """One world's TD updates of the agents in `update` [N] by `rule` (an `Algorithm` code);
     new_q [N] receives each updated Q(s, a) before it is stored in the table's dtype."""
-    for n in range(tr.obs.shape[0]):
+    obs, actions, rewards, next_obs, absorbing = tr
+    for n in range(obs.shape[0]):
         if not update[n]:
             continue
-        s, a = tr.obs[n], tr.actions[n]
+        s, a = obs[n], actions[n]
         q_sa = float(q[n, s, a])
-        target = qlearning.td_target(tr.rewards[n], row_max(q[n, tr.next_obs[n]]),
-                                     tr.absorbing[n], p.gamma)
+        target = qlearning.td_target(rewards[n], row_max(q[n, next_obs[n]]), absorbing[n],
+                                     p.gamma)
         if rule == Algorithm.Q:
             new = qlearning.update(q_sa, target, p.alpha)
         elif rule == Algorithm.HYSTERETIC:

@@ -41,18 +41,19 @@ def learn_world(p: LearnParams, team: TeamState, tr: Transition, acting: Bool, u
     agent that reused a case sends it (a^c) when `share_cases`.
     """
     dcbrl = p.algorithm == Algorithm.DCBRL
+    update, reused, send, message, new_q = buf.update, buf.reused, buf.send, buf.message, buf.new_q
     for n in range(acting.shape[0]):
-        buf.update[n] = acting[n] and not (dcbrl and p.solver_only and buf.reused[n])
+        update[n] = acting[n] and not (dcbrl and p.solver_only and reused[n])
     rule = SOLVER_RULE if dcbrl else p.algorithm
-    td_update_world(rule, p, team.q, team.temperature, tr, buf.update, u, buf.new_q)
+    td_update_world(rule, p, team.q, team.temperature, tr, update, u, new_q)
+    obs, actions = tr.obs, tr.actions
     for n in range(acting.shape[0]):
         if dcbrl:
-            buf.send[n] = acting[n] and buf.reused[n] and p.share_cases
+            send[n] = acting[n] and reused[n] and p.share_cases
         else:
-            buf.send[n] = acting[n] and p.share
+            send[n] = acting[n] and p.share
             if acting[n]:
-                buf.message[n, 0], buf.message[n, 1] = tr.obs[n], tr.actions[n]
-                buf.message[n, 2] = buf.new_q[n]
+                message[n, 0], message[n, 1], message[n, 2] = obs[n], actions[n], new_q[n]
 
 
 @jit_inline
