@@ -43,7 +43,7 @@ class Team:
 
     algorithm: ClassVar[Algorithm]
     message: ClassVar[MessageKind]
-    #: the state arrays saved by `state`, by name: (TeamState path)
+    #: the arrays `state` saves, by name (`_arrays` maps each name to its TeamState array)
     saved: ClassVar[tuple[str, ...]] = ("q",)
 
     def __init__(
