@@ -17,14 +17,23 @@ environment is one world, so B = 1. The mapping from the PettingZoo side to the 
 - **channel**: a `dcbrl.comms.channel.Channel` carries the learner's messages with the configured
   delay and drop; ``range`` is ignored, since a foreign env has no positions.
 - **episode end**: when ``env.agents`` is empty (or after ``max_steps`` env steps, then treated as a
-  truncation of the agents still acting). Success is, by default, *every agent terminated and none
-  truncated*; pass ``success_fn(infos, returns) -> bool`` to decide otherwise, where ``infos`` maps
-  each agent to its last info dict of the episode and ``returns`` to its episode return.
+  truncation of the agents still acting).
+- **success** (which DCBRL's RETAIN and REVISE depend on), in this order: ``success_fn(infos,
+  returns) -> bool`` when given (``infos`` maps each agent to its last info dict of the episode,
+  ``returns`` to its episode return); else the env's own verdict, ``info["success"]`` or else
+  ``info["is_success"]``, from the last step whose infos carry one (all agents that carry it must
+  say True; `dcbrl.envs.GridWorldParallelEnv` gives it); else, for an env that gives neither,
+  *every agent terminated and none truncated*. That last rule cannot tell a termination by failure
+  (e.g. an obstacle hit) from one by success, so such an env should report ``success`` or pass a
+  ``success_fn``.
 
-The learner's methods call the same per-world kernels as `dcbrl.experiments.loop.run_world`, in
-its step order: act -> env step -> learn -> channel send -> deliver -> receive, and
-`end_episodes` when the episode is over.
+The learner's methods run the per-world step of `dcbrl.learners.step`, the code of
+`dcbrl.experiments.loop.run_world`, in its step order: act -> env step -> learn -> channel send ->
+deliver -> receive, and `end_episodes` when the episode is over; on `GridWorldParallelEnv` with
+the default arguments the episodes equal `train`'s, bit for bit
+(tests/learners/test_driver_equals_train.py).
 """
+
 
 from __future__ import annotations
 
@@ -37,13 +46,15 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
+from dcbrl.arrays import Bool, F, I
 from dcbrl.comms.channel import Channel, ChannelConfig
 from dcbrl.learners import Learner, make_learner, make_params
-from dcbrl.learners.base import Bool, F, I
-from dcbrl.learners.params import LearnerParams
+from dcbrl.learners.params import DCBRLParams, LearnerParams
 from dcbrl.learners.tabular import epsilon_greedy
 from dcbrl.streams import world_generators
 
+#: The info keys read as the env's own success verdict, in order of preference.
+SUCCESS_KEYS = ("success", "is_success")
 SuccessFn = Callable[[dict[str, dict[str, Any]], dict[str, float]], bool]
 Episode = dict[str, Any]
 
@@ -197,6 +208,8 @@ class _Tracker:
         self.truncated = np.zeros(n, dtype=bool)
         self.infos: dict[str, dict[str, Any]] = {a: dict(infos.get(a, {})) for a in m.agents}
         self.cycles = 0
+        #: the env's latest success verdict (`SUCCESS_KEYS`), None while it gave none
+        self.verdict: bool | None = None
 
     def step(
         self,
@@ -222,12 +235,18 @@ class _Tracker:
         self.returns += r[0]
         self.steps += acting[0]
         self.cycles += 1
+        verdicts = [_verdict(info) for info in infos.values()]
+        given = [v for v in verdicts if v is not None]
+        if given:
+            self.verdict = all(given)
         return r, absorbing
 
     def success(self, success_fn: SuccessFn | None) -> bool:
         if success_fn is not None:
             returns = {a: float(x) for a, x in zip(self.m.agents, self.returns, strict=True)}
             return bool(success_fn(self.infos, returns))
+        if self.verdict is not None:
+            return self.verdict
         return bool(self.terminated.all() and not self.truncated.any())
 
     def record(self, success: bool) -> Episode:
@@ -240,6 +259,14 @@ class _Tracker:
         }
 
 
+def _verdict(info: dict[str, Any]) -> bool | None:
+    """The env's success verdict in one info dict (`SUCCESS_KEYS`), None when it gives none."""
+    for key in SUCCESS_KEYS:
+        if key in info:
+            return bool(info[key])
+    return None
+
+
 def _rows(arr: NDArray[Any], obs: I) -> NDArray[Any]:
     """arr[b, n, obs[b, n]] for every world and agent."""
     b = np.arange(obs.shape[0])[:, None]
@@ -247,13 +274,16 @@ def _rows(arr: NDArray[Any], obs: I) -> NDArray[Any]:
     return np.asarray(arr)[b, n, obs]
 
 
-def greedy_actions(learner: Learner, obs: I) -> I:
-    """The deterministic greedy policy [B, N]: the CB case's action where one exists (DCBRL),
-    else the first action of maximal Q (`tabular.choose` with epsilon 0 and a zero draw).
+def greedy_actions(learner: Learner, obs: I, u_pick: F | None = None) -> I:
+    """The greedy policy [B, N]: the CB case's action where one exists (DCBRL), else an action of
+    maximal Q, chosen among tied maxima by the training rule (`tabular.choose`, epsilon 0) with
+    the draws `u_pick` [B, N]. Without draws the draw is 0, which picks the first maximum, so the
+    policy is deterministic (replay; SPEC 6.1's evaluation passes draws of its own stream).
     Reads `learner.state()`; the learner is not changed."""
     arrays = learner.state()
     zero = np.zeros(obs.shape)
-    actions = epsilon_greedy(_rows(arrays["q"], obs).astype(np.float64), 0.0, zero, zero)
+    pick = zero if u_pick is None else u_pick
+    actions = epsilon_greedy(_rows(arrays["q"], obs).astype(np.float64), 0.0, zero, pick)
     if "cb_present" in arrays:
         found = _rows(arrays["cb_present"], obs)
         actions = np.where(found, _rows(arrays["cb_action"], obs), actions)
@@ -268,7 +298,7 @@ def behaviour_actions(learner: Learner, obs: I, rng: np.random.Generator) -> I:
     q = _rows(arrays["q"], obs).astype(np.float64)
     actions = epsilon_greedy(q, params.epsilon, rng.random(obs.shape), rng.random(obs.shape))
     if "cb_present" in arrays:
-        p_cb = float(getattr(params, "p_cb", 0.0))
+        p_cb = params.p_cb if isinstance(params, DCBRLParams) else 0.0
         use_cb = _rows(arrays["cb_present"], obs) & (rng.random(obs.shape) < p_cb)
         actions = np.where(use_cb, _rows(arrays["cb_action"], obs), actions)
     return actions
