@@ -89,45 +89,75 @@ def cmd_params(args: argparse.Namespace) -> int:
     return 0
 
 
-def _execute(config: Any, base_dir: Path | None, out: Path, args: argparse.Namespace) -> int:
-    """Plan, run (resuming), then build the figure and report; shared by run and reproduce."""
-    from dcbrl.experiments.backends import make_backend
-    from dcbrl.experiments.config import plan
-    from dcbrl.experiments.report import build_report
-    from dcbrl.experiments.runner import run_plan
-    from dcbrl.experiments.teams import team_saver
+def _execution(args: argparse.Namespace) -> Any:
+    from dcbrl.experiments.runner import Execution
 
-    the_plan = plan(config, base_dir)
-    backend = make_backend(args.backend, args.workers, args.address)
-    summary = run_plan(
-        the_plan, out, backend, chunk=args.chunk, show_progress=not args.no_progress,
-        on_team=team_saver(the_plan, out),
-    )
-    print(f"{summary.stored} runs stored, {summary.skipped} already in {out}, "
-          f"{len(summary.failures)} failed jobs", file=sys.stderr)
-    for line in summary.failures:
-        print(f"  failed: {line}", file=sys.stderr)
-    for path in build_report(out):
+    return Execution(backend=args.backend, workers=args.workers, address=args.address,
+                     chunk=args.chunk, show_progress=not args.no_progress)
+
+
+def _print_outcome(outcome: Any) -> int:
+    """Print what `run_experiment` did (stderr) and the files it wrote (stdout)."""
+    for line in outcome.describe():
+        print(line, file=sys.stderr)
+    for path in outcome.written:
         print(path)
-    return EXIT_FAILED_JOBS if summary.failures else 0
+    return EXIT_FAILED_JOBS if outcome.summary.failures else 0
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from dcbrl.experiments.config import ExperimentConfig
+    from dcbrl.experiments.runner import run_experiment
 
     config = ExperimentConfig(
         name="paper", scenario="paper", seeds=args.seeds, episodes=args.episodes,
         out=str(args.out),
     )
-    return _execute(config, None, Path(args.out), args)
+    return _print_outcome(run_experiment(config, Path(args.out), _execution(args)))
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     from dcbrl.experiments.config import load_config
+    from dcbrl.experiments.runner import run_experiment
 
     config = load_config(args.experiment)
     out = Path(args.out) if args.out else Path(config.out)
-    return _execute(config, Path(args.experiment).parent, out, args)
+    return _print_outcome(
+        run_experiment(config, out, _execution(args), Path(args.experiment).parent))
+
+
+def _given(args: argparse.Namespace, names: Sequence[str]) -> dict[str, Any]:
+    """The study options given on the command line (the rest take the study's defaults)."""
+    values = {name: getattr(args, name) for name in names}
+    given = {k: (tuple(v) if isinstance(v, list) else v) for k, v in values.items()
+             if v is not None}
+    if args.out is not None:
+        given["out"] = Path(args.out)
+    return given
+
+
+def _print_study(outcome: Any) -> int:
+    for experiment in outcome.experiments:
+        _print_outcome(experiment)
+    for path in outcome.written:
+        print(path)
+    return EXIT_FAILED_JOBS if outcome.failed else 0
+
+
+def cmd_study_channel(args: argparse.Namespace) -> int:
+    from dcbrl.experiments.studies import channel
+
+    study = channel.ChannelStudy(
+        **_given(args, ["scenario", "seeds", "episodes", "delays", "drops"]))
+    return _print_study(channel.run(study, _execution(args)))
+
+
+def cmd_study_team_size(args: argparse.Namespace) -> int:
+    from dcbrl.experiments.studies import team_size
+
+    study = team_size.TeamSizeStudy(
+        **_given(args, ["sizes", "scenario", "seeds", "episodes"]))
+    return _print_study(team_size.run(study, _execution(args)))
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -211,13 +241,58 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _numbers(kind: Callable[[str], float], what: str) -> Callable[[str], list[float]]:
+    """An argparse type: comma-separated numbers of `kind` (the study checks their range)."""
+
+    def parse(text: str) -> list[float]:
+        items = [t.strip() for t in text.split(",") if t.strip()]
+        if not items:
+            raise argparse.ArgumentTypeError(f"{text!r}: give at least one {what}")
+        try:
+            return [kind(t) for t in items]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r}: not a list of {what}s") from None
+
+    return parse
+
+
 def _add_studies(sub: Any) -> None:
-    """The `study` commands, when their module is present."""
-    try:
-        from dcbrl.experiments.studies import add_study_commands
-    except ImportError:
-        return
-    add_study_commands(sub, _add_backend, _execute)
+    """The `study` commands; their defaults (stated in the help) are the studies' dataclasses'."""
+    p = sub.add_parser("study", help="run a ready-made study (channel faults, team size)",
+                       description="Studies beyond the paper; see docs/studies.md. Each resumes "
+                       "if stopped and writes study.md, study.json and its figure into --out.")
+    ssub = p.add_subparsers(dest="study_command", required=True, metavar="STUDY")
+
+    q = ssub.add_parser("channel", help="success under channel delay x drop, four algorithms",
+                        description="The four algorithms under every (delay, drop) of a full "
+                        "grid; one experiment, one store in --out.")
+    q.add_argument("--scenario", help="preset or scenario TOML (default paper)")
+    q.add_argument("--seeds", type=_positive, help="seeds per variant (default 10)")
+    q.add_argument("--episodes", type=_positive,
+                   help="episodes per run (default: the scenario's phases summed)")
+    q.add_argument("--delays", type=_numbers(int, "delay"),
+                   help="comma-separated delays in steps (default 0,1,2,5,10)")
+    q.add_argument("--drops", type=_numbers(float, "drop"),
+                   help="comma-separated drop probabilities (default 0,0.1,0.3,0.5)")
+    q.add_argument("--out", help="output folder (default results/study-channel)")
+    _add_backend(q)
+    q.set_defaults(func=cmd_study_channel)
+
+    q = ssub.add_parser("team-size", help="success and cost against the number of agents",
+                        description="N agents at a lander on a 32 x 32 crater map (or on "
+                        "--scenario), one experiment per N in --out/nN, then aggregated.")
+    q.add_argument("--sizes", type=_numbers(int, "team size"),
+                   help="comma-separated team sizes, 1..64 (default 2,4,8,16,32,64)")
+    q.add_argument("--scenario",
+                   help="base scenario (preset or TOML): its grid, phases and targets, with N "
+                   "agents around agent 0's start (default: the built-in 32 x 32 lander map)")
+    q.add_argument("--seeds", type=_positive, help="seeds per (N, algorithm), default 5")
+    q.add_argument("--episodes", type=_positive,
+                   help="episodes per run (default 2000 on the built-in map, else the "
+                   "scenario's phases summed)")
+    q.add_argument("--out", help="output folder (default results/study-team-size)")
+    _add_backend(q)
+    q.set_defaults(func=cmd_study_team_size)
 
 
 def _bad_input_errors() -> tuple[type[BaseException], ...]:

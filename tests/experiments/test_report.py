@@ -11,7 +11,13 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
-from dcbrl.experiments.report import ReportError, build_report, summary_table
+from dcbrl.experiments.report import (
+    ReportError,
+    SummaryRow,
+    build_report,
+    load_results,
+    summary_rows,
+)
 from dcbrl.learners.params import LABELS
 
 StoreFactory = Callable[..., Path]
@@ -85,11 +91,12 @@ def test_report_shows_the_success_rates_computed_from_the_store(paper_dir: Path)
 def test_summary_table_matches_sql(paper_dir: Path) -> None:
     rows = summary_table(paper_dir)
     rates = sql_rates(paper_dir / "results.sqlite")
-    assert [r["algorithm"] for r in rows] == list(LABELS)  # the paper's order
+    assert [r.algorithm for r in rows] == list(LABELS)  # the paper's order
     for r in rows:
-        assert r["success"] == pytest.approx(rates[(r["algorithm"], "{}")])
-        assert r["success_low"] <= r["success"] <= r["success_high"]
-        assert r["seeds"] == 3
+        assert r.metrics["success"].mean == pytest.approx(rates[(r.algorithm, "{}")])
+        iv = r.metrics["success"]
+        assert iv.low <= iv.mean <= iv.high
+        assert r.seeds == 3
     con = sqlite3.connect(paper_dir / "results.sqlite")
     (steps,) = con.execute(
         "SELECT AVG(s) FROM (SELECT AVG(steps) AS s FROM episodes "
@@ -101,8 +108,8 @@ def test_summary_table_matches_sql(paper_dir: Path) -> None:
     ).fetchone()
     con.close()
     dcbrl = rows[0]
-    assert dcbrl["steps_to_success"] == pytest.approx(steps)
-    assert dcbrl["cb_final"] == pytest.approx(final_cb)
+    assert dcbrl.metrics["steps_to_success"].mean == pytest.approx(steps)
+    assert dcbrl.metrics["cb_final"].mean == pytest.approx(final_cb)
 
 
 def test_paper_column_only_for_the_paper_scenario(
@@ -119,7 +126,7 @@ def test_paper_column_only_for_the_paper_scenario(
     assert "| paper's success rate |" not in text
     assert "(paper)" not in text
     assert all(rate not in text for rate in PAPER_TEXT.values())
-    assert all(r["paper_success"] is None for r in summary_table(other))
+    assert all(r.paper_success is None for r in summary_table(other))
 
 
 def test_report_states_floor_params_provenance_and_method(paper_dir: Path) -> None:
@@ -153,16 +160,16 @@ def test_sweep_groups_rows_and_draws_sweep_figure(store_factory: StoreFactory) -
     with Image.open(out / "sweep.png") as img:
         img.verify()
     rows = summary_table(out)
-    labels = [r["label"] for r in rows]
+    labels = [r.label for r in rows]
     assert labels == ["DCBRL p_cb=0.5", "DCBRL p_cb=0.9", "MA-QL channel.delay=0",
                       "MA-QL channel.delay=2", "MA-HQL"]
     rates = sql_rates(out / "results.sqlite")
     text = (out / "report.md").read_text()
     for r in rows:
-        key = (r["algorithm"], json.dumps(r["variant"], sort_keys=True))
-        assert r["success"] == pytest.approx(rates[key])
-        assert r["seeds"] == 2
-        line = next(x for x in text.splitlines() if x.startswith(f"| {r['label']} |"))
+        key = (r.algorithm, json.dumps(r.variant, sort_keys=True))
+        assert r.metrics["success"].mean == pytest.approx(rates[key])
+        assert r.seeds == 2
+        line = next(x for x in text.splitlines() if x.startswith(f"| {r.label} |"))
         assert f"{100 * rates[key]:.2f} %" in line
     assert "`0.5`, `0.9` (swept)" in text
 
@@ -192,7 +199,7 @@ def test_not_sqlite(tmp_path: Path) -> None:
 
 def test_empty_database_has_no_schema(tmp_path: Path) -> None:
     sqlite3.connect(tmp_path / "results.sqlite").close()
-    with pytest.raises(ReportError, match="missing table"):
+    with pytest.raises(ReportError, match="no table 'meta'"):
         build_report(tmp_path)
 
 
@@ -201,7 +208,7 @@ def test_foreign_schema(tmp_path: Path) -> None:
     con.executescript("CREATE TABLE meta (key TEXT, value TEXT); CREATE TABLE runs (id TEXT);"
                       "CREATE TABLE episodes (id TEXT);")
     con.close()
-    with pytest.raises(ReportError, match="runs lacks column"):
+    with pytest.raises(ReportError, match="table runs has columns id"):
         build_report(tmp_path)
 
 
@@ -239,8 +246,31 @@ def test_a_seed_without_success_is_left_out_of_steps_and_said_so(
     con.close()
     build_report(out, window=5)
     (row,) = summary_table(out)
-    assert row["steps_to_success_n"] == 2 and row["seeds"] == 3
-    assert row["steps_to_success"] == pytest.approx(steps)
+    assert row.metrics["steps_to_success"].n == 2 and row.seeds == 3
+    assert row.metrics["steps_to_success"].mean == pytest.approx(steps)
     line = next(x for x in (out / "report.md").read_text().splitlines()
                 if x.startswith("| MA-HQL |"))
     assert f"{steps:.1f} [" in line and "(2 seeds)" in line
+
+
+def summary_table(folder: Path) -> list[SummaryRow]:
+    return summary_rows(load_results(folder / "results.sqlite"))
+
+
+@pytest.mark.parametrize(("sql", "message"), [
+    ("UPDATE runs SET seed = 'abc'", "runs.seed holds 'abc', not integer"),
+    ("UPDATE episodes SET success = 'yes' WHERE episode = 3", "episodes.success holds 'yes'"),
+    ("UPDATE episodes SET phase = 1000000000 WHERE episode = 5", "episodes.phase ranges over"),
+    ("UPDATE episodes SET success = 7 WHERE episode = 5", "episodes.success ranges over"),
+    ("UPDATE episodes SET steps = -1 WHERE episode = 5", "episodes.steps ranges over"),
+])
+def test_corrupt_values_are_refused_with_their_column(
+    sql: str, message: str, store_factory: StoreFactory
+) -> None:
+    """A hand-edited or corrupt store: a clear ReportError naming the column, no crash or hang."""
+    out = store_factory(seeds=2, episodes=12)
+    with sqlite3.connect(out / "results.sqlite") as con:
+        con.execute(sql)
+    with pytest.raises(ReportError, match=message):
+        build_report(out)
+    assert not (out / "report.md").exists()

@@ -93,11 +93,18 @@ def test_team_size_on_another_scenario(tmp_path: Path) -> None:
     ["study", "team-size", "--episodes", "-3"],
     ["study", "unknown"],
 ])
-def test_bad_options_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    assert exc.value.code == 2
-    assert "error" in capsys.readouterr().err
+def test_bad_options_exit_2(
+    argv: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Refused by argparse (SystemExit 2) or by the study's dataclass (ConfigError, exit 2)."""
+    try:
+        code = main([*argv, "--out", str(tmp_path / "out")] if argv[1] != "unknown" else argv)
+    except SystemExit as exc:
+        code = exc.code  # type: ignore[assignment]
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "error" in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("argv", [

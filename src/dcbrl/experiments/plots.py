@@ -15,26 +15,23 @@ from pathlib import Path
 from typing import Any
 
 import matplotlib
+import numpy as np
+from matplotlib import pyplot as plt
+from numpy.typing import NDArray
+
+from dcbrl.experiments import stats
+from dcbrl.learners.params import LABELS
 
 matplotlib.use("Agg")
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from numpy.typing import NDArray  # noqa: E402
-
-from dcbrl.experiments import stats  # noqa: E402
-from dcbrl.learners.params import LABELS  # noqa: E402
-
 Scalar = bool | int | float | str | None
-#: The per-episode columns of the store's `episodes` table that a run's arrays hold.
-FIELDS = ("phase", "success", "team_return", "steps", "messages", "bytes", "cb_size")
 DPI = 150
 PHASE_LINE: dict[str, Any] = {"color": "red", "linestyle": ":", "linewidth": 1.0}
 
 
 @dataclass(frozen=True)
 class RunData:
-    """One stored run (one seed): its per-episode arrays, keyed by the names in `FIELDS`."""
+    """One stored run (one seed): its per-episode arrays, keyed by `records.COLUMNS`' names."""
 
     seed: int
     arrays: Mapping[str, NDArray[np.float64]]
@@ -94,7 +91,8 @@ def _fmt_value(v: Scalar) -> str:
     return json.dumps(v) if isinstance(v, str | bool) or v is None else f"{v:g}"
 
 
-def _save(fig: Any, out_dir: Path, stem: str) -> list[Path]:
+def save_figure(fig: Any, out_dir: Path, stem: str) -> list[Path]:
+    """Write `fig` as ``stem.png`` (DPI) and ``stem.svg`` into `out_dir`, then close it."""
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [out_dir / f"{stem}.png", out_dir / f"{stem}.svg"]
     fig.savefig(paths[0], dpi=DPI, bbox_inches="tight")
@@ -103,7 +101,8 @@ def _save(fig: Any, out_dir: Path, stem: str) -> list[Path]:
     return paths
 
 
-def _colors(n: int) -> list[Any]:
+def colors(n: int) -> list[Any]:
+    """n distinct line colours (tab10, tab20 beyond ten)."""
     cmap = plt.get_cmap("tab10" if n <= 10 else "tab20")
     return [cmap(i % cmap.N) for i in range(n)]
 
@@ -153,23 +152,23 @@ def figure2(
     algorithm) as markers. Phase changes are thin dotted red vertical lines.
     """
     breaks = _breaks(groups)
-    colors = _colors(len(groups))
+    palette = colors(len(groups))
     fig = plt.figure(figsize=(16, 5.2), layout="constrained")
     gs = fig.add_gridspec(1, 3, width_ratios=[2.2, 2.2, max(1.2, 0.35 * len(groups))])
     ax_r, ax_s, ax_b = (fig.add_subplot(gs[0, i]) for i in range(3))
 
-    for g, color in zip(groups, colors, strict=True):
+    for g, color in zip(groups, palette, strict=True):
         ret = stats.moving_average(g.matrix("team_return"), window, breaks=breaks)
         m, lo, hi = stats.bootstrap_band(ret)
         x = np.arange(m.size)
-        ax_r.plot(x, m, color=color, linewidth=1.2, label=g.label)
-        ax_r.fill_between(x, lo, hi, color=color, alpha=0.2, linewidth=0)
+        ax_r.plot(x, m, color=color, linewidth=1.2, label=g.label, rasterized=True)
+        ax_r.fill_between(x, lo, hi, color=color, alpha=0.2, linewidth=0, rasterized=True)
 
         st = stats.steps_of_successes(g.matrix("steps"), g.matrix("success") == 1)
         st = stats.moving_average(st, window, breaks=breaks)
         m, lo, hi = stats.bootstrap_band(st)
-        ax_s.plot(x, m, color=color, linewidth=1.2)
-        ax_s.fill_between(x, lo, hi, color=color, alpha=0.2, linewidth=0)
+        ax_s.plot(x, m, color=color, linewidth=1.2, rasterized=True)
+        ax_s.fill_between(x, lo, hi, color=color, alpha=0.2, linewidth=0, rasterized=True)
 
     if shortest_paths and groups:
         longest = max((r for g in groups for r in g.runs), key=lambda r: r.n_episodes)
@@ -189,7 +188,7 @@ def figure2(
 
     xs = np.arange(len(groups))
     paper_drawn = False
-    for i, (g, color) in enumerate(zip(groups, colors, strict=True)):
+    for i, (g, color) in enumerate(zip(groups, palette, strict=True)):
         iv = g.success_interval()
         ax_b.bar(i, 100 * iv.mean, color=color, alpha=0.85)
         yerr = [[100 * (iv.mean - iv.low)], [100 * (iv.high - iv.mean)]]
@@ -219,7 +218,7 @@ def figure2(
         f"bars {stats.RESAMPLES} resamples). Smoothing restarts at each phase change."
     )
     fig.suptitle((title + "\n" if title else "") + caption, fontsize=9)
-    return _save(fig, out_dir, "figure2")
+    return save_figure(fig, out_dir, "figure2")
 
 
 def _sortable(v: Scalar) -> tuple[int, float, str]:
@@ -239,7 +238,7 @@ def sweep_figure(groups: Sequence[GroupData], out_dir: Path) -> list[Path]:
     if not keys:
         raise ValueError("sweep_figure needs groups with swept values (a non-empty variant)")
     algos = list(dict.fromkeys(g.algorithm for g in groups))
-    algo_color = dict(zip(algos, _colors(len(algos)), strict=True))
+    algo_color = dict(zip(algos, colors(len(algos)), strict=True))
     fig, axes = plt.subplots(1, len(keys), figsize=(5.5 * len(keys), 4.6), squeeze=False,
                              layout="constrained")
     for ax, key in zip(axes[0], keys, strict=True):
@@ -283,4 +282,4 @@ def sweep_figure(groups: Sequence[GroupData], out_dir: Path) -> list[Path]:
                   frameon=False)
     fig.suptitle("Success rate vs swept value: mean over seeds, 95 % percentile bootstrap "
                  f"interval ({stats.RESAMPLES} resamples)", fontsize=9)
-    return _save(fig, out_dir, "sweep")
+    return save_figure(fig, out_dir, "sweep")

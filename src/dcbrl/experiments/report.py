@@ -20,21 +20,17 @@ from urllib.parse import quote
 import numpy as np
 
 from dcbrl.experiments import stats
-from dcbrl.experiments.plots import FIELDS, GroupData, RunData, Scalar, figure2, sweep_figure
+from dcbrl.experiments.plots import GroupData, RunData, Scalar, figure2, sweep_figure
+from dcbrl.experiments.records import COLUMNS
+from dcbrl.experiments.store import FILENAME as STORE
+from dcbrl.experiments.store import schema_problem
 from dcbrl.learners.params import LABELS
 
-STORE = "results.sqlite"
 #: The paper's reported success rates over its 3000 episodes (fractions) [paper].
 PAPER_RATES = {"dcbrl": 0.9030, "ma-ql": 0.7993, "ma-lql": 0.5083, "ma-hql": 0.4080}
 PAPER_EPISODES = 3000
-SCHEMA_VERSION = "1"
-#: Columns each table must have (docs/results-store.md); more columns are tolerated.
-REQUIRED = {
-    "meta": ("key", "value"),
-    "runs": ("run_id", "algorithm", "seed", "params", "variant", "channel", "episodes", "status",
-             "wall_seconds", "package_version", "git_revision", "finished_at"),
-    "episodes": ("run_id", "algorithm", "seed", "episode", *FIELDS),
-}
+#: The most phases a stored episode may name when the stored scenario does not list its phases.
+MAX_PHASES = 1000
 
 
 class ReportError(ValueError):
@@ -107,28 +103,43 @@ def _connect(path: Path) -> sqlite3.Connection:
 
 
 def _check_schema(con: sqlite3.Connection, path: Path) -> None:
-    tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
-    missing = [t for t in REQUIRED if t not in tables]
-    if missing:
-        raise ReportError(
-            f"{path}: not a dcbrl results store (missing table(s): {', '.join(missing)}; "
-            "see docs/results-store.md)"
-        )
-    for table, cols in REQUIRED.items():
-        have = {r[1] for r in con.execute(f"PRAGMA table_info({table})")}
-        lacking = [c for c in cols if c not in have]
-        if lacking:
-            raise ReportError(
-                f"{path}: table {table} lacks column(s) {', '.join(lacking)}; "
-                "not the schema of docs/results-store.md"
-            )
-    row = con.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
-    if row is None:
-        raise ReportError(f"{path}: meta has no schema_version")
-    if str(row[0]) != SCHEMA_VERSION:
-        raise ReportError(
-            f"{path}: schema_version {row[0]!r}, this version of dcbrl reads {SCHEMA_VERSION!r}"
-        )
+    problem = schema_problem(con)
+    if problem is not None:
+        raise ReportError(f"{path}: {problem}")
+
+
+def _check_values(con: sqlite3.Connection, path: Path, n_phases: int | None) -> None:
+    """Refuse stored values of the wrong type or range (a corrupt or hand-edited store).
+
+    One pass of SQL over the tables, before any value is read into Python or NumPy.
+    """
+    number, integer = ("real", "integer"), ("integer",)
+    checks = [("runs", "seed", integer), ("runs", "episodes", integer),
+              ("runs", "wall_seconds", number), ("episodes", "episode", integer)]
+    checks += [("episodes", name, number if dt.kind == "f" else integer)
+               for name, dt in COLUMNS.items()]
+    for table, col, kinds in checks:
+        allowed = ", ".join(f"'{k}'" for k in kinds)
+        bad = con.execute(f"SELECT {col} FROM {table} WHERE typeof({col}) NOT IN ({allowed}) "
+                          "LIMIT 1").fetchone()
+        if bad is not None:
+            raise ReportError(f"{path}: corrupt store: {table}.{col} holds {bad[0]!r}, "
+                              f"not {' or '.join(kinds)}")
+    limit = n_phases if n_phases else MAX_PHASES
+    ranges = {"success": (0, 1), "phase": (0, limit - 1), "episode": (0, None),
+              "steps": (0, None), "messages": (0, None), "bytes": (0, None), "cb_size": (0, None)}
+    for col, (low, high) in ranges.items():
+        lo, hi = con.execute(f"SELECT min({col}), max({col}) FROM episodes").fetchone()
+        if lo is None:
+            continue
+        if lo < low or (high is not None and hi > high):
+            bound = f"in [{low}, {high}]" if high is not None else f">= {low}"
+            raise ReportError(f"{path}: corrupt store: episodes.{col} ranges over [{lo}, {hi}], "
+                              f"must be {bound}")
+    row = con.execute("SELECT count(*) FROM episodes WHERE team_return != team_return "
+                      "OR abs(team_return) > 1e308").fetchone()
+    if row[0]:
+        raise ReportError(f"{path}: corrupt store: episodes.team_return holds non-finite values")
 
 
 def _json(text: str | None, what: str, path: Path, kind: type = dict) -> Any:
@@ -164,6 +175,8 @@ def load_results(path: Path) -> Results:
         meta = {str(k): str(v) for k, v in con.execute("SELECT key, value FROM meta")}
         scenario = _json(meta.get("scenario"), "meta scenario", path) or {}
         sp = _json(meta.get("shortest_paths"), "meta shortest_paths", path, list)
+        phases = scenario.get("phases")
+        _check_values(con, path, len(phases) if isinstance(phases, list) else None)
         rows = con.execute(
             "SELECT run_id, algorithm, seed, params, variant, channel, episodes, wall_seconds, "
             "package_version, git_revision FROM runs WHERE status = 'done' "
@@ -184,7 +197,7 @@ def load_results(path: Path) -> Results:
         ]
         data: dict[tuple[str, str], list[RunData]] = {}
         incomplete: list[str] = []
-        cols = ", ".join(["episode", *FIELDS])
+        cols = ", ".join(["episode", *COLUMNS])
         for info in runs:
             ep = con.execute(
                 f"SELECT {cols} FROM episodes WHERE run_id = ? ORDER BY episode", (info.run_id,)
@@ -199,7 +212,7 @@ def load_results(path: Path) -> Results:
                 raise ReportError(
                     f"{path}: run {info.run_id} has gaps in its episode indices"
                 )
-            arrays = {name: arr[:, i + 1] for i, name in enumerate(FIELDS)}
+            arrays = {name: arr[:, i + 1] for i, name in enumerate(COLUMNS)}
             key = (info.algorithm, json.dumps(info.variant, sort_keys=True))
             data.setdefault(key, []).append(RunData(info.seed, arrays))
     except sqlite3.DatabaseError as err:
@@ -213,7 +226,6 @@ def load_results(path: Path) -> Results:
          for (a, v), rs in data.items()),
         key=_sort_key,
     )
-    phases = scenario.get("phases")
     max_phase = max(int(np.max(r.arrays["phase"])) for g in groups for r in g.runs)
     n_phases = max(len(phases) if isinstance(phases, list) else 0, max_phase + 1)
     return Results(path, meta, scenario, sp, runs, groups, n_phases, incomplete)
@@ -222,62 +234,66 @@ def load_results(path: Path) -> Results:
 # ---- the summary -----------------------------------------------------------------------------
 
 
-def _group_summary(res: Results, g: GroupData) -> dict[str, stats.Interval]:
-    return stats.summarize([r.metrics(res.n_phases) for r in g.runs])
+@dataclass(frozen=True)
+class SummaryRow:
+    """One (algorithm, variant) of the report: its seeds and each metric over seeds.
 
-
-def summary_rows(res: Results) -> list[dict[str, Any]]:
-    """One dict per (algorithm, variant): seeds, and each metric's mean, low and high.
-
-    Keys: ``algorithm``, ``variant`` (dict), ``label``, ``seeds``, ``paper_success`` (fraction or
-    None), then for each metric of `stats.seed_metrics` (``success``, ``success_phase_0``, ...)
-    the keys ``<metric>``, ``<metric>_low``, ``<metric>_high`` and ``<metric>_n`` (seeds with a
-    value). Rates are fractions in [0, 1]; intervals are 95 % bootstrap intervals over seeds.
+    `metrics` maps each name of `stats.seed_metrics` (``success``, ``success_phase_0``, ...) to
+    its mean and 95 % bootstrap interval over seeds; rates are fractions in [0, 1].
+    `paper_success` is the paper's reported rate (a fraction) when the scenario is the paper's.
     """
-    rows: list[dict[str, Any]] = []
-    for g in res.groups:
-        row: dict[str, Any] = {
-            "algorithm": g.algorithm,
-            "variant": dict(g.variant),
-            "label": g.label,
-            "seeds": len(g.runs),
-            "paper_success": PAPER_RATES.get(g.algorithm) if res.is_paper else None,
-        }
-        for name, iv in _group_summary(res, g).items():
-            row[name], row[f"{name}_low"], row[f"{name}_high"], row[f"{name}_n"] = (
-                iv.mean, iv.low, iv.high, iv.n)
-        rows.append(row)
-    return rows
+
+    group: GroupData
+    seeds: int
+    paper_success: float | None
+    metrics: dict[str, stats.Interval]
+
+    @property
+    def algorithm(self) -> str:
+        return self.group.algorithm
+
+    @property
+    def variant(self) -> dict[str, Scalar]:
+        return dict(self.group.variant)
+
+    @property
+    def label(self) -> str:
+        return self.group.label
 
 
-def summary_table(out_dir: Path) -> list[dict[str, Any]]:
-    """The summary table of ``out_dir/results.sqlite`` as data (see `summary_rows`), for the CLI."""
-    return summary_rows(load_results(Path(out_dir) / STORE))
+def summary_rows(res: Results) -> list[SummaryRow]:
+    """One typed row per (algorithm, variant), in the order of `res.groups`."""
+    return [
+        SummaryRow(g, len(g.runs), PAPER_RATES.get(g.algorithm) if res.is_paper else None,
+                   stats.summarize([r.metrics(res.n_phases) for r in g.runs]))
+        for g in res.groups
+    ]
 
 
 # ---- formatting ------------------------------------------------------------------------------
 
 
-def _pct(v: float) -> str:
-    return "n/a" if not math.isfinite(v) else f"{100 * v:.2f} %"
-
-
-def _pct_iv(row: dict[str, Any], key: str) -> str:
-    m, lo, hi = row[key], row[f"{key}_low"], row[f"{key}_high"]
-    if not math.isfinite(m):
+def format_interval(iv: stats.Interval, *, scale: float = 1.0, digits: int = 1,
+                    unit: str = "", seeds: int | None = None) -> str:
+    """``mean [low, high]`` scaled (e.g. 100 for %), ``n/a`` without a value; when `seeds` is
+    given and fewer seeds had a value, says how many did."""
+    if not math.isfinite(iv.mean):
         return "n/a"
-    return f"{100 * m:.2f} % [{100 * lo:.2f}, {100 * hi:.2f}]"
+    text = (f"{scale * iv.mean:.{digits}f}{unit} [{scale * iv.low:.{digits}f}, "
+            f"{scale * iv.high:.{digits}f}]")
+    return text if seeds is None or iv.n == seeds else f"{text} ({iv.n} seeds)"
 
 
-def _num_iv(row: dict[str, Any], key: str, digits: int = 1) -> str:
-    m, lo, hi, n = row[key], row[f"{key}_low"], row[f"{key}_high"], row[f"{key}_n"]
-    if not math.isfinite(m):
-        return "n/a"
-    text = f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
-    return text if n == row["seeds"] else f"{text} ({n} seeds)"
+def _pct_iv(row: SummaryRow, key: str) -> str:
+    return format_interval(row.metrics[key], scale=100, digits=2, unit=" %")
 
 
-def _table(header: Sequence[str], body: Sequence[Sequence[str]]) -> list[str]:
+def _num_iv(row: SummaryRow, key: str, digits: int = 1) -> str:
+    return format_interval(row.metrics[key], digits=digits, seeds=row.seeds)
+
+
+def markdown_table(header: Sequence[str], body: Sequence[Sequence[str]]) -> list[str]:
+    """A Markdown table's lines."""
     return [
         "| " + " | ".join(header) + " |",
         "| " + " | ".join("---" for _ in header) + " |",
@@ -300,12 +316,13 @@ def _parameters(res: Results) -> list[str]:
             body.append([f"`{name}`", ", ".join(f"`{v}`" for v in vals)
                          + (" (swept)" if len(vals) > 1 else "")])
         out += [f"### {LABELS.get(algo, algo)} (`{algo}`)", ""]
-        out += _table(["parameter", "value(s)"], body) if body else ["(no parameters stored)"]
+        out += (markdown_table(["parameter", "value(s)"], body) if body
+                else ["(no parameters stored)"])
         out.append("")
     return out
 
 
-def _markdown(res: Results, rows: list[dict[str, Any]], window: int, figures: list[Path]) -> str:
+def _markdown(res: Results, rows: list[SummaryRow], window: int, figures: list[Path]) -> str:
     n_ph = res.n_phases
     episodes = sorted({r.episodes for r in res.runs})
     lines = [
@@ -348,16 +365,16 @@ def _markdown(res: Results, rows: list[dict[str, Any]], window: int, figures: li
                "case base mean"]
     body = []
     for row in rows:
-        cells = [row["label"], str(row["seeds"]), _pct_iv(row, "success")]
+        cells = [row.label, str(row.seeds), _pct_iv(row, "success")]
         if res.is_paper:
-            p = row["paper_success"]
+            p = row.paper_success
             cells.append(f"{100 * p:.2f} % (paper)" if p is not None else "n/a")
         cells += [_num_iv(row, "steps_to_success"), _num_iv(row, "messages_per_episode"),
                   _num_iv(row, "bytes_per_episode", 0), _num_iv(row, "messages_per_success"),
                   _num_iv(row, "bytes_per_success", 0), _num_iv(row, "cb_final"),
                   _num_iv(row, "cb_mean")]
         body.append(cells)
-    lines += _table(header, body)
+    lines += markdown_table(header, body)
     lines.append("")
     if res.is_paper:
         note = (f"The paper's rates are those it reports over its {PAPER_EPISODES} episodes "
@@ -372,12 +389,12 @@ def _markdown(res: Results, rows: list[dict[str, Any]], window: int, figures: li
                   "success rates are not shown.", ""]
 
     lines += ["## Per phase", "", "Success rate per phase [95 % CI]:", ""]
-    lines += _table(["algorithm", *(f"phase {k + 1}" for k in range(n_ph))],
-                    [[row["label"], *(_pct_iv(row, f"success_phase_{k}") for k in range(n_ph))]
+    lines += markdown_table(["algorithm", *(f"phase {k + 1}" for k in range(n_ph))],
+                    [[row.label, *(_pct_iv(row, f"success_phase_{k}") for k in range(n_ph))]
                      for row in rows])
     lines += ["", "Steps to success per phase [95 % CI] (successful episodes only):", ""]
-    lines += _table(["algorithm", *(f"phase {k + 1}" for k in range(n_ph))],
-                    [[row["label"],
+    lines += markdown_table(["algorithm", *(f"phase {k + 1}" for k in range(n_ph))],
+                    [[row.label,
                       *(_num_iv(row, f"steps_to_success_phase_{k}") for k in range(n_ph))]
                      for row in rows])
     lines += ["", "## Shortest-path floor", ""]
@@ -390,7 +407,8 @@ def _markdown(res: Results, rows: list[dict[str, Any]], window: int, figures: li
                          str(sum(d or 0 for d in ph)) if known else "n/a"])
         lines += ["BFS shortest path length of each agent to its target; their sum is the "
                   "fewest total steps a successful episode of that phase can take.", ""]
-        lines += _table(["phase", *(f"agent {i}" for i in range(n_agents)), "floor (sum)"], body)
+        lines += markdown_table(
+            ["phase", *(f"agent {i}" for i in range(n_agents)), "floor (sum)"], body)
     else:
         lines.append("The store's meta has no `shortest_paths`.")
     lines += ["", "## Parameters", ""]
@@ -431,12 +449,17 @@ def build_report(out_dir: Path, *, window: int = stats.WINDOW) -> list[Path]:
     res = load_results(out_dir / STORE)
     rows = summary_rows(res)
     title = f"Scenario: {res.scenario_name}"
-    written = figure2(
-        res.groups, out_dir, shortest_paths=res.shortest_paths,
-        paper_rates=PAPER_RATES if res.is_paper else None, window=window, title=title,
-    )
-    if res.is_sweep:
-        written += sweep_figure(res.groups, out_dir)
-    md = out_dir / "report.md"
-    md.write_text(_markdown(res, rows, window, written), encoding="utf-8")
+    try:
+        written = figure2(
+            res.groups, out_dir, shortest_paths=res.shortest_paths,
+            paper_rates=PAPER_RATES if res.is_paper else None, window=window, title=title,
+        )
+        if res.is_sweep:
+            written += sweep_figure(res.groups, out_dir)
+        md = out_dir / "report.md"
+        md.write_text(_markdown(res, rows, window, written), encoding="utf-8")
+    except OSError as err:
+        where = err.filename or out_dir
+        raise ReportError(f"{where}: cannot write the report ({err.strerror or err}); the "
+                          "results are stored, run `dcbrl report` on the folder later") from None
     return [*written, md]

@@ -1,8 +1,10 @@
-"""Run an experiment plan into a results folder: resume, split into jobs, store as they finish.
+"""Run an experiment into a results folder: plan -> backend -> store -> report, resuming.
 
-The folder's store is checked first (a store of another experiment is refused, nothing written);
-runs already stored are skipped; the rest are split into jobs of (variant, chunk of seeds) and
-given to the backend. Each finished run is written in its own transaction by this process.
+`run_experiment` is the one path the CLI's `run` and `reproduce` and every study take. The
+folder is checked first (writable, `teams/` a folder, the store dcbrl's own, of this experiment,
+writable and not locked), so nothing is trained that could not be stored; runs already stored
+are skipped; the rest are split into jobs of (variant, chunk of seeds) and given to the backend.
+Each finished job is written in one transaction by this process, then the report is rebuilt.
 """
 
 from __future__ import annotations
@@ -18,11 +20,24 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from dcbrl.experiments.backends import Backend, SerialBackend, chunks
-from dcbrl.experiments.config import ConfigError, Plan, Run
+from dcbrl.experiments.backends import Backend, SerialBackend, chunks, make_backend
+from dcbrl.experiments.config import ConfigError, ExperimentConfig, Plan, Run, plan
 from dcbrl.experiments.jobs import Job, JobResult
-from dcbrl.experiments.store import ResultsStore, dump_json
+from dcbrl.experiments.report import build_report
+from dcbrl.experiments.store import ResultsStore, RunRow, dump_json
+from dcbrl.experiments.teams import team_saver
 from dcbrl.learners.io import package_version
+
+
+@dataclass(frozen=True)
+class Execution:
+    """Where and how the jobs run (the CLI's execution options), independent of the experiment."""
+
+    backend: str = "local"
+    workers: int | None = None
+    address: str | None = None
+    chunk: int | None = None
+    show_progress: bool = True
 
 
 @dataclass
@@ -31,6 +46,20 @@ class RunSummary:
     skipped: int
     stored: int = 0
     failures: list[str] = field(default_factory=list)
+
+
+@dataclass
+class Outcome:
+    """What `run_experiment` did in `out`: the runs stored or skipped, and the files written."""
+
+    out: Path
+    summary: RunSummary
+    written: list[Path]
+
+    def describe(self) -> list[str]:
+        s = self.summary
+        return [f"{s.stored} runs stored, {s.skipped} already in {self.out}, "
+                f"{len(s.failures)} failed jobs", *(f"  failed: {line}" for line in s.failures)]
 
 
 @functools.cache
@@ -50,8 +79,11 @@ def git_revision() -> str:
         return "unknown"
 
 
-def prepare_folder(out_dir: Path) -> None:
-    """Create the output folder and check it is writable (ConfigError naming it if not)."""
+def prepare_folder(out_dir: Path, *, teams: bool = False) -> None:
+    """Create the output folder and check it is writable (ConfigError naming it if not).
+
+    With `teams`, the folder's `teams/` must be a folder (or not exist yet).
+    """
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=out_dir):
@@ -59,11 +91,14 @@ def prepare_folder(out_dir: Path) -> None:
     except OSError as err:
         reason = err.strerror or str(err)
         raise ConfigError(f"output folder {out_dir}: not writable ({reason})") from None
+    if teams and (out_dir / "teams").exists() and not (out_dir / "teams").is_dir():
+        raise ConfigError(f"{out_dir / 'teams'}: not a folder (the trained teams are saved in "
+                          "it); move that file away")
 
 
 def open_store(plan: Plan, out_dir: Path) -> ResultsStore:
     """The folder's store, bound to this plan (refusing a store of another experiment)."""
-    prepare_folder(out_dir)
+    prepare_folder(out_dir, teams=plan.config.save_teams > 0)
     store = ResultsStore(out_dir)
     try:
         store.bind(plan.config_json, plan.config_hash, {
@@ -130,12 +165,13 @@ def run_plan(
                 bar.write(f"dcbrl: job failed: {job.describe()}\n{result.error}", file=sys.stderr)
                 return
             per_run = result.wall_seconds / len(job.seeds)
-            for seed, run_id, rec in zip(job.seeds, job.run_ids, result.records, strict=True):
-                store.write_run(
-                    run_id, job.algorithm, seed, dump_json(job.params), job.variant,
-                    dump_json(job.channel), per_run, package_version(), git_revision(), rec,
-                )
-                summary.stored += 1
+            params, channel = dump_json(job.params), dump_json(job.channel)
+            store.write_runs([
+                RunRow(run_id, job.algorithm, seed, params, job.variant, channel, per_run,
+                       package_version(), git_revision(), rec)
+                for seed, run_id, rec in zip(job.seeds, job.run_ids, result.records, strict=True)
+            ])
+            summary.stored += len(job.seeds)
             if on_team is not None:
                 for seed in result.teams:
                     on_team(job, seed, result)
@@ -147,3 +183,26 @@ def run_plan(
         return summary
     finally:
         store.close()
+
+
+def run_experiment(
+    config: ExperimentConfig,
+    out_dir: Path,
+    execution: Execution | None = None,
+    base_dir: Path | None = None,
+) -> Outcome:
+    """Plan `config`, run what `out_dir`'s store lacks on the chosen backend, store it, report.
+
+    The one path of the CLI's `run` and `reproduce` and of every study. Bad input raises
+    ConfigError, StoreError or ReportError before anything is trained where it can be known.
+    """
+    the_plan = plan(config, base_dir)
+    store = open_store(the_plan, out_dir)  # checks the folder and the store before training
+    store.close()
+    execution = execution or Execution()
+    backend = make_backend(execution.backend, execution.workers, execution.address)
+    summary = run_plan(
+        the_plan, out_dir, backend, chunk=execution.chunk,
+        show_progress=execution.show_progress, on_team=team_saver(the_plan, out_dir),
+    )
+    return Outcome(out_dir, summary, build_report(out_dir))

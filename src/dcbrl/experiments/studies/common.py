@@ -1,0 +1,142 @@
+"""What every study shares: its typed outcome, the rows of ``study.json``, tables and error bars.
+
+Markdown tables, interval formatting, colours and figure saving are the report's and the
+figures' own functions (`report.markdown_table`, `report.format_interval`, `plots.colors`,
+`plots.save_figure`), re-exported here, not copied.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sqlite3
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+from urllib.parse import quote
+
+import numpy as np
+
+from dcbrl.experiments import stats
+from dcbrl.experiments.plots import GroupData, Scalar, colors, save_figure
+from dcbrl.experiments.report import Results, format_interval, markdown_table
+from dcbrl.experiments.runner import Outcome
+from dcbrl.learners.params import LABELS
+
+__all__ = ["StudyOutcome", "StudyRow", "algorithm_order", "colors", "errorbar",
+           "format_interval", "greedy_success", "markdown_table", "save_figure", "study_row",
+           "write_study_json"]
+
+
+@dataclass
+class StudyOutcome:
+    """A study's experiments (one `Outcome` each) and the study's own files."""
+
+    experiments: list[Outcome] = field(default_factory=list)
+    written: list[Path] = field(default_factory=list)
+
+    @property
+    def failed(self) -> bool:
+        return any(o.summary.failures for o in self.experiments)
+
+
+@dataclass(frozen=True)
+class StudyRow:
+    """One row of ``study.json``: one (variant, algorithm, axis value), summarised over seeds.
+
+    `success` and `greedy_success` are means over seeds (fractions), `success_ci` the 95 %
+    bootstrap interval of `success`; `greedy_success` and `hits_per_episode` are None while the
+    store has no greedy evaluations (table `evaluations`) or hit counts.
+    """
+
+    variant: dict[str, Scalar]
+    algorithm: str
+    axis: dict[str, Scalar]
+    success: float
+    success_ci: tuple[float, float]
+    greedy_success: float | None
+    hits_per_episode: float | None
+    messages_per_agent_episode: float
+    seconds_per_agent_step: float
+    seeds: int
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"variant": self.variant, "algorithm": self.algorithm,
+                               **self.axis}
+        out |= {
+            "success": _finite(self.success), "greedy_success": self.greedy_success,
+            "success_ci": [_finite(self.success_ci[0]), _finite(self.success_ci[1])],
+            "hits_per_episode": self.hits_per_episode,
+            "messages_per_agent_episode": _finite(self.messages_per_agent_episode),
+            "seconds_per_agent_step": _finite(self.seconds_per_agent_step),
+            "seeds": self.seeds,
+        }
+        return out
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def greedy_success(store: Path, run_ids: Sequence[str]) -> float | None:
+    """Mean over the runs of their greedy success rate, from the store's `evaluations` table
+    (SPEC 6.1; columns run, episode, phase, success, ...); None when the store has none."""
+    con = sqlite3.connect(f"file:{quote(str(store.resolve()))}?mode=ro", uri=True)
+    try:
+        has = con.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' "
+                          "AND name = 'evaluations'").fetchone()
+        if has is None:
+            return None
+        ids = list(run_ids)
+        marks = ", ".join("?" for _ in ids)
+        rates = [float(r[0]) for r in con.execute(
+            f"SELECT AVG(success) FROM evaluations WHERE run IN ({marks}) GROUP BY run", ids)]
+    finally:
+        con.close()
+    return float(np.mean(rates)) if rates else None
+
+
+def study_row(res: Results, g: GroupData, axis: dict[str, Scalar], n_agents: int) -> StudyRow:
+    """The `StudyRow` of group `g` of the store `res`; `axis` keys are left out of `variant`."""
+    runs = {r.seed: r for r in res.group_runs(g)}
+    per_step = [runs[r.seed].wall_seconds / max(float(np.sum(r.arrays["steps"])), 1.0)
+                for r in g.runs]
+    per_agent = [float(np.mean(r.arrays["messages"])) / n_agents for r in g.runs]
+    success = g.success_interval()
+    axis_keys = {f"channel.{k}" for k in axis} | set(axis)
+    return StudyRow(
+        variant={k: v for k, v in g.variant.items() if k not in axis_keys},
+        algorithm=g.algorithm, axis=axis,
+        success=success.mean, success_ci=(success.low, success.high),
+        greedy_success=greedy_success(res.path, [runs[r.seed].run_id for r in g.runs]),
+        hits_per_episode=None,
+        messages_per_agent_episode=float(np.mean(per_agent)),
+        seconds_per_agent_step=float(np.mean(per_step)),
+        seeds=len(g.runs),
+    )
+
+
+def write_study_json(out: Path, name: str, rows: Sequence[StudyRow]) -> Path:
+    """``study.json``: ``{"study": name, "rows": [...]}`` (strict JSON: no NaN)."""
+    path = out / "study.json"
+    text = json.dumps({"study": name, "rows": [r.to_json() for r in rows]}, indent=1,
+                      allow_nan=False)
+    path.write_text(text + "\n", encoding="utf-8")
+    return path
+
+
+def errorbar(ax: Any, x: Sequence[float], ivs: Sequence[stats.Interval], scale: float,
+             **kw: Any) -> None:
+    """Means with their intervals as error bars (scaled, e.g. 100 for %)."""
+    m = np.array([scale * iv.mean for iv in ivs])
+    lo = np.array([scale * (iv.mean - iv.low) for iv in ivs])
+    hi = np.array([scale * (iv.high - iv.mean) for iv in ivs])
+    ax.errorbar(np.asarray(x, dtype=float), m, yerr=np.nan_to_num(np.vstack([lo, hi])),
+                marker="o", capsize=3, **kw)
+
+
+def algorithm_order(names: Sequence[str]) -> list[str]:
+    """The algorithms in the paper's order (DCBRL, MA-QL, MA-LQL, MA-HQL), others after."""
+    order = list(LABELS)
+    return sorted(dict.fromkeys(names), key=lambda a: (order.index(a) if a in order else 99, a))
