@@ -14,10 +14,11 @@ import sqlite3
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 from urllib.parse import quote
 
 import numpy as np
+from numpy.typing import NDArray
 
 from dcbrl.experiments import stats
 from dcbrl.experiments.plots import GroupData, RunData, Scalar, figure2, sweep_figure
@@ -108,38 +109,46 @@ def _check_schema(con: sqlite3.Connection, path: Path) -> None:
         raise ReportError(f"{path}: {problem}")
 
 
-def _check_values(con: sqlite3.Connection, path: Path, n_phases: int | None) -> None:
-    """Refuse stored values of the wrong type or range (a corrupt or hand-edited store).
+_NUMBER, _INTEGER = ("real", "integer"), ("integer",)
 
-    One pass of SQL over the tables, before any value is read into Python or NumPy.
-    """
-    number, integer = ("real", "integer"), ("integer",)
-    checks = [("runs", "seed", integer), ("runs", "episodes", integer),
-              ("runs", "wall_seconds", number), ("episodes", "episode", integer)]
-    checks += [("episodes", name, number if dt.kind == "f" else integer)
-               for name, dt in COLUMNS.items()]
-    for table, col, kinds in checks:
-        allowed = ", ".join(f"'{k}'" for k in kinds)
-        bad = con.execute(f"SELECT {col} FROM {table} WHERE typeof({col}) NOT IN ({allowed}) "
-                          "LIMIT 1").fetchone()
-        if bad is not None:
-            raise ReportError(f"{path}: corrupt store: {table}.{col} holds {bad[0]!r}, "
+
+def _check_types(con: sqlite3.Connection, path: Path, table: str,
+                 cols: Sequence[tuple[str, tuple[str, ...]]]) -> None:
+    """Refuse a value of the wrong SQLite type (a corrupt or hand-edited store), naming it."""
+    kinds_sql = {c: ", ".join(repr(k) for k in kinds) for c, kinds in cols}
+    wrong = [f"sum(typeof({c}) NOT IN ({kinds_sql[c]}))" for c, _ in cols]
+    counts = con.execute(f"SELECT {', '.join(wrong)} FROM {table}").fetchone()
+    for (col, kinds), count in zip(cols, counts, strict=True):
+        if count:
+            (bad,) = con.execute(f"SELECT {col} FROM {table} WHERE typeof({col}) NOT IN "
+                                 f"({kinds_sql[col]}) LIMIT 1").fetchone()
+            raise ReportError(f"{path}: corrupt store: {table}.{col} holds {bad!r}, "
                               f"not {' or '.join(kinds)}")
-    limit = n_phases if n_phases else MAX_PHASES
-    ranges = {"success": (0, 1), "phase": (0, limit - 1), "episode": (0, None),
-              "steps": (0, None), "messages": (0, None), "bytes": (0, None), "cb_size": (0, None)}
-    for col, (low, high) in ranges.items():
-        lo, hi = con.execute(f"SELECT min({col}), max({col}) FROM episodes").fetchone()
-        if lo is None:
+
+
+def _episode_types(con: sqlite3.Connection, path: Path) -> NoReturn:
+    """The slow, naming check of the episodes' types: run only once a fast read has failed."""
+    _check_types(con, path, "episodes", [("episode", _INTEGER)] + [
+        (name, _NUMBER if dt.kind == "f" else _INTEGER) for name, dt in COLUMNS.items()])
+    raise ReportError(f"{path}: corrupt store: the episodes table holds non-numeric values")
+
+
+def _check_ranges(arrays: dict[str, NDArray[np.float64]], run_id: str, path: Path,
+                  n_phases: int) -> None:
+    """Refuse stored episode values outside their range (success 0/1, phase < n_phases, ...)."""
+    for name, dt in COLUMNS.items():
+        a = arrays[name]
+        if dt.kind == "f":
+            if not np.all(np.isfinite(a)):
+                raise ReportError(f"{path}: corrupt store: run {run_id}: episodes.{name} holds "
+                                  "non-finite values")
             continue
-        if lo < low or (high is not None and hi > high):
-            bound = f"in [{low}, {high}]" if high is not None else f">= {low}"
-            raise ReportError(f"{path}: corrupt store: episodes.{col} ranges over [{lo}, {hi}], "
-                              f"must be {bound}")
-    row = con.execute("SELECT count(*) FROM episodes WHERE team_return != team_return "
-                      "OR abs(team_return) > 1e308").fetchone()
-    if row[0]:
-        raise ReportError(f"{path}: corrupt store: episodes.team_return holds non-finite values")
+        high = 1 if dt.kind == "b" else (n_phases - 1 if name == "phase" else None)
+        lo, hi = float(a.min()), float(a.max())
+        if lo < 0 or (high is not None and hi > high) or np.any(a != np.floor(a)):
+            bound = f"whole numbers in [0, {high}]" if high is not None else "whole numbers >= 0"
+            raise ReportError(f"{path}: corrupt store: run {run_id}: episodes.{name} ranges "
+                              f"over [{lo:g}, {hi:g}], must be {bound}")
 
 
 def _json(text: str | None, what: str, path: Path, kind: type = dict) -> Any:
@@ -176,7 +185,9 @@ def load_results(path: Path) -> Results:
         scenario = _json(meta.get("scenario"), "meta scenario", path) or {}
         sp = _json(meta.get("shortest_paths"), "meta shortest_paths", path, list)
         phases = scenario.get("phases")
-        _check_values(con, path, len(phases) if isinstance(phases, list) else None)
+        phase_limit = len(phases) if isinstance(phases, list) and phases else MAX_PHASES
+        _check_types(con, path, "runs", [("seed", _INTEGER), ("episodes", _INTEGER),
+                                         ("wall_seconds", _NUMBER)])
         rows = con.execute(
             "SELECT run_id, algorithm, seed, params, variant, channel, episodes, wall_seconds, "
             "package_version, git_revision FROM runs WHERE status = 'done' "
@@ -206,13 +217,17 @@ def load_results(path: Path) -> Results:
                 incomplete.append(info.run_id)
             if not ep:
                 continue
-            arr = np.asarray(ep, dtype=np.float64)
+            try:
+                arr = np.asarray(ep, dtype=np.float64)
+            except (TypeError, ValueError):
+                _episode_types(con, path)
             idx = arr[:, 0].astype(int)
             if idx[0] != 0 or np.any(np.diff(idx) != 1):
                 raise ReportError(
                     f"{path}: run {info.run_id} has gaps in its episode indices"
                 )
             arrays = {name: arr[:, i + 1] for i, name in enumerate(COLUMNS)}
+            _check_ranges(arrays, info.run_id, path, phase_limit)
             key = (info.algorithm, json.dumps(info.variant, sort_keys=True))
             data.setdefault(key, []).append(RunData(info.seed, arrays))
     except sqlite3.DatabaseError as err:

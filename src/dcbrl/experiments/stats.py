@@ -231,18 +231,31 @@ def _column_quantiles(a: FloatArray, q: Sequence[float]) -> list[FloatArray]:
     """Linear-interpolation quantiles of each column of `a`, ignoring NaN (NaN if all are).
 
     The same definition as ``numpy.quantile(method="linear")`` on the finite values of each
-    column, vectorised (``numpy.nanquantile`` loops over columns in Python).
+    column, vectorised (``numpy.nanquantile`` loops over columns in Python). Columns without NaN
+    (most) need only the order statistics next to each quantile: a partition, not a sort.
     """
-    srt = np.sort(a, axis=0)  # NaN sort last
     k = np.isfinite(a).sum(axis=0)
-    out = []
-    for level in q:
-        pos = level * np.maximum(k - 1, 0)
-        below = np.floor(pos).astype(int)
-        above = np.minimum(below + 1, np.maximum(k - 1, 0))
-        lo = np.take_along_axis(srt, below[None, :], axis=0)[0]
-        hi = np.take_along_axis(srt, above[None, :], axis=0)[0]
-        out.append(np.where(k > 0, lo + (pos - below) * (hi - lo), np.nan))
+    out = [np.full(a.shape[1], np.nan) for _ in q]
+    full = k == a.shape[0]
+    if full.any():
+        top = a.shape[0] - 1
+        ranks = [(level * top, int(np.floor(level * top))) for level in q]
+        kth = sorted({r for _, below in ranks for r in (below, min(below + 1, top))})
+        part = np.partition(a[:, full], kth, axis=0)
+        for o, (pos, below) in zip(out, ranks, strict=True):
+            lo, hi = part[below], part[min(below + 1, top)]
+            o[full] = lo + (pos - below) * (hi - lo)
+    rest = ~full
+    if rest.any():
+        sub, ks = a[:, rest], k[rest]
+        srt = np.sort(sub, axis=0)  # NaN sort last
+        for o, level in zip(out, q, strict=True):
+            pos = level * np.maximum(ks - 1, 0)
+            below = np.floor(pos).astype(int)
+            above = np.minimum(below + 1, np.maximum(ks - 1, 0))
+            lo = np.take_along_axis(srt, below[None, :], axis=0)[0]
+            hi = np.take_along_axis(srt, above[None, :], axis=0)[0]
+            o[rest] = np.where(ks > 0, lo + (pos - below) * (hi - lo), np.nan)
     return out
 
 
@@ -275,9 +288,12 @@ def bootstrap_band(
     for start in range(0, n_ep, step):
         sl = slice(start, start + step)
         num = weights @ vals[:, sl]
-        den = weights @ finite[:, sl].astype(np.float64)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            boot = np.where(den > 0, num / np.maximum(den, 1.0), np.nan)
+        if finite[:, sl].all():  # every resample draws n_seeds values: den == n_seeds
+            boot = num / float(n_seeds)
+        else:
+            den = weights @ finite[:, sl].astype(np.float64)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                boot = np.where(den > 0, num / np.maximum(den, 1.0), np.nan)
         lo, hi = _column_quantiles(boot, q)
         low[sl], high[sl] = lo, hi
     return mean, low, high
