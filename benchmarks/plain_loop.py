@@ -17,12 +17,22 @@ It is written to be reasonable, not tuned: local variables for hot names, a prec
 table, ``list`` rows in the dict. It is not meant to reproduce the library's random streams, only
 its work: the same number of agent-steps per episode for the same learning behaviour.
 
+The other three learners change only what this loop marks with `algorithm`: MA-HQL learns
+negative TD errors at rate beta (0.01); MA-LQL ignores a negative TD error with probability
+1 - exp(-K * T(s, a)), its temperature T decaying by nu at each update; DCBRL keeps a case base
+per agent (state -> action, trust value tv): with probability p_cb it reuses the case of its
+state, else the Q solver acts; after a success the used cases gain trust and the solver's
+(state, action) pairs are retained at tv0, after a failure they lose trust and drop below
+trust_min; each reused case is broadcast and adopted by a teammate that has none for that state.
+It is the same kind of work as the library's rules, not their exact replica.
+
 Run ``python benchmarks/plain_loop.py`` for a quick run with timing.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import random
 import time
 from dataclasses import dataclass, field
@@ -40,6 +50,18 @@ class PlainParams:
     alpha1: float = 0.7
     alpha2: float = 0.3
     share: bool = True
+    beta: float = 0.01  # MA-HQL
+    t0: float = 1.0  # MA-LQL
+    nu: float = 0.995
+    k: float = 2.0
+    p_cb: float = 0.9  # DCBRL
+    trust_up: float = 0.1
+    trust_down: float = 0.2
+    trust_min: float = 0.3
+    tv0: float = 0.5
+
+
+ALGORITHMS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
 
 
 @dataclass
@@ -61,9 +83,14 @@ def run(
     seed: int,
     episodes: int | None = None,
     params: PlainParams | None = None,
+    algorithm: str = "ma-ql",
 ) -> PlainResult:
-    """Train one team of independent Q-learners with Q-value sharing for `episodes` episodes."""
+    """Train one team of `algorithm` (MA-QL by default) for `episodes` episodes."""
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algorithm!r}")
     p = params or PlainParams()
+    hysteretic, lenient, dcbrl = (algorithm == a for a in ("ma-hql", "ma-lql", "dcbrl"))
+    share_q = p.share and not dcbrl
     rng = random.Random(seed)
     rand = rng.random
     width, height = scenario.width, scenario.height
@@ -104,6 +131,9 @@ def run(
     n_episodes = len(schedule) if episodes is None else episodes
 
     tables: list[dict[int, list[float]]] = [{} for _ in range(n_agents)]
+    temps: list[dict[int, list[float]]] = [{} for _ in range(n_agents)]  # MA-LQL's T(s, a)
+    cases: list[dict[int, list[float]]] = [{} for _ in range(n_agents)]  # DCBRL: s -> [a, tv]
+    exp = math.exp
     out = PlainResult()
 
     for episode in range(n_episodes):
@@ -114,6 +144,8 @@ def run(
         steps = 0
         messages = 0
         success = False
+        used: list[set[int]] = [set() for _ in range(n_agents)]  # DCBRL: cases reused
+        solved: list[dict[int, int]] = [{} for _ in range(n_agents)]  # DCBRL: solver's (s, a)
         for _t in range(max_steps):
             # 1. every acting agent picks its action (epsilon-greedy, random tie-break) and moves
             moved: list[tuple[int, int, int, int]] = []  # (agent, s, a, s')
@@ -123,12 +155,18 @@ def run(
                     continue
                 s = pos[i]
                 q = tables[i].get(s)
-                if rand() < epsilon or q is None:
+                case = cases[i].get(s) if dcbrl else None
+                if case is not None and rand() < p.p_cb:
+                    a = int(case[0])
+                    used[i].add(s)
+                elif rand() < epsilon or q is None:
                     a = int(rand() * n_actions)
                 else:
                     best = max(q)
                     ties = [k for k in actions if q[k] == best]
                     a = ties[int(rand() * len(ties))] if len(ties) > 1 else ties[0]
+                if dcbrl and s not in used[i]:
+                    solved[i][s] = a
                 s2 = next_cell[s][a]
                 if s2 in obstacles:
                     hit_any = True
@@ -161,14 +199,31 @@ def run(
                 else:
                     q2 = table.get(s2)
                     target = reward + gamma * max(q2) if q2 is not None else reward
-                q[a] += alpha * (target - q[a])
-                if p.share:
+                delta = target - q[a]
+                if hysteretic and delta < 0:
+                    q[a] += p.beta * delta
+                elif lenient:
+                    tq = temps[i].get(s)
+                    if tq is None:
+                        tq = temps[i][s] = [p.t0] * n_actions
+                    if delta >= 0 or rand() > 1.0 - exp(-p.k * tq[a]):
+                        q[a] += alpha * delta
+                    tq[a] *= p.nu
+                else:
+                    q[a] += alpha * delta
+                if share_q:
                     sent.append((i, s, a, q[a]))
+                elif dcbrl and s in used[i]:
+                    sent.append((i, s, a, 0.0))
             # 4. delivery (delay 0): every other agent blends the shared entry into its own
             messages += len(sent)
             for i, s, a, value in sent:
                 for j in range(n_agents):
                     if j == i:
+                        continue
+                    if dcbrl:  # adopt a received case when there is none for that state
+                        if s not in cases[j]:
+                            cases[j][s] = [float(a), p.tv0]
                         continue
                     table = tables[j]
                     q = table.get(s)
@@ -177,6 +232,19 @@ def run(
                     q[a] = alpha1 * q[a] + alpha2 * value
             if hit_any or success:
                 break
+        if dcbrl:  # end of episode: revise the used cases, retain the solver's on success
+            for i in range(n_agents):
+                cb = cases[i]
+                for s in used[i]:
+                    case = cb.get(s)
+                    if case is None:
+                        continue
+                    case[1] += p.trust_up if success else -p.trust_down
+                    if case[1] < p.trust_min:
+                        del cb[s]
+                if success:
+                    for s, a in solved[i].items():
+                        cb.setdefault(s, [float(a), p.tv0])
         out.success.append(success)
         out.team_return.append(sum(returns))
         out.steps.append(steps)
@@ -189,11 +257,12 @@ def main() -> None:
     ap.add_argument("--scenario", default="paper", help="preset name or TOML path")
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--episodes", type=int, default=None, help="default: the scenario's total")
+    ap.add_argument("--algorithm", choices=ALGORITHMS, default="ma-ql")
     args = ap.parse_args()
     sc = load_scenario(args.scenario)
     for seed in range(args.seeds):
         t0 = time.perf_counter()
-        res = run(sc, seed, args.episodes)
+        res = run(sc, seed, args.episodes, algorithm=args.algorithm)
         dt = time.perf_counter() - t0
         rate = res.agent_steps / dt
         rate_ok = sum(res.success) / len(res.success)

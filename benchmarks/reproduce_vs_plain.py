@@ -1,0 +1,81 @@
+"""The paper's experiment end to end: `dcbrl reproduce` against the same experiment as a plain loop.
+
+What a user comparing tools runs first. Times the whole `dcbrl reproduce` process (4 algorithms x
+--seeds x --episodes, default workers, training, store, report and figures; numba's cache warmed
+by an untimed tiny reproduce first), then the same four learners as the plain Python loop of
+`benchmarks/plain_loop.py`, one process, and prints both times, their agent-steps per second
+and the ratio. With --plain-seeds below --seeds the plain loop's rate is measured on fewer
+seeds (its time for all seeds is then its rate times the reproduce's agent-steps, stated so).
+
+    python benchmarks/reproduce_vs_plain.py                # 30 seeds x 3000 episodes
+    python benchmarks/reproduce_vs_plain.py --seeds 5 --plain-seeds 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from dcbrl.envs.scenario import load_scenario  # noqa: E402
+from plain_loop import ALGORITHMS, run  # noqa: E402
+
+
+def reproduce(out: Path, seeds: int, episodes: int | None) -> float:
+    """Wall seconds of one `dcbrl reproduce` process into `out`."""
+    argv = [sys.executable, "-m", "dcbrl.cli", "reproduce", "--out", str(out), "--seeds",
+            str(seeds), "--no-progress"]
+    if episodes is not None:
+        argv += ["--episodes", str(episodes)]
+    t0 = time.perf_counter()
+    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=30)
+    ap.add_argument("--episodes", type=int, default=None, help="default: the preset's 3000")
+    ap.add_argument("--plain-seeds", type=int, default=None, help="default: --seeds")
+    args = ap.parse_args()
+    plain_seeds = args.plain_seeds or args.seeds
+    with tempfile.TemporaryDirectory() as tmp:
+        warm = reproduce(Path(tmp) / "warm", 1, 2)
+        print(f"warm-up (untimed): dcbrl reproduce --seeds 1 --episodes 2: {warm:.2f} s",
+              file=sys.stderr)
+        out = Path(tmp) / "paper"
+        t_repro = reproduce(out, args.seeds, args.episodes)
+        with sqlite3.connect(out / "results.sqlite") as db:
+            repro_steps = int(db.execute("SELECT SUM(steps) FROM episodes").fetchone()[0])
+    sc = load_scenario("paper")
+    t0 = time.perf_counter()
+    plain_steps = 0
+    for algorithm in ALGORITHMS:
+        for seed in range(plain_seeds):
+            plain_steps += run(sc, seed, args.episodes, algorithm=algorithm).agent_steps
+    t_plain = time.perf_counter() - t0
+    r_repro, r_plain = repro_steps / t_repro, plain_steps / t_plain
+    scaled = "" if plain_seeds == args.seeds else (
+        f" ({plain_seeds} seeds measured; {repro_steps / r_plain:.1f} s at its rate for the "
+        "reproduce's agent-steps)")
+    episodes = args.episodes or sc.total_episodes
+    print(f"# 4 algorithms x {args.seeds} seeds x {episodes} episodes, paper preset, "
+          f"{os.cpu_count()} CPUs, python {sys.version.split()[0]}")
+    print("| | seconds | agent-steps | agent-steps/s |")
+    print("| --- | ---: | ---: | ---: |")
+    print(f"| dcbrl reproduce (whole process, default workers) | {t_repro:.2f} | "
+          f"{repro_steps:,} | {r_repro:,.0f} |")
+    print(f"| plain Python loop (one process){scaled} | {t_plain:.2f} | {plain_steps:,} | "
+          f"{r_plain:,.0f} |")
+    print(f"\nratio (agent-steps/s, reproduce / plain): {r_repro / r_plain:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
