@@ -27,6 +27,8 @@ from numpy.typing import NDArray
 from dcbrl.experiments.records import COLUMNS
 
 FILENAME = "results.sqlite"
+#: The first bytes of every SQLite 3 database file.
+SQLITE_MAGIC = b"SQLite format 3\x00"
 SCHEMA_VERSION = "1"
 #: SQLite `PRAGMA application_id` of a dcbrl store: the bytes "dcbl".
 APPLICATION_ID = 0x6463626C
@@ -127,6 +129,12 @@ class ResultsStore:
         self.path = folder / FILENAME
         if self.path.exists() and not self.path.is_file():
             raise StoreError(f"{self.path}: not a file")
+        if self.path.is_file() and self.path.stat().st_size:
+            with self.path.open("rb") as f:
+                if f.read(len(SQLITE_MAGIC)) != SQLITE_MAGIC:
+                    raise StoreError(f"{self.path}: not an SQLite database, so not a dcbrl "
+                                     "results store; dcbrl writes only into stores it made, "
+                                     "choose another output folder")
         try:
             self.db = sqlite3.connect(self.path, isolation_level=None, timeout=BUSY_TIMEOUT)
         except sqlite3.Error as err:
@@ -174,12 +182,7 @@ class ResultsStore:
                     f"{meta.get('config_hash', '?')[:12]}, this one {config_hash[:12]}); "
                     "choose another output folder or remove that one"
                 )
-            try:  # can we write now? (read-only file or folder, another writer's lock)
-                with self.transaction() as db:
-                    db.execute(f"PRAGMA application_id = {APPLICATION_ID}")
-                    db.execute(f"PRAGMA user_version = {USER_VERSION}")
-            except sqlite3.Error as err:
-                raise self._error(err, "write to the store") from None
+            self._probe_write()
             return
         rows = {
             "schema_version": SCHEMA_VERSION,
@@ -197,6 +200,18 @@ class ResultsStore:
                 db.executemany("INSERT INTO meta VALUES (?, ?)", rows.items())
         except sqlite3.Error as err:
             raise self._error(err, "create the store") from None
+
+    def _probe_write(self) -> None:
+        """Check that the store can be written now (not read-only, not locked by another
+        writer) with a write that is rolled back, so the file stays byte-identical."""
+        try:
+            self.db.execute("BEGIN IMMEDIATE")
+            try:
+                self.db.execute(f"PRAGMA user_version = {USER_VERSION}")
+            finally:
+                self.db.execute("ROLLBACK")
+        except sqlite3.Error as err:
+            raise self._error(err, "write to the store") from None
 
     @contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
