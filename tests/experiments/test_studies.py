@@ -3,6 +3,8 @@ resume (a second invocation stores nothing new) and refusal of bad options (exit
 
 from __future__ import annotations
 
+import json
+import math
 import sqlite3
 import tomllib
 from pathlib import Path
@@ -36,17 +38,52 @@ def test_channel_study_runs_reports_and_resumes(
     variants = {v for _, v, _ in first}
     assert variants == {f'{{"channel.delay": {d}, "channel.drop": {p}}}'
                         for d in (0, 3) for p in (0.0, 0.5)}
-    for name in ("channel.png", "channel.svg", "study.md", "report.md", "figure2.png"):
+    for name in ("channel.png", "channel.svg", "study.md", "study.json", "report.md",
+                 "figure2.png"):
         assert (out / name).is_file(), name
     md = (out / "study.md").read_text()
     for label in ("DCBRL", "MA-QL", "MA-LQL", "MA-HQL"):
         assert f"### {label}" in md
     assert "bytes / successful ep." in md and "messages / successful ep." in md
     assert md.count("| MA-HQL | 3 | 0.5 | 2 |") == 1  # one row per (algorithm, delay, drop)
+    check_study_json(out, "channel", {"delay", "drop"}, 4 * 2 * 2, seeds=2, n_agents=2)
     capsys.readouterr()
     assert main(argv) == 0
     assert "0 runs stored, 32 already" in capsys.readouterr().err
     assert runs(out / "results.sqlite") == first
+
+
+KEYS = {"variant", "algorithm", "success", "greedy_success", "success_ci", "hits_per_episode",
+        "messages_per_agent_episode", "seconds_per_agent_step", "seeds"}
+
+
+def check_study_json(out: Path, name: str, axes: set[str], n_rows: int, *, seeds: int,
+                     n_agents: int) -> list[dict[str, object]]:
+    """study.json has one row per (algorithm, axis value), each recomputed here from SQL."""
+    doc = json.loads((out / "study.json").read_text())
+    assert doc["study"] == name and len(doc["rows"]) == n_rows
+    for row in doc["rows"]:
+        assert set(row) == KEYS | axes
+        assert row["variant"] == {} and row["seeds"] == seeds
+        assert row["greedy_success"] is None and row["hits_per_episode"] is None
+        folder = out / f"n{row['agents']}" if "agents" in row else out
+        variant = {f"channel.{k}": row[k] for k in axes if k != "agents"}
+        with sqlite3.connect(folder / "results.sqlite") as con:
+            per_run = con.execute(
+                "SELECT AVG(e.success), AVG(e.messages), SUM(e.steps), r.wall_seconds "
+                "FROM episodes e JOIN runs r USING (run_id) WHERE r.algorithm = ? AND "
+                "r.variant = ? GROUP BY run_id",
+                (row["algorithm"], json.dumps(variant, sort_keys=True))).fetchall()
+        assert len(per_run) == seeds
+        n = int(row.get("agents", n_agents))  # type: ignore[call-overload]
+        assert math.isclose(row["success"], sum(r[0] for r in per_run) / seeds)
+        low, high = row["success_ci"]
+        assert low <= row["success"] <= high
+        assert math.isclose(row["messages_per_agent_episode"],
+                            sum(r[1] / n for r in per_run) / seeds)
+        assert math.isclose(row["seconds_per_agent_step"],
+                            sum(r[3] / max(r[2], 1) for r in per_run) / seeds)
+    return list(doc["rows"])
 
 
 def test_team_size_study_one_store_per_size_then_aggregated(
@@ -61,11 +98,13 @@ def test_team_size_study_one_store_per_size_then_aggregated(
         assert sc.n_agents == n and (sc.width, sc.height) == (32, 32)
         assert sc.total_episodes == 6
         assert len(runs(out / f"n{n}" / "results.sqlite")) == 4 * 2
-    for name in ("team-size.png", "team-size.svg", "study.md"):
+    for name in ("team-size.png", "team-size.svg", "study.md", "study.json"):
         assert (out / name).is_file(), name
     md = (out / "study.md").read_text()
     assert "| MA-QL | 3 | 2 |" in md and "| DCBRL | 1 | 2 |" in md
     assert "messages / agent / episode" in md and "µs / agent-step" in md
+    rows = check_study_json(out, "team-size", {"agents"}, 4 * 2, seeds=2, n_agents=0)
+    assert sorted({r["agents"] for r in rows}) == [1, 3]  # type: ignore[type-var]
     before = {n: runs(out / f"n{n}" / "results.sqlite") for n in (1, 3)}
     capsys.readouterr()
     assert main(argv) == 0
@@ -120,3 +159,40 @@ def test_bad_scenarios_exit_2_before_anything_is_written(
     err = capsys.readouterr().err
     assert err.startswith("dcbrl: error:") and "Traceback" not in err
     assert not (out / "results.sqlite").exists()
+
+
+def test_greedy_success_is_read_from_an_evaluations_table(tmp_path: Path) -> None:
+    """When a store gains the `evaluations` table (SPEC 6.1), study.json's greedy_success fills."""
+    from dcbrl.experiments.studies.common import greedy_success
+
+    store = tmp_path / "s.sqlite"
+    with sqlite3.connect(store) as con:
+        con.execute("CREATE TABLE evaluations (run TEXT, episode INTEGER, success INTEGER)")
+        con.executemany("INSERT INTO evaluations VALUES (?, ?, ?)",
+                        [("a", 0, 1), ("a", 100, 0), ("b", 0, 1), ("c", 0, 0)])
+    assert greedy_success(store, ["a", "b"]) == 0.75
+    assert greedy_success(store, ["zzz"]) is None
+    plain = tmp_path / "plain.sqlite"
+    sqlite3.connect(plain).close()
+    assert greedy_success(plain, ["a"]) is None
+
+
+def test_the_help_states_the_studies_defaults(capsys: pytest.CaptureFixture[str]) -> None:
+    from dcbrl.experiments.studies.channel import ChannelStudy
+    from dcbrl.experiments.studies.team_size import MAX_AGENTS, TeamSizeStudy
+
+    c, t = ChannelStudy(), TeamSizeStudy()
+    for argv, expected in [
+        (["study", "channel", "--help"],
+         [f"default {','.join(f'{d:g}' for d in c.delays)}",
+          f"default {','.join(f'{p:g}' for p in c.drops)}", f"default {c.seeds}",
+          f"default {c.scenario}", f"default {c.out}"]),
+        (["study", "team-size", "--help"],
+         [f"default {','.join(map(str, t.sizes))}", f"1..{MAX_AGENTS}", f"default {t.seeds}",
+          f"default {t.out}"]),
+    ]:
+        with pytest.raises(SystemExit):
+            main(argv)
+        text = " ".join(capsys.readouterr().out.split())
+        for needle in expected:
+            assert needle in text, needle
