@@ -1,7 +1,7 @@
 """Execution backends: where jobs run. Only the parent process ever writes results.
 
-- ``serial``: in this process (what ``--workers 1`` means).
-- ``local``: a process pool on this machine (``--workers N``, default the number of cores).
+- ``local``: a process pool on this machine (``--workers N``, default the number of cores);
+  with ``--workers 1`` the jobs run in this process, one after another (`InProcessBackend`).
 - ``ray``: Ray tasks (the optional extra ``dcbrl[ray]``); ``ray.init()`` starts a local instance,
   ``address`` (or ``RAY_ADDRESS``) attaches to a running cluster.
 
@@ -34,8 +34,8 @@ class Backend(Protocol):
         ...
 
 
-class SerialBackend:
-    """Run jobs one after another in this process."""
+class InProcessBackend:
+    """Run jobs one after another in this process (``local`` with one worker)."""
 
     def run(self, jobs: Sequence[Job], on_result: ResultFn, on_progress: ProgressFn) -> None:
         for job in jobs:
@@ -157,7 +157,7 @@ def make_backend(name: str, workers: int | None = None, address: str | None = No
         return RayBackend(address, workers)
     if name == "local":
         if workers == 1:
-            return SerialBackend()
+            return InProcessBackend()
         return LocalBackend(workers)
     raise ValueError(f"unknown backend {name!r} (known: local, ray)")
 

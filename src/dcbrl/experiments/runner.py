@@ -20,7 +20,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from dcbrl.experiments.backends import Backend, SerialBackend, chunks, make_backend
+from dcbrl.experiments.backends import Backend, InProcessBackend, chunks, make_backend
 from dcbrl.experiments.config import ConfigError, ExperimentConfig, Plan, Run, plan
 from dcbrl.experiments.jobs import Job, JobResult
 from dcbrl.experiments.report import build_report
@@ -177,7 +177,7 @@ def run_plan(
                     on_team(job, seed, result)
 
         try:
-            (backend or SerialBackend()).run(jobs, on_result, bar.update)
+            (backend or InProcessBackend()).run(jobs, on_result, bar.update)
         finally:
             bar.close()
         return summary
