@@ -98,3 +98,50 @@ def test_kill_minus_9_then_the_same_command_resumes_to_the_same_store(tmp_path: 
     subprocess.run([*cmd, "--out", str(clean)], check=True, capture_output=True)
     assert episodes_table(killed) == episodes_table(clean)
     assert (killed / "report.md").is_file() and (killed / "figure2.png").is_file()
+
+
+def test_a_new_store_carries_dcbrl_s_identity(tmp_path: Path) -> None:
+    import sqlite3
+
+    from dcbrl.experiments.store import APPLICATION_ID, USER_VERSION, schema_problem
+
+    run_plan(small_plan(seeds=1, episodes=3, algorithms={"ma-ql": {}}), tmp_path,
+             make_backend("local", 1), show_progress=False)
+    with sqlite3.connect(tmp_path / "results.sqlite") as db:
+        assert db.execute("PRAGMA application_id").fetchone()[0] == APPLICATION_ID
+        assert db.execute("PRAGMA user_version").fetchone()[0] == USER_VERSION
+        assert schema_problem(db) is None
+
+
+def test_values_that_do_not_fit_are_refused_and_nothing_is_written(tmp_path: Path) -> None:
+    import numpy as np
+
+    from dcbrl.experiments.records import EpisodeRecords
+    from dcbrl.experiments.store import ResultsStore, RunRow
+
+    store = ResultsStore(tmp_path)
+    store.bind("{}", "h" * 64, {})
+    rec = EpisodeRecords.empty(1, 3).world(0)
+    with pytest.raises(StoreError, match="does not fit an SQLite INTEGER"):
+        store.write_runs([RunRow("a", "ma-ql", 0, "{}", "{}", "{}", 1.0, "v", "r", rec),
+                          RunRow("b", "ma-ql", 2**63, "{}", "{}", "{}", 1.0, "v", "r", rec)])
+    bad = dict(rec, steps=np.zeros(3, dtype=np.float64))
+    with pytest.raises(StoreError, match="episode column steps"):
+        store.write_runs([RunRow("c", "ma-ql", 1, "{}", "{}", "{}", 1.0, "v", "r", bad)])
+    assert store.finished() == set()
+    store.close()
+
+
+def test_every_record_dtype_holds_its_documented_range() -> None:
+    """130 phases (issue 12) and the step counts of 64 agents x a huge step cap fit."""
+    import numpy as np
+
+    from dcbrl.experiments.records import COLUMNS, EpisodeRecords
+
+    rec = EpisodeRecords.empty(1, 1)
+    rec.phase[0, 0] = 130
+    assert int(rec.phase[0, 0]) == 130
+    assert np.iinfo(COLUMNS["phase"]).max >= 10_000
+    for name in ("steps", "messages", "bytes"):
+        assert np.iinfo(COLUMNS[name]).max == np.iinfo(np.int64).max
+    assert [f for f in COLUMNS] == list(rec.world(0))

@@ -11,6 +11,7 @@ is reproducible). Episodes within a run are not independent, so they are never r
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -201,6 +202,15 @@ def _resample_counts(n: int, resamples: int, rng: np.random.Generator) -> FloatA
     return np.bincount(flat, minlength=resamples * n).reshape(resamples, n).astype(np.float64)
 
 
+@functools.lru_cache(maxsize=64)
+def _draws(n: int, resamples: int, seed: int) -> FloatArray:
+    """`_resample_counts` from a fresh generator of `seed`, computed once per (n, resamples,
+    seed): every metric of a report draws the same resamples of its seeds (read-only)."""
+    counts = _resample_counts(n, resamples, np.random.default_rng(seed))
+    counts.setflags(write=False)
+    return counts
+
+
 def bootstrap_mean(
     values: ArrayLike,
     *,
@@ -221,8 +231,7 @@ def bootstrap_mean(
     mean = float(x.mean())
     if n == 1:
         return Interval(mean, mean, mean, 1)
-    rng = np.random.default_rng(seed)
-    means = _resample_counts(n, resamples, rng) @ x / n
+    means = _draws(n, resamples, seed) @ x / n
     lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
     return Interval(mean, float(lo), float(hi), n)
 
@@ -234,16 +243,17 @@ def _column_quantiles(a: FloatArray, q: Sequence[float]) -> list[FloatArray]:
     column, vectorised (``numpy.nanquantile`` loops over columns in Python). Columns without NaN
     (most) need only the order statistics next to each quantile: a partition, not a sort.
     """
-    k = np.isfinite(a).sum(axis=0)
+    at = np.ascontiguousarray(a.T)  # one column per row: partitions along contiguous memory
+    k = np.isfinite(at).sum(axis=1)
     out = [np.full(a.shape[1], np.nan) for _ in q]
     full = k == a.shape[0]
     if full.any():
         top = a.shape[0] - 1
         ranks = [(level * top, int(np.floor(level * top))) for level in q]
         kth = sorted({r for _, below in ranks for r in (below, min(below + 1, top))})
-        part = np.partition(a[:, full], kth, axis=0)
+        part = np.partition(at if full.all() else at[full], kth, axis=1)
         for o, (pos, below) in zip(out, ranks, strict=True):
-            lo, hi = part[below], part[min(below + 1, top)]
+            lo, hi = part[:, below], part[:, min(below + 1, top)]
             o[full] = lo + (pos - below) * (hi - lo)
     rest = ~full
     if rest.any():
@@ -282,7 +292,7 @@ def bootstrap_band(
     low, high = mean.copy(), mean.copy()
     if n_seeds < 2:
         return mean, low, high
-    weights = _resample_counts(n_seeds, resamples, np.random.default_rng(seed))
+    weights = _draws(n_seeds, resamples, seed)
     q = [(1 - level) / 2, (1 + level) / 2]
     step = max(1, _BLOCK // resamples)
     for start in range(0, n_ep, step):
