@@ -26,8 +26,7 @@ def test_every_command_has_help(command: list[str], capsys: pytest.CaptureFixtur
 def test_study_commands_have_help(capsys: pytest.CaptureFixture[str]) -> None:
     parser = build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
-    if "study" not in sub.choices:  # type: ignore[operator]
-        pytest.skip("no study commands in this build")
+    assert "study" in sub.choices  # type: ignore[operator]
     for study in ("channel", "team-size"):
         with pytest.raises(SystemExit) as exit_:
             main(["study", study, "--help"])
