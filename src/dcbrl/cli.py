@@ -96,7 +96,9 @@ def _execute(config: Any, base_dir: Path | None, out: Path, args: argparse.Names
     from dcbrl.experiments.report import build_report
     from dcbrl.experiments.runner import run_plan
     from dcbrl.experiments.teams import team_saver
+    from dcbrl.limits import check_path_text
 
+    check_path_text(out, "output folder")
     the_plan = plan(config, base_dir)
     backend = make_backend(args.backend, args.workers, args.address)
     summary = run_plan(
@@ -113,11 +115,11 @@ def _execute(config: Any, base_dir: Path | None, out: Path, args: argparse.Names
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from dcbrl.experiments.config import ExperimentConfig
+    from dcbrl.experiments.config import parse_config
 
-    config = ExperimentConfig(
-        name="paper", scenario="paper", seeds=args.seeds, episodes=args.episodes,
-        out=str(args.out),
+    config = parse_config(
+        {"name": "paper", "scenario": "paper", "seeds": args.seeds, "episodes": args.episodes,
+         "out": str(args.out)}, "reproduce",
     )
     return _execute(config, None, Path(args.out), args)
 
@@ -132,8 +134,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_report(args: argparse.Namespace) -> int:
     from dcbrl.experiments.report import build_report
+    from dcbrl.limits import check_path_text
 
-    for path in build_report(Path(args.folder)):
+    for path in build_report(check_path_text(args.folder, "results folder")):
         print(path)
     return 0
 
@@ -227,9 +230,10 @@ def _bad_input_errors() -> tuple[type[BaseException], ...]:
     from dcbrl.experiments.report import ReportError
     from dcbrl.experiments.store import StoreError
     from dcbrl.learners.io import TeamFileError
+    from dcbrl.limits import InputError
 
     return (ScenarioError, ConfigError, StoreError, UsageError, BackendUnavailable, ReportError,
-            TeamFileError)
+            TeamFileError, InputError)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

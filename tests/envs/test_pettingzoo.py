@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import warnings
 from typing import Any
 
@@ -19,29 +21,46 @@ UP, DOWN, LEFT, RIGHT = range(4)
 A0, A1 = "agent_0", "agent_1"
 
 
-@pytest.fixture(autouse=True)
-def _quiet_pettingzoo_advice() -> Any:
-    """PettingZoo's tests warn that Discrete observations are not arrays; that is by design."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="Observation is not a NumPy array")
-        yield
-
-
 def test_parallel_api() -> None:
-    parallel_api_test(GridWorldParallelEnv("paper"), num_cycles=300)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        parallel_api_test(GridWorldParallelEnv("paper"), num_cycles=300)
+    assert not [str(w.message) for w in caught if "NumPy array" in str(w.message)]
 
 
 def test_aec_api_through_parallel_to_aec() -> None:
-    api_test(parallel_to_aec(GridWorldParallelEnv("paper")), num_cycles=300)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        api_test(parallel_to_aec(GridWorldParallelEnv("paper")), num_cycles=300)
+    assert not [str(w.message) for w in caught if "NumPy array" in str(w.message)]
 
 
-def test_render_api() -> None:
+def test_render_api(capsys: pytest.CaptureFixture[str]) -> None:
     def env_fn(render_mode: str | None = None) -> Any:
-        # render_test builds a "human" env only to read its metadata; we have no window
-        mode = None if render_mode == "human" else render_mode
-        return parallel_to_aec(GridWorldParallelEnv("paper", render_mode=mode))
+        return parallel_to_aec(GridWorldParallelEnv("paper", render_mode=render_mode))
 
-    render_test(env_fn)
+    render_test(env_fn)  # PettingZoo's own test, "human" included, unmodified
+    assert GridWorldParallelEnv("paper").scenario.ascii(0) in capsys.readouterr().out
+
+
+def test_human_render_prints_the_grid(capsys: pytest.CaptureFixture[str]) -> None:
+    env = GridWorldParallelEnv("paper", render_mode="human")
+    env.reset()
+    env.step({A0: DOWN, A1: LEFT})
+    assert env.render() is None
+    assert capsys.readouterr().out == env.scenario.ascii(0, [5, 3]) + "\n\n"
+
+
+def test_import_dcbrl_alone_registers_without_numba() -> None:
+    code = (
+        "import sys, dcbrl\n"
+        "assert 'numba' not in sys.modules and 'pettingzoo' not in sys.modules\n"
+        "import pettingzoo\n"
+        "env = pettingzoo.make('parallel', 'dcbrl/GridWorld-v0', scenario='paper')\n"
+        "print(type(env).__name__, env.scenario.name)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["GridWorldParallelEnv", "paper"]
 
 
 def test_registry_make() -> None:
@@ -63,7 +82,9 @@ def test_spaces_and_agents() -> None:
         assert env.action_space(a) is env.action_space(a)
         assert env.observation_space(a) is env.observation_space(a)
     obs, infos = env.reset()
-    assert obs == {A0: 0, A1: 4} and all(isinstance(o, np.int64) for o in obs.values())
+    assert obs == {A0: 0, A1: 4}
+    assert all(isinstance(o, np.ndarray) and o.shape == () and o.dtype == np.int64
+               for o in obs.values())
     assert infos == {A0: {"episode": 0, "phase": 0}, A1: {"episode": 0, "phase": 0}}
     assert env.agents == [A0, A1]
 
@@ -80,7 +101,7 @@ def test_scenario_argument_forms(tmp_path: Any) -> None:
     assert env.possible_agents == [A0] and env.action_space(A0).n == 5
     assert env.observation_space(A0).n == 6
     with pytest.raises(ValueError, match="render_mode"):
-        GridWorldParallelEnv(render_mode="human")
+        GridWorldParallelEnv(render_mode="window")
 
 
 def test_an_agent_at_the_target_leaves_the_agents_list() -> None:

@@ -114,7 +114,7 @@ def test_save_writes_exactly_the_given_name(tmp_path: Path, saved: dict[str, Any
 def test_random_bytes_are_refused(tmp_path: Path) -> None:
     bad = tmp_path / "random.npz"
     bad.write_bytes(np.random.default_rng(0).bytes(4096))
-    with pytest.raises(TeamFileError, match="not a readable .npz team file"):
+    with pytest.raises(TeamFileError, match="not a team file: a team file is an .npz"):
         load_team(bad)
 
 
@@ -135,7 +135,7 @@ def test_foreign_npz_is_refused(tmp_path: Path) -> None:
     np.save(npy, np.arange(4))
     with pytest.raises(TeamFileError, match="single .npy array"):
         load_team(npy)
-    with pytest.raises(TeamFileError, match="no such file"):
+    with pytest.raises(TeamFileError, match="no such team file"):
         load_team(tmp_path / "missing.npz")
 
 
@@ -184,3 +184,32 @@ def test_arrays_that_do_not_fit_the_scenario_are_refused(
         load_team(rewrite(src, tmp_path / "nan.npz", q=q))
     with pytest.raises(TeamFileError, match="'q' has shape"):
         load_team(rewrite(saved["ma-lql"][0], tmp_path / "q1.npz", q=q[:1]))
+
+
+def test_hostile_files_are_named(tmp_path: Path, saved: dict[str, Any], paper: Scenario) -> None:
+    """A text file, a directory, deeply nested meta JSON, a meta beyond the limits, and an
+    array larger than its scenario allows are each refused with a message naming the problem."""
+    text = tmp_path / "notes.npz"
+    text.write_text("hello, not a team\n")
+    with pytest.raises(TeamFileError, match="not a team file.*starts with b'hell'"):
+        load_team(text)
+    with pytest.raises(TeamFileError, match="a directory, not a team file"):
+        load_team(tmp_path)
+    src = saved["ma-ql"][0]
+    e = entries(src)
+    e["meta"] = np.frombuffer(b"[" * 100_000 + b"]" * 100_000, dtype=np.uint8)
+    deep = tmp_path / "deep.npz"
+    np.savez(deep, allow_pickle=False, **e)
+    with pytest.raises(TeamFileError, match="nested too deeply"):
+        load_team(deep)
+    sc = paper.model_dump(mode="json")
+    for change, words in [({"width": 10**12}, "width"), ({"max_steps": 10**30}, "max_steps")]:
+        with pytest.raises(TeamFileError, match=words):
+            load_team(rewrite(src, tmp_path / "big.npz", meta_scenario=sc | change))
+    many = sc | {"width": 64, "height": 64, "agents": [
+        {"start": [r, c], "target": [63, 63]} for r in range(2) for c in range(33)][:65]}
+    with pytest.raises(TeamFileError, match="at most 64"):
+        load_team(rewrite(src, tmp_path / "65.npz", meta_scenario=many))
+    q = np.zeros((2, 25, 400))  # 100 times the bytes of the (2, 25, 4) table
+    with pytest.raises(TeamFileError, match="'q' holds .* bytes, more than"):
+        load_team(rewrite(src, tmp_path / "huge.npz", q=q))

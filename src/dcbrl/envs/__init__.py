@@ -1,7 +1,8 @@
 """Grid-world environments: scenarios, the batched core and the PettingZoo façade.
 
-Importing this package registers ``"dcbrl/GridWorld-v0"`` with PettingZoo's registry (PettingZoo
-1.27 does not load the ``pettingzoo.envs`` entry-point group by itself).
+``import dcbrl`` already registers ``"dcbrl/GridWorld-v0"`` with PettingZoo's registry, lazily
+(`dcbrl.register_envs`; PettingZoo 1.27 loads no entry-point group by itself); importing this
+package, which imports PettingZoo, completes it.
 """
 
 from dcbrl.envs.grid import GridWorlds, StepResult

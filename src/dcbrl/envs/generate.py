@@ -1,21 +1,41 @@
 """Seeded obstacle generators for large maps [ours]: crater fields and a sweeping dust-storm band,
 and helpers that build large scenarios (agents at a lander, any team size) and write them as TOML.
 
-The generator is data in the scenario (see `dcbrl.envs.scenario.Generator`), so a map is the same
-on every machine. Solvability is not guaranteed here: the scenario validator checks it with BFS
-and refuses a layout in which some agent cannot reach its target.
+The generator is data in the scenario (`Generator`, a phase's ``[phases.generator]`` table), so a
+map is the same on every machine. Solvability is not guaranteed here: the scenario validator
+checks it with BFS and refuses a layout in which some agent cannot reach its target.
 """
 
 from __future__ import annotations
 
 import json
-from typing import TYPE_CHECKING, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt
 
-if TYPE_CHECKING:
-    from dcbrl.envs.scenario import Generator
+from dcbrl.limits import MAX_SEED, MAX_SIDE
+
+
+class Generator(BaseModel):
+    """A seeded obstacle generator for a phase: crater fields and a sweeping dust-storm band [ours].
+
+    Craters are discs of ``crater_radius`` cells placed at random until ``density`` of the grid is
+    covered; the storm is a band of ``storm_width`` columns (or rows) starting at ``storm_offset``.
+    Cells of starts and targets, and their 4-neighbours, are always kept free. Sizes are at most
+    the largest grid side (`dcbrl.limits.MAX_SIDE`), the seed a SQLite INTEGER.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    seed: Annotated[StrictInt, Field(ge=0, le=MAX_SEED)] = 0
+    density: Annotated[StrictFloat | StrictInt, Field(ge=0, lt=1)] = 0.0
+    crater_radius: Annotated[StrictInt, Field(ge=0, le=MAX_SIDE)] = 1
+    storm_width: Annotated[StrictInt, Field(ge=0, le=MAX_SIDE)] = 0
+    storm_offset: Annotated[StrictInt, Field(ge=0, le=MAX_SIDE)] = 0
+    storm_axis: Literal["column", "row"] = "column"
+    storm_gap: Annotated[StrictInt, Field(ge=0, le=8)] = 2
 
 
 def generate_obstacles(
@@ -30,11 +50,16 @@ def generate_obstacles(
     grid = np.zeros((height, width), dtype=bool)
     rows, cols = np.mgrid[0:height, 0:width]
     target_cells = int(gen.density * height * width)
+    rad = gen.crater_radius
+    covered = 0  # grid.sum(), kept up to date (only the crater's bounding box is touched)
     for _ in range(100 * height * width):
-        if grid.sum() >= target_cells:
+        if covered >= target_cells:
             break
         r, c = int(rng.integers(height)), int(rng.integers(width))
-        grid |= (rows - r) ** 2 + (cols - c) ** 2 <= gen.crater_radius**2
+        box = np.s_[max(r - rad, 0) : r + rad + 1, max(c - rad, 0) : c + rad + 1]
+        disc = (rows[box] - r) ** 2 + (cols[box] - c) ** 2 <= rad**2
+        covered += int((disc & ~grid[box]).sum())
+        grid[box] |= disc
     if gen.storm_width > 0:
         lo, hi = gen.storm_offset, gen.storm_offset + gen.storm_width
         across, along = (cols, rows) if gen.storm_axis == "column" else (rows, cols)

@@ -3,8 +3,9 @@
 The dynamics are those of `dcbrl.envs.grid.GridWorlds` (SPEC section 1); this module only maps
 them onto the PettingZoo API so that any PettingZoo learner can use the environment (DESIGN.md).
 
-- Agents are ``agent_0 .. agent_{N-1}``; observations are ``np.int64`` cell codes in
-  ``Discrete(scenario.n_observations)``, actions ``Discrete(scenario.n_actions)``.
+- Agents are ``agent_0 .. agent_{N-1}``; observations are 0-d ``np.int64`` arrays holding the
+  cell code in ``Discrete(scenario.n_observations)`` (NumPy arrays, as PettingZoo's API test
+  expects; ``int(obs)`` gives the code), actions ``Discrete(scenario.n_actions)``.
 - An agent that reaches its target is terminated and leaves ``self.agents`` (it takes no further
   actions, SPEC: "stays there"). When the episode ends (success, failure, truncation at the step
   cap) every remaining agent is terminated (success, failure) or truncated (step cap) and
@@ -18,8 +19,12 @@ them onto the PettingZoo API so that any PettingZoo learner can use the environm
 - The environment has no randomness; ``reset(seed=s)`` seeds the agents' action and observation
   spaces (agent ``i`` with ``s + i``), so that ``action_space(agent).sample()`` is reproducible.
 
-Import `dcbrl.envs` to register ``"dcbrl/GridWorld-v0"`` with PettingZoo's registry, then
-``pettingzoo.make("parallel", "dcbrl/GridWorld-v0", scenario="paper")``.
+- Render modes: ``"human"`` prints the text grid to the terminal (as Gymnasium's toy-text
+  environments do) and returns None, ``"ansi"`` returns that text, ``"rgb_array"`` an image.
+
+``import dcbrl`` registers ``"dcbrl/GridWorld-v0"`` with PettingZoo's registry (see
+`dcbrl.register_envs`); then ``pettingzoo.make("parallel", "dcbrl/GridWorld-v0",
+scenario="paper")``.
 """
 
 from __future__ import annotations
@@ -29,17 +34,19 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
-import pettingzoo
 from gymnasium import spaces
 from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
+from dcbrl import ENV_ID, register_envs
 from dcbrl.envs.grid import GridWorlds, StepResult
 from dcbrl.envs.scenario import Scenario, load_scenario
 
-#: The id under which `register_envs` registers the environment (parallel and AEC registries).
-ENV_ID = "dcbrl/GridWorld-v0"
+__all__ = ["ENV_ID", "GridWorldParallelEnv", "env", "register_envs"]
+
+#: An observation: a 0-d int64 array holding o^p (the cell code).
+Obs = NDArray[np.int64]
 
 #: Pixels per cell side in ``rgb_array`` renders.
 CELL_PX = 16
@@ -63,7 +70,8 @@ class GridWorldParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo shi
 
     metadata: ClassVar[dict[str, Any]] = {
         "name": "dcbrl_gridworld_v0",
-        "render_modes": ["ansi", "rgb_array"],
+        "render_modes": ["human", "ansi", "rgb_array"],
+        "render_fps": 4,
         "is_parallelizable": True,
     }
 
@@ -118,7 +126,7 @@ class GridWorldParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo shi
 
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[dict[str, np.int64], dict[str, dict[str, Any]]]:
+    ) -> tuple[dict[str, Obs], dict[str, dict[str, Any]]]:
         """Start an episode (the next one after an ended episode; see the module docstring)."""
         if seed is not None:
             for i, agent in enumerate(self.possible_agents):
@@ -131,7 +139,7 @@ class GridWorldParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo shi
         self._ended = False
         self.agents = self.possible_agents[:]
         obs = self.core.observe()[0]
-        observations = {a: np.int64(obs[self._index[a]]) for a in self.agents}
+        observations = {a: np.array(obs[self._index[a]], dtype=np.int64) for a in self.agents}
         infos = {a: {"episode": episode, "phase": self.phase} for a in self.agents}
         return observations, infos
 
@@ -155,7 +163,7 @@ class GridWorldParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo shi
     def step(
         self, actions: dict[str, Any]
     ) -> tuple[
-        dict[str, np.int64],
+        dict[str, Obs],
         dict[str, float],
         dict[str, bool],
         dict[str, bool],
@@ -181,7 +189,7 @@ class GridWorldParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo shi
         observations, rewards, terminations, truncations, infos = {}, {}, {}, {}, {}
         for agent in live:
             i = self._index[agent]
-            observations[agent] = np.int64(res.next_obs[0, i])
+            observations[agent] = np.array(res.next_obs[0, i], dtype=np.int64)
             rewards[agent] = float(res.rewards[0, i])
             terminations[agent] = bool(res.absorbing[0, i])
             truncations[agent] = bool(res.truncated[0]) and not terminations[agent]
@@ -208,9 +216,13 @@ class GridWorldParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo shi
 
     # ---- rendering ---------------------------------------------------------------------------
     def render(self) -> str | NDArray[np.uint8] | None:
-        """The current grid: text (``ansi``) or an H x W x 3 uint8 image (``rgb_array``)."""
+        """The current grid: printed (``human``, returns None), text (``ansi``) or an
+        H x W x 3 uint8 image (``rgb_array``)."""
         if self.render_mode is None:
             warnings.warn("render() called with render_mode=None", stacklevel=2)
+            return None
+        if self.render_mode == "human":
+            print(self.scenario.ascii(self.phase, self.positions) + "\n", flush=True)
             return None
         if self.render_mode == "ansi":
             return self.scenario.ascii(self.phase, self.positions)
@@ -255,11 +267,3 @@ def _fill(
 def env(**kwargs: Any) -> Any:
     """The AEC version (PettingZoo's ``parallel_to_aec`` over `GridWorldParallelEnv`)."""
     return parallel_to_aec(GridWorldParallelEnv(**kwargs))
-
-
-def register_envs() -> None:
-    """Register ``dcbrl/GridWorld-v0`` in PettingZoo's parallel and AEC registries (idempotent)."""
-    if ENV_ID not in pettingzoo.parallel_registry:
-        pettingzoo.register("parallel", ENV_ID, entry_point=f"{__name__}:GridWorldParallelEnv")
-    if ENV_ID not in pettingzoo.aec_registry:
-        pettingzoo.register("aec", ENV_ID, entry_point=f"{__name__}:env")

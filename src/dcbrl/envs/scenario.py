@@ -31,6 +31,7 @@ while at their defaults, so existing scenarios keep their identity hashes (and s
 
 from __future__ import annotations
 
+import math
 import tomllib
 from collections import deque
 from functools import cached_property
@@ -44,10 +45,10 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    PlainValidator,
     SerializationInfo,
     SerializerFunctionWrapHandler,
     StrictBool,
-    StrictFloat,
     StrictInt,
     ValidationError,
     model_serializer,
@@ -55,17 +56,45 @@ from pydantic import (
 )
 
 from dcbrl.comms.channel import ChannelConfig
+from dcbrl.envs.generate import Generator, generate_obstacles
+from dcbrl.limits import (
+    MAX_AGENTS,
+    MAX_EPISODES,
+    MAX_PHASES,
+    MAX_REWARD,
+    MAX_SIDE,
+    MAX_STEPS,
+    InputError,
+    check_channel,
+    describe,
+    read_text_file,
+)
 
 Cell = tuple[StrictInt, StrictInt]
 PositiveInt = Annotated[StrictInt, Field(gt=0)]
-Number = StrictFloat | StrictInt
+
+
+def _reward(value: Any) -> float | int:
+    """A finite reward in [-MAX_REWARD, MAX_REWARD]; ints stay ints (stable scenario hashes)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"a reward must be a number, got {value!r}")
+    if isinstance(value, float) and math.isnan(value):
+        raise ValueError("a reward must be a finite number, got NaN (not a number)")
+    if isinstance(value, float) and math.isinf(value):
+        raise ValueError(f"a reward must be a finite number, got {value}")
+    if not -MAX_REWARD <= value <= MAX_REWARD:
+        raise ValueError(f"a reward must be in -{MAX_REWARD:g}..{MAX_REWARD:g}, got {value!r}")
+    return value
+
+
+Reward = Annotated[float | int, PlainValidator(_reward)]
 
 #: Action codes of Discrete(4) (+ optional "stay"): (row delta, column delta).
 MOVES: tuple[tuple[int, int], ...] = ((-1, 0), (1, 0), (0, -1), (0, 1), (0, 0))
 ACTION_NAMES: tuple[str, ...] = ("up", "down", "left", "right", "stay")
 
 
-class ScenarioError(ValueError):
+class ScenarioError(InputError):
     """A scenario file that cannot be read or is not a valid scenario; the message says why."""
 
 
@@ -80,37 +109,22 @@ class Agent(_Model):
     target: Cell
 
 
-class Generator(_Model):
-    """A seeded obstacle generator for a phase: crater fields and a sweeping dust-storm band [ours].
-
-    Craters are discs of ``crater_radius`` cells placed at random until ``density`` of the grid is
-    covered; the storm is a band of ``storm_width`` columns (or rows) starting at ``storm_offset``.
-    Cells of starts and targets, and their 4-neighbours, are always kept free.
-    """
-
-    seed: StrictInt = 0
-    density: Annotated[Number, Field(ge=0, lt=1)] = 0.0
-    crater_radius: Annotated[StrictInt, Field(ge=0)] = 1
-    storm_width: Annotated[StrictInt, Field(ge=0)] = 0
-    storm_offset: Annotated[StrictInt, Field(ge=0)] = 0
-    storm_axis: Literal["column", "row"] = "column"
-    storm_gap: Annotated[StrictInt, Field(ge=0)] = 2
-
-
 class Phase(_Model):
     """A phase of the obstacle schedule: how many episodes it lasts, its obstacle cells [paper]."""
 
-    episodes: PositiveInt
-    obstacles: list[Cell] = Field(default_factory=list)
+    episodes: Annotated[StrictInt, Field(gt=0, le=MAX_EPISODES)]
+    obstacles: Annotated[list[Cell], Field(max_length=4 * MAX_SIDE**2)] = Field(
+        default_factory=list
+    )
     generator: Generator | None = None
 
 
 class Rewards(_Model):
     """Per-agent rewards [paper]: hitting an obstacle, reaching the target, any other move."""
 
-    obstacle: Number = -100.0
-    target: Number = 100.0
-    step: Number = -1.0
+    obstacle: Reward = -100.0
+    target: Reward = 100.0
+    step: Reward = -1.0
 
 
 class Options(_Model):
@@ -140,16 +154,24 @@ class Scenario(_Model):
 
     name: str = "custom"
     description: str = ""
-    width: PositiveInt
-    height: PositiveInt
-    max_steps: PositiveInt = 100
-    agents: Annotated[list[Agent], Field(min_length=1)]
-    phases: Annotated[list[Phase], Field(min_length=1)]
+    width: Annotated[StrictInt, Field(gt=0, le=MAX_SIDE)]
+    height: Annotated[StrictInt, Field(gt=0, le=MAX_SIDE)]
+    max_steps: Annotated[StrictInt, Field(gt=0, le=MAX_STEPS)] = 100
+    agents: Annotated[list[Agent], Field(min_length=1, max_length=MAX_AGENTS)]
+    phases: Annotated[list[Phase], Field(min_length=1, max_length=MAX_PHASES)]
     rewards: Rewards = Rewards()
     options: Options = Options()
     #: Default channel of experiments on this scenario (None: no faults); an experiment's
     #: ``[channel]`` keys override it.
     channel: ChannelConfig | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _strict_channel(cls, data: Any) -> Any:
+        """The channel fields strictly and within the limits (`dcbrl.limits.check_channel`)."""
+        if isinstance(data, dict):
+            check_channel(data.get("channel"))
+        return data
 
     @model_serializer(mode="wrap")
     def _drop_defaults(
@@ -215,8 +237,6 @@ class Scenario(_Model):
     @cached_property
     def obstacle_masks(self) -> NDArray[np.bool_]:
         """Obstacles of every phase as a boolean array [P, W*H]."""
-        from dcbrl.envs.generate import generate_obstacles
-
         masks = np.zeros((len(self.phases), self.n_cells), dtype=bool)
         keep = {a.start for a in self.agents} | {a.target for a in self.agents}
         for i, phase in enumerate(self.phases):
@@ -253,6 +273,12 @@ class Scenario(_Model):
     # ---- validation that needs the whole model -----------------------------------------------
     @model_validator(mode="after")
     def _check_layout(self) -> Scenario:
+        if self.total_episodes > MAX_EPISODES:
+            raise ValueError(
+                f"phases: {self.total_episodes} episodes in all, more than the {MAX_EPISODES} "
+                "allowed"
+            )
+
         def on_grid(cell: tuple[int, int]) -> bool:
             return 0 <= cell[0] < self.height and 0 <= cell[1] < self.width
 
@@ -421,14 +447,7 @@ def _unmatched_targets(reach: list[list[int]], n_agents: int) -> list[int]:
 
 def format_validation_error(err: ValidationError, source: str) -> str:
     """One line per problem, naming the field path: what a user needs to fix the file."""
-    lines = [f"{source}: invalid scenario"]
-    for e in err.errors():
-        loc = ".".join(str(x) for x in e["loc"]) or "(top level)"
-        msg = e["msg"].removeprefix("Value error, ")
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key"
-        lines.append(f"  {loc}: {msg}")
-    return "\n".join(lines)
+    return f"{source}: invalid scenario\n" + describe(err, "  ")
 
 
 def parse_scenario(data: dict[str, Any], source: str = "scenario") -> Scenario:
@@ -453,18 +472,16 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if isinstance(name_or_path, str) and name_or_path in preset_names():
         text = (resources.files("dcbrl.envs") / "presets" / f"{name_or_path}.toml").read_text()
     else:
-        path = Path(name_or_path)
-        if not path.is_file():
-            raise ScenarioError(
-                f"{source}: no such scenario file, and not a preset (presets: "
-                f"{', '.join(preset_names())})"
-            )
         try:
-            text = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as err:
-            raise ScenarioError(f"{source}: cannot read the file ({err})") from None
+            text = read_text_file(name_or_path, "scenario file")
+        except InputError as err:
+            hint = f", and not a preset (presets: {', '.join(preset_names())})"
+            missing = str(err).endswith("no such scenario file")
+            raise ScenarioError(f"{err}{hint if missing else ''}") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"{source}: not valid TOML ({err})") from None
+    except RecursionError:
+        raise ScenarioError(f"{source}: not valid TOML (nested too deeply)") from None
     return parse_scenario(data, source)

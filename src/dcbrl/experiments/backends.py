@@ -115,7 +115,13 @@ class RayBackend:
             kwargs: dict[str, Any] = {"address": address} if address else {}
             if not address and workers:
                 kwargs["num_cpus"] = workers
-            ray.init(log_to_driver=False, include_dashboard=False, **kwargs)
+            if address:
+                _probe_ray_address(address)
+            try:
+                ray.init(log_to_driver=False, include_dashboard=False, **kwargs)
+            except (ConnectionError, TimeoutError, RuntimeError, ValueError) as err:
+                where = f" at {address!r}" if address else ""
+                raise BackendUnavailable(f"cannot start or reach Ray{where}: {err}") from None
 
     def run(self, jobs: Sequence[Job], on_result: ResultFn, on_progress: ProgressFn) -> None:
         ray = self.ray
@@ -149,6 +155,35 @@ class RayBackend:
             for ref in refs:
                 ray.cancel(ref, force=True)
             raise
+
+
+#: Seconds to wait for a Ray cluster's address to accept a connection.
+RAY_CONNECT_TIMEOUT_S = 5.0
+
+
+def _probe_ray_address(address: str) -> None:
+    """Fail fast (BackendUnavailable naming `address`) when nothing listens at a Ray cluster's
+    ``host:port`` (or ``ray://host:port``); ``ray.init`` itself retries for minutes. The special
+    addresses ``auto`` and ``local`` are left to Ray."""
+    import socket
+
+    if address in ("auto", "local"):
+        return
+    hostport = address.removeprefix("ray://").rstrip("/")
+    host, sep, port_text = hostport.rpartition(":")
+    if not sep or not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
+        raise BackendUnavailable(
+            f"Ray address {address!r}: expected host:port, ray://host:port, auto or local"
+        )
+    try:
+        with socket.create_connection((host.strip("[]"), int(port_text)),
+                                      timeout=RAY_CONNECT_TIMEOUT_S):
+            pass
+    except OSError as err:
+        raise BackendUnavailable(
+            f"no Ray cluster reachable at {address!r} ({err.strerror or err}); start one with "
+            "`ray start --head`, or omit --address for a local instance"
+        ) from None
 
 
 def make_backend(name: str, workers: int | None = None, address: str | None = None) -> Backend:

@@ -11,43 +11,110 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PlainValidator,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from dcbrl.comms.channel import ChannelConfig
 from dcbrl.envs.scenario import Scenario, ScenarioError, load_scenario
 from dcbrl.learners import ALGORITHMS, make_params
 from dcbrl.learners.params import LearnerParams
+from dcbrl.limits import (
+    MAX_EPISODES,
+    MAX_RUNS,
+    MAX_SEED,
+    MAX_SEEDS,
+    MAX_VARIANTS,
+    InputError,
+    check_channel,
+    check_path_text,
+    describe,
+    read_text_file,
+)
 
 Scalar = bool | int | float | str | None
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """An experiment config that cannot be read or is invalid; the message names the problem."""
 
 
+def _seeds(value: Any) -> int | list[int]:
+    """`seeds`: a count 1..MAX_SEEDS, or a list of 1..MAX_SEEDS distinct seeds in 0..MAX_SEED.
+
+    One message for every wrong shape (not pydantic's one per union member); a count is kept as a
+    count, so ``seeds = 10**9`` is refused without building a list.
+    """
+    shape = (f"a count 1..{MAX_SEEDS} or a list of at most {MAX_SEEDS} distinct whole numbers "
+             f"in 0..2**63-1")
+    if isinstance(value, int) and not isinstance(value, bool):
+        if not 1 <= value <= MAX_SEEDS:
+            raise ValueError(f"must be {shape}; the count {value} is out of range")
+        return value
+    if not isinstance(value, list):
+        raise ValueError(f"must be {shape}, got {value!r}"[:200])
+    if not value:
+        raise ValueError("an empty list of seeds")
+    if len(value) > MAX_SEEDS:
+        raise ValueError(f"{len(value)} seeds, more than the {MAX_SEEDS} allowed")
+    for i, s in enumerate(value):
+        if isinstance(s, bool) or not isinstance(s, int) or not 0 <= s <= MAX_SEED:
+            raise ValueError(f"must be {shape}; seeds[{i}] is {s!r}"[:200])
+    if len(set(value)) != len(value):
+        raise ValueError("a seed is repeated")
+    return list(value)
+
+
+def _out(value: Any) -> str:
+    """`out`: a folder path (no NUL, names of at most 255 bytes)."""
+    if not isinstance(value, str):
+        raise ValueError(f"must be a folder path (a string), got {value!r}"[:200])
+    try:
+        check_path_text(value, "folder")
+    except InputError as err:
+        raise ValueError(str(err)) from None
+    return value
+
+
+Count = Annotated[int, Field(gt=0, le=MAX_SEEDS)]
+
+
 class ExperimentConfig(BaseModel):
-    """An experiment: a scenario, algorithms with parameters (lists sweep), seeds and episodes."""
+    """An experiment: a scenario, algorithms with parameters (lists sweep), seeds and episodes.
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    Strict types (``seeds = true`` or ``chunk = "5"`` are refused) and the limits of
+    `dcbrl.limits` for every number.
+    """
 
-    name: str = "experiment"
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    name: Annotated[str, Field(max_length=200)] = "experiment"
     scenario: str = Field("paper", description="preset name or path to a scenario TOML")
-    seeds: Annotated[int, Field(gt=0)] | list[Annotated[int, Field(ge=0)]] = Field(
+    seeds: Annotated[int | list[int], PlainValidator(_seeds)] = Field(
         30, description="a count N (seeds 0..N-1) or an explicit list of seeds"
     )
-    episodes: Annotated[int, Field(gt=0)] | None = Field(
+    episodes: Annotated[int, Field(gt=0, le=MAX_EPISODES)] | None = Field(
         None, description="episodes per run; default: the scenario's phases summed"
     )
-    out: str = Field("results/experiment", description="output folder")
-    chunk: Annotated[int, Field(gt=0)] = Field(
+    out: Annotated[str, PlainValidator(_out)] = Field(
+        "results/experiment", description="output folder"
+    )
+    chunk: Count = Field(
         5, description="seeds per job; a job runs its seeds one after another in one process"
     )
-    save_teams: Annotated[int, Field(ge=0)] = Field(
+    save_teams: Annotated[int, Field(ge=0, le=MAX_SEEDS)] = Field(
         1, description="save the trained teams of the first k seeds of each variant"
     )
     channel: dict[str, Scalar | list[Scalar]] = Field(default_factory=dict)
@@ -67,15 +134,13 @@ class ExperimentConfig(BaseModel):
                 raise ValueError(f"unknown algorithm {name!r} (known: {', '.join(ALGORITHMS)})")
         return v
 
-    @field_validator("seeds")
+    @model_validator(mode="before")
     @classmethod
-    def _distinct_seeds(cls, v: int | list[int]) -> int | list[int]:
-        if isinstance(v, list):
-            if not v:
-                raise ValueError("an empty list of seeds")
-            if len(set(v)) != len(v):
-                raise ValueError("a seed is repeated")
-        return v
+    def _strict_channel(cls, data: Any) -> Any:
+        """Every channel value (each element of a sweep list) strictly within its limits."""
+        if isinstance(data, dict):
+            check_channel(data.get("channel"), sweep=True, unknown="unknown parameter")
+        return data
 
     @property
     def seed_list(self) -> list[int]:
@@ -121,6 +186,14 @@ def _product(values: dict[str, Scalar | list[Scalar]], prefix: str) -> list[dict
     """Cartesian product of the list-valued entries; each dict maps name -> one value."""
     keys = list(values)
     choices = [v if isinstance(v, list) else [v] for v in values.values()]
+    size = 1
+    for c in choices:
+        size *= len(c)
+        if size > MAX_VARIANTS:
+            raise ConfigError(
+                f"{prefix.rstrip('.')}: the lists sweep more than {MAX_VARIANTS} combinations "
+                f"({' x '.join(str(len(x)) for x in choices)})"
+            )
     for k, c in zip(keys, choices, strict=True):
         if not c:
             raise ConfigError(f"{prefix}{k}: an empty list of values")
@@ -129,21 +202,13 @@ def _product(values: dict[str, Scalar | list[Scalar]], prefix: str) -> list[dict
     return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*choices)]
 
 
-def _format(err: ValidationError, where: str) -> str:
-    lines = []
-    for e in err.errors():
-        loc = ".".join(str(x) for x in e["loc"])
-        msg = "unknown parameter" if e["type"] == "extra_forbidden" else e["msg"]
-        lines.append(f"{where}{loc}: {msg.removeprefix('Value error, ')}")
-    return "\n".join(lines)
-
-
 def plan(config: ExperimentConfig, base_dir: Path | None = None) -> Plan:
     """Resolve the scenario, validate every variant's parameters and list the runs."""
     scenario_ref: str | Path = config.scenario
-    if base_dir is not None and (base_dir / config.scenario).is_file():
-        scenario_ref = base_dir / config.scenario
     try:
+        check_path_text(config.scenario, "scenario")
+        if base_dir is not None and (base_dir / config.scenario).exists():
+            scenario_ref = base_dir / config.scenario
         scenario = load_scenario(scenario_ref)
     except ScenarioError as err:
         raise ConfigError(f"scenario: {err}") from None
@@ -154,6 +219,16 @@ def plan(config: ExperimentConfig, base_dir: Path | None = None) -> Plan:
         channel_values.update(scenario.channel.model_dump(mode="json"))
     channel_values.update(config.channel)
     channels = _product(channel_values, "channel.")
+    n_variants = len(channels) * sum(
+        math.prod(len(v) if isinstance(v, list) else 1 for v in raw.values())
+        for raw in config.algorithms.values()
+    )
+    n_runs = n_variants * len(config.seed_list)
+    if n_variants > MAX_VARIANTS or n_runs > MAX_RUNS:
+        raise ConfigError(
+            f"{n_variants} variants x {len(config.seed_list)} seeds = {n_runs} runs; at most "
+            f"{MAX_VARIANTS} variants and {MAX_RUNS} runs are allowed"
+        )
     variants: list[Variant] = []
     for algorithm, raw in config.algorithms.items():
         swept = {k for k, v in raw.items() if isinstance(v, list)}
@@ -162,12 +237,14 @@ def plan(config: ExperimentConfig, base_dir: Path | None = None) -> Plan:
             try:
                 params = make_params(algorithm, values)
             except ValidationError as err:
-                raise ConfigError(_format(err, f"algorithms.{algorithm}.")) from None
+                raise ConfigError(
+                    describe(err, f"algorithms.{algorithm}.", "unknown parameter")
+                ) from None
             for ch in channels:
                 try:
                     channel = ChannelConfig.model_validate(ch)
                 except ValidationError as err:
-                    raise ConfigError(_format(err, "channel.")) from None
+                    raise ConfigError(describe(err, "channel.", "unknown parameter")) from None
                 label = {k: values[k] for k in sorted(swept)}
                 label |= {f"channel.{k}": ch[k] for k in sorted(swept_ch)}
                 variants.append(Variant(algorithm, params, channel, label))
@@ -207,18 +284,21 @@ def parse_config(data: dict[str, Any], source: str = "config") -> ExperimentConf
     try:
         return ExperimentConfig.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(f"{source}: invalid experiment\n" + _format(err, "  ")) from None
+        raise ConfigError(
+            f"{source}: invalid experiment\n" + describe(err, "  ", "unknown key")
+        ) from None
 
 
 def load_config(path: str | Path) -> ExperimentConfig:
     """Read and validate an experiment TOML file."""
-    p = Path(path)
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: no such experiment file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{p}: cannot read the file ({err})") from None
+        text = read_text_file(path, "experiment file")
+    except InputError as err:
+        raise ConfigError(str(err)) from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{p}: not valid TOML ({err})") from None
-    return parse_config(data, str(p))
+        raise ConfigError(f"{path}: not valid TOML ({err})") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML (nested too deeply)") from None
+    return parse_config(data, str(path))

@@ -1,11 +1,14 @@
 """Watch a trained team play one episode: frames in the terminal, optionally an animated GIF.
 
 The team is loaded from its file (`dcbrl.learners.io`), then plays greedily by default: epsilon
-0 and, for DCBRL, the case base tried first at every step (p_cb = 1), falling back to Q.
+0 and, for DCBRL, the case base tried first at every step (p_cb = 1), falling back to Q. Without
+`gif` no frame is kept; with it, only the agents' cells of each step are kept (not RGB images)
+and the GIF is drawn at the end.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
@@ -18,7 +21,33 @@ from dcbrl.envs.pettingzoo_env import GridWorldParallelEnv
 from dcbrl.envs.scenario import ScenarioError, load_scenario
 from dcbrl.learners import make_learner
 from dcbrl.learners.io import load_team
+from dcbrl.limits import InputError, check_output_dir, check_path_text
 from dcbrl.streams import world_generators
+
+#: Longest pause between frames, seconds.
+MAX_DELAY_S = 10.0
+#: Most frames in a GIF; a longer episode is shown every k-th step (and its last), so that the
+#: images Pillow holds stay bounded (a 64 x 64 grid is about 1 MB a frame).
+MAX_GIF_FRAMES = 1000
+
+
+def check_replay_args(gif: Path | None, delay: float) -> None:
+    """Refuse, before the team is read, a GIF path that cannot be written and a bad delay."""
+    if isinstance(delay, bool) or not isinstance(delay, int | float) or not math.isfinite(delay):
+        raise InputError(f"--delay must be a finite number of seconds, got {delay!r}")
+    if not 0 <= delay <= MAX_DELAY_S:
+        raise InputError(f"--delay must be in 0..{MAX_DELAY_S:g} seconds, got {delay!r}")
+    if gif is None:
+        return
+    check_path_text(gif, "--gif")
+    if gif.suffix.lower() != ".gif":
+        raise InputError(f"--gif {str(gif)!r}: the file name must end in .gif")
+    folder = gif.parent
+    if not folder.is_dir():
+        raise InputError(f"--gif {str(gif)!r}: no folder {str(folder)!r} to write it into")
+    check_output_dir(folder, "--gif folder")
+    if gif.is_dir():
+        raise InputError(f"--gif {str(gif)!r}: a directory, not a file name")
 
 
 def replay(
@@ -31,6 +60,7 @@ def replay(
     out: TextIO = sys.stdout,
 ) -> dict[str, object]:
     """Play one episode of phase `phase` (1-based; default the last); returns its outcome."""
+    check_replay_args(gif, delay)
     team = load_team(team_file)
     sc = team.scenario if scenario is None else load_scenario(scenario)
     if (sc.n_agents, sc.n_observations, sc.n_actions) != (
@@ -50,7 +80,7 @@ def replay(
     learner.load_state(team.learner.state())
     env = GridWorldParallelEnv(sc, render_mode="ansi")
     env.reset(options={"phase": p - 1})
-    frames: list[NDArray[np.uint8]] = [env.rgb_frame()]
+    cells: list[list[int]] = [env.positions] if gif is not None else []
     write = out.write
     title = f"{team.algorithm} (seed {team.meta.get('seed')}) on {sc.name}, phase {p}"
     total, steps = 0.0, 0
@@ -66,7 +96,8 @@ def replay(
         total += sum(rewards.values())
         steps += 1
         info = next(iter(infos.values()), info)
-        frames.append(env.rgb_frame())
+        if gif is not None:
+            cells.append(env.positions)
         if delay > 0:
             time.sleep(delay)
     outcome = "success" if info.get("success") else (
@@ -74,10 +105,28 @@ def replay(
     write(f"\x1b[2J\x1b[H{title}, step {steps}, team return {total:g}\n{env.render()}\n"
           f"{outcome} after {steps} steps, team return {total:g}\n")
     if gif is not None:
-        from PIL import Image
-
-        big = Image.Resampling.NEAREST
-        images = [Image.fromarray(f).resize((f.shape[1] * 2, f.shape[0] * 2), big) for f in frames]
-        images[0].save(gif, save_all=True, append_images=images[1:], duration=400, loop=0)
+        _save_gif(env, cells, gif)
         write(f"saved {gif}\n")
     return {"outcome": outcome, "steps": steps, "team_return": total}
+
+
+def _save_gif(env: GridWorldParallelEnv, cells: list[list[int]], gif: Path) -> None:
+    """Draw each step's frame from the agents' cells (palette images, 1 byte a pixel) and save."""
+    from PIL import Image
+
+    def frame(positions: list[int]) -> Image.Image:
+        env.core.pos[0] = positions
+        rgb: NDArray[np.uint8] = env.rgb_frame()
+        image = Image.fromarray(rgb)
+        if big:  # small grids are drawn at twice the size
+            image = image.resize((rgb.shape[1] * 2, rgb.shape[0] * 2), Image.Resampling.NEAREST)
+        return image.quantize(colors=16, method=Image.Quantize.FASTOCTREE)
+
+    step = -(-len(cells) // MAX_GIF_FRAMES)
+    shown = cells[::step] + ([cells[-1]] if (len(cells) - 1) % step else [])
+    big = env.scenario.width <= 32 and env.scenario.height <= 32
+    images = [frame(p) for p in shown]
+    try:
+        images[0].save(gif, save_all=True, append_images=images[1:], duration=400, loop=0)
+    except OSError as err:
+        raise InputError(f"--gif {str(gif)!r}: cannot be written ({err.strerror or err})") from None

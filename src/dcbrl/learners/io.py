@@ -25,6 +25,7 @@ from pydantic import ValidationError
 from dcbrl.envs.scenario import Scenario, format_validation_error
 from dcbrl.learners import Learner, make_learner, make_params
 from dcbrl.learners.params import ALGORITHMS, LearnerParams
+from dcbrl.limits import MAX_META_BYTES, MAX_SEED, InputError, check_input_file, describe
 from dcbrl.streams import world_generators
 
 FORMAT = "dcbrl-team"
@@ -40,7 +41,7 @@ META_FIELDS = (
 _AXES = {3: "agents, observations", 4: "agents, observations, actions"}
 
 
-class TeamFileError(ValueError):
+class TeamFileError(InputError):
     """A file that is not a readable, valid dcbrl team file; the message says what is wrong."""
 
 
@@ -115,21 +116,58 @@ def save_team(
     return target
 
 
-def _read_archive(path: Path) -> dict[str, NDArray[Any]]:
-    """Every entry of the archive, read eagerly; any failure of zipfile/numpy -> TeamFileError."""
-    if not path.is_file():
-        raise TeamFileError(f"{path}: no such file")
+#: The first bytes of a zip archive (an .npz file is one).
+_ZIP_MAGIC = b"PK\x03\x04"
+#: Bytes an .npy entry may hold beyond its array's data (the header).
+_NPY_HEADER_SLACK = 64 * 1024
+
+
+def _open_archive(path: Path) -> np.lib.npyio.NpzFile:
+    """The archive, opened lazily (entries are read one by one, after their size is checked)."""
     try:
-        archive = np.load(path, allow_pickle=False)
-        if not isinstance(archive, np.lib.npyio.NpzFile):  # a plain .npy file gives an array
-            raise TeamFileError(f"{path}: a single .npy array, not an .npz team file")
-        with archive:
-            return {name: archive[name] for name in archive.files}
-    except TeamFileError:
-        raise
-    except Exception as err:  # zipfile.BadZipFile, zlib.error, EOFError, ValueError, OSError...
+        p = check_input_file(path, "team file", max_bytes=2**40)
+    except InputError as err:
+        raise TeamFileError(str(err)) from None
+    try:
+        with p.open("rb") as f:
+            head = f.read(4)
+    except OSError as err:
+        raise TeamFileError(f"{path}: cannot be read ({err.strerror})") from None
+    if head == b"\x93NUM":
+        raise TeamFileError(f"{path}: a single .npy array, not an .npz team file")
+    if head != _ZIP_MAGIC:
         raise TeamFileError(
-            f"{path}: not a readable .npz team file (corrupt or truncated?): "
+            f"{path}: not a team file: a team file is an .npz (zip) archive, and this file "
+            f"starts with {head!r}"
+        )
+    try:
+        archive = np.load(p, allow_pickle=False)
+    except Exception as err:  # zipfile.BadZipFile, OSError...
+        raise TeamFileError(
+            f"{path}: not a readable .npz team file (corrupt or truncated?): {_name(err)}: {err}"
+        ) from None
+    if not isinstance(archive, np.lib.npyio.NpzFile):
+        raise TeamFileError(f"{path}: not an .npz team file")
+    return archive
+
+
+def _read_entry(
+    path: Path, archive: np.lib.npyio.NpzFile, name: str, max_bytes: int
+) -> NDArray[Any]:
+    """One entry, refused before it is decompressed when larger than `max_bytes` (plus header)."""
+    if archive.zip is None:
+        raise TeamFileError(f"{path}: the archive is closed")
+    info = archive.zip.getinfo(f"{name}.npy")
+    if info.file_size > max_bytes + _NPY_HEADER_SLACK:
+        raise TeamFileError(
+            f"{path}: entry {name!r} holds {info.file_size} bytes, more than the {max_bytes} "
+            "its scenario and algorithm give"
+        )
+    try:
+        return np.asarray(archive[name])
+    except Exception as err:  # zlib.error, EOFError, ValueError (pickled/object data)...
+        raise TeamFileError(
+            f"{path}: entry {name!r} is not a readable array (corrupt or truncated?): "
             f"{_name(err)}: {err}"
         ) from None
 
@@ -140,12 +178,12 @@ def _name(err: BaseException) -> str:
     return kind.__name__ if kind.__module__ == "builtins" else f"{kind.__module__}.{kind.__name__}"
 
 
-def _read_meta(path: Path, entries: dict[str, NDArray[Any]]) -> dict[str, Any]:
+def _read_meta(path: Path, archive: np.lib.npyio.NpzFile) -> dict[str, Any]:
     """Decode and check the `meta` entry: format, version and the fields version 1 requires."""
-    if META_KEY not in entries:
-        keys = ", ".join(sorted(entries)) or "none"
+    if META_KEY not in archive.files:
+        keys = ", ".join(sorted(archive.files)) or "none"
         raise TeamFileError(f"{path}: not a dcbrl team file: no {META_KEY!r} entry (keys: {keys})")
-    raw = entries[META_KEY]
+    raw = _read_entry(path, archive, META_KEY, MAX_META_BYTES)
     if raw.dtype != np.uint8 or raw.ndim != 1:
         raise TeamFileError(
             f"{path}: 'meta' must be a 1-D uint8 array of UTF-8 JSON, got {raw.dtype} {raw.shape}"
@@ -154,6 +192,8 @@ def _read_meta(path: Path, entries: dict[str, NDArray[Any]]) -> dict[str, Any]:
         meta = json.loads(raw.tobytes().decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise TeamFileError(f"{path}: 'meta' is not UTF-8 JSON ({err})") from None
+    except RecursionError:
+        raise TeamFileError(f"{path}: 'meta' is JSON nested too deeply") from None
     if not isinstance(meta, dict):
         raise TeamFileError(f"{path}: 'meta' must be a JSON object")
     if meta.get("format") != FORMAT:
@@ -174,29 +214,37 @@ def _read_meta(path: Path, entries: dict[str, NDArray[Any]]) -> dict[str, Any]:
             f"{path}: unknown algorithm {meta['algorithm']!r} (known: {', '.join(ALGORITHMS)})"
         )
     seed, episodes = meta["seed"], meta["episodes_trained"]
-    if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or seed < 0):
+    if seed is not None and (
+        not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed <= MAX_SEED
+    ):
         raise TeamFileError(
-            f"{path}: meta seed must be a non-negative integer or null, got {seed!r}"
+            f"{path}: meta seed must be a non-negative integer (at most 2**63-1) or null, "
+            f"got {seed!r}"[:300]
         )
     if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 0:
         raise TeamFileError(
-            f"{path}: meta episodes_trained must be a non-negative integer, got {episodes!r}"
+            f"{path}: meta episodes_trained must be a non-negative integer, got {episodes!r}"[:300]
         )
     return meta
 
 
-def _check_state(
-    path: Path, entries: dict[str, NDArray[Any]], expected: dict[str, NDArray[Any]], n_actions: int
-) -> None:
-    """The file's arrays must be exactly the learner's state names, shapes [N, ...] and dtypes."""
-    names = set(entries) - {META_KEY}
+def _read_state(
+    path: Path,
+    archive: np.lib.npyio.NpzFile,
+    expected: dict[str, NDArray[Any]],
+    n_actions: int,
+) -> dict[str, NDArray[Any]]:
+    """The file's arrays: exactly the learner's state names, shapes [N, ...] and dtypes; each is
+    refused unread when it is larger than the array it must fill."""
+    names = set(archive.files) - {META_KEY}
     if names != set(expected):
         raise TeamFileError(
             f"{path}: state arrays {sorted(names)} do not match the {sorted(expected)} of this "
             "algorithm"
         )
+    entries: dict[str, NDArray[Any]] = {}
     for name, want in expected.items():
-        got = entries[name]
+        got = entries[name] = _read_entry(path, archive, name, want[0].nbytes)
         if got.shape != want.shape[1:]:
             raise TeamFileError(
                 f"{path}: array {name!r} has shape {got.shape}, but the scenario and parameters "
@@ -215,6 +263,7 @@ def _check_state(
             raise TeamFileError(
                 f"{path}: array 'cb_action' holds actions outside 0..{n_actions - 1}"
             )
+    return entries
 
 
 def load_team(path: str | Path) -> LoadedTeam:
@@ -225,23 +274,41 @@ def load_team(path: str | Path) -> LoadedTeam:
     training on without saving.
     """
     p = Path(path)
-    entries = _read_archive(p)
-    meta = _read_meta(p, entries)
-    algorithm: str = meta["algorithm"]
+    with _open_archive(p) as archive:
+        meta = _read_meta(p, archive)
+        algorithm: str = meta["algorithm"]
+        params, scenario = _meta_models(p, algorithm, meta)
+        learner = _fresh_learner(algorithm, params, scenario, meta["seed"])
+        expected = learner.state()
+        entries = _read_state(p, archive, expected, scenario.n_actions)
+    learner.load_state({name: entries[name][None] for name in expected})
+    return LoadedTeam(algorithm, params, scenario, learner, meta)
+
+
+def _meta_models(p: Path, algorithm: str, meta: dict[str, Any]) -> tuple[LearnerParams, Scenario]:
+    """The parameters and scenario of the meta, validated (limits included) before any array."""
+    if not isinstance(meta["params"], dict) or not isinstance(meta["scenario"], dict):
+        raise TeamFileError(f"{p}: meta params and scenario must be JSON objects")
     try:
         params = make_params(algorithm, meta["params"])
     except ValidationError as err:
-        detail = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())
+        detail = describe(err).replace("\n", "; ")
         raise TeamFileError(f"{p}: invalid {algorithm} parameters in meta: {detail}") from None
     try:
         scenario = Scenario.model_validate(meta["scenario"])
     except ValidationError as err:
         raise TeamFileError(format_validation_error(err, f"{p}: meta scenario")) from None
-    seed = meta["seed"]
+    return params, scenario
+
+
+def _fresh_learner(
+    algorithm: str, params: LearnerParams, scenario: Scenario, seed: int | None
+) -> Learner:
+    """A B = 1 learner of the team's shape, its streams derived from the saved seed."""
     generators = world_generators([seed], "learner") if seed is not None else [
         np.random.default_rng()
     ]
-    learner = make_learner(
+    return make_learner(
         algorithm,
         params,
         scenario.n_agents,
@@ -249,7 +316,3 @@ def load_team(path: str | Path) -> LoadedTeam:
         scenario.n_actions,
         generators,
     )
-    expected = learner.state()
-    _check_state(p, entries, expected, scenario.n_actions)
-    learner.load_state({name: entries[name][None] for name in expected})
-    return LoadedTeam(algorithm, params, scenario, learner, meta)

@@ -10,11 +10,17 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from dcbrl.limits import MAX_PARAMETER
+
 
 class LearnerParams(BaseModel):
-    """What every learner has: the epsilon-greedy tabular Q-learner (DCBRL's problem solver)."""
+    """What every learner has: the epsilon-greedy tabular Q-learner (DCBRL's problem solver).
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    Strict types for user files (``share = "yes"`` or ``alpha = true`` are refused) and finite
+    numbers only (NaN and infinity are refused).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
     alpha: float = Field(0.1, gt=0, le=1, description="learning rate [ours, same for all]")
     gamma: float = Field(0.95, ge=0, le=1, description="discount factor [ours]")
@@ -54,9 +60,13 @@ class HystereticParams(QParams):
 class LenientParams(QParams):
     """MA-LQL: lenient Q-learning [lit: Palmer et al. 2018] with Q-value sharing."""
 
-    t0: float = Field(1.0, gt=0, description="initial temperature of each (s, a) [ours]")
+    t0: float = Field(
+        1.0, gt=0, le=MAX_PARAMETER, description="initial temperature of each (s, a) [ours]"
+    )
     nu: float = Field(0.995, gt=0, le=1, description="temperature decay per update [ours]")
-    k: float = Field(2.0, gt=0, description="leniency 1 - exp(-K*T) moderation K [ours]")
+    k: float = Field(
+        2.0, gt=0, le=MAX_PARAMETER, description="leniency 1 - exp(-K*T) moderation K [ours]"
+    )
 
 
 class DCBRLParams(LearnerParams):
