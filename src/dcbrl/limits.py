@@ -191,8 +191,10 @@ def describe(err: ValidationError, prefix: str = "", unknown: str = "unknown key
             msg = unknown
         else:
             msg = str(e["msg"]).removeprefix("Value error, ")
-            if e["type"] not in ("value_error", "assertion_error", "missing"):
-                msg += f", got {_show(e.get('input'))}"
+            shown = e.get("input")
+            scalar = shown is None or isinstance(shown, bool | int | float | str)
+            if scalar and e["type"] not in ("value_error", "assertion_error", "missing"):
+                msg += f", got {_show(shown)}"
         lines.append(f"{prefix}{loc}: {msg}" if loc else f"{prefix}{msg}")
     return "\n".join(lines)
 
