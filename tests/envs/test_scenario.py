@@ -5,6 +5,7 @@ Run with ``-s`` to see the preset's grids and shortest path lengths per phase an
 
 from __future__ import annotations
 
+import re
 from collections import deque
 from pathlib import Path
 
@@ -232,3 +233,56 @@ def test_missing_file_refused(tmp_path: Path) -> None:
     assert "paper" in str(err.value)  # the message lists the presets
     with pytest.raises(ScenarioError, match="no such scenario file"):
         load_scenario("no-such-preset")
+
+
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [
+        ("width = 65", "width: Input should be less than or equal to 64"),
+        ("width = 1000000000000", "width"),
+        ("max_steps = 10001", "max_steps"),
+        ("[rewards]\nstep = nan", "rewards.step: a reward must be a finite number, got NaN"),
+        ("[rewards]\ntarget = inf", "rewards.target: a reward must be a finite number"),
+        ("[rewards]\nobstacle = 1e9", "rewards.obstacle"),
+        ("[channel]\ndelay = 1000000000", "channel.delay must be in 0..1000"),
+        ("[options]\nstay_action = 1", "options.stay_action"),
+    ],
+)
+def test_limits_are_enforced(tmp_path: Path, change: str, words: str) -> None:
+    """docs/experiments.md, "Limits": each is refused before any mask or BFS is computed."""
+    head, _, rest = GOOD.partition("[[agents]]")
+    key = change.split(" ")[0]
+    if change.startswith("["):
+        text = GOOD + "\n" + change + "\n"
+    else:
+        lines = [ln for ln in head.splitlines() if not ln.startswith(key + " ")]
+        text = "\n".join([*lines, change, ""]) + "[[agents]]" + rest
+    with pytest.raises(ScenarioError, match=re.escape(words)):
+        load_scenario(write(tmp_path, text))
+
+
+def test_phase_and_agent_counts_are_limited(tmp_path: Path) -> None:
+    phases = "[[phases]]\nepisodes = 1\n" * 101
+    with pytest.raises(ScenarioError, match="phases: List should have at most 100 items"):
+        load_scenario(write(tmp_path, GOOD.split("[[phases]]")[0] + phases))
+    agents = "".join(f"[[agents]]\nstart = [0, {c}]\ntarget = [63, {c}]\n" for c in range(65))
+    text = f"width = 64\nheight = 64\n{agents}[[phases]]\nepisodes = 1\n"
+    with pytest.raises(ScenarioError, match="agents: List should have at most 64 items"):
+        load_scenario(write(tmp_path, text))
+
+
+def test_file_kinds_are_named(tmp_path: Path) -> None:
+    path = write(tmp_path, GOOD)
+    path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())  # a UTF-8 byte-order mark
+    assert load_scenario(path).width == 4
+    with pytest.raises(ScenarioError, match="a directory, not a scenario file"):
+        load_scenario(tmp_path)
+    with pytest.raises(ScenarioError, match="not a regular file"):
+        load_scenario("/dev/null")
+    with pytest.raises(ScenarioError, match="is 305 bytes long"):
+        load_scenario(tmp_path / ("x" * 300 + ".toml"))
+    with pytest.raises(ScenarioError, match="NUL"):
+        load_scenario(str(tmp_path / "a\x00b.toml"))
+    path.write_bytes(b"width = 4\xff\n")
+    with pytest.raises(ScenarioError, match="not UTF-8 text"):
+        load_scenario(path)

@@ -71,6 +71,22 @@ def test_identity_ignores_output_and_chunk_but_not_parameters() -> None:
         ("seeds = [0, 3, 0]", "a seed is repeated"),
         ("[algorithms.dcbrl]\np_cb = [0.5, 0.5]", "algorithms.dcbrl.p_cb: a value is repeated"),
         ("[channel]\ndelay = [1, 2, 1]", "channel.delay: a value is repeated"),
+        # strict types and the limits of dcbrl.limits (docs/experiments.md, "Limits")
+        ("seeds = true", "seeds: must be a count 1..10000"),
+        ("seeds = 1000000000", "the count 1000000000 is out of range"),
+        ("seeds = [9223372036854775808]", "seeds[0] is 9223372036854775808"),
+        ("seeds = [9223372036854775807]\nepisodes = 100001", "episodes"),
+        ("chunk = '5'", "chunk"),
+        ("save_teams = 10001", "save_teams"),
+        ("[algorithms.ma-ql]\nshare = 'yes'", "algorithms.ma-ql.share"),
+        ("[algorithms.ma-ql]\nepsilon = nan", "NaN"),
+        ("[algorithms.ma-lql]\nt0 = inf", "algorithms.ma-lql.t0"),
+        ("[algorithms.ma-ql]\nalpha = true", "algorithms.ma-ql.alpha"),
+        ("[channel]\ndelay = 1001", "channel.delay must be in 0..1000"),
+        ("[channel]\ndelay = true", "channel.delay must be a whole number"),
+        ("[channel]\ndrop = '0.5'", "channel.drop must be a number"),
+        ("[channel]\nrange = [1, 129]", "channel.range must be in 0..128"),
+        ('out = "a\\u0000b"', "NUL"),
     ],
 )
 def test_bad_configs_are_refused_naming_the_problem(tmp_path: Path, text: str, needle: str) -> None:
@@ -96,3 +112,27 @@ def test_scenario_path_is_relative_to_the_experiment_file(tmp_path: Path) -> Non
     exp.write_text('scenario = "s.toml"\nseeds = 1\n')
     p = plan(load_config(exp), exp.parent)
     assert p.scenario.name == "mine" and p.episodes == 5
+
+
+def test_a_sweep_is_counted_before_it_is_built(tmp_path: Path) -> None:
+    """100^5 variants are refused from the lists' lengths, at once (no product is built)."""
+    values = str([round(0.01 * i, 2) for i in range(100)])
+    keys = ("alpha", "gamma", "epsilon", "alpha1", "alpha2")
+    text = "seeds = 1\n[algorithms.ma-ql]\n" + "".join(f"{k} = {values}\n" for k in keys)
+    with pytest.raises(ConfigError, match="10000000000 variants x 1 seeds"):
+        plan(load_config(write(tmp_path, text)))
+    text = "seeds = 1\n[channel]\n" + "".join(f"{k} = {list(range(101))}\n"
+                                                for k in ("delay", "range"))
+    with pytest.raises(ConfigError, match=r"more than 10000 combinations \(101 x 101\)"):
+        plan(load_config(write(tmp_path, text)))
+    text = "seeds = 100\n[algorithms.ma-ql]\n" + "".join(f"{k} = {values}\n" for k in keys[:2])
+    with pytest.raises(ConfigError, match="10000 variants x 100 seeds = 1000000 runs"):
+        plan(load_config(write(tmp_path, text)))
+
+
+def test_a_byte_order_mark_is_ignored_and_a_directory_named(tmp_path: Path) -> None:
+    path = tmp_path / "exp.toml"
+    path.write_bytes(b"\xef\xbb\xbfseeds = 2\n")
+    assert load_config(path).seed_list == [0, 1]
+    with pytest.raises(ConfigError, match="a directory, not a experiment file|a directory"):
+        load_config(tmp_path)
