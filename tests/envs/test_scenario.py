@@ -286,3 +286,32 @@ def test_file_kinds_are_named(tmp_path: Path) -> None:
     path.write_bytes(b"width = 4\xff\n")
     with pytest.raises(ScenarioError, match="not UTF-8 text"):
         load_scenario(path)
+
+
+def test_distance_maps_agree_with_the_plain_bfs() -> None:
+    """The all-sources NumPy BFS that validation uses gives `_bfs_all`'s distances."""
+    from dcbrl.envs.scenario import _bfs_all, distance_maps
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        h, w = (int(x) for x in rng.integers(1, 12, size=2))
+        mask = rng.random(h * w) < 0.3
+        sources = [(int(rng.integers(h)), int(rng.integers(w))) for _ in range(3)]
+        maps = distance_maps(h, w, mask, sources)
+        for k, src in enumerate(sources):
+            plain = _bfs_all(h, w, mask, src)
+            want = [plain.get((c // w, c % w), -1) for c in range(h * w)]
+            assert maps[k].tolist() == want
+
+
+def test_the_largest_allowed_scenario_validates_in_seconds(tmp_path: Path) -> None:
+    """64 x 64, 64 agents, 100 phases: one BFS per distinct layout (it took minutes before)."""
+    import time
+
+    agents = "".join(f"[[agents]]\nstart = [0, {c}]\ntarget = [63, {c}]\n" for c in range(64))
+    text = ("width = 64\nheight = 64\nmax_steps = 10000\n" + agents
+            + "[[phases]]\nepisodes = 1\n[phases.generator]\ndensity = 0.2\n" * 100)
+    start = time.monotonic()
+    sc = load_scenario(write(tmp_path, text))
+    assert sc.shortest_paths()[99] == sc.shortest_paths()[0]
+    assert time.monotonic() - start < 30

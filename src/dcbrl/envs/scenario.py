@@ -239,12 +239,44 @@ class Scenario(_Model):
         """Obstacles of every phase as a boolean array [P, W*H]."""
         masks = np.zeros((len(self.phases), self.n_cells), dtype=bool)
         keep = {a.start for a in self.agents} | {a.target for a in self.agents}
+        generated: dict[Generator, NDArray[np.bool_]] = {}  # phases sharing a generator share it
         for i, phase in enumerate(self.phases):
             for cell in phase.obstacles:
                 masks[i, self.index(cell)] = True
             if phase.generator is not None:
-                masks[i] |= generate_obstacles(self.height, self.width, phase.generator, keep)
+                if phase.generator not in generated:
+                    generated[phase.generator] = generate_obstacles(
+                        self.height, self.width, phase.generator, keep
+                    )
+                masks[i] |= generated[phase.generator]
         return masks
+
+    @cached_property
+    def target_distances(self) -> NDArray[np.int32]:
+        """BFS distance (moves) from each agent's start to each target cell, per phase [P, N, K]
+        (-1: unreachable); K indexes `target_cells`.
+
+        One breadth-first search from all starts at once per distinct obstacle mask (phases that
+        share a layout share the work), so that validating the largest allowed scenario takes
+        seconds, not minutes.
+        """
+        masks = self.obstacle_masks
+        cells = [self.index(c) for c in self.target_cells]
+        starts = [a.start for a in self.agents]
+        out = np.empty((len(self.phases), self.n_agents, len(cells)), dtype=np.int32)
+        done: dict[bytes, NDArray[np.int32]] = {}
+        for p, mask in enumerate(masks):
+            key = mask.tobytes()
+            if key not in done:
+                done[key] = distance_maps(self.height, self.width, mask, starts)[:, cells]
+            out[p] = done[key]
+        return out
+
+    def _own_distance(self, p: int, i: int) -> int | None:
+        """Agent i's distance to its own target in phase p, or None if unreachable."""
+        k = self.target_cells.index((self.agents[i].target[0], self.agents[i].target[1]))
+        d = int(self.target_distances[p, i, k])
+        return None if d < 0 else d
 
     def shortest_paths(self) -> list[list[int | None]]:
         """BFS shortest path length (moves) of each agent to its target, per phase [P][N].
@@ -253,20 +285,14 @@ class Scenario(_Model):
         reach none).
         """
         if not self.team_targets:
-            return [
-                [
-                    bfs_distance(self.height, self.width, mask, a.start, a.target)
-                    for a in self.agents
-                ]
-                for mask in self.obstacle_masks
-            ]
+            return [[self._own_distance(p, i) for i in range(self.n_agents)]
+                    for p in range(len(self.phases))]
         out: list[list[int | None]] = []
-        for mask in self.obstacle_masks:
+        for dist in self.target_distances:
             row: list[int | None] = []
-            for a in self.agents:
-                dist = _bfs_all(self.height, self.width, mask, a.start)
-                found = [dist[t] for t in self.target_cells if t in dist]
-                row.append(min(found) if found else None)
+            for d in dist:
+                found = d[d >= 0]
+                row.append(int(found.min()) if found.size else None)
             out.append(row)
         return out
 
@@ -315,7 +341,7 @@ class Scenario(_Model):
             return self
         for p in range(len(self.phases)):
             for i, agent in enumerate(self.agents):
-                d = bfs_distance(self.height, self.width, masks[p], agent.start, agent.target)
+                d = self._own_distance(p, i)
                 if d is None:
                     raise ValueError(
                         f"agents[{i}].target {list(agent.target)} is unreachable from its start "
@@ -340,12 +366,10 @@ class Scenario(_Model):
                     "options.targets = \"team\" no agent may start on a target"
                 )
         for p in range(len(self.phases)):
-            reach: list[list[int]] = [[] for _ in cells]  # agents reaching target k in time
-            for i, agent in enumerate(self.agents):
-                dist = _bfs_all(self.height, self.width, masks[p], agent.start)
-                for k, cell in enumerate(cells):
-                    if cell in dist and dist[cell] <= self.max_steps:
-                        reach[k].append(i)
+            dist = self.target_distances[p]  # [N, K]
+            in_time = (dist >= 0) & (dist <= self.max_steps)
+            # agents reaching target k in time
+            reach = [np.flatnonzero(in_time[:, k]).tolist() for k in range(len(cells))]
             for k, cell in enumerate(cells):
                 if not reach[k]:
                     raise ValueError(
@@ -405,6 +429,33 @@ def shortest_path_cells(
         for (r, c), d in from_start.items()
         if from_target.get((r, c)) is not None and d + from_target[(r, c)] == total
     }
+
+
+def distance_maps(
+    height: int, width: int, obstacles: NDArray[np.bool_], sources: list[tuple[int, int]]
+) -> NDArray[np.int32]:
+    """BFS distances [S, H*W] from each source over obstacle-free 4-neighbours (-1: unreachable),
+    all sources at once, one NumPy step per distance (the same distances as `_bfs_all`)."""
+    free = ~obstacles.reshape(height, width)
+    dist = np.full((len(sources), height, width), -1, dtype=np.int32)
+    frontier = np.zeros((len(sources), height, width), dtype=bool)
+    for k, (r, c) in enumerate(sources):
+        frontier[k, r, c] = True
+    dist[frontier] = 0
+    seen = frontier.copy()
+    d = 0
+    while frontier.any():
+        d += 1
+        nxt = np.zeros_like(frontier)
+        nxt[:, 1:, :] |= frontier[:, :-1, :]
+        nxt[:, :-1, :] |= frontier[:, 1:, :]
+        nxt[:, :, 1:] |= frontier[:, :, :-1]
+        nxt[:, :, :-1] |= frontier[:, :, 1:]
+        nxt &= free & ~seen
+        dist[nxt] = d
+        seen |= nxt
+        frontier = nxt
+    return dist.reshape(len(sources), height * width)
 
 
 def _bfs_all(
