@@ -24,6 +24,10 @@ from pydantic import ValidationError
 MAX_SIDE = 64
 #: Agents per team (the README's 64).
 MAX_AGENTS = 64
+#: Agents x observations (the rows of the learners' tables): about 110 bytes each for DCBRL
+#: (Q, the three case stores), so a world stays near 115 MB. 64 agents on 64 x 64 cells (262 144)
+#: pass; neighbour observations (x 256) on a 64 x 64 grid do not.
+MAX_AGENT_OBSERVATIONS = 2**20
 #: Obstacle phases of a scenario; the phase index is stored as int8 (`EpisodeRecords.phase`).
 MAX_PHASES = 100
 #: Step cap of an episode; steps summed over agents (<= 640 000) fit int32 (`EpisodeRecords.steps`).

@@ -315,3 +315,14 @@ def test_the_largest_allowed_scenario_validates_in_seconds(tmp_path: Path) -> No
     sc = load_scenario(write(tmp_path, text))
     assert sc.shortest_paths()[99] == sc.shortest_paths()[0]
     assert time.monotonic() - start < 30
+
+
+def test_table_size_is_limited(tmp_path: Path) -> None:
+    """Neighbour observations on a 64 x 64 grid would need gigabytes of tables per world."""
+    text = ("width = 64\nheight = 64\nmax_steps = 200\n"
+            "[[agents]]\nstart = [0, 0]\ntarget = [63, 63]\n"
+            "[[agents]]\nstart = [0, 1]\ntarget = [63, 62]\n[[phases]]\nepisodes = 1\n"
+            "[options]\nobservation = \"cell+neighbors\"\n")
+    with pytest.raises(ScenarioError, match="2 agents x 1048576 observations"):
+        load_scenario(write(tmp_path, text))
+    assert load_scenario(write(tmp_path, text.replace("cell+neighbors", "cell"))).n_agents == 2

@@ -58,6 +58,7 @@ from pydantic import (
 from dcbrl.comms.channel import ChannelConfig
 from dcbrl.envs.generate import Generator, generate_obstacles
 from dcbrl.limits import (
+    MAX_AGENT_OBSERVATIONS,
     MAX_AGENTS,
     MAX_EPISODES,
     MAX_PHASES,
@@ -299,6 +300,13 @@ class Scenario(_Model):
     # ---- validation that needs the whole model -----------------------------------------------
     @model_validator(mode="after")
     def _check_layout(self) -> Scenario:
+        if self.n_agents * self.n_observations > MAX_AGENT_OBSERVATIONS:
+            raise ValueError(
+                f"{self.n_agents} agents x {self.n_observations} observations = "
+                f"{self.n_agents * self.n_observations} table rows, more than the "
+                f"{MAX_AGENT_OBSERVATIONS} allowed (about 110 bytes each per world); use fewer "
+                "agents, a smaller grid, or observation = \"cell\""
+            )
         if self.total_episodes > MAX_EPISODES:
             raise ValueError(
                 f"phases: {self.total_episodes} episodes in all, more than the {MAX_EPISODES} "
