@@ -213,3 +213,11 @@ def test_hostile_files_are_named(tmp_path: Path, saved: dict[str, Any], paper: S
     q = np.zeros((2, 25, 400))  # 100 times the bytes of the (2, 25, 4) table
     with pytest.raises(TeamFileError, match="'q' holds .* bytes, more than"):
         load_team(rewrite(src, tmp_path / "huge.npz", q=q))
+
+
+def test_parameters_doc_is_generated() -> None:
+    """docs/parameters.md is `dcbrl params --markdown`'s output (the single source is params.py)."""
+    from dcbrl.learners.params import parameters_markdown
+
+    doc = Path(__file__).parents[2] / "docs" / "parameters.md"
+    assert doc.read_text(encoding="utf-8") == parameters_markdown() + "\n"
