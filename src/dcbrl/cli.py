@@ -14,12 +14,14 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from dcbrl.errors import InputError
+
 EXIT_BAD_INPUT = 2
 EXIT_FAILED_JOBS = 1
 EXIT_INTERRUPTED = 130
 
 
-class UsageError(ValueError):
+class UsageError(InputError):
     """A command-line value that is wrong; the message says which."""
 
 
@@ -106,12 +108,12 @@ def _print_outcome(outcome: Any) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from dcbrl.experiments.config import ExperimentConfig
+    from dcbrl.experiments.config import parse_config
     from dcbrl.experiments.runner import run_experiment
 
-    config = ExperimentConfig(
-        name="paper", scenario="paper", seeds=args.seeds, episodes=args.episodes,
-        out=str(args.out),
+    config = parse_config(
+        {"name": "paper", "scenario": "paper", "seeds": args.seeds, "episodes": args.episodes,
+         "out": str(args.out)}, "reproduce",
     )
     return _print_outcome(run_experiment(config, Path(args.out), _execution(args)))
 
@@ -162,8 +164,9 @@ def cmd_study_team_size(args: argparse.Namespace) -> int:
 
 def cmd_report(args: argparse.Namespace) -> int:
     from dcbrl.experiments.report import build_report
+    from dcbrl.limits import check_path_text
 
-    for path in build_report(Path(args.folder)):
+    for path in build_report(check_path_text(args.folder, "results folder")):
         print(path)
     return 0
 
@@ -295,25 +298,13 @@ def _add_studies(sub: Any) -> None:
     q.set_defaults(func=cmd_study_team_size)
 
 
-def _bad_input_errors() -> tuple[type[BaseException], ...]:
-    from dcbrl.envs.scenario import ScenarioError
-    from dcbrl.experiments.backends import BackendUnavailable
-    from dcbrl.experiments.config import ConfigError
-    from dcbrl.experiments.report import ReportError
-    from dcbrl.experiments.store import StoreError
-    from dcbrl.learners.io import TeamFileError
-
-    return (ScenarioError, ConfigError, StoreError, UsageError, BackendUnavailable, ReportError,
-            TeamFileError)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
     try:
         return func(args)
-    except _bad_input_errors() as err:
+    except (InputError, UsageError) as err:  # every bad-input error derives from InputError
         print(f"dcbrl: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

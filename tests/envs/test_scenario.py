@@ -5,6 +5,7 @@ Run with ``-s`` to see the preset's grids and shortest path lengths per phase an
 
 from __future__ import annotations
 
+import re
 from collections import deque
 from pathlib import Path
 
@@ -232,3 +233,96 @@ def test_missing_file_refused(tmp_path: Path) -> None:
     assert "paper" in str(err.value)  # the message lists the presets
     with pytest.raises(ScenarioError, match="no such scenario file"):
         load_scenario("no-such-preset")
+
+
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [
+        ("width = 65", "width: Input should be less than or equal to 64"),
+        ("width = 1000000000000", "width"),
+        ("max_steps = 10001", "max_steps"),
+        ("[rewards]\nstep = nan", "rewards.step: a reward must be a finite number, got NaN"),
+        ("[rewards]\ntarget = inf", "rewards.target: a reward must be a finite number"),
+        ("[rewards]\nobstacle = 1e9", "rewards.obstacle"),
+        ("[channel]\ndelay = 1000000000", "channel.delay must be in 0..1000"),
+        ("[options]\nstay_action = 1", "options.stay_action"),
+    ],
+)
+def test_limits_are_enforced(tmp_path: Path, change: str, words: str) -> None:
+    """docs/experiments.md, "Limits": each is refused before any mask or BFS is computed."""
+    head, _, rest = GOOD.partition("[[agents]]")
+    key = change.split(" ")[0]
+    if change.startswith("["):
+        text = GOOD + "\n" + change + "\n"
+    else:
+        lines = [ln for ln in head.splitlines() if not ln.startswith(key + " ")]
+        text = "\n".join([*lines, change, ""]) + "[[agents]]" + rest
+    with pytest.raises(ScenarioError, match=re.escape(words)):
+        load_scenario(write(tmp_path, text))
+
+
+def test_phase_and_agent_counts_are_limited(tmp_path: Path) -> None:
+    phases = "[[phases]]\nepisodes = 1\n" * 101
+    with pytest.raises(ScenarioError, match="phases: List should have at most 100 items"):
+        load_scenario(write(tmp_path, GOOD.split("[[phases]]")[0] + phases))
+    agents = "".join(f"[[agents]]\nstart = [0, {c}]\ntarget = [63, {c}]\n" for c in range(65))
+    text = f"width = 64\nheight = 64\n{agents}[[phases]]\nepisodes = 1\n"
+    with pytest.raises(ScenarioError, match="agents: List should have at most 64 items"):
+        load_scenario(write(tmp_path, text))
+
+
+def test_file_kinds_are_named(tmp_path: Path) -> None:
+    path = write(tmp_path, GOOD)
+    path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())  # a UTF-8 byte-order mark
+    assert load_scenario(path).width == 4
+    with pytest.raises(ScenarioError, match="a directory, not a scenario file"):
+        load_scenario(tmp_path)
+    with pytest.raises(ScenarioError, match="not a regular file"):
+        load_scenario("/dev/null")
+    with pytest.raises(ScenarioError, match="is 305 bytes long"):
+        load_scenario(tmp_path / ("x" * 300 + ".toml"))
+    with pytest.raises(ScenarioError, match="NUL"):
+        load_scenario(str(tmp_path / "a\x00b.toml"))
+    path.write_bytes(b"width = 4\xff\n")
+    with pytest.raises(ScenarioError, match="not UTF-8 text"):
+        load_scenario(path)
+
+
+def test_distance_maps_agree_with_the_plain_bfs() -> None:
+    """The all-sources NumPy BFS that validation uses gives `_bfs_all`'s distances."""
+    from dcbrl.envs.scenario import _bfs_all, distance_maps
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        h, w = (int(x) for x in rng.integers(1, 12, size=2))
+        mask = rng.random(h * w) < 0.3
+        sources = [(int(rng.integers(h)), int(rng.integers(w))) for _ in range(3)]
+        maps = distance_maps(h, w, mask, sources)
+        for k, src in enumerate(sources):
+            plain = _bfs_all(h, w, mask, src)
+            want = [plain.get((c // w, c % w), -1) for c in range(h * w)]
+            assert maps[k].tolist() == want
+
+
+def test_the_largest_allowed_scenario_validates_in_seconds(tmp_path: Path) -> None:
+    """64 x 64, 64 agents, 100 phases: one BFS per distinct layout (it took minutes before)."""
+    import time
+
+    agents = "".join(f"[[agents]]\nstart = [0, {c}]\ntarget = [63, {c}]\n" for c in range(64))
+    text = ("width = 64\nheight = 64\nmax_steps = 10000\n" + agents
+            + "[[phases]]\nepisodes = 1\n[phases.generator]\ndensity = 0.2\n" * 100)
+    start = time.monotonic()
+    sc = load_scenario(write(tmp_path, text))
+    assert sc.shortest_paths()[99] == sc.shortest_paths()[0]
+    assert time.monotonic() - start < 30
+
+
+def test_table_size_is_limited(tmp_path: Path) -> None:
+    """Neighbour observations on a 64 x 64 grid would need gigabytes of tables per world."""
+    text = ("width = 64\nheight = 64\nmax_steps = 200\n"
+            "[[agents]]\nstart = [0, 0]\ntarget = [63, 63]\n"
+            "[[agents]]\nstart = [0, 1]\ntarget = [63, 62]\n[[phases]]\nepisodes = 1\n"
+            "[options]\nobservation = \"cell+neighbors\"\n")
+    with pytest.raises(ScenarioError, match="2 agents x 1048576 observations"):
+        load_scenario(write(tmp_path, text))
+    assert load_scenario(write(tmp_path, text.replace("cell+neighbors", "cell"))).n_agents == 2

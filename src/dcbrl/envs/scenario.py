@@ -31,6 +31,7 @@ while at their defaults, so existing scenarios keep their identity hashes (and s
 
 from __future__ import annotations
 
+import math
 import tomllib
 from collections import deque
 from functools import cached_property
@@ -44,10 +45,10 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    PlainValidator,
     SerializationInfo,
     SerializerFunctionWrapHandler,
     StrictBool,
-    StrictFloat,
     StrictInt,
     ValidationError,
     model_serializer,
@@ -55,17 +56,46 @@ from pydantic import (
 )
 
 from dcbrl.comms.channel import ChannelConfig
+from dcbrl.envs.generate import Generator, generate_obstacles
+from dcbrl.errors import InputError
+from dcbrl.limits import (
+    MAX_AGENT_OBSERVATIONS,
+    MAX_AGENTS,
+    MAX_EPISODES,
+    MAX_PHASES,
+    MAX_REWARD,
+    MAX_SIDE,
+    MAX_STEPS,
+    check_channel,
+    describe,
+    read_text_file,
+)
 
 Cell = tuple[StrictInt, StrictInt]
 PositiveInt = Annotated[StrictInt, Field(gt=0)]
-Number = StrictFloat | StrictInt
+
+
+def _reward(value: Any) -> float | int:
+    """A finite reward in [-MAX_REWARD, MAX_REWARD]; ints stay ints (stable scenario hashes)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"a reward must be a number, got {value!r}")
+    if isinstance(value, float) and math.isnan(value):
+        raise ValueError("a reward must be a finite number, got NaN (not a number)")
+    if isinstance(value, float) and math.isinf(value):
+        raise ValueError(f"a reward must be a finite number, got {value}")
+    if not -MAX_REWARD <= value <= MAX_REWARD:
+        raise ValueError(f"a reward must be in -{MAX_REWARD:g}..{MAX_REWARD:g}, got {value!r}")
+    return value
+
+
+Reward = Annotated[float | int, PlainValidator(_reward)]
 
 #: Action codes of Discrete(4) (+ optional "stay"): (row delta, column delta).
 MOVES: tuple[tuple[int, int], ...] = ((-1, 0), (1, 0), (0, -1), (0, 1), (0, 0))
 ACTION_NAMES: tuple[str, ...] = ("up", "down", "left", "right", "stay")
 
 
-class ScenarioError(ValueError):
+class ScenarioError(InputError):
     """A scenario file that cannot be read or is not a valid scenario; the message says why."""
 
 
@@ -80,37 +110,22 @@ class Agent(_Model):
     target: Cell
 
 
-class Generator(_Model):
-    """A seeded obstacle generator for a phase: crater fields and a sweeping dust-storm band [ours].
-
-    Craters are discs of ``crater_radius`` cells placed at random until ``density`` of the grid is
-    covered; the storm is a band of ``storm_width`` columns (or rows) starting at ``storm_offset``.
-    Cells of starts and targets, and their 4-neighbours, are always kept free.
-    """
-
-    seed: StrictInt = 0
-    density: Annotated[Number, Field(ge=0, lt=1)] = 0.0
-    crater_radius: Annotated[StrictInt, Field(ge=0)] = 1
-    storm_width: Annotated[StrictInt, Field(ge=0)] = 0
-    storm_offset: Annotated[StrictInt, Field(ge=0)] = 0
-    storm_axis: Literal["column", "row"] = "column"
-    storm_gap: Annotated[StrictInt, Field(ge=0)] = 2
-
-
 class Phase(_Model):
     """A phase of the obstacle schedule: how many episodes it lasts, its obstacle cells [paper]."""
 
-    episodes: PositiveInt
-    obstacles: list[Cell] = Field(default_factory=list)
+    episodes: Annotated[StrictInt, Field(gt=0, le=MAX_EPISODES)]
+    obstacles: Annotated[list[Cell], Field(max_length=4 * MAX_SIDE**2)] = Field(
+        default_factory=list
+    )
     generator: Generator | None = None
 
 
 class Rewards(_Model):
     """Per-agent rewards [paper]: hitting an obstacle, reaching the target, any other move."""
 
-    obstacle: Number = -100.0
-    target: Number = 100.0
-    step: Number = -1.0
+    obstacle: Reward = -100.0
+    target: Reward = 100.0
+    step: Reward = -1.0
 
 
 class Options(_Model):
@@ -140,16 +155,24 @@ class Scenario(_Model):
 
     name: str = "custom"
     description: str = ""
-    width: PositiveInt
-    height: PositiveInt
-    max_steps: PositiveInt = 100
-    agents: Annotated[list[Agent], Field(min_length=1)]
-    phases: Annotated[list[Phase], Field(min_length=1)]
+    width: Annotated[StrictInt, Field(gt=0, le=MAX_SIDE)]
+    height: Annotated[StrictInt, Field(gt=0, le=MAX_SIDE)]
+    max_steps: Annotated[StrictInt, Field(gt=0, le=MAX_STEPS)] = 100
+    agents: Annotated[list[Agent], Field(min_length=1, max_length=MAX_AGENTS)]
+    phases: Annotated[list[Phase], Field(min_length=1, max_length=MAX_PHASES)]
     rewards: Rewards = Rewards()
     options: Options = Options()
     #: Default channel of experiments on this scenario (None: no faults); an experiment's
     #: ``[channel]`` keys override it.
     channel: ChannelConfig | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _strict_channel(cls, data: Any) -> Any:
+        """The channel fields strictly and within the limits (`dcbrl.limits.check_channel`)."""
+        if isinstance(data, dict):
+            check_channel(data.get("channel"))
+        return data
 
     @model_serializer(mode="wrap")
     def _drop_defaults(
@@ -215,16 +238,46 @@ class Scenario(_Model):
     @cached_property
     def obstacle_masks(self) -> NDArray[np.bool_]:
         """Obstacles of every phase as a boolean array [P, W*H]."""
-        from dcbrl.envs.generate import generate_obstacles
-
         masks = np.zeros((len(self.phases), self.n_cells), dtype=bool)
         keep = {a.start for a in self.agents} | {a.target for a in self.agents}
+        generated: dict[Generator, NDArray[np.bool_]] = {}  # phases sharing a generator share it
         for i, phase in enumerate(self.phases):
             for cell in phase.obstacles:
                 masks[i, self.index(cell)] = True
             if phase.generator is not None:
-                masks[i] |= generate_obstacles(self.height, self.width, phase.generator, keep)
+                if phase.generator not in generated:
+                    generated[phase.generator] = generate_obstacles(
+                        self.height, self.width, phase.generator, keep
+                    )
+                masks[i] |= generated[phase.generator]
         return masks
+
+    @cached_property
+    def target_distances(self) -> NDArray[np.int32]:
+        """BFS distance (moves) from each agent's start to each target cell, per phase [P, N, K]
+        (-1: unreachable); K indexes `target_cells`.
+
+        One breadth-first search from all starts at once per distinct obstacle mask (phases that
+        share a layout share the work), so that validating the largest allowed scenario takes
+        seconds, not minutes.
+        """
+        masks = self.obstacle_masks
+        cells = [self.index(c) for c in self.target_cells]
+        starts = [a.start for a in self.agents]
+        out = np.empty((len(self.phases), self.n_agents, len(cells)), dtype=np.int32)
+        done: dict[bytes, NDArray[np.int32]] = {}
+        for p, mask in enumerate(masks):
+            key = mask.tobytes()
+            if key not in done:
+                done[key] = distance_maps(self.height, self.width, mask, starts)[:, cells]
+            out[p] = done[key]
+        return out
+
+    def _own_distance(self, p: int, i: int) -> int | None:
+        """Agent i's distance to its own target in phase p, or None if unreachable."""
+        k = self.target_cells.index((self.agents[i].target[0], self.agents[i].target[1]))
+        d = int(self.target_distances[p, i, k])
+        return None if d < 0 else d
 
     def shortest_paths(self) -> list[list[int | None]]:
         """BFS shortest path length (moves) of each agent to its target, per phase [P][N].
@@ -233,26 +286,33 @@ class Scenario(_Model):
         reach none).
         """
         if not self.team_targets:
-            return [
-                [
-                    bfs_distance(self.height, self.width, mask, a.start, a.target)
-                    for a in self.agents
-                ]
-                for mask in self.obstacle_masks
-            ]
+            return [[self._own_distance(p, i) for i in range(self.n_agents)]
+                    for p in range(len(self.phases))]
         out: list[list[int | None]] = []
-        for mask in self.obstacle_masks:
+        for dist in self.target_distances:
             row: list[int | None] = []
-            for a in self.agents:
-                dist = _bfs_all(self.height, self.width, mask, a.start)
-                found = [dist[t] for t in self.target_cells if t in dist]
-                row.append(min(found) if found else None)
+            for d in dist:
+                found = d[d >= 0]
+                row.append(int(found.min()) if found.size else None)
             out.append(row)
         return out
 
     # ---- validation that needs the whole model -----------------------------------------------
     @model_validator(mode="after")
     def _check_layout(self) -> Scenario:
+        if self.n_agents * self.n_observations > MAX_AGENT_OBSERVATIONS:
+            raise ValueError(
+                f"{self.n_agents} agents x {self.n_observations} observations = "
+                f"{self.n_agents * self.n_observations} table rows, more than the "
+                f"{MAX_AGENT_OBSERVATIONS} allowed (about 110 bytes each per world); use fewer "
+                "agents, a smaller grid, or observation = \"cell\""
+            )
+        if self.total_episodes > MAX_EPISODES:
+            raise ValueError(
+                f"phases: {self.total_episodes} episodes in all, more than the {MAX_EPISODES} "
+                "allowed"
+            )
+
         def on_grid(cell: tuple[int, int]) -> bool:
             return 0 <= cell[0] < self.height and 0 <= cell[1] < self.width
 
@@ -289,7 +349,7 @@ class Scenario(_Model):
             return self
         for p in range(len(self.phases)):
             for i, agent in enumerate(self.agents):
-                d = bfs_distance(self.height, self.width, masks[p], agent.start, agent.target)
+                d = self._own_distance(p, i)
                 if d is None:
                     raise ValueError(
                         f"agents[{i}].target {list(agent.target)} is unreachable from its start "
@@ -314,12 +374,10 @@ class Scenario(_Model):
                     "options.targets = \"team\" no agent may start on a target"
                 )
         for p in range(len(self.phases)):
-            reach: list[list[int]] = [[] for _ in cells]  # agents reaching target k in time
-            for i, agent in enumerate(self.agents):
-                dist = _bfs_all(self.height, self.width, masks[p], agent.start)
-                for k, cell in enumerate(cells):
-                    if cell in dist and dist[cell] <= self.max_steps:
-                        reach[k].append(i)
+            dist = self.target_distances[p]  # [N, K]
+            in_time = (dist >= 0) & (dist <= self.max_steps)
+            # agents reaching target k in time
+            reach = [np.flatnonzero(in_time[:, k]).tolist() for k in range(len(cells))]
             for k, cell in enumerate(cells):
                 if not reach[k]:
                     raise ValueError(
@@ -381,6 +439,33 @@ def shortest_path_cells(
     }
 
 
+def distance_maps(
+    height: int, width: int, obstacles: NDArray[np.bool_], sources: list[tuple[int, int]]
+) -> NDArray[np.int32]:
+    """BFS distances [S, H*W] from each source over obstacle-free 4-neighbours (-1: unreachable),
+    all sources at once, one NumPy step per distance (the same distances as `_bfs_all`)."""
+    free = ~obstacles.reshape(height, width)
+    dist = np.full((len(sources), height, width), -1, dtype=np.int32)
+    frontier = np.zeros((len(sources), height, width), dtype=bool)
+    for k, (r, c) in enumerate(sources):
+        frontier[k, r, c] = True
+    dist[frontier] = 0
+    seen = frontier.copy()
+    d = 0
+    while frontier.any():
+        d += 1
+        nxt = np.zeros_like(frontier)
+        nxt[:, 1:, :] |= frontier[:, :-1, :]
+        nxt[:, :-1, :] |= frontier[:, 1:, :]
+        nxt[:, :, 1:] |= frontier[:, :, :-1]
+        nxt[:, :, :-1] |= frontier[:, :, 1:]
+        nxt &= free & ~seen
+        dist[nxt] = d
+        seen |= nxt
+        frontier = nxt
+    return dist.reshape(len(sources), height * width)
+
+
 def _bfs_all(
     height: int, width: int, obstacles: NDArray[np.bool_], source: tuple[int, int]
 ) -> dict[tuple[int, int], int]:
@@ -421,14 +506,7 @@ def _unmatched_targets(reach: list[list[int]], n_agents: int) -> list[int]:
 
 def format_validation_error(err: ValidationError, source: str) -> str:
     """One line per problem, naming the field path: what a user needs to fix the file."""
-    lines = [f"{source}: invalid scenario"]
-    for e in err.errors():
-        loc = ".".join(str(x) for x in e["loc"]) or "(top level)"
-        msg = e["msg"].removeprefix("Value error, ")
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key"
-        lines.append(f"  {loc}: {msg}")
-    return "\n".join(lines)
+    return f"{source}: invalid scenario\n" + describe(err, "  ")
 
 
 def parse_scenario(data: dict[str, Any], source: str = "scenario") -> Scenario:
@@ -453,18 +531,16 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if isinstance(name_or_path, str) and name_or_path in preset_names():
         text = (resources.files("dcbrl.envs") / "presets" / f"{name_or_path}.toml").read_text()
     else:
-        path = Path(name_or_path)
-        if not path.is_file():
-            raise ScenarioError(
-                f"{source}: no such scenario file, and not a preset (presets: "
-                f"{', '.join(preset_names())})"
-            )
         try:
-            text = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as err:
-            raise ScenarioError(f"{source}: cannot read the file ({err})") from None
+            text = read_text_file(name_or_path, "scenario file")
+        except InputError as err:
+            hint = f", and not a preset (presets: {', '.join(preset_names())})"
+            missing = str(err).endswith("no such scenario file")
+            raise ScenarioError(f"{err}{hint if missing else ''}") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"{source}: not valid TOML ({err})") from None
+    except RecursionError:
+        raise ScenarioError(f"{source}: not valid TOML (nested too deeply)") from None
     return parse_scenario(data, source)

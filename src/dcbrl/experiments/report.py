@@ -20,6 +20,7 @@ from urllib.parse import quote
 import numpy as np
 from numpy.typing import NDArray
 
+from dcbrl.errors import InputError
 from dcbrl.experiments import stats
 from dcbrl.experiments.plots import GroupData, RunData, Scalar, figure2, sweep_figure
 from dcbrl.experiments.records import COLUMNS
@@ -34,7 +35,7 @@ PAPER_EPISODES = 3000
 MAX_PHASES = 1000
 
 
-class ReportError(ValueError):
+class ReportError(InputError):
     """The results store cannot be reported on; the message names the file and the problem."""
 
 

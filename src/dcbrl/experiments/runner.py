@@ -27,6 +27,7 @@ from dcbrl.experiments.report import build_report
 from dcbrl.experiments.store import ResultsStore, RunRow, dump_json
 from dcbrl.experiments.teams import team_saver
 from dcbrl.learners.io import package_version
+from dcbrl.limits import check_path_text
 
 
 @dataclass(frozen=True)
@@ -196,6 +197,7 @@ def run_experiment(
     The one path of the CLI's `run` and `reproduce` and of every study. Bad input raises
     ConfigError, StoreError or ReportError before anything is trained where it can be known.
     """
+    check_path_text(out_dir, "output folder")
     the_plan = plan(config, base_dir)
     store = open_store(the_plan, out_dir)  # checks the folder and the store before training
     store.close()

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from dcbrl.errors import InputError
 from dcbrl.experiments.records import COLUMNS
 
 FILENAME = "results.sqlite"
@@ -73,7 +74,7 @@ def _create_sql() -> list[str]:
     ]
 
 
-class StoreError(ValueError):
+class StoreError(InputError):
     """The store cannot be used: foreign, corrupt, read-only, locked or of another experiment."""
 
 
