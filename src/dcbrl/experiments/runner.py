@@ -199,10 +199,11 @@ def run_experiment(
     """
     check_path_text(out_dir, "output folder")
     the_plan = plan(config, base_dir)
+    execution = execution or Execution()
+    # the backend first: an unreachable cluster is refused before any folder or store is made
+    backend = make_backend(execution.backend, execution.workers, execution.address)
     store = open_store(the_plan, out_dir)  # checks the folder and the store before training
     store.close()
-    execution = execution or Execution()
-    backend = make_backend(execution.backend, execution.workers, execution.address)
     summary = run_plan(
         the_plan, out_dir, backend, chunk=execution.chunk,
         show_progress=execution.show_progress, on_team=team_saver(the_plan, out_dir),
