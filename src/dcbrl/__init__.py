@@ -1,7 +1,8 @@
 """dcbrl: decentralized case-based reasoning and reinforcement learning (DCBRL) for teams of agents.
 
-Importing the package registers the grid world as ``"dcbrl/GridWorld-v0"`` with PettingZoo, so
-that ``import dcbrl`` is enough for ``pettingzoo.make("parallel", "dcbrl/GridWorld-v0", ...)``.
+Importing the package registers the grid world as ``"dcbrl/GridWorld-v0"`` and the continuous
+rover world as ``"dcbrl/Rover-v0"`` with PettingZoo, so that ``import dcbrl`` is enough for
+``pettingzoo.make("parallel", "dcbrl/GridWorld-v0", ...)``.
 The registration is lazy and costs nothing here: it names the environment by an entry-point string
 (nothing of ``dcbrl.envs`` or numba is imported until ``make``), and when PettingZoo is not yet
 imported it happens right after PettingZoo's own import, by a one-shot import hook, so that the
@@ -20,20 +21,28 @@ from typing import Any
 
 #: The PettingZoo id of `dcbrl.envs.GridWorldParallelEnv` (parallel and AEC registries).
 ENV_ID = "dcbrl/GridWorld-v0"
+#: The PettingZoo id of `dcbrl.envs.rover.RoverParallelEnv`.
+ROVER_ENV_ID = "dcbrl/Rover-v0"
 
-__all__ = ["ENV_ID", "register_envs"]
+#: Each id with its (parallel, AEC) entry points, named by string so nothing is imported here.
+_ENTRY_POINTS = {
+    ENV_ID: ("dcbrl.envs.pettingzoo_env:GridWorldParallelEnv", "dcbrl.envs.pettingzoo_env:env"),
+    ROVER_ENV_ID: ("dcbrl.envs.rover.pettingzoo_env:RoverParallelEnv",
+                   "dcbrl.envs.rover.pettingzoo_env:rover_env"),
+}
+
+__all__ = ["ENV_ID", "ROVER_ENV_ID", "register_envs"]
 
 
 def register_envs() -> None:
-    """Register ``dcbrl/GridWorld-v0`` in PettingZoo's parallel and AEC registries (idempotent)."""
+    """Register dcbrl's environments in PettingZoo's parallel and AEC registries (idempotent)."""
     import pettingzoo
 
-    if ENV_ID not in pettingzoo.parallel_registry:
-        pettingzoo.register(
-            "parallel", ENV_ID, entry_point="dcbrl.envs.pettingzoo_env:GridWorldParallelEnv"
-        )
-    if ENV_ID not in pettingzoo.aec_registry:
-        pettingzoo.register("aec", ENV_ID, entry_point="dcbrl.envs.pettingzoo_env:env")
+    for env_id, (parallel, aec) in _ENTRY_POINTS.items():
+        if env_id not in pettingzoo.parallel_registry:
+            pettingzoo.register("parallel", env_id, entry_point=parallel)
+        if env_id not in pettingzoo.aec_registry:
+            pettingzoo.register("aec", env_id, entry_point=aec)
 
 
 class _RegisteringLoader(importlib.abc.Loader):

@@ -269,3 +269,11 @@ def test_render_rgb_array_image() -> None:
     plain.reset()
     with pytest.warns(UserWarning, match="render_mode=None"):
         assert plain.render() is None
+
+
+def test_import_dcbrl_registers_the_rover_world_too() -> None:
+    code = ("import dcbrl, pettingzoo; "
+            "env = pettingzoo.make('parallel', 'dcbrl/Rover-v0', scenario='rover-crater'); "
+            "obs, _ = env.reset(seed=0); print(len(obs))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "8"

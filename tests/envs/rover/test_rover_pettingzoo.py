@@ -12,8 +12,8 @@ from pettingzoo.test import api_test, parallel_api_test, render_test
 from pettingzoo.test.seed_test import parallel_seed_test
 from pettingzoo.utils.conversions import parallel_to_aec
 
+from dcbrl import ROVER_ENV_ID
 from dcbrl.envs.rover.pettingzoo_env import (
-    ROVER_ENV_ID,
     UNIT_PX,
     RoverParallelEnv,
     register_rover,

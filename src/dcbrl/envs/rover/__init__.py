@@ -1,9 +1,10 @@
 """The continuous-state rover world (issue 16, docs/rover.md): scenarios, the batched compiled
 core, tile coding for tabular learners, and the PettingZoo façade ``dcbrl/Rover-v0``.
 
-Importing this package registers nothing; `register_rover` does (idempotently).
+``import dcbrl`` registers `dcbrl/Rover-v0` with PettingZoo (lazily); `register_rover` does it now.
 """
 
+from dcbrl import ROVER_ENV_ID
 from dcbrl.envs.rover.dynamics import (
     HEADINGS,
     N_HEADINGS,
@@ -15,7 +16,7 @@ from dcbrl.envs.rover.dynamics import (
     safe_headings,
     world_rngs,
 )
-from dcbrl.envs.rover.pettingzoo_env import ROVER_ENV_ID, RoverParallelEnv, register_rover
+from dcbrl.envs.rover.pettingzoo_env import RoverParallelEnv, register_rover
 from dcbrl.envs.rover.scenario import (
     RoverScenario,
     RoverScenarioError,

@@ -24,12 +24,12 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
-import pettingzoo
 from gymnasium import spaces
 from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
+from dcbrl import register_envs
 from dcbrl.envs.rover.dynamics import (
     N_HEADINGS,
     OBS_HIGH,
@@ -40,9 +40,6 @@ from dcbrl.envs.rover.dynamics import (
     world_rngs,
 )
 from dcbrl.envs.rover.scenario import RoverScenario, load_rover_scenario
-
-#: The id under which `register_rover` registers the environment (parallel and AEC registries).
-ROVER_ENV_ID = "dcbrl/Rover-v0"
 
 #: Pixels per plane unit in ``rgb_array`` renders.
 UNIT_PX = 8
@@ -302,10 +299,6 @@ def rover_env(**kwargs: Any) -> Any:
 
 
 def register_rover() -> None:
-    """Register ``dcbrl/Rover-v0`` in PettingZoo's parallel and AEC registries (idempotent)."""
-    if ROVER_ENV_ID not in pettingzoo.parallel_registry:
-        pettingzoo.register(
-            "parallel", ROVER_ENV_ID, entry_point=f"{__name__}:RoverParallelEnv"
-        )
-    if ROVER_ENV_ID not in pettingzoo.aec_registry:
-        pettingzoo.register("aec", ROVER_ENV_ID, entry_point=f"{__name__}:rover_env")
+    """Register dcbrl's environments, ``dcbrl/Rover-v0`` among them (`dcbrl.register_envs`;
+    ``import dcbrl`` already does it lazily)."""
+    register_envs()
