@@ -3,9 +3,9 @@
 Every file a user gives (scenario, experiment, team) and every command-line value is checked here,
 or against the constants here, before anything runs or is created. The limits are chosen so that
 what passes fits in memory and in the integer types the code stores it in (``docs/experiments.md``
-lists them): the largest value of each count fits a signed 16-bit integer (the phase index an
-8-bit one, `EpisodeRecords.phase`), a seed fits SQLite's signed 64-bit INTEGER and NumPy's
-`SeedSequence`.
+lists them): the largest value of each count fits a signed 16-bit integer (the records store
+them in wider types, `dcbrl.experiments.records`), a seed fits SQLite's signed 64-bit INTEGER and
+NumPy's `SeedSequence`.
 
 This module imports only the standard library and pydantic, so that the command line stays fast.
 """
@@ -30,9 +30,9 @@ MAX_AGENTS = 64
 #: (Q, the three case stores), so a world stays near 115 MB. 64 agents on 64 x 64 cells (262 144)
 #: pass; neighbour observations (x 256) on a 64 x 64 grid do not.
 MAX_AGENT_OBSERVATIONS = 2**20
-#: Obstacle phases of a scenario; the phase index is stored as int8 (`EpisodeRecords.phase`).
+#: Obstacle phases of a scenario (`EpisodeRecords.phase` is int32).
 MAX_PHASES = 100
-#: Step cap of an episode; steps summed over agents (<= 640 000) fit int32 (`EpisodeRecords.steps`).
+#: Step cap of an episode; steps summed over agents (<= 640 000) fit `EpisodeRecords.steps`.
 MAX_STEPS = 10_000
 #: Episodes per run (and the phases' episodes summed): 34 bytes of records each, per world.
 MAX_EPISODES = 100_000
