@@ -18,6 +18,11 @@ from pathlib import Path
 from typing import Any, TypeVar, cast
 
 import numba
+from numba.core import ir, types
+from numba.core.compiler import CompilerBase, DefaultPassBuilder
+from numba.core.compiler_machinery import FunctionPass, PassManager, register_pass
+from numba.core.ir_utils import build_definitions, replace_var_names
+from numba.core.typed_passes import NopythonTypeInference
 
 Fn = TypeVar("Fn", bound=Callable[..., Any])
 
@@ -42,15 +47,73 @@ if not os.environ.get("NUMBA_CACHE_DIR"):
     numba.config.CACHE_DIR = _cache_dir()  # type: ignore[attr-defined]
 
 
+def _holds_arrays(ty: types.Type) -> bool:
+    """Whether a (nested) tuple type has reference-counted members (arrays, generators)."""
+    if isinstance(ty, types.BaseTuple):
+        return any(_holds_arrays(t) for t in cast(Any, ty).types)
+    return bool(ty.is_internal and isinstance(ty, (types.Array, types.NumPyRandomGeneratorType)))
+
+
+@register_pass(mutates_CFG=False, analysis_only=False)  # type: ignore[no-untyped-call]
+class ShareStructures(FunctionPass):
+    """Let an inlined kernel read its caller's NamedTuples instead of copies of them.
+
+    Inlining `f(team)` binds f's parameter by a copy ``team.1 = team``, and numba reference-counts
+    every array of a copied tuple (an atomic increment and decrement each: 13 arrays for a
+    `TeamState`), once per call and step; LLVM's pruning cannot pair them up across the branches
+    and loops between. A NamedTuple is immutable, so when both names are bound once the copy is
+    the same value: this pass renames its uses to the original and drops the copy.
+    """
+
+    _name = "dcbrl_share_structures"
+
+    def __init__(self) -> None:
+        FunctionPass.__init__(self)  # type: ignore[no-untyped-call]
+
+    def run_pass(self, state: Any) -> bool:
+        blocks, typemap = state.func_ir.blocks, state.typemap
+        bound: dict[str, int] = {}
+        for block in blocks.values():
+            for stmt in block.find_insts(ir.Assign):
+                bound[stmt.target.name] = bound.get(stmt.target.name, 0) + 1
+        alias: dict[str, str] = {}
+        for block in blocks.values():
+            for stmt in block.find_insts(ir.Assign):
+                dst, src = stmt.target.name, stmt.value
+                if (isinstance(src, ir.Var) and bound[dst] == 1 and bound.get(src.name) == 1
+                        and typemap.get(dst) == typemap.get(src.name)
+                        and _holds_arrays(typemap[dst])):
+                    alias[dst] = src.name
+        if not alias:
+            return False
+        for block in blocks.values():
+            block.body = [stmt for stmt in block.body
+                          if not (isinstance(stmt, ir.Assign) and stmt.target.name in alias)]
+        replace_var_names(blocks, alias)  # type: ignore[no-untyped-call]
+        state.func_ir._definitions = build_definitions(blocks)  # type: ignore[no-untyped-call]
+        return True
+
+
+class _Compiler(CompilerBase):
+    """numba's nopython pipeline with `ShareStructures` after type inference."""
+
+    def define_pipelines(self) -> list[PassManager]:
+        pm: PassManager = DefaultPassBuilder.define_nopython_pipeline(  # type: ignore[no-untyped-call]
+            self.state)
+        pm.add_pass_after(ShareStructures, NopythonTypeInference)  # type: ignore[no-untyped-call]
+        pm.finalize()  # type: ignore[no-untyped-call]
+        return [pm]
+
+
 def jit(fn: Fn) -> Fn:
     """Compile `fn` in nopython mode (callable from Python and from other kernels)."""
-    return cast(Fn, numba.njit(cache=True)(fn))
+    return cast(Fn, numba.njit(cache=True, pipeline_class=_Compiler)(fn))
 
 
 def jit_inline(fn: Fn) -> Fn:
     """`jit`, inlined into compiled callers: for the small per-step kernels of the hot loop,
     where a call's argument passing costs more than the work."""
-    return cast(Fn, numba.njit(cache=True, inline="always")(fn))
+    return cast(Fn, numba.njit(cache=True, inline="always", pipeline_class=_Compiler)(fn))
 
 
 def ufunc(*signatures: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
