@@ -110,6 +110,11 @@ def jit(fn: Fn) -> Fn:
     return cast(Fn, numba.njit(cache=True, pipeline_class=_Compiler)(fn))
 
 
+def jit_nogil(fn: Fn) -> Fn:
+    """`jit`, releasing the GIL while it runs: for whole-world kernels run on parallel threads."""
+    return cast(Fn, numba.njit(cache=True, nogil=True, pipeline_class=_Compiler)(fn))
+
+
 def jit_inline(fn: Fn) -> Fn:
     """`jit`, inlined into compiled callers: for the small per-step kernels of the hot loop,
     where a call's argument passing costs more than the work."""

@@ -15,14 +15,16 @@ not depend on how many worlds share a job, nor on their order (DESIGN.md, "Rando
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, fields
 from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import jit
+from dcbrl._jit import jit_nogil
 from dcbrl.arrays import Bool, F, I
 from dcbrl.comms.channel import ChannelConfig, Link, deliver_world, make_link, send_world
 from dcbrl.envs.grid import (
@@ -65,7 +67,7 @@ class TrainResult:
     learner: Learner
 
 
-@jit
+@jit_nogil
 def run_world(p: LearnParams, learner_rng: np.random.Generator,
               channel_rng: np.random.Generator, env: EnvSpec, team: TeamState, link: Link,
               records: Records) -> None:
@@ -144,8 +146,11 @@ def train(
     episodes: int | None = None,
     channel: ChannelConfig | None = None,
     progress: Callable[[int], None] | None = None,
+    threads: int | None = None,
 ) -> TrainResult:
-    """Train one team per seed; returns the per-episode records [len(seeds), E] and the teams."""
+    """Train one team per seed; returns the per-episode records [len(seeds), E] and the teams.
+
+    The worlds run on `threads` threads (default: one per CPU core), with identical results."""
     seeds = list(seeds)
     n_worlds, n_agents = len(seeds), scenario.n_agents
     n_episodes = episodes if episodes is not None else scenario.total_episodes
@@ -157,11 +162,24 @@ def train(
     learner_rngs = learner.uniforms.generators  # the "learner" streams
     # the channel's streams are drawn only with drop > 0 (the kernel's argument otherwise idle)
     channel_rngs = world_generators(seeds, "channel") if cfg.drop > 0 else learner_rngs
-    for b in range(n_worlds):
+
+    def play(b: int) -> None:
         link = make_link(cfg, learner.message, n_agents, scenario.width)
         records = Records(**{f.name: getattr(rec, f.name)[b] for f in fields(rec)})
         run_world(learner.kernel_params, learner_rngs[b], channel_rngs[b], env,
                   world(learner.team, b), link, records)
-        if progress is not None:
-            progress(n_episodes)
+
+    # run_world releases the GIL, so worlds run on parallel threads; each writes only its own
+    # slices and draws only from its own generators, so the results do not depend on `threads`
+    n_threads = max(1, min(n_worlds, threads if threads is not None else os.cpu_count() or 1))
+    if n_threads == 1:
+        for b in range(n_worlds):
+            play(b)
+            if progress is not None:
+                progress(n_episodes)
+    else:
+        with ThreadPoolExecutor(n_threads) as pool:
+            for _ in pool.map(play, range(n_worlds)):  # in order; re-raises a world's error
+                if progress is not None:
+                    progress(n_episodes)
     return TrainResult(rec, learner)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dcbrl._jit import jit_inline
+from dcbrl._jit import jit, jit_inline
 from dcbrl.arrays import Bool, F, I, Table
 from dcbrl.learners import consensus
 
@@ -45,6 +45,10 @@ def choose(q_row: Table, epsilon: float, u_explore: float, u_pick: float) -> int
     return int(n_actions - 1)
 
 
+#: Up to this many agents `blend_world` checks for same-entry senders pairwise (no scratch array).
+BLEND_PAIRWISE_MAX = 8
+
+
 @jit_inline
 def blend_world(
     q: Table, received: Bool, payload: F, w_self: float, alpha2: float
@@ -52,10 +56,14 @@ def blend_world(
     """Blend each delivered (o, a, Q) into the receiver's entry [paper: consensus].
 
     q [N, O, A] and received [N_sender, N_receiver], payload [N, 3] are one world's. When several
-    senders' values for one entry arrive in the same step, their mean is blended once [ours];
-    with one sender per entry (as with two agents) this is the paper's rule.
+    senders' values for one entry arrive in the same step, their mean (summed in sender order) is
+    blended once [ours]; with one sender per entry (as with two agents) this is the paper's rule.
+    Large teams sort the senders by entry once per step, so each delivery costs O(1).
     """
     n_agents = received.shape[0]
+    if n_agents > BLEND_PAIRWISE_MAX:
+        _blend_sorted(q, received, payload, w_self, alpha2)
+        return
     for r in range(n_agents):
         for s in range(n_agents):
             if not received[s, r]:
@@ -72,6 +80,38 @@ def blend_world(
                     total += payload[s2, 2]
                     count += 1
             q[r, o, a] = consensus.weighted(float(q[r, o, a]), total / count, w_self, alpha2)
+
+
+@jit
+def _blend_sorted(q: Table, received: Bool, payload: F, w_self: float, alpha2: float) -> None:
+    """`blend_world` in O(N^2) per step: the senders heard by anyone, sorted by entry (o, a) and
+    then by index, so each receiver sums each entry's values in the same order as pairwise."""
+    n_agents = received.shape[0]
+    order = np.empty(n_agents, np.int64)
+    m = 0
+    for s in range(n_agents):
+        if not received[s].any():
+            continue
+        key = (int(payload[s, 0]), int(payload[s, 1]))
+        j = m  # insertion sort, stable: equal entries stay in sender order
+        while j > 0 and (int(payload[order[j - 1], 0]), int(payload[order[j - 1], 1])) > key:
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = s
+        m += 1
+    for r in range(n_agents):
+        i = 0
+        while i < m:
+            o, a = int(payload[order[i], 0]), int(payload[order[i], 1])
+            total, count, j = 0.0, 0, i
+            while j < m and int(payload[order[j], 0]) == o and int(payload[order[j], 1]) == a:
+                if received[order[j], r]:
+                    total += payload[order[j], 2]
+                    count += 1
+                j += 1
+            if count > 0:
+                q[r, o, a] = consensus.weighted(float(q[r, o, a]), total / count, w_self, alpha2)
+            i = j
 
 
 def epsilon_greedy(q_rows: F, epsilon: float, u_explore: F, u_pick: F) -> I:
