@@ -36,7 +36,7 @@ def act_cases(p: LearnParams, team: TeamState, obs: I, acting: Bool, u: F, buf: 
             cb = CaseBase(present[n], action[n], tv[n], er[n])
             actions[n] = reuse_case(cb, used[n], o, message[n])
             continue
-        actions[n] = choose(q[n, o], p.epsilon, u[n, 0], u[n, 1])
+        actions[n] = choose(q, n, o, p.epsilon, u[n, 0], u[n, 1])
         if acting[n]:  # the TCB holds this episode's latest case for o
             tcb.present[n, o] = True
             tcb.action[n, o] = actions[n]

@@ -19,7 +19,7 @@ from dcbrl.learners.tabular import choose, row_max
 def act_greedy(q: Table, obs: I, u: F, epsilon: float, actions: I) -> None:
     """Each agent's epsilon-greedy a^p for its o^p; q [N, O, A], obs [N], u [N, 4] -> actions."""
     for n in range(obs.shape[0]):
-        actions[n] = choose(q[n, obs[n]], epsilon, u[n, 0], u[n, 1])
+        actions[n] = choose(q, n, obs[n], epsilon, u[n, 0], u[n, 1])
 
 
 @jit_inline
@@ -33,7 +33,7 @@ def td_update_world(rule: int, p: LearnParams, q: Table, temperature: F, tr: Tra
             continue
         s, a = obs[n], actions[n]
         q_sa = float(q[n, s, a])
-        target = qlearning.td_target(rewards[n], row_max(q[n, next_obs[n]]), absorbing[n],
+        target = qlearning.td_target(rewards[n], row_max(q, n, next_obs[n]), absorbing[n],
                                      p.gamma)
         if rule == Algorithm.Q:
             new = qlearning.update(q_sa, target, p.alpha)

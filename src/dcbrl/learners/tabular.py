@@ -15,30 +15,32 @@ from dcbrl.learners import consensus
 
 
 @jit_inline
-def row_max(q_row: Table) -> float:
-    """max_a Q[o, a]."""
-    best = q_row[0]
-    for a in range(1, q_row.shape[0]):
-        best = max(best, q_row[a])
+def row_max(q: Table, n: int, o: int) -> float:
+    """max_a Q[o, a] of agent n (q [N, O, A]; indexed in place: a row view costs a reference
+    count, see `dcbrl._jit`)."""
+    best = q[n, o, 0]
+    for a in range(1, q.shape[2]):
+        best = max(best, q[n, o, a])
     return float(best)
 
 
 @jit_inline
-def choose(q_row: Table, epsilon: float, u_explore: float, u_pick: float) -> int:
-    """Greedy action of Q[o, :] with probability 1 - epsilon, else a uniform one.
+def choose(q: Table, n: int, o: int, epsilon: float, u_explore: float, u_pick: float) -> int:
+    """Agent n's greedy action of Q[o, :] (q [N, O, A]) with probability 1 - epsilon, else a
+    uniform one.
 
     Ties among greedy actions are broken uniformly at random with the same draw `u_pick` [ours]
     (taking the first maximum would favour "up" while Q is still all zeros).
     """
-    n_actions = q_row.shape[0]
+    n_actions = q.shape[2]
     if u_explore < epsilon:
         return int(min(int(u_pick * n_actions), n_actions - 1))
-    best, n_max = row_max(q_row), 0
+    best, n_max = row_max(q, n, o), 0
     for a in range(n_actions):
-        n_max += q_row[a] == best
+        n_max += q[n, o, a] == best
     kth = int(u_pick * n_max)  # which of the tied maxima
     for a in range(n_actions):
-        if q_row[a] == best:
+        if q[n, o, a] == best:
             if kth == 0:
                 return a
             kth -= 1
@@ -117,6 +119,8 @@ def _blend_sorted(q: Table, received: Bool, payload: F, w_self: float, alpha2: f
 def epsilon_greedy(q_rows: F, epsilon: float, u_explore: F, u_pick: F) -> I:
     """`choose` for every row of q_rows [..., A] with the matching draws [...]."""
     out = np.empty(q_rows.shape[:-1], dtype=np.int64)
-    for idx in np.ndindex(*out.shape):
-        out[idx] = choose(q_rows[idx], epsilon, float(u_explore[idx]), float(u_pick[idx]))
+    rows = np.ascontiguousarray(q_rows).reshape(1, -1, q_rows.shape[-1])
+    explore, pick = np.ravel(u_explore), np.ravel(u_pick)
+    for i, idx in enumerate(np.ndindex(*out.shape)):
+        out[idx] = choose(rows, 0, i, epsilon, float(explore[i]), float(pick[i]))
     return out
