@@ -94,12 +94,73 @@ class ShareStructures(FunctionPass):
         return True
 
 
+#: The pure reads of a tuple that `HoistFieldReads` moves: ``t.field``, ``t[i]``, unpacking.
+_TUPLE_READS = ("getattr", "static_getitem", "exhaust_iter")
+
+
+@register_pass(mutates_CFG=False, analysis_only=False)  # type: ignore[no-untyped-call]
+class HoistFieldReads(FunctionPass):
+    """Read each field of a NamedTuple once, where the tuple is bound, not at every step.
+
+    An inlined per-step kernel reads ``team.q`` inside the caller's loop, and numba counts a
+    reference (two atomic operations) for every array it binds, at every step. A NamedTuple
+    bound once never changes, so its field reads (``getattr``, ``static_getitem``, unpacking,
+    themselves bound once) move to just after the tuple's binding: outside the loop.
+    """
+
+    _name = "dcbrl_hoist_field_reads"
+
+    def __init__(self) -> None:
+        FunctionPass.__init__(self)  # type: ignore[no-untyped-call]
+
+    def run_pass(self, state: Any) -> bool:
+        blocks, typemap = state.func_ir.blocks, state.typemap
+        bound: dict[str, int] = {}
+        for block in blocks.values():
+            for stmt in block.find_insts(ir.Assign):
+                bound[stmt.target.name] = bound.get(stmt.target.name, 0) + 1
+
+        def movable(stmt: Any) -> bool:
+            value = stmt.value if isinstance(stmt, ir.Assign) else None
+            if not (isinstance(value, ir.Expr) and value.op in _TUPLE_READS):
+                return False
+            out = typemap.get(stmt.target.name)
+            return (bound.get(stmt.target.name) == 1 and bound.get(value.value.name) == 1
+                    and isinstance(typemap.get(value.value.name), types.BaseTuple)
+                    and (isinstance(out, types.Array) or _holds_arrays(out)))
+
+        changed = False
+        for _ in range(8):  # nested fields: team.cases, then .cb, then .present
+            where = {stmt.target.name: (label, stmt) for label, block in blocks.items()
+                     for stmt in block.find_insts(ir.Assign)}
+            moved = False
+            for label, block in blocks.items():
+                for stmt in list(block.body):
+                    if not movable(stmt):
+                        continue
+                    base_label, base_stmt = where[stmt.value.value.name]
+                    base_body = blocks[base_label].body
+                    at = base_body.index(base_stmt)
+                    if base_label == label and block.body.index(stmt) == at + 1:
+                        continue
+                    block.body.remove(stmt)
+                    base_body.insert(base_body.index(base_stmt) + 1, stmt)
+                    where[stmt.target.name] = (base_label, stmt)
+                    moved = changed = True
+            if not moved:
+                break
+        if changed:
+            state.func_ir._definitions = build_definitions(blocks)  # type: ignore[no-untyped-call]
+        return changed
+
+
 class _Compiler(CompilerBase):
-    """numba's nopython pipeline with `ShareStructures` after type inference."""
+    """numba's nopython pipeline with `ShareStructures` and `HoistFieldReads` after typing."""
 
     def define_pipelines(self) -> list[PassManager]:
         pm: PassManager = DefaultPassBuilder.define_nopython_pipeline(  # type: ignore[no-untyped-call]
             self.state)
+        pm.add_pass_after(HoistFieldReads, NopythonTypeInference)  # type: ignore[no-untyped-call]
         pm.add_pass_after(ShareStructures, NopythonTypeInference)  # type: ignore[no-untyped-call]
         pm.finalize()  # type: ignore[no-untyped-call]
         return [pm]
