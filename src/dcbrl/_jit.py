@@ -6,6 +6,15 @@ cached kernel against its own source file only, not against the kernels it calls
 cache lives in a folder named by a hash of all of dcbrl's sources, and any change of any source
 starts a fresh cache. The folder is ``$DCBRL_CACHE_DIR``, else ``$XDG_CACHE_HOME/dcbrl`` or
 ``~/.cache/dcbrl``, else the temp dir.
+
+Every kernel compiles with numba's nopython pipeline plus two passes after type inference
+(`ShareStructures`, `HoistFieldReads`), so that the per-step kernels can take NamedTuples
+(`TeamState`, `EnvSpec`, ...) at no cost: numba reference-counts each array a variable binds
+(two atomic operations), and without the passes every call of an inlined kernel copied its
+tuple arguments (every array counted) and every ``team.q`` in the step loop counted again.
+With them, a NamedTuple argument is the caller's tuple and its fields are read once, where it
+is bound. What still counts per step: array views made inside the loop (``q[n, o]``, ``x[n]``
+passed on): index in place (``q[n, o, a]``, pass the array and n) in per-step code.
 """
 
 from __future__ import annotations
@@ -105,7 +114,8 @@ class HoistFieldReads(FunctionPass):
     An inlined per-step kernel reads ``team.q`` inside the caller's loop, and numba counts a
     reference (two atomic operations) for every array it binds, at every step. A NamedTuple
     bound once never changes, so its field reads (``getattr``, ``static_getitem``, unpacking,
-    themselves bound once) move to just after the tuple's binding: outside the loop.
+    themselves bound once) move to just after the tuple's binding: outside the loop; so do
+    tuples packed from such reads (``a, b = t.a, t.b``), after the last of them.
     """
 
     _name = "dcbrl_hoist_field_reads"
@@ -120,32 +130,41 @@ class HoistFieldReads(FunctionPass):
             for stmt in block.find_insts(ir.Assign):
                 bound[stmt.target.name] = bound.get(stmt.target.name, 0) + 1
 
-        def movable(stmt: Any) -> bool:
-            value = stmt.value if isinstance(stmt, ir.Assign) else None
-            if not (isinstance(value, ir.Expr) and value.op in _TUPLE_READS):
-                return False
-            out = typemap.get(stmt.target.name)
-            return (bound.get(stmt.target.name) == 1 and bound.get(value.value.name) == 1
-                    and isinstance(typemap.get(value.value.name), types.BaseTuple)
-                    and (isinstance(out, types.Array) or _holds_arrays(out)))
+        def sources(stmt: Any) -> list[str] | None:
+            """The once-bound variables a movable read depends on, or None if it is not one."""
+            if not isinstance(stmt, ir.Assign):
+                return None
+            value, out = stmt.value, typemap.get(stmt.target.name)
+            if not (isinstance(value, ir.Expr) and bound.get(stmt.target.name) == 1
+                    and (isinstance(out, types.Array) or _holds_arrays(out))):
+                return None
+            if value.op == "build_tuple":  # ``a, b = t.a, t.b``: the pair of reads, packed
+                names = [item.name for item in value.items]
+            elif value.op in _TUPLE_READS and isinstance(typemap.get(value.value.name),
+                                                          types.BaseTuple):
+                names = [value.value.name]
+            else:
+                return None
+            return names if all(bound.get(name) == 1 for name in names) else None
 
         changed = False
         for _ in range(8):  # nested fields: team.cases, then .cb, then .present
             where = {stmt.target.name: (label, stmt) for label, block in blocks.items()
                      for stmt in block.find_insts(ir.Assign)}
             moved = False
-            for label, block in blocks.items():
+            for block in blocks.values():
                 for stmt in list(block.body):
-                    if not movable(stmt):
+                    names = sources(stmt)
+                    if names is None or len({where[name][0] for name in names}) != 1:
                         continue
-                    base_label, base_stmt = where[stmt.value.value.name]
-                    base_body = blocks[base_label].body
-                    at = base_body.index(base_stmt)
-                    if base_label == label and block.body.index(stmt) == at + 1:
+                    home = blocks[where[names[0]][0]].body
+                    after = max(home.index(where[name][1]) for name in names)
+                    if home is block.body and block.body.index(stmt) == after + 1:
                         continue
                     block.body.remove(stmt)
-                    base_body.insert(base_body.index(base_stmt) + 1, stmt)
-                    where[stmt.target.name] = (base_label, stmt)
+                    after = max(home.index(where[name][1]) for name in names)
+                    home.insert(after + 1, stmt)
+                    where[stmt.target.name] = (where[names[0]][0], stmt)
                     moved = changed = True
             if not moved:
                 break
