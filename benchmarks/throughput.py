@@ -79,8 +79,8 @@ class Cell:
         return self.agent_steps / self.seconds
 
 
-#: Threads `train` runs the worlds on (None: one per CPU core); set by --threads.
-THREADS: int | None = None
+#: Threads `train` runs the worlds on (0: one per CPU core); set by --threads.
+THREADS: int | None = 1
 
 
 def run_train(sc: Scenario, alg: str, b: int, episodes: int) -> tuple[int, float]:
@@ -150,14 +150,14 @@ def main() -> None:
     ap.add_argument("--min-seconds", type=float, default=1.0,
                     help="repeat a train cell until it has taken this long in total")
     ap.add_argument("--no-memory", action="store_true", help="skip the tracemalloc pass")
-    ap.add_argument("--threads", type=int, default=None,
-                    help="threads train runs the worlds on (default: one per CPU core)")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="threads train runs the worlds on (0: one per CPU core)")
     ap.add_argument("--ref-seconds", type=float, default=1.0,
                     help="minimum time of each reference measurement (two per B)")
     args = ap.parse_args()
     sc = load_scenario("paper")
     global THREADS
-    THREADS = args.threads
+    THREADS = args.threads or None
     algs = [a for a in args.algorithms.split(",") if a]
     batches = [int(x) for x in args.batches.split(",") if x]
     table = QUICK_EPISODES if args.quick else EPISODES

@@ -146,11 +146,12 @@ def train(
     episodes: int | None = None,
     channel: ChannelConfig | None = None,
     progress: Callable[[int], None] | None = None,
-    threads: int | None = None,
+    threads: int | None = 1,
 ) -> TrainResult:
     """Train one team per seed; returns the per-episode records [len(seeds), E] and the teams.
 
-    The worlds run on `threads` threads (default: one per CPU core), with identical results."""
+    The worlds run on `threads` threads (None: one per CPU core), with identical results; the
+    default 1 leaves the cores to a runner's worker processes (each already one per core)."""
     seeds = list(seeds)
     n_worlds, n_agents = len(seeds), scenario.n_agents
     n_episodes = episodes if episodes is not None else scenario.total_episodes
