@@ -6,6 +6,15 @@ cached kernel against its own source file only, not against the kernels it calls
 cache lives in a folder named by a hash of all of dcbrl's sources, and any change of any source
 starts a fresh cache. The folder is ``$DCBRL_CACHE_DIR``, else ``$XDG_CACHE_HOME/dcbrl`` or
 ``~/.cache/dcbrl``, else the temp dir.
+
+Every kernel compiles with numba's nopython pipeline plus two passes after type inference
+(`ShareStructures`, `HoistFieldReads`), so that the per-step kernels can take NamedTuples
+(`TeamState`, `EnvSpec`, ...) at no cost: numba reference-counts each array a variable binds
+(two atomic operations), and without the passes every call of an inlined kernel copied its
+tuple arguments (every array counted) and every ``team.q`` in the step loop counted again.
+With them, a NamedTuple argument is the caller's tuple and its fields are read once, where it
+is bound. What still counts per step: array views made inside the loop (``q[n, o]``, ``x[n]``
+passed on): index in place (``q[n, o, a]``, pass the array and n) in per-step code.
 """
 
 from __future__ import annotations
@@ -18,6 +27,11 @@ from pathlib import Path
 from typing import Any, TypeVar, cast
 
 import numba
+from numba.core import ir, types
+from numba.core.compiler import CompilerBase, DefaultPassBuilder
+from numba.core.compiler_machinery import FunctionPass, PassManager, register_pass
+from numba.core.ir_utils import build_definitions, replace_var_names
+from numba.core.typed_passes import NopythonTypeInference
 
 Fn = TypeVar("Fn", bound=Callable[..., Any])
 
@@ -42,15 +56,149 @@ if not os.environ.get("NUMBA_CACHE_DIR"):
     numba.config.CACHE_DIR = _cache_dir()  # type: ignore[attr-defined]
 
 
+def _holds_arrays(ty: types.Type) -> bool:
+    """Whether a (nested) tuple type has reference-counted members (arrays, generators)."""
+    if isinstance(ty, types.BaseTuple):
+        return any(_holds_arrays(t) for t in cast(Any, ty).types)
+    return bool(ty.is_internal and isinstance(ty, (types.Array, types.NumPyRandomGeneratorType)))
+
+
+@register_pass(mutates_CFG=False, analysis_only=False)  # type: ignore[no-untyped-call]
+class ShareStructures(FunctionPass):
+    """Let an inlined kernel read its caller's NamedTuples instead of copies of them.
+
+    Inlining `f(team)` binds f's parameter by a copy ``team.1 = team``, and numba reference-counts
+    every array of a copied tuple (an atomic increment and decrement each: 13 arrays for a
+    `TeamState`), once per call and step; LLVM's pruning cannot pair them up across the branches
+    and loops between. A NamedTuple is immutable, so when both names are bound once the copy is
+    the same value: this pass renames its uses to the original and drops the copy.
+    """
+
+    _name = "dcbrl_share_structures"
+
+    def __init__(self) -> None:
+        FunctionPass.__init__(self)  # type: ignore[no-untyped-call]
+
+    def run_pass(self, state: Any) -> bool:
+        blocks, typemap = state.func_ir.blocks, state.typemap
+        bound: dict[str, int] = {}
+        for block in blocks.values():
+            for stmt in block.find_insts(ir.Assign):
+                bound[stmt.target.name] = bound.get(stmt.target.name, 0) + 1
+        alias: dict[str, str] = {}
+        for block in blocks.values():
+            for stmt in block.find_insts(ir.Assign):
+                dst, src = stmt.target.name, stmt.value
+                if (isinstance(src, ir.Var) and bound[dst] == 1 and bound.get(src.name) == 1
+                        and typemap.get(dst) == typemap.get(src.name)
+                        and _holds_arrays(typemap[dst])):
+                    alias[dst] = src.name
+        if not alias:
+            return False
+        for block in blocks.values():
+            block.body = [stmt for stmt in block.body
+                          if not (isinstance(stmt, ir.Assign) and stmt.target.name in alias)]
+        replace_var_names(blocks, alias)  # type: ignore[no-untyped-call]
+        state.func_ir._definitions = build_definitions(blocks)  # type: ignore[no-untyped-call]
+        return True
+
+
+#: The pure reads of a tuple that `HoistFieldReads` moves: ``t.field``, ``t[i]``, unpacking.
+_TUPLE_READS = ("getattr", "static_getitem", "exhaust_iter")
+
+
+@register_pass(mutates_CFG=False, analysis_only=False)  # type: ignore[no-untyped-call]
+class HoistFieldReads(FunctionPass):
+    """Read each field of a NamedTuple once, where the tuple is bound, not at every step.
+
+    An inlined per-step kernel reads ``team.q`` inside the caller's loop, and numba counts a
+    reference (two atomic operations) for every array it binds, at every step. A NamedTuple
+    bound once never changes, so its field reads (``getattr``, ``static_getitem``, unpacking,
+    themselves bound once) move to just after the tuple's binding: outside the loop; so do
+    tuples packed from such reads (``a, b = t.a, t.b``), after the last of them.
+    """
+
+    _name = "dcbrl_hoist_field_reads"
+
+    def __init__(self) -> None:
+        FunctionPass.__init__(self)  # type: ignore[no-untyped-call]
+
+    def run_pass(self, state: Any) -> bool:
+        blocks, typemap = state.func_ir.blocks, state.typemap
+        bound: dict[str, int] = {}
+        for block in blocks.values():
+            for stmt in block.find_insts(ir.Assign):
+                bound[stmt.target.name] = bound.get(stmt.target.name, 0) + 1
+
+        def sources(stmt: Any) -> list[str] | None:
+            """The once-bound variables a movable read depends on, or None if it is not one."""
+            if not isinstance(stmt, ir.Assign):
+                return None
+            value, out = stmt.value, typemap.get(stmt.target.name)
+            if not (isinstance(value, ir.Expr) and bound.get(stmt.target.name) == 1
+                    and (isinstance(out, types.Array) or _holds_arrays(out))):
+                return None
+            if value.op == "build_tuple":  # ``a, b = t.a, t.b``: the pair of reads, packed
+                names = [item.name for item in value.items]
+            elif value.op in _TUPLE_READS and isinstance(typemap.get(value.value.name),
+                                                          types.BaseTuple):
+                names = [value.value.name]
+            else:
+                return None
+            return names if all(bound.get(name) == 1 for name in names) else None
+
+        changed = False
+        for _ in range(8):  # nested fields: team.cases, then .cb, then .present
+            where = {stmt.target.name: (label, stmt) for label, block in blocks.items()
+                     for stmt in block.find_insts(ir.Assign)}
+            moved = False
+            for block in blocks.values():
+                for stmt in list(block.body):
+                    names = sources(stmt)
+                    if names is None or len({where[name][0] for name in names}) != 1:
+                        continue
+                    home = blocks[where[names[0]][0]].body
+                    after = max(home.index(where[name][1]) for name in names)
+                    if home is block.body and block.body.index(stmt) == after + 1:
+                        continue
+                    block.body.remove(stmt)
+                    after = max(home.index(where[name][1]) for name in names)
+                    home.insert(after + 1, stmt)
+                    where[stmt.target.name] = (where[names[0]][0], stmt)
+                    moved = changed = True
+            if not moved:
+                break
+        if changed:
+            state.func_ir._definitions = build_definitions(blocks)  # type: ignore[no-untyped-call]
+        return changed
+
+
+class _Compiler(CompilerBase):
+    """numba's nopython pipeline with `ShareStructures` and `HoistFieldReads` after typing."""
+
+    def define_pipelines(self) -> list[PassManager]:
+        pm: PassManager = DefaultPassBuilder.define_nopython_pipeline(  # type: ignore[no-untyped-call]
+            self.state)
+        pm.add_pass_after(HoistFieldReads, NopythonTypeInference)  # type: ignore[no-untyped-call]
+        pm.add_pass_after(ShareStructures, NopythonTypeInference)  # type: ignore[no-untyped-call]
+        pm.finalize()  # type: ignore[no-untyped-call]
+        return [pm]
+
+
 def jit(fn: Fn) -> Fn:
     """Compile `fn` in nopython mode (callable from Python and from other kernels)."""
-    return cast(Fn, numba.njit(cache=True)(fn))
+    return cast(Fn, numba.njit(cache=True, pipeline_class=_Compiler)(fn))
+
+
+def jit_nogil(fn: Fn) -> Fn:
+    """`jit`, releasing the GIL while it runs: for whole-world kernels run on parallel threads."""
+    return cast(Fn, numba.njit(cache=True, nogil=True, pipeline_class=_Compiler)(fn))
 
 
 def jit_inline(fn: Fn) -> Fn:
     """`jit`, inlined into compiled callers: for the small per-step kernels of the hot loop,
     where a call's argument passing costs more than the work."""
-    return cast(Fn, numba.njit(cache=True, inline="always")(fn))
+    return cast(Fn, numba.njit(cache=True, inline="always", pipeline_class=_Compiler)(fn))
 
 
 def ufunc(*signatures: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
