@@ -78,17 +78,22 @@ def test_forget_removes_only_cases_strictly_below_trust_min() -> None:
 
 
 # ---- the end of the cycle: SPEC 4 steps 5-8 ------------------------------------------------------
+def outcome(n_agents: int, success: bool) -> np.ndarray:
+    """Every agent's outcome the team's (outcome "team")."""
+    return np.full(n_agents, success)
+
+
 def test_revise_moves_trust_of_used_cases_by_outcome_and_clips() -> None:
     """Success: tv + 0.1 (at most 1), er = return; failure: tv - 0.2 (at least 0), er kept."""
     won = stores(1, 4, [(0, 0, 0, 0.5, 10.0), (0, 1, 0, 0.95, 10.0), (0, 2, 0, 0.5, 10.0)])
     won.used[0, [0, 1]] = True  # case 2 is stored but not used
-    assert end_episode(won, True, np.array([77.0]), RULES) == 0
+    assert end_episode(won, outcome(1, True), np.array([77.0]), RULES) == 0
     assert won.cb.tv[0, :3] == pytest.approx([0.6, 1.0, 0.5])
     assert won.cb.er[0, :3].tolist() == [77.0, 77.0, 10.0]
     lost = stores(1, 4, [(0, 0, 0, 0.6, 10.0), (0, 1, 0, 0.1, 10.0)])
     lost.used[0, [0, 1]] = True
     # 0.6 - 0.2 = 0.4 stays; max(0, 0.1 - 0.2) = 0 < trust_min: removed; er unchanged
-    assert end_episode(lost, False, np.array([-103.0]), RULES) == -1
+    assert end_episode(lost, outcome(1, False), np.array([-103.0]), RULES) == -1
     assert lost.cb.tv[0, :2] == pytest.approx([0.4, 0.0])
     assert lost.cb.present[0, :2].tolist() == [True, False]
     assert lost.cb.er[0, 0] == 10.0
@@ -100,7 +105,7 @@ def test_retain_stores_tcb_cases_only_after_success() -> None:
         s = stores(2, 3)
         s.tcb.present[0, 1], s.tcb.action[0, 1] = True, 2
         s.tcb.present[1, 2], s.tcb.action[1, 2] = True, 3
-        assert end_episode(s, success, np.array([95.0, 90.0]), RULES) == grown
+        assert end_episode(s, outcome(2, success), np.array([95.0, 90.0]), RULES) == grown
         assert size(CaseBase(*(x[None] for x in s.cb))).tolist() == [grown]
         if success:
             assert (s.cb.action[0, 1], s.cb.er[0, 1], s.cb.tv[0, 1]) == (2, 95.0, 0.5)
@@ -108,12 +113,35 @@ def test_retain_stores_tcb_cases_only_after_success() -> None:
         assert not (s.tcb.present.any() or s.used.any() or s.others.present.any())
 
 
-def test_received_cases_are_merged_with_tv0_whatever_the_outcome() -> None:
-    """Step 7: TCB_others cases enter the CB with tv0 and the sender's er, after a failure too."""
+def test_received_cases_are_merged_with_tv0_after_a_success_only() -> None:
+    """Step 7 (merge_shared = "on-success"): TCB_others cases enter the CB with tv0 and the
+    sender's er after a success; after a failure they are discarded, like the TCB."""
+    for success, grown in ((True, 1), (False, 0)):
+        s = stores(1, 3)
+        s.others.present[0, 2], s.others.action[0, 2], s.others.er[0, 2] = True, 1, 60.0
+        assert end_episode(s, outcome(1, success), np.array([-100.0]),
+                           RULES._replace(tv0=0.35)) == grown
+        if success:
+            assert (s.cb.action[0, 2], s.cb.tv[0, 2], s.cb.er[0, 2]) == (1, 0.35, 60.0)
+        assert not s.others.present.any()
+
+
+def test_merge_always_merges_received_cases_after_a_failure_too() -> None:
+    """merge_shared = "always" (the earlier rule): TCB_others is merged whatever the outcome."""
     s = stores(1, 3)
     s.others.present[0, 2], s.others.action[0, 2], s.others.er[0, 2] = True, 1, 60.0
-    assert end_episode(s, False, np.array([-100.0]), RULES._replace(tv0=0.35)) == 1
+    rules = RULES._replace(tv0=0.35, merge_always=True)
+    assert end_episode(s, outcome(1, False), np.array([-100.0]), rules) == 1
     assert (s.cb.action[0, 2], s.cb.tv[0, 2], s.cb.er[0, 2]) == (1, 0.35, 60.0)
+
+
+def test_each_agent_learns_from_its_own_outcome() -> None:
+    """The outcome is per agent (outcome "own", SPEC 6.6): agent 0 succeeded and retains its
+    TCB case, agent 1 failed and retains nothing."""
+    s = stores(2, 3)
+    s.tcb.present[:, 1], s.tcb.action[:, 1] = True, 2
+    assert end_episode(s, np.array([True, False]), np.array([95.0, -5.0]), RULES) == 1
+    assert s.cb.present[:, 1].tolist() == [True, False]
 
 
 def test_a_used_case_revised_and_replaced_in_one_episode() -> None:
@@ -122,7 +150,7 @@ def test_a_used_case_revised_and_replaced_in_one_episode() -> None:
     s = stores(1, 2, ((0, 1, 0, 0.4, 10.0),))
     s.used[0, 1] = True
     s.tcb.present[0, 1], s.tcb.action[0, 1] = True, 3
-    end_episode(s, True, np.array([50.0]), RULES)
+    end_episode(s, outcome(1, True), np.array([50.0]), RULES)
     # REVISE set er = 50 (tv 0.5); the TCB case's er 50 is not higher: the revised case stays
     assert (s.cb.action[0, 1], s.cb.er[0, 1]) == (0, 50.0)
     assert s.cb.tv[0, 1] == pytest.approx(0.5)

@@ -89,6 +89,21 @@ def compute(sc: str, ch: str, alg: str, params: dict[str, Any]) -> dict[str, np.
     return out
 
 
+#: The rules before SPEC 2's sharing scope and SPEC 4 step 7's on-success merge: with these
+#: options the DCBRL cases must give `golden_records_v1.npz` (the records made before them).
+OLD_RULES: dict[str, dict[str, Any]] = {
+    alg: {"share_scope": "all", **({"merge_shared": "always"} if alg == "dcbrl" else {})}
+    for alg in ALGORITHMS
+}
+
+
+def old_rule_cases() -> list[tuple[str, str, str, dict[str, Any]]]:
+    """The cases `golden_records_v1.npz` pins under `OLD_RULES`: DCBRL's, the records that the
+    new rules moved (the baselines' scenarios here have one target or team targets, where the
+    scope changes nothing)."""
+    return [c for c in cases() if c[2] == "dcbrl"]
+
+
 def main() -> None:
     arrays: dict[str, np.ndarray] = {}
     for case in cases():

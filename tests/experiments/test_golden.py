@@ -36,3 +36,18 @@ def test_records_and_state_match_the_golden_file(case: tuple[str, str, str, dict
     k = make_golden.key(*case)
     for name, arr in make_golden.compute(*case).items():
         np.testing.assert_array_equal(arr, GOLDEN[f"{k}/{name}"], err_msg=f"{k}/{name}")
+
+
+OLD = np.load(DATA / "golden_records_v1.npz", allow_pickle=False)
+
+
+@pytest.mark.parametrize("case", make_golden.old_rule_cases(), ids=lambda c: make_golden.key(*c))
+def test_the_old_rules_as_options_give_the_records_made_before_them(
+        case: tuple[str, str, str, dict[str, object]]) -> None:
+    """share_scope = "all" and merge_shared = "always" are the rules before SPEC 2's scope and
+    SPEC 4 step 7's on-success merge: with them the records and state are the old file's."""
+    sc, ch, alg, params = case
+    k = make_golden.key(*case)
+    old = {**params, **make_golden.OLD_RULES[alg]}
+    for name, arr in make_golden.compute(sc, ch, alg, old).items():
+        np.testing.assert_array_equal(arr, OLD[f"{k}/{name}"], err_msg=f"{k}/{name} (old rules)")

@@ -272,10 +272,13 @@ def test_no_broadcast_when_case_sharing_is_off() -> None:
     assert not out.mask.any()
 
 
-@pytest.mark.parametrize("success", [True, False])
-def test_a_received_case_is_merged_at_the_episode_end_with_trust_half(success: bool) -> None:
-    """A received case waits in TCB_others; at the end it enters the CB with tv 0.5."""
-    d, s = make()
+@pytest.mark.parametrize(("success", "merge_shared"),
+                         [(True, "on-success"), (True, "always"), (False, "always")])
+def test_a_received_case_is_merged_at_the_episode_end_with_trust_half(
+        success: bool, merge_shared: str) -> None:
+    """A received case waits in TCB_others; at the end it enters the CB with tv 0.5 (after a
+    success, or always with merge_shared = "always")."""
+    d, s = make(merge_shared=merge_shared)
     d.receive(deliver(2, [(1, 0, (2, 1, 0.9, 70.0))]))
     assert d.case_base_size().tolist() == [0]
     step(d, s, [[2, 4]], TRY_CB, acting=[[True, False]])  # not yet retrievable: solver
@@ -283,6 +286,15 @@ def test_a_received_case_is_merged_at_the_episode_end_with_trust_half(success: b
     end(d, success, [[-5.0, 0.0]])
     assert (d.cb.action[0, 0, 2], d.cb.tv[0, 0, 2], d.cb.er[0, 0, 2]) == (1, 0.5, 70.0)
     assert not d.cb.present[0, 1].any()  # the sender does not get its own case back
+    assert not d.others.present.any()
+
+
+def test_a_received_case_is_discarded_after_a_failure() -> None:
+    """merge_shared = "on-success" (SPEC 4 step 7): after a team failure TCB_others is dropped."""
+    d, s = make()
+    d.receive(deliver(2, [(1, 0, (2, 1, 0.9, 70.0))]))
+    end(d, False, [[-5.0, 0.0]])
+    assert d.case_base_size().tolist() == [0]
     assert not d.others.present.any()
 
 
@@ -294,7 +306,7 @@ def test_a_received_case_replaces_a_stored_one_only_if_better(
     d, s = make()
     store(d, 0, 2, action=3, tv=0.8, er=stored_er)
     d.receive(deliver(2, [(1, 0, (2, 1, 0.9, 70.0))]))
-    end(d, False, [[-1.0, -1.0]])
+    end(d, True, [[-1.0, -1.0]])  # a success: the merge happens
     got = (d.cb.action[0, 0, 2], d.cb.tv[0, 0, 2], d.cb.er[0, 0, 2])
     assert got == ((1, 0.5, 70.0) if replaced else (3, 0.8, stored_er))
 
@@ -310,7 +322,7 @@ def test_of_two_received_cases_for_one_o_the_higher_er_is_kept(order: str) -> No
         first, second = (low, high) if order == "low first" else (high, low)
         d.receive(deliver(3, [first]))
         d.receive(deliver(3, [second]))
-    end(d, False, [[-1.0, -1.0, -1.0]])
+    end(d, True, [[-1.0, -1.0, -1.0]])
     assert (d.cb.action[0, 0, 2], d.cb.er[0, 0, 2]) == (3, 70.0)
     assert d.case_base_size().tolist() == [1]
 

@@ -187,8 +187,8 @@ class Spy:
         self.learned: list[tuple[np.ndarray, ...]] = []
         self.ended: list[tuple[np.ndarray, ...]] = []
 
-    def act(self, obs: np.ndarray, acting: np.ndarray) -> np.ndarray:
-        self.inner.act(obs, acting)
+    def act(self, obs: np.ndarray, acting: np.ndarray, allowed: Any = None) -> np.ndarray:
+        self.inner.act(obs, acting, allowed)
         return np.full_like(obs, 2)
 
     def learn(self, *args: np.ndarray) -> Any:
@@ -198,9 +198,10 @@ class Spy:
     def receive(self, delivery: Any) -> None:
         self.inner.receive(delivery)
 
-    def end_episodes(self, worlds: np.ndarray, success: np.ndarray, returns: np.ndarray) -> None:
+    def end_episodes(self, worlds: np.ndarray, success: np.ndarray, returns: np.ndarray,
+                     *rest: Any) -> None:
         self.ended.append((worlds.copy(), success.copy(), returns.copy()))
-        self.inner.end_episodes(worlds, success, returns)
+        self.inner.end_episodes(worlds, success, returns, *rest)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.inner, name)

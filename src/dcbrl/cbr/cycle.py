@@ -12,7 +12,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 from dcbrl._jit import jit
-from dcbrl.arrays import F
+from dcbrl.arrays import Bool, F
 from dcbrl.cbr.case_base import CaseBase, CaseStores
 from dcbrl.cbr.retain import adopt_case, forget_case
 from dcbrl.cbr.revise import revise_case
@@ -25,14 +25,18 @@ class TrustRules(NamedTuple):
     trust_down: float  #: tv decrease of a used case after a failure [ours]
     trust_min: float  #: cases with tv below are removed [ours]
     tv0: float  #: tv of a retained or merged case [paper: 0.5]
+    merge_always: bool = False  #: merge TCB_others after failures too (merge_shared "always")
+    own_outcome: bool = False  #: each agent's own outcome, not the team's (outcome "own")
 
 
 @jit
-def end_episode(stores: CaseStores, success: bool, returns: F, rules: TrustRules) -> int:
-    """Steps 5-8 for one world's agents (stores [N, O], returns [N]); returns the change in the
-    number of stored cases."""
+def end_episode(stores: CaseStores, outcome: Bool, returns: F, rules: TrustRules) -> int:
+    """Steps 5-8 for one world's agents (stores [N, O], returns [N]); outcome [N] is the success
+    each agent learns from (`learners.step.end_world`). Returns the change in stored cases."""
     change = 0
     for n in range(stores.cb.present.shape[0]):
+        success = bool(outcome[n])
+        merge = success or rules.merge_always
         cb = CaseBase(stores.cb.present[n], stores.cb.action[n], stores.cb.tv[n], stores.cb.er[n])
         used, tcb, others = stores.used[n], stores.tcb, stores.others
         for o in range(cb.present.shape[0]):
@@ -42,7 +46,7 @@ def end_episode(stores: CaseStores, success: bool, returns: F, rules: TrustRules
                 revise_case(cb, o, success, returns[n], rules.trust_up, rules.trust_down)
             if tcb.present[n, o] and success:  # 6. RETAIN, er = this episode's return
                 change += adopt_case(cb, o, tcb.action[n, o], returns[n], rules.tv0)
-            if others.present[n, o]:  # 7. merge TCB_others
+            if others.present[n, o] and merge:  # 7. merge TCB_others
                 change += adopt_case(cb, o, others.action[n, o], others.er[n, o], rules.tv0)
             change -= forget_case(cb, o, rules.trust_min)  # 8. removal
             used[o] = tcb.present[n, o] = others.present[n, o] = False  # the stores emptied

@@ -51,34 +51,54 @@ class Link(NamedTuple):
     message_bytes: int  #: size of one message on the link (`MessageKind.size_bytes`)
     ring_received: NDArray[np.bool_]  #: [delay + 1, N_sender, N_receiver]
     ring_payload: NDArray[np.float64]  #: [delay + 1, N_sender, F]
+    #: [N_sender, N_receiver] who may send to whom: the sharing scope (SPEC 2), never oneself
+    peers: NDArray[np.bool_]
 
 
-def make_link(config: ChannelConfig, kind: MessageKind, n_agents: int, width: int | None
-              ) -> Link:
-    """An empty link for one world; without a width (a foreign env) `range` is ignored."""
+def scope_peers(targets: NDArray[np.int64] | None, n_agents: int) -> NDArray[np.bool_]:
+    """The sharing scope [N_sender, N_receiver] (SPEC 2): with `targets` [N] (share_scope
+    "same-target" and per-agent targets) the agents pursuing the same target cell, else every
+    other agent (share_scope "all", team targets, a foreign env, hazards)."""
+    if targets is None:
+        peers = np.ones((n_agents, n_agents), np.bool_)
+    else:
+        peers = targets[:, None] == targets[None, :]
+    np.fill_diagonal(peers, False)
+    return peers
+
+
+def make_link(config: ChannelConfig, kind: MessageKind, n_agents: int, width: int | None,
+              peers: NDArray[np.bool_] | None = None) -> Link:
+    """An empty link for one world; without a width (a foreign env) `range` is ignored; without
+    `peers` (`scope_peers`) every agent may reach every other."""
     slots = config.delay + 1
     max_range = -1 if config.range is None or width is None else config.range
     return Link(config.delay, config.drop, max_range, width or 1, kind.size_bytes,
                 np.zeros((slots, n_agents, n_agents), np.bool_),
-                np.zeros((slots, n_agents, len(kind.fields))))
+                np.zeros((slots, n_agents, len(kind.fields))),
+                scope_peers(None, n_agents) if peers is None else peers)
 
 
 @jit_inline
 def send_world(link: Link, due: int, mask: NDArray[np.bool_], payload: NDArray[np.float64],
                pos: NDArray[np.int64], u_drop: NDArray[np.float64]) -> tuple[int, int]:
-    """One world's broadcasts, due at step `due` (now + delay): sender s reaches receiver r != s
-    when within max_range (Manhattan) and its draw u_drop[s, r] >= drop.
+    """One world's broadcasts, due at step `due` (now + delay): sender s reaches receiver r in
+    its scope (link.peers) when within max_range (Manhattan) and its draw u_drop[s, r] >= drop.
+    A sender with no peer sends nothing (SPEC 2: no message counted).
 
     Returns (messages sent, deliveries).
     """
-    ring_received, ring_payload = link.ring_received, link.ring_payload
+    ring_received, ring_payload, peers = link.ring_received, link.ring_payload, link.peers
     slot = due % ring_received.shape[0]
     n_agents, width, max_range, drop = mask.shape[0], link.width, link.max_range, link.drop
     sent, deliveries = 0, 0
     for s in range(n_agents):
-        sent += mask[s]
+        alone = True
         for r in range(n_agents):
-            ok = mask[s] and s != r
+            alone &= not peers[s, r]
+        sent += mask[s] and not alone
+        for r in range(n_agents):
+            ok = mask[s] and peers[s, r]
             if ok and max_range >= 0:
                 dist = abs(pos[s] // width - pos[r] // width) + abs(pos[s] % width - pos[r] % width)
                 ok = dist <= max_range
@@ -115,13 +135,15 @@ class Channel:
         config: ChannelConfig,
         generators: Sequence[np.random.Generator],
         width: int | None = None,
+        peers: NDArray[np.bool_] | None = None,
     ) -> None:
+        """`peers` [N, N]: the sharing scope (`scope_peers`; default every other agent)."""
         b = len(generators)
         self.kind = kind
         self.config = config
         self.width = width
         self.n_agents = n_agents
-        self._links = [make_link(config, kind, n_agents, width) for _ in range(b)]
+        self._links = [make_link(config, kind, n_agents, width, peers) for _ in range(b)]
         self._t = 0
         self._drops = UniformStream(generators, (n_agents, n_agents)) if config.drop > 0 else None
         self._no_drops = np.ones((b, n_agents, n_agents))

@@ -23,3 +23,6 @@ class MessageKind:
 CASE = MessageKind("case", ("observation", "action", "tv", "er"), 13)
 #: Q-value sharing of the baselines: the updated entry (s, a, Q(s, a)): 4 + 1 + 4 bytes.
 Q_VALUE = MessageKind("q-value", ("observation", "action", "q"), 9)
+#: A learned hazard (SPEC 6.3, safety "learned"): the (o, a) whose execution hit an obstacle:
+#: 4 + 1 bytes. Sent to every agent (a hazard is about the map, not a target).
+HAZARD = MessageKind("hazard", ("observation", "action"), 5)

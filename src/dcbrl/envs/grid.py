@@ -92,6 +92,23 @@ def observe_world(env: EnvSpec, pos: I, phase: int, obs: I) -> None:
 
 
 @jit_inline
+def sensed_mask_world(env: EnvSpec, pos: I, phase: int, allowed: Bool) -> None:
+    """Safety "sensed" (SPEC 6.3): allowed [N, A] is False for each move into a cell that is an
+    obstacle now (the 4 neighbours' obstacle bits of this phase); a move off the grid, which
+    leaves the agent where it is, stays allowed, so an allowed action always exists."""
+    next_cell, obstacles = env.next_cell, env.obstacles
+    for n in range(pos.shape[0]):
+        for a in range(allowed.shape[1]):
+            allowed[n, a] = not obstacles[phase, next_cell[pos[n], a]]
+
+
+def share_targets(env: EnvSpec, share_scope: str) -> I | None:
+    """The targets that define the sharing scope (SPEC 2, `comms.channel.scope_peers`): each
+    agent's own target under "same-target", none (every agent) under "all" or team targets."""
+    return env.targets if share_scope == "same-target" and not env.team else None
+
+
+@jit_inline
 def reset_world(env: EnvSpec, s: WorldState) -> None:
     """Start an episode in one world (its `episode` index set by the caller): agents at start."""
     s.pos[:] = env.starts
@@ -205,6 +222,15 @@ class GridWorlds:
         spec, out = self.spec, np.empty_like(p)
         for w in range(p.shape[0]):
             observe_world(spec, p[w], phase_of(spec, int(self.episode[w])), out[w])
+        return out
+
+    def sensed_mask(self) -> Bool:
+        """[B, N, A] the moves safety "sensed" leaves each agent now (`sensed_mask_world`); the
+        PettingZoo façade's action mask."""
+        spec, phase = self.spec, self.phase
+        out = np.ones((self.n_worlds, self.n_agents, spec.next_cell.shape[1]), dtype=bool)
+        for w in range(self.n_worlds):
+            sensed_mask_world(spec, self.pos[w], int(phase[w]), out[w])
         return out
 
     def reset(self) -> I:

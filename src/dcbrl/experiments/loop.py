@@ -24,7 +24,15 @@ from numpy.typing import NDArray
 
 from dcbrl._jit import jit
 from dcbrl.arrays import Bool, F, I
-from dcbrl.comms.channel import ChannelConfig, Link, deliver_world, make_link, send_world
+from dcbrl.comms.channel import (
+    ChannelConfig,
+    Link,
+    deliver_world,
+    make_link,
+    scope_peers,
+    send_world,
+)
+from dcbrl.comms.messages import HAZARD
 from dcbrl.envs.grid import (
     EnvSpec,
     GridWorlds,
@@ -32,15 +40,31 @@ from dcbrl.envs.grid import (
     observe_world,
     phase_of,
     reset_world,
+    sensed_mask_world,
+    share_targets,
     step_out,
     step_world,
 )
 from dcbrl.envs.scenario import Scenario
-from dcbrl.experiments.records import EpisodeRecords
+from dcbrl.experiments.records import EpisodeRecords, EvalRecords, EvalSchedule
 from dcbrl.learners import Learner, make_learner
-from dcbrl.learners.base import N_UNIFORMS, LearnParams, StepBuffers, TeamState, Transition, world
+from dcbrl.learners.base import (
+    N_UNIFORMS,
+    LearnParams,
+    Safety,
+    StepBuffers,
+    TeamState,
+    Transition,
+    world,
+)
 from dcbrl.learners.params import LearnerParams
-from dcbrl.learners.step import act_world, end_world, learn_world, receive_world
+from dcbrl.learners.step import (
+    act_world,
+    end_world,
+    learn_world,
+    receive_hazards_world,
+    receive_world,
+)
 from dcbrl.streams import world_generators
 
 #: Steps of uniforms drawn at once (the streams do not depend on it).
@@ -57,37 +81,123 @@ class Records(NamedTuple):
     messages: I
     bytes: I
     cb_size: NDArray[np.int32]
+    hits: NDArray[np.int32]
+    interventions: NDArray[np.int32]
+
+
+class EvalRecs(NamedTuple):
+    """One world's greedy evaluation records [K], the fields of `EvalRecords` (SPEC 6.1)."""
+
+    episode: NDArray[np.int32]
+    phase: NDArray[np.int32]
+    success: Bool
+    team_return: F
+    steps: NDArray[np.int64]
+
+
+class Evaluation(NamedTuple):
+    """What the kernel needs for greedy evaluation (SPEC 6.1): every `every` training episodes
+    (0: never) `episodes` episodes with `p` (epsilon 0, p_cb 1), drawn from `rng`."""
+
+    every: int
+    episodes: int
+    p: LearnParams
+    rng: np.random.Generator
+    records: EvalRecs
 
 
 @dataclass
 class TrainResult:
     records: EpisodeRecords
     learner: Learner
+    evaluations: EvalRecords | None = None
+
+
+@jit
+def new_state(env: EnvSpec) -> WorldState:
+    """A world's episode state at its starts (episode 0)."""
+    n_agents = env.starts.shape[0]
+    return WorldState(env.starts.copy(), np.zeros(n_agents, np.bool_),
+                      np.zeros(env.target_cells.shape[0], np.bool_), np.zeros(1, np.int64),
+                      np.zeros(1, np.int64), np.zeros(n_agents), np.zeros(n_agents, np.int64))
+
+
+@jit
+def new_buffers(n_agents: int, n_actions: int, fields: int) -> StepBuffers:
+    """Zeroed step buffers of one world (every move allowed)."""
+    return StepBuffers(np.zeros(n_agents, np.int64), np.zeros(n_agents, np.bool_),
+                       np.zeros(n_agents, np.bool_), np.zeros(n_agents),
+                       np.zeros(n_agents, np.bool_), np.zeros((n_agents, fields)),
+                       np.ones((n_agents, n_actions), np.bool_), np.zeros(n_agents, np.bool_),
+                       np.zeros((n_agents, 2)), np.zeros(1, np.int64))
+
+
+@jit
+def evaluate_world(ev: Evaluation, env: EnvSpec, team: TeamState, phase: int, trained: int,
+                   k: int) -> int:
+    """Greedy evaluation episodes (SPEC 6.1) after `trained` training episodes, in `phase`,
+    into ev.records from row k; returns the next row. Only `act_world` runs: nothing is learned,
+    sent or merged, and the marks a choice leaves (the CB case used, the TCB case) are cleared
+    after each step, so the team state is what it was."""
+    p = ev.p
+    n_agents, n_actions = env.starts.shape[0], env.next_cell.shape[1]
+    s, moved = new_state(env), step_out(n_agents)
+    buf = new_buffers(n_agents, n_actions, 1)
+    obs, acting = np.empty(n_agents, np.int64), np.zeros(n_agents, np.bool_)
+    used, tcb = team.cases.used, team.cases.tcb.present
+    dcbrl = used.shape[1] > 0
+    for _ in range(ev.episodes):
+        reset_world(env, s)
+        done = False
+        while not done:
+            observe_world(env, s.pos, phase, obs)
+            u = ev.rng.random((n_agents, N_UNIFORMS))
+            for n in range(n_agents):
+                acting[n] = not s.at_target[n]
+            if p.safety == Safety.SENSED:
+                sensed_mask_world(env, s.pos, phase, buf.allowed)
+            elif p.safety == Safety.LEARNED:
+                buf.allowed[:] = True
+            act_world(p, team, obs, acting, u, buf)
+            if dcbrl:
+                for n in range(n_agents):
+                    used[n, obs[n]] = False
+                    tcb[n, obs[n]] = False
+            success, failure, truncated = step_world(env, s, buf.actions, phase, moved)
+            done = success or failure or truncated
+        ev.records.episode[k] = trained
+        ev.records.phase[k] = phase
+        ev.records.success[k] = success
+        ev.records.team_return[k] = s.returns.sum()
+        ev.records.steps[k] = s.steps.sum()
+        k += 1
+    return k
 
 
 @jit
 def run_world(p: LearnParams, learner_rng: np.random.Generator,
               channel_rng: np.random.Generator, env: EnvSpec, team: TeamState, link: Link,
-              records: Records) -> None:
-    """Play all the episodes of one world, updating its team state and filling its records."""
-    n_agents = env.starts.shape[0]
+              hazard_link: Link, records: Records, ev: Evaluation) -> None:
+    """Play all the episodes of one world, updating its team state and filling its records
+    (and, every ev.every episodes, its greedy evaluation records)."""
+    n_agents, n_actions = env.starts.shape[0], env.next_cell.shape[1]
     n_episodes = records.success.shape[0]
-    s = WorldState(env.starts.copy(), np.zeros(n_agents, np.bool_),
-                   np.zeros(env.target_cells.shape[0], np.bool_), np.zeros(1, np.int64),
-                   np.zeros(1, np.int64), np.zeros(n_agents), np.zeros(n_agents, np.int64))
+    s = new_state(env)
     moved = step_out(n_agents)
-    buf = StepBuffers(np.zeros(n_agents, np.int64), np.zeros(n_agents, np.bool_),
-                      np.zeros(n_agents, np.bool_), np.zeros(n_agents),
-                      np.zeros(n_agents, np.bool_),
-                      np.zeros((n_agents, link.ring_payload.shape[2])))
+    buf = new_buffers(n_agents, n_actions, link.ring_payload.shape[2])
     obs, next_obs = np.empty(n_agents, np.int64), np.empty(n_agents, np.int64)
-    tr = Transition(obs, buf.actions, moved.rewards, next_obs, moved.absorbing)
+    tr = Transition(obs, buf.actions, moved.rewards, next_obs, moved.absorbing, moved.hit)
     acting = np.zeros(n_agents, np.bool_)
     u_block, u_drop = np.empty((BLOCK, n_agents, N_UNIFORMS)), np.ones((n_agents, n_agents))
     drop_block = np.ones((BLOCK, n_agents, n_agents))
+    hazard_drop, hazard_drop_block = u_drop, drop_block
     received = np.zeros((n_agents, n_agents), np.bool_)
     payload = np.zeros((n_agents, link.ring_payload.shape[2]))
+    hazard_received = np.zeros((n_agents, n_agents), np.bool_)
+    hazard_payload = np.zeros((n_agents, 2))
+    learned = p.safety == Safety.LEARNED
     episode, t, messages, cb_size = 0, 0, 0, int(team.cases.cb.present.sum())
+    message_bytes, hits, k_eval = 0, 0, 0
     phase = phase_of(env, episode)
     at_target = s.at_target
     observe_world(env, s.pos, phase, obs)
@@ -96,10 +206,16 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
             u_block = learner_rng.random((BLOCK, n_agents, N_UNIFORMS))
             if link.drop > 0:
                 drop_block = channel_rng.random((BLOCK, n_agents, n_agents))
+                if learned:  # the hazards' own drops, after the knowledge messages' block
+                    hazard_drop_block = channel_rng.random((BLOCK, n_agents, n_agents))
         u = u_block[t % BLOCK]
-        # act
+        # act: the safety mask, then the one choice of every agent
         for n in range(n_agents):
             acting[n] = not at_target[n]
+        if p.safety == Safety.SENSED:
+            sensed_mask_world(env, s.pos, phase, buf.allowed)
+        elif learned:
+            buf.allowed[:] = True
         act_world(p, team, obs, acting, u, buf)
         # env step
         success, failure, truncated = step_world(env, s, buf.actions, phase, moved)
@@ -109,25 +225,40 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         # communicate: send, deliver what is due, receive
         if link.drop > 0:
             u_drop = drop_block[t % BLOCK]
+            hazard_drop = hazard_drop_block[t % BLOCK]
         sent, _ = send_world(link, t + link.delay, buf.send, buf.message, s.pos, u_drop)
         messages += sent
+        message_bytes += sent * link.message_bytes
         deliver_world(link, t, received, payload)
+        if learned:  # hazards: a message kind of its own, to every agent
+            sent, _ = send_world(hazard_link, t + link.delay, buf.hazard_send,
+                                 buf.hazard_message, s.pos, hazard_drop)
+            messages += sent
+            message_bytes += sent * hazard_link.message_bytes
+            deliver_world(hazard_link, t, hazard_received, hazard_payload)
+            receive_hazards_world(team, hazard_received, hazard_payload)
         t += 1
         receive_world(p, team, received, payload)
         if not (success or failure or truncated):
             obs[:] = next_obs
             continue
         # the episode's end
-        cb_size += end_world(p, team, success, s.returns)
+        for n in range(n_agents):
+            hits += moved.hit[n]
+        cb_size += end_world(p, team, success, at_target, failure, s.returns)
         records.phase[episode] = phase
         records.success[episode] = success
         records.team_return[episode] = s.returns.sum()
         records.steps[episode] = s.steps.sum()
         records.messages[episode] = messages
-        records.bytes[episode] = messages * link.message_bytes
+        records.bytes[episode] = message_bytes
         records.cb_size[episode] = cb_size
-        messages = 0
+        records.hits[episode] = hits
+        records.interventions[episode] = buf.interventions[0]
+        messages, message_bytes, hits, buf.interventions[0] = 0, 0, 0, 0
         episode += 1
+        if ev.every > 0 and episode % ev.every == 0:
+            k_eval = evaluate_world(ev, env, team, phase, episode, k_eval)
         if episode >= n_episodes:
             return
         s.episode[0] = episode
@@ -144,8 +275,10 @@ def train(
     episodes: int | None = None,
     channel: ChannelConfig | None = None,
     progress: Callable[[int], None] | None = None,
+    evaluation: EvalSchedule | None = None,
 ) -> TrainResult:
-    """Train one team per seed; returns the per-episode records [len(seeds), E] and the teams."""
+    """Train one team per seed; returns the per-episode records [len(seeds), E] and the teams,
+    and with `evaluation` the greedy evaluation records [len(seeds), K] (SPEC 6.1)."""
     seeds = list(seeds)
     n_worlds, n_agents = len(seeds), scenario.n_agents
     n_episodes = episodes if episodes is not None else scenario.total_episodes
@@ -154,14 +287,22 @@ def train(
     learner = make_learner(algorithm, params, n_agents, scenario.n_observations,
                            scenario.n_actions, world_generators(seeds, "learner"))
     rec = EpisodeRecords.empty(n_worlds, n_episodes)
+    schedule = evaluation or EvalSchedule(every=0)
+    evals = EvalRecords.empty(n_worlds, schedule.count(n_episodes))
+    eval_rngs = world_generators(seeds, "evaluation")
+    p_eval = learner.kernel_params._replace(epsilon=0.0, epsilon_min=0.0, p_cb=1.0)
     learner_rngs = learner.uniforms.generators  # the "learner" streams
     # the channel's streams are drawn only with drop > 0 (the kernel's argument otherwise idle)
     channel_rngs = world_generators(seeds, "channel") if cfg.drop > 0 else learner_rngs
+    peers = scope_peers(share_targets(env, params.share_scope), n_agents)
     for b in range(n_worlds):
-        link = make_link(cfg, learner.message, n_agents, scenario.width)
+        link = make_link(cfg, learner.message, n_agents, scenario.width, peers)
+        hazard_link = make_link(cfg, HAZARD, n_agents, scenario.width)
         records = Records(**{f.name: getattr(rec, f.name)[b] for f in fields(rec)})
+        ev = Evaluation(schedule.every, schedule.episodes, p_eval, eval_rngs[b],
+                        EvalRecs(**{f.name: getattr(evals, f.name)[b] for f in fields(evals)}))
         run_world(learner.kernel_params, learner_rngs[b], channel_rngs[b], env,
-                  world(learner.team, b), link, records)
+                  world(learner.team, b), link, hazard_link, records, ev)
         if progress is not None:
             progress(n_episodes)
-    return TrainResult(rec, learner)
+    return TrainResult(rec, learner, evals if schedule.count(n_episodes) > 0 else None)

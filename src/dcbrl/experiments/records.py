@@ -29,6 +29,9 @@ class EpisodeRecords:
     messages: NDArray[np.int64] = _column(np.int64, "messages sent (a broadcast counts once)")
     bytes: NDArray[np.int64] = _column(np.int64, "bytes of those messages")
     cb_size: NDArray[np.int32] = _column(np.int32, "cases in the team's case bases at the end")
+    hits: NDArray[np.int32] = _column(np.int32, "obstacle hits (moves into an obstacle)")
+    interventions: NDArray[np.int32] = _column(
+        np.int32, "action choices the safety mask changed (SPEC 6.3)")
 
     @classmethod
     def empty(cls, n_worlds: int, n_episodes: int) -> EpisodeRecords:

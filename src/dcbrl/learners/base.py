@@ -53,6 +53,10 @@ class LearnParams(NamedTuple):
     epsilon: float  #: exploration rate [ours] (LearnerParams.epsilon)
     alpha: float  #: learning rate [ours] (LearnerParams.alpha)
     gamma: float  #: discount factor [ours] (LearnerParams.gamma)
+    epsilon_decay: float = 1.0  #: epsilon_e = max(epsilon_min, epsilon * decay^e) [ours, 6.2]
+    epsilon_min: float = 0.0  #: the decayed epsilon's floor [ours, SPEC 6.2]
+    safety: int = 0  #: a `Safety` code: which moves the action choice masks [ours, SPEC 6.3]
+    hazard_ttl: int = 200  #: episodes a learned hazard stays masked [ours, SPEC 6.3]
     share: bool = False  #: broadcast each updated Q entry [paper] (QParams.share)
     w_self: float = 1.0  #: weight of Q_self in the blend [paper] (QParams.alpha1, consensus)
     alpha2: float = 0.0  #: weight of a shared Q value [paper] (QParams.alpha2)
@@ -66,9 +70,18 @@ class LearnParams(NamedTuple):
     trust: TrustRules = TrustRules(0.0, 0.0, 0.0, 0.0)
 
 
+class Safety(IntEnum):
+    """The kernel's codes of `LearnerParams.safety` (SPEC 6.3)."""
+
+    NONE = 0  #: every action may be chosen (the paper)
+    SENSED = 1  #: moves into an obstacle cell sensed now are masked
+    LEARNED = 2  #: (o, a) pairs that hit an obstacle, here or at a teammate, are masked
+
+
 def learn_params(algorithm: Algorithm, p: LearnerParams) -> LearnParams:
     """The kernel's parameters of `algorithm` from its validated `LearnerParams`."""
-    out = LearnParams(int(algorithm), p.epsilon, p.alpha, p.gamma)
+    out = LearnParams(int(algorithm), p.epsilon, p.alpha, p.gamma, p.epsilon_decay,
+                      p.epsilon_min, int(SAFETY[p.safety]), p.hazard_ttl)
     if isinstance(p, QParams):
         out = out._replace(share=p.share, w_self=self_weight(p.alpha1, p.consensus),
                            alpha2=p.alpha2)
@@ -79,7 +92,8 @@ def learn_params(algorithm: Algorithm, p: LearnerParams) -> LearnParams:
     if isinstance(p, DCBRLParams):
         out = out._replace(p_cb=p.p_cb, solver_only=p.q_update == "solver-only",
                            share_cases=p.share_cases,
-                           trust=TrustRules(p.trust_up, p.trust_down, p.trust_min, p.tv0))
+                           trust=TrustRules(p.trust_up, p.trust_down, p.trust_min, p.tv0,
+                                            p.merge_shared == "always", p.outcome == "own"))
     return out
 
 
@@ -89,6 +103,9 @@ class TeamState(NamedTuple):
     q: Table  #: Q[o, a] of each agent, starting at 0 [ours]
     temperature: F  #: lenient T(s, a) (MA-LQL; [1, 1, 1] per world for the others)
     cases: CaseStores  #: CB, used, TCB, TCB_others (DCBRL; O = 0 for the others)
+    episodes: I  #: [1] training episodes ended (epsilon_e and hazard ages, SPEC 6.2-6.3)
+    hazard: I  #: [N, O, A] episode a hit at (o, a) was last confirmed, -1: none (O = 0 unless
+    #: safety = "learned")
 
 
 class Transition(NamedTuple):
@@ -99,6 +116,7 @@ class Transition(NamedTuple):
     rewards: F
     next_obs: I
     absorbing: Bool
+    hit: Bool  #: the move went into an obstacle
 
 
 class StepBuffers(NamedTuple):
@@ -110,7 +128,14 @@ class StepBuffers(NamedTuple):
     new_q: F  #: the updated Q(s, a), before rounding to the table's dtype
     send: Bool  #: who broadcasts its message this step
     message: F  #: [N, fields] a^c (a case) or the shared (o, a, Q)
+    allowed: Bool  #: [N, A] the moves the safety mask leaves (all True with safety "none")
+    hazard_send: Bool  #: who broadcasts a new hazard this step (safety "learned")
+    hazard_message: F  #: [N, 2] the new hazard (o, a) (`comms.messages.HAZARD`)
+    interventions: I  #: [1] choices the mask changed this episode
 
+
+#: `LearnerParams.safety` by name.
+SAFETY = {"none": Safety.NONE, "sensed": Safety.SENSED, "learned": Safety.LEARNED}
 
 T = TypeVar("T")
 
@@ -145,21 +170,41 @@ class Learner(Protocol):
     team: TeamState
     uniforms: UniformStream
 
-    def act(self, obs: I, acting: Bool) -> I:
-        """Actions a^p [B, N] for observations o^p [B, N]; only `acting` agents' actions count."""
+    def act(self, obs: I, acting: Bool, allowed: Bool | None = None) -> I:
+        """Actions a^p [B, N] for observations o^p [B, N]; only `acting` agents' actions count;
+        `allowed` [B, N, A] the sensed safety mask (SPEC 6.3)."""
         ...
 
-    def learn(self, obs: I, actions: I, rewards: F, next_obs: I, absorbing: Bool, acting: Bool
-              ) -> Outgoing:
-        """Learn from the transitions (s, a, r, s', absorbing) of the acting agents."""
+    def learn(self, obs: I, actions: I, rewards: F, next_obs: I, absorbing: Bool, acting: Bool,
+              hit: Bool | None = None) -> Outgoing:
+        """Learn from the transitions (s, a, r, s', absorbing) of the acting agents; `hit`
+        [B, N] marks moves into an obstacle (learned hazards)."""
         ...
 
     def receive(self, delivery: Delivery) -> None:
         """Take in the messages the channel delivered this step."""
         ...
 
-    def end_episodes(self, worlds: I, success: Bool, returns: F) -> None:
-        """End-of-episode work for the worlds (indices) whose episode ended; returns [len, N]."""
+    def hazards(self) -> Outgoing:
+        """The new hazards of the last `learn` (safety "learned"), to send to every agent."""
+        ...
+
+    def receive_hazards(self, delivery: Delivery) -> None:
+        """Take in the hazards the channel delivered this step."""
+        ...
+
+    def interventions(self) -> I:
+        """[B] choices the safety mask changed since the last `reset_interventions`."""
+        ...
+
+    def reset_interventions(self, worlds: Bool) -> None:
+        """Zero the intervention counts of the worlds in the mask [B]."""
+        ...
+
+    def end_episodes(self, worlds: I, success: Bool, returns: F, reached: Bool | None = None,
+                     failure: Bool | None = None) -> None:
+        """End-of-episode work for the worlds (indices) whose episode ended; returns [len, N];
+        reached [len, N] and failure [len] give outcome "own" (SPEC 6.6) its per-agent success."""
         ...
 
     def case_base_size(self) -> I:

@@ -18,25 +18,38 @@ from dcbrl.cbr.case_base import CaseBase
 from dcbrl.cbr.retrieve import retrieve_case
 from dcbrl.cbr.reuse import reuse_case
 from dcbrl.learners.base import LearnParams, StepBuffers, TeamState
-from dcbrl.learners.tabular import choose
+from dcbrl.learners.tabular import choose, choose_allowed
 
 
 @jit_inline
-def act_cases(p: LearnParams, team: TeamState, obs: I, acting: Bool, u: F, buf: StepBuffers
-              ) -> None:
+def act_cases(p: LearnParams, team: TeamState, obs: I, acting: Bool, u: F, epsilon: float,
+              buf: StepBuffers) -> None:
     """Steps 1-2 for one world's agents: the reused case's action (a^c into buf.message) or the
-    solver's epsilon-greedy a^p, recorded as the TCB's case for o^p."""
+    solver's epsilon-greedy a^p, recorded as the TCB's case for o^p.
+
+    With safety on (SPEC 6.3) a case whose action buf.allowed masks is not reused (the solver
+    acts), and the solver chooses among the allowed moves; buf.interventions counts the choices
+    the mask changed."""
     # the arrays as locals: reading a NamedTuple's array field in a loop costs a reference count
     (present, action, tv, er), used, tcb = team.cases.cb, team.cases.used, team.cases.tcb
     q, actions, reused, message = team.q, buf.actions, buf.reused, buf.message
+    allowed, safe = buf.allowed, p.safety != 0
     for n in range(obs.shape[0]):
         o = obs[n]
         reused[n] = acting[n] and u[n, 2] < p.p_cb and retrieve_case(present[n], o)
+        if reused[n] and safe and not allowed[n, action[n, o]]:
+            reused[n] = False  # the case's move is masked: the solver acts
+            buf.interventions[0] += 1
         if reused[n]:
             cb = CaseBase(present[n], action[n], tv[n], er[n])
             actions[n] = reuse_case(cb, used[n], o, message[n])
             continue
-        actions[n] = choose(q[n, o], p.epsilon, u[n, 0], u[n, 1])
+        if safe:
+            actions[n] = choose_allowed(q[n, o], epsilon, u[n, 0], u[n, 1], allowed[n])
+            if acting[n] and actions[n] != choose(q[n, o], epsilon, u[n, 0], u[n, 1]):
+                buf.interventions[0] += 1
+        else:
+            actions[n] = choose(q[n, o], epsilon, u[n, 0], u[n, 1])
         if acting[n]:  # the TCB holds this episode's latest case for o
             tcb.present[n, o] = True
             tcb.action[n, o] = actions[n]

@@ -12,7 +12,7 @@ from dcbrl._jit import jit_inline
 from dcbrl.arrays import Bool, F, I, Table
 from dcbrl.learners import hysteretic, lenient, qlearning
 from dcbrl.learners.base import Algorithm, LearnParams, Transition
-from dcbrl.learners.tabular import choose, row_max
+from dcbrl.learners.tabular import choose, choose_allowed, row_max
 
 
 @jit_inline
@@ -23,11 +23,24 @@ def act_greedy(q: Table, obs: I, u: F, epsilon: float, actions: I) -> None:
 
 
 @jit_inline
+def act_masked(q: Table, obs: I, acting: Bool, u: F, epsilon: float, allowed: Bool,
+               actions: I, interventions: I) -> None:
+    """`act_greedy` among the moves allowed [N, A] leaves (SPEC 6.3); interventions [1] counts
+    the acting agents' choices the mask changed."""
+    for n in range(obs.shape[0]):
+        row = q[n, obs[n]]
+        actions[n] = choose_allowed(row, epsilon, u[n, 0], u[n, 1], allowed[n])
+        if acting[n] and actions[n] != choose(row, epsilon, u[n, 0], u[n, 1]):
+            interventions[0] += 1
+
+
+@jit_inline
 def td_update_world(rule: int, p: LearnParams, q: Table, temperature: F, tr: Transition,
                     update: Bool, u: F, new_q: F) -> None:
     """One world's TD updates of the agents in `update` [N] by `rule` (an `Algorithm` code);
     new_q [N] receives each updated Q(s, a) before it is stored in the table's dtype."""
-    obs, actions, rewards, next_obs, absorbing = tr
+    obs, actions, rewards, next_obs, absorbing = tr.obs, tr.actions, tr.rewards, tr.next_obs, \
+        tr.absorbing
     for n in range(obs.shape[0]):
         if not update[n]:
             continue

@@ -25,7 +25,26 @@ class LearnerParams(BaseModel):
 
     alpha: float = Field(0.1, gt=0, le=1, description="learning rate [ours, same for all]")
     gamma: float = Field(0.95, ge=0, le=1, description="discount factor [ours]")
-    epsilon: float = Field(0.1, ge=0, le=1, description="exploration rate, constant [ours]")
+    epsilon: float = Field(0.1, ge=0, le=1, description="exploration rate [ours]")
+    epsilon_decay: float = Field(
+        1.0, gt=0, le=1, description="epsilon_e = max(epsilon_min, epsilon * epsilon_decay^e) "
+        "in training episode e; 1 keeps epsilon constant, the paper's setting [ours, SPEC 6.2]"
+    )
+    epsilon_min: float = Field(
+        0.0, ge=0, le=1, description="floor of the decayed epsilon [ours, SPEC 6.2]"
+    )
+    share_scope: Literal["same-target", "all"] = Field(
+        "same-target", description="share knowledge (Q entries, cases) only with the agents "
+        "pursuing the same target, or with every agent; team targets: all [ours, SPEC 2]"
+    )
+    safety: Literal["none", "sensed", "learned"] = Field(
+        "none", description="mask moves into obstacles: sensed now (the 4 neighbours), or "
+        "learned from hits and shared as hazard messages [ours, SPEC 6.3]"
+    )
+    hazard_ttl: int = Field(
+        200, ge=1, le=MAX_PARAMETER, description="a learned hazard is forgotten this many "
+        "episodes after it was last confirmed [ours, SPEC 6.3]"
+    )
     dtype: Literal["float64", "float32"] = Field(
         "float64", description="Q-table precision; float32 halves memory on large maps [ours]"
     )
@@ -85,6 +104,14 @@ class DCBRLParams(LearnerParams):
     share_cases: bool = Field(True, description="broadcast each case reused from the CB [paper]")
     q_update: Literal["always", "solver-only"] = Field(
         "always", description="update Q after every step, or only after solver steps [ours]"
+    )
+    merge_shared: Literal["on-success", "always"] = Field(
+        "on-success", description="merge TCB_others into the CB after a success only, or after "
+        "every episode (the earlier rule) [ours, SPEC 4 step 7]"
+    )
+    outcome: Literal["team", "own"] = Field(
+        "team", description="REVISE, RETAIN and the merge use the team's success [paper], or "
+        "the agent's own: at its target and no obstacle hit [ours, SPEC 6.6]"
     )
 
 

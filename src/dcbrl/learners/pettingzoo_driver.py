@@ -47,7 +47,9 @@ from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
 from dcbrl.arrays import Bool, F, I
-from dcbrl.comms.channel import Channel, ChannelConfig
+from dcbrl.comms.channel import Channel, ChannelConfig, scope_peers
+from dcbrl.comms.messages import HAZARD
+from dcbrl.envs.grid import GridWorlds, share_targets
 from dcbrl.learners import Learner, make_learner, make_params
 from dcbrl.learners.params import DCBRLParams, LearnerParams
 from dcbrl.learners.tabular import epsilon_greedy
@@ -152,47 +154,88 @@ def train_parallel_env(
     learner = make_learner(
         algorithm, p, m.n_agents, m.n_obs, m.n_actions, world_generators([seed], "learner")
     )
-    link = Channel(
-        learner.message, m.n_agents, channel or ChannelConfig(), world_generators([seed], "channel")
-    )
+    core = _grid(env)
+    targets = share_targets(core.spec, p.share_scope) if core is not None else None
+    cfg = channel or ChannelConfig()
+    link = Channel(learner.message, m.n_agents, cfg, world_generators([seed], "channel"),
+                   peers=scope_peers(targets, m.n_agents))
+    hazards = Channel(HAZARD, m.n_agents, cfg, world_generators([seed], "channel"))
+    if p.safety == "sensed" and core is None:
+        raise ValueError('safety "sensed" needs a dcbrl grid world (GridWorldParallelEnv): '
+                         f"{type(env).__name__} gives no obstacle sensing")
     history = []
     for e in range(episodes):
-        history.append(_episode(env, m, learner, link, seed if e == 0 else None, success_fn,
-                                max_steps))
+        history.append(_episode(env, m, learner, (link, hazards), seed if e == 0 else None,
+                                success_fn, max_steps))
     return learner, history
+
+
+def _grid(env: ParallelEnv) -> GridWorlds | None:
+    """The dcbrl grid behind a `GridWorldParallelEnv` (its targets scope the sharing and its
+    obstacles are what safety "sensed" senses), None for a foreign env."""
+    core = getattr(getattr(env, "unwrapped", env), "core", None)
+    return core if isinstance(core, GridWorlds) else None
+
+
+def _info_flags(m: SpaceMap, infos: dict[str, dict[str, Any]], key: str) -> Bool:
+    """[1, N] the boolean `key` of each agent's info dict (False where absent)."""
+    return np.array([[bool(infos.get(a, {}).get(key, False)) for a in m.agents]])
 
 
 def _episode(
     env: ParallelEnv,
     m: SpaceMap,
     learner: Learner,
-    link: Channel,
+    links: tuple[Channel, Channel],
     seed: int | None,
     success_fn: SuccessFn | None,
     max_steps: int | None,
 ) -> Episode:
-    """One training episode: the loop.py step order, then `end_episodes` for the one world."""
+    """One training episode: the loop.py step order, then `end_episodes` for the one world.
+
+    On a dcbrl grid world the infos give what the safety rules and outcome "own" read: the
+    obstacle hits (``hit_obstacle``), who is at its target (``at_target``) and the failure."""
+    link, hazards = links
+    core = _grid(env)
+    learned = learner.params.safety == "learned"
     raw_obs, infos = env.reset(seed=seed)
     obs = m.observations(raw_obs)
     tracker = _Tracker(m, infos)
+    hits = interventions = 0
     while env.agents:
         acting = _acting(m, env)
-        actions = learner.act(obs, acting)
+        allowed = core.sensed_mask() if core is not None else None
+        actions = learner.act(obs, acting, allowed)
         raw_next, rewards, terms, truncs, infos = env.step(m.env_actions(actions, acting))
         next_obs = m.observations(raw_next, obs)
         r, absorbing = tracker.step(acting, rewards, terms, truncs, infos)
-        out = learner.learn(obs, actions, r, next_obs, absorbing, acting)
+        hit = _info_flags(m, infos, "hit_obstacle") & acting
+        hits += int(hit.sum())
+        out = learner.learn(obs, actions, r, next_obs, absorbing, acting, hit)
         link.send(out.mask & acting, out.payload)
-        learner.receive(link.deliver())
+        delivery = link.deliver()
+        if learned:  # hazards: a message kind of its own, to every agent (SPEC 6.3)
+            new = learner.hazards()
+            hazards.send(new.mask & acting, new.payload)
+            learner.receive_hazards(hazards.deliver())
+        learner.receive(delivery)
         obs = next_obs
         if max_steps is not None and tracker.cycles >= max_steps:
             tracker.truncated |= _acting(m, env)[0]
             break
     success = tracker.success(success_fn)
-    learner.end_episodes(np.array([0]), np.array([success]), tracker.returns[None])
+    reached = _info_flags(m, tracker.infos, "at_target")
+    failure = np.array([any(bool(i.get("failure", False)) for i in tracker.infos.values())])
+    interventions = int(learner.interventions()[0])
+    learner.reset_interventions(np.array([True]))
+    learner.end_episodes(np.array([0]), np.array([success]), tracker.returns[None], reached,
+                         failure)
     episode = tracker.record(success)
-    episode["messages"], episode["bytes"] = int(link.messages[0]), int(link.bytes[0])
+    episode["messages"] = int(link.messages[0] + hazards.messages[0])
+    episode["bytes"] = int(link.bytes[0] + hazards.bytes[0])
+    episode["hits"], episode["interventions"] = hits, interventions
     link.reset_counts(np.array([True]))
+    hazards.reset_counts(np.array([True]))
     return episode
 
 

@@ -8,13 +8,22 @@ an episode's end, `end_world`. Each function branches on `p.algorithm` (an `Algo
 
 from __future__ import annotations
 
+import numpy as np
+
 from dcbrl._jit import jit, jit_inline
 from dcbrl.arrays import Bool, F, I
 from dcbrl.cbr.cycle import end_episode
 from dcbrl.cbr.share import collect_world
-from dcbrl.learners.base import Algorithm, LearnParams, StepBuffers, TeamState, Transition
+from dcbrl.learners.base import (
+    Algorithm,
+    LearnParams,
+    Safety,
+    StepBuffers,
+    TeamState,
+    Transition,
+)
 from dcbrl.learners.dcbrl import act_cases
-from dcbrl.learners.independent import act_greedy, td_update_world
+from dcbrl.learners.independent import act_greedy, act_masked, td_update_world
 from dcbrl.learners.tabular import blend_world
 
 #: DCBRL's problem solver learns by Q-learning [paper].
@@ -22,13 +31,43 @@ SOLVER_RULE = int(Algorithm.Q)
 
 
 @jit_inline
+def exploration(p: LearnParams, episode: int) -> float:
+    """epsilon_e = max(epsilon_min, epsilon * epsilon_decay^e) in training episode e [SPEC 6.2]."""
+    if p.epsilon_decay == 1.0:
+        return p.epsilon
+    return max(p.epsilon_min, p.epsilon * p.epsilon_decay ** episode)
+
+
+@jit_inline
+def mask_hazards(p: LearnParams, team: TeamState, obs: I, allowed: Bool) -> None:
+    """Safety "learned" (SPEC 6.3): mask each agent's (o, a) pairs whose hit, its own or a
+    teammate's, was confirmed fewer than hazard_ttl episodes ago."""
+    hazard, episode = team.hazard, team.episodes[0]
+    for n in range(obs.shape[0]):
+        for a in range(allowed.shape[1]):
+            last = hazard[n, obs[n], a]
+            if last >= 0 and episode - last < p.hazard_ttl:
+                allowed[n, a] = False
+
+
+@jit_inline
 def act_world(p: LearnParams, team: TeamState, obs: I, acting: Bool, u: F, buf: StepBuffers
               ) -> None:
-    """a^p of every agent into buf.actions (DCBRL: steps 1-2 of SPEC 4, else epsilon-greedy)."""
+    """a^p of every agent into buf.actions (DCBRL: steps 1-2 of SPEC 4, else epsilon-greedy).
+
+    The one place actions are chosen. With safety on, the caller has set buf.allowed (the
+    sensed mask, `envs.grid.sensed_mask_world`, or all True) and learned hazards are masked
+    here; greedy, random and case choices all keep to it (SPEC 6.3).
+    """
+    epsilon = exploration(p, team.episodes[0])
+    if p.safety == Safety.LEARNED:
+        mask_hazards(p, team, obs, buf.allowed)
     if p.algorithm == Algorithm.DCBRL:
-        act_cases(p, team, obs, acting, u, buf)
+        act_cases(p, team, obs, acting, u, epsilon, buf)
+    elif p.safety != Safety.NONE:
+        act_masked(team.q, obs, acting, u, epsilon, buf.allowed, buf.actions, buf.interventions)
     else:
-        act_greedy(team.q, obs, u, p.epsilon, buf.actions)
+        act_greedy(team.q, obs, u, epsilon, buf.actions)
 
 
 @jit_inline
@@ -38,7 +77,8 @@ def learn_world(p: LearnParams, team: TeamState, tr: Transition, acting: Bool, u
 
     Baselines: every acting agent updates by its rule and, with `share`, sends (o, a, new Q).
     DCBRL: the solver learns by Q-learning (with `solver_only`, not after a reused case), and an
-    agent that reused a case sends it (a^c) when `share_cases`.
+    agent that reused a case sends it (a^c) when `share_cases`. Safety "learned": an agent whose
+    move hit an obstacle records the hazard (o, a) and sends it (buf.hazard_send).
     """
     dcbrl = p.algorithm == Algorithm.DCBRL
     update, reused, send, message, new_q = buf.update, buf.reused, buf.send, buf.message, buf.new_q
@@ -54,6 +94,13 @@ def learn_world(p: LearnParams, team: TeamState, tr: Transition, acting: Bool, u
             send[n] = acting[n] and p.share
             if acting[n]:
                 message[n, 0], message[n, 1], message[n, 2] = obs[n], actions[n], new_q[n]
+    if p.safety == Safety.LEARNED:
+        hazard, hazard_send, hazard_message = team.hazard, buf.hazard_send, buf.hazard_message
+        for n in range(acting.shape[0]):
+            hazard_send[n] = acting[n] and tr.hit[n]
+            if hazard_send[n]:
+                hazard[n, obs[n], actions[n]] = team.episodes[0]
+                hazard_message[n, 0], hazard_message[n, 1] = obs[n], actions[n]
 
 
 @jit_inline
@@ -65,9 +112,30 @@ def receive_world(p: LearnParams, team: TeamState, received: Bool, payload: F) -
         blend_world(team.q, received, payload, p.w_self, p.alpha2)
 
 
+@jit_inline
+def receive_hazards_world(team: TeamState, received: Bool, payload: F) -> None:
+    """Take in delivered hazards (o, a) [N, 2]: each receiver masks them from this episode on."""
+    hazard, episode = team.hazard, team.episodes[0]
+    for r in range(received.shape[1]):
+        for s in range(received.shape[0]):
+            if received[s, r]:
+                o, a = int(payload[s, 0]), int(payload[s, 1])
+                hazard[r, o, a] = max(hazard[r, o, a], episode)
+
+
 @jit
-def end_world(p: LearnParams, team: TeamState, success: bool, returns: F) -> int:
-    """The episode's end (DCBRL: SPEC 4 steps 5-8); returns the change in stored cases."""
+def end_world(p: LearnParams, team: TeamState, success: bool, reached: Bool, failure: bool,
+              returns: F) -> int:
+    """The episode's end (DCBRL: SPEC 4 steps 5-8); returns the change in stored cases.
+
+    reached [N]: who is at its own target; with outcome "own" (SPEC 6.6) agent n learns from
+    reached[n] and no obstacle hit, else every agent from the team's success. Counts the
+    training episode (team.episodes) for epsilon_e and the hazards' age.
+    """
+    team.episodes[0] += 1
     if p.algorithm == Algorithm.DCBRL:
-        return end_episode(team.cases, success, returns, p.trust)
+        outcome = np.empty(reached.shape[0], np.bool_)
+        for n in range(reached.shape[0]):
+            outcome[n] = (reached[n] and not failure) if p.trust.own_outcome else success
+        return end_episode(team.cases, outcome, returns, p.trust)
     return 0

@@ -46,6 +46,36 @@ def choose(q_row: Table, epsilon: float, u_explore: float, u_pick: float) -> int
 
 
 @jit_inline
+def choose_allowed(q_row: Table, epsilon: float, u_explore: float, u_pick: float,
+                   allowed: Bool) -> int:
+    """`choose` among the actions `allowed` [A] leaves (SPEC 6.3): a uniform allowed action with
+    probability epsilon, else a greedy one among them, ties broken by `u_pick`. With every
+    action allowed (or none: nothing to mask) it is `choose`, draw for draw."""
+    n_actions, n_allowed = q_row.shape[0], 0
+    for a in range(n_actions):
+        n_allowed += allowed[a]
+    if n_allowed == 0 or n_allowed == n_actions:
+        return choose(q_row, epsilon, u_explore, u_pick)
+    best = -np.inf
+    for a in range(n_actions):
+        if allowed[a]:
+            best = max(best, float(q_row[a]))
+    if u_explore < epsilon:
+        kth = min(int(u_pick * n_allowed), n_allowed - 1)
+    else:
+        n_max = 0
+        for a in range(n_actions):
+            n_max += allowed[a] and q_row[a] == best
+        kth = int(u_pick * n_max)
+    for a in range(n_actions):
+        if allowed[a] and (u_explore < epsilon or q_row[a] == best):
+            if kth == 0:
+                return a
+            kth -= 1
+    return int(n_actions - 1)
+
+
+@jit_inline
 def blend_world(
     q: Table, received: Bool, payload: F, w_self: float, alpha2: float
 ) -> None:

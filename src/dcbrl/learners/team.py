@@ -34,7 +34,13 @@ from dcbrl.learners.params import (
     LenientParams,
     QParams,
 )
-from dcbrl.learners.step import act_world, end_world, learn_world, receive_world
+from dcbrl.learners.step import (
+    act_world,
+    end_world,
+    learn_world,
+    receive_hazards_world,
+    receive_world,
+)
 from dcbrl.streams import UniformStream
 
 
@@ -61,32 +67,43 @@ class Team:
         temperature = (np.full(shape, params.t0) if isinstance(params, LenientParams)
                        else np.ones((b, 1, 1, 1)))
         slots = n_obs if self.algorithm == Algorithm.DCBRL else 0
+        hazard_obs = n_obs if params.safety == "learned" else 0
         self.team = TeamState(np.zeros(shape, dtype=params.dtype), temperature,
-                              empty_stores((b, n_agents, slots)))
+                              empty_stores((b, n_agents, slots)), np.zeros((b, 1), np.int64),
+                              np.full((b, n_agents, hazard_obs, n_actions), -1, np.int64))
         self.uniforms = UniformStream(generators, (n_agents, N_UNIFORMS))
         self._u = np.zeros((b, n_agents, N_UNIFORMS))
         self._buf = StepBuffers(np.zeros((b, n_agents), np.int64), np.zeros((b, n_agents), bool),
                                 np.zeros((b, n_agents), bool), np.zeros((b, n_agents)),
                                 np.zeros((b, n_agents), bool),
-                                np.zeros((b, n_agents, len(self.message.fields))))
+                                np.zeros((b, n_agents, len(self.message.fields))),
+                                np.ones((b, n_agents, n_actions), bool),
+                                np.zeros((b, n_agents), bool), np.zeros((b, n_agents, 2)),
+                                np.zeros((b, 1), np.int64))
 
     @property
     def q(self) -> Table:
         """Q[b, n, o, a]."""
         return self.team.q
 
-    def act(self, obs: I, acting: Bool) -> I:
+    def act(self, obs: I, acting: Bool, allowed: Bool | None = None) -> I:
+        """`allowed` [B, N, A]: the sensed safety mask (`GridWorlds.sensed_mask`), read when
+        safety is "sensed"; learned hazards are masked by the step itself (SPEC 6.3)."""
         self._u = self.uniforms.next()
+        self._buf.allowed[...] = (True if allowed is None or self.params.safety != "sensed"
+                                  else allowed)
         for b in range(self.n_worlds):
             act_world(self.kernel_params, world(self.team, b), obs[b], acting[b], self._u[b],
                       world(self._buf, b))
         return self._buf.actions.copy()
 
-    def learn(self, obs: I, actions: I, rewards: F, next_obs: I, absorbing: Bool, acting: Bool
-              ) -> Outgoing:
+    def learn(self, obs: I, actions: I, rewards: F, next_obs: I, absorbing: Bool, acting: Bool,
+              hit: Bool | None = None) -> Outgoing:
+        """`hit` [B, N]: whose move went into an obstacle (safety "learned"; default none)."""
         self._buf.actions[...] = actions
+        hits = np.zeros(acting.shape, bool) if hit is None else hit
         for b in range(self.n_worlds):
-            tr = Transition(obs[b], actions[b], rewards[b], next_obs[b], absorbing[b])
+            tr = Transition(obs[b], actions[b], rewards[b], next_obs[b], absorbing[b], hits[b])
             learn_world(self.kernel_params, world(self.team, b), tr, acting[b], self._u[b],
                         world(self._buf, b))
         return Outgoing(self._buf.send.copy(), self._buf.message.copy())
@@ -96,9 +113,34 @@ class Team:
             receive_world(self.kernel_params, world(self.team, b), delivery.received[b],
                           delivery.payload[b])
 
-    def end_episodes(self, worlds: I, success: Bool, returns: F) -> None:
+    def hazards(self) -> Outgoing:
+        """The new hazards (o, a) [B, N, 2] of the last `learn` (safety "learned"), to send to
+        every agent as `comms.messages.HAZARD` messages."""
+        return Outgoing(self._buf.hazard_send.copy(), self._buf.hazard_message.copy())
+
+    def receive_hazards(self, delivery: Delivery) -> None:
+        """Take in delivered hazards: each receiver masks them from now on."""
+        for b in range(self.n_worlds):
+            receive_hazards_world(world(self.team, b), delivery.received[b], delivery.payload[b])
+
+    def end_episodes(self, worlds: I, success: Bool, returns: F, reached: Bool | None = None,
+                     failure: Bool | None = None) -> None:
+        """`reached` [len, N] (who is at its own target) and `failure` [len] (an obstacle was
+        hit) give outcome "own" its per-agent success; without them every agent's outcome is
+        the team's `success`."""
         for i, b in enumerate(worlds):
-            end_world(self.kernel_params, world(self.team, int(b)), bool(success[i]), returns[i])
+            own = np.full(returns.shape[1], bool(success[i])) if reached is None else reached[i]
+            failed = False if reached is None or failure is None else bool(failure[i])
+            end_world(self.kernel_params, world(self.team, int(b)), bool(success[i]), own,
+                      failed, returns[i])
+
+    def interventions(self) -> I:
+        """[B] choices the safety mask changed since the last `reset_interventions`."""
+        return self._buf.interventions[:, 0].copy()
+
+    def reset_interventions(self, worlds: Bool) -> None:
+        """Zero the intervention counts of the given worlds (their episode ended)."""
+        self._buf.interventions[worlds] = 0
 
     def case_base_size(self) -> I:
         return size(self.team.cases.cb)
