@@ -24,8 +24,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from dcbrl.envs.scenario import load_scenario  # noqa: E402
-from plain_loop import ALGORITHMS, run  # noqa: E402
+from dcbrl.envs.scenario import load_scenario
+from plain_loop import ALGORITHMS, run
 
 
 def reproduce(out: Path, seeds: int, episodes: int | None) -> float:

@@ -44,10 +44,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from dcbrl.envs.scenario import Scenario, load_scenario  # noqa: E402
-from dcbrl.experiments.loop import train  # noqa: E402
-from dcbrl.learners import LABELS, make_params  # noqa: E402
-from plain_loop import run as plain_run  # noqa: E402
+from dcbrl.envs.scenario import Scenario, load_scenario
+from dcbrl.experiments.loop import train
+from dcbrl.learners import LABELS, make_params
+from plain_loop import run as plain_run
 
 ALGORITHMS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
 #: Episodes per cell by B (a few seconds each on a 2-core laptop-class machine).

@@ -8,9 +8,11 @@ it updated, (o, a, Q(o,a)); receivers blend it in (`tabular.blend_world`).
 
 from __future__ import annotations
 
+import dcbrl.learners.hysteretic as hysteretic
+import dcbrl.learners.lenient as lenient
+import dcbrl.learners.qlearning as qlearning
 from dcbrl._jit import jit_inline
 from dcbrl.arrays import Bool, F, I, Table
-from dcbrl.learners import hysteretic, lenient, qlearning
 from dcbrl.learners.base import Algorithm, LearnParams, Transition
 from dcbrl.learners.tabular import choose, choose_allowed, row_max
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from dcbrl._jit import jit_inline
 from dcbrl.arrays import Bool, F, I, Table
-from dcbrl.learners import consensus
+from dcbrl.learners.consensus import weighted
 
 
 @jit_inline
@@ -101,7 +101,7 @@ def blend_world(
                 if received[s2, r] and int(payload[s2, 0]) == o and int(payload[s2, 1]) == a:
                     total += payload[s2, 2]
                     count += 1
-            q[r, o, a] = consensus.weighted(float(q[r, o, a]), total / count, w_self, alpha2)
+            q[r, o, a] = weighted(float(q[r, o, a]), total / count, w_self, alpha2)
 
 
 def epsilon_greedy(q_rows: F, epsilon: float, u_explore: F, u_pick: F) -> I:
