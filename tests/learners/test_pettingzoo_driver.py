@@ -274,3 +274,19 @@ def test_greedy_actions_break_ties_by_the_training_rule_given_draws() -> None:
     obs = np.zeros((1, 2), dtype=np.int64)
     assert greedy_actions(learner, obs).tolist() == [[0, 0]]
     assert greedy_actions(learner, obs, np.array([[0.99, 0.5]])).tolist() == [[2, 1]]
+
+
+@pytest.mark.parametrize("algorithm", ["dcbrl", "ma-ql"])
+def test_greedy_evaluation_leaves_the_learner_unchanged(algorithm: str) -> None:
+    """SPEC 6.1 on the PettingZoo side: episodes played greedily by a copy of the learner."""
+    from dcbrl.envs import GridWorldParallelEnv
+    from dcbrl.learners.pettingzoo_driver import evaluate_parallel_env
+
+    env = GridWorldParallelEnv("paper")
+    learner, _ = train_parallel_env(env, algorithm, {"safety": "sensed"}, episodes=150, seed=2)
+    before = {k: v.copy() for k, v in learner.state().items()}
+    episodes = evaluate_parallel_env(env, learner, 4, seed=2)
+    assert len(episodes) == 4 and all(e["messages"] == 0 for e in episodes)
+    assert all(not e["success"] or e["steps"] >= 12 for e in episodes)  # 6 + 6: the floor
+    for name, arr in before.items():
+        np.testing.assert_array_equal(learner.state()[name], arr)

@@ -37,6 +37,7 @@ the default arguments the episodes equal `train`'s, bit for bit
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -53,7 +54,7 @@ from dcbrl.envs.grid import GridWorlds, share_targets
 from dcbrl.learners import Learner, make_learner, make_params
 from dcbrl.learners.params import DCBRLParams, LearnerParams
 from dcbrl.learners.tabular import epsilon_greedy
-from dcbrl.streams import world_generators
+from dcbrl.streams import UniformStream, world_generators
 
 #: The info keys read as the env's own success verdict, in order of preference.
 SUCCESS_KEYS = ("success", "is_success")
@@ -168,6 +169,45 @@ def train_parallel_env(
         history.append(_episode(env, m, learner, (link, hazards), seed if e == 0 else None,
                                 success_fn, max_steps))
     return learner, history
+
+
+def evaluate_parallel_env(
+    env: ParallelEnv,
+    learner: Learner,
+    episodes: int,
+    *,
+    seed: int = 0,
+    success_fn: SuccessFn | None = None,
+    max_steps: int | None = None,
+) -> list[Episode]:
+    """Greedy evaluation (SPEC 6.1) of a trained `learner` on `env`: `episodes` episodes with
+    epsilon = 0 and p_cb = 1 through the learner's own action choice (so the safety mask
+    applies), ties drawn from the seed's "evaluation" stream. A copy of the learner acts, and
+    nothing is learned, sent or merged: `learner` is unchanged. Episode dicts as in training
+    (no messages). The env keeps its own schedule (a `GridWorldParallelEnv` counts these
+    episodes towards its phases)."""
+    player = copy.deepcopy(learner)
+    player.kernel_params = player.kernel_params._replace(epsilon=0.0, epsilon_min=0.0, p_cb=1.0)
+    player.uniforms = UniformStream(world_generators([seed], "evaluation"), player.uniforms.shape)
+    m, core = space_map(env), _grid(env)
+    out = []
+    for e in range(episodes):
+        raw_obs, infos = env.reset(seed=seed if e == 0 else None)
+        obs = m.observations(raw_obs)
+        tracker = _Tracker(m, infos)
+        while env.agents:
+            acting = _acting(m, env)
+            actions = player.act(obs, acting, core.sensed_mask() if core is not None else None)
+            raw_next, rewards, terms, truncs, infos = env.step(m.env_actions(actions, acting))
+            tracker.step(acting, rewards, terms, truncs, infos)
+            obs = m.observations(raw_next, obs)
+            if max_steps is not None and tracker.cycles >= max_steps:
+                tracker.truncated |= _acting(m, env)[0]
+                break
+        episode = tracker.record(tracker.success(success_fn))
+        episode["messages"], episode["bytes"] = 0, 0
+        out.append(episode)
+    return out
 
 
 def _grid(env: ParallelEnv) -> GridWorlds | None:
