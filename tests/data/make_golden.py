@@ -4,6 +4,8 @@ The file pins the results of the four algorithms so that speed work cannot chang
 (issue 6): `tests/experiments/test_golden.py` recomputes every case and compares bit for bit.
 Regenerate only when a rule changes on purpose, and say so in the commit:
     .venv/bin/python tests/data/make_golden.py
+Re-made for issue 11 (SPEC 2's sharing scope, SPEC 4 step 7's merge after a success);
+`golden_records_v1.npz` keeps the DCBRL records of before, which `OLD_RULES` reproduce.
 """
 
 from __future__ import annotations

@@ -2,7 +2,8 @@
 
 At a world's episode end, for every agent and every slot the episode touched (a case used, made
 or received): REVISE the used case (`revise`), RETAIN the TCB case on success (`retain`), merge
-the TCB_others case (`retain.adopt_case`), remove the case if its tv fell below trust_min; then
+the TCB_others case after a success (`retain.adopt_case`; after every episode with merge_shared
+"always"), remove the case if its tv fell below trust_min; then
 the episode's stores are emptied. A stored case elsewhere keeps its tv, which passed the removal
 test when it last changed, so visiting only the touched slots gives the same CB.
 """
