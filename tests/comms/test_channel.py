@@ -176,3 +176,19 @@ def test_drops_of_a_world_do_not_depend_on_the_other_worlds() -> None:
     assert 0 < alone.sum() < 80
     assert (pattern([3, 7]) == alone).all()
     assert (pattern([7, 3]) == alone).all()
+
+
+def test_flush_delivers_what_is_in_flight_in_due_order() -> None:
+    """SPEC 2: at an episode's end the messages still in flight arrive (before the end-of-episode
+    work); afterwards the slots are empty and the next steps deliver nothing stale."""
+    ch = channel(delay=2)
+    sender = np.array([[True, False]])
+    ch.send(sender, payload_of(0.0))
+    assert not ch.deliver().received.any()  # step 0: due at step 2
+    ch.send(sender, payload_of(1.0))
+    assert not ch.deliver().received.any()  # step 1: due at step 3
+    flushed = ch.flush()
+    assert len(flushed) == 2
+    assert [bool(d.received[0, 0, 1]) for d in flushed] == [True, True]
+    assert [float(d.payload[0, 0, 0]) for d in flushed] == [0.0, 1.0]
+    assert not ch.deliver().received.any() and not ch.deliver().received.any()

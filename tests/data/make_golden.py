@@ -102,8 +102,9 @@ OLD_RULES: dict[str, dict[str, Any]] = {
 def old_rule_cases() -> list[tuple[str, str, str, dict[str, Any]]]:
     """The cases `golden_records_v1.npz` pins under `OLD_RULES`: DCBRL's, the records that the
     new rules moved (the baselines' scenarios here have one target or team targets, where the
-    scope changes nothing)."""
-    return [c for c in cases() if c[2] == "dcbrl"]
+    scope changes nothing), on the perfect channel: with a delay, messages in flight at an
+    episode's end now arrive before its end (SPEC 2), which has no old-rule option."""
+    return [c for c in cases() if c[2] == "dcbrl" and c[1] == "perfect"]
 
 
 def main() -> None:

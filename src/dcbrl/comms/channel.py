@@ -4,7 +4,8 @@ Every agent sends at most one message per step (a broadcast, counted once with i
 many agents receive it). A message sent at step t with delay d is delivered at the end of step
 t + d (d = 0: the same step, before the next action). Each receiver gets it independently with
 probability 1 - drop, and only if it is within `range` cells (Manhattan distance, at send time)
-[ours: SPEC section 2]. Messages in flight when an episode ends still arrive.
+[ours: SPEC section 2]. Messages in flight when an episode ends arrive before that episode's
+end-of-episode work (`Channel.flush`; the training loop does the same).
 """
 
 from __future__ import annotations
@@ -179,6 +180,19 @@ class Channel:
         for w in range(b):
             deliver_world(self._links[w], self._t, out.received[w], out.payload[w])
         self._t += 1
+        return out
+
+    def flush(self) -> list[Delivery]:
+        """The messages still in flight at an episode's end, one delivery per pending step in
+        due order; SPEC 2: they arrive before the episode's end-of-episode work. The clock is
+        not advanced (the slots emptied are the ones the next steps would read)."""
+        b, n, f = len(self._links), self.n_agents, len(self.kind.fields)
+        out = []
+        for k in range(self.config.delay):
+            d = Delivery(np.zeros((b, n, n), dtype=bool), np.zeros((b, n, f)))
+            for w in range(b):
+                deliver_world(self._links[w], self._t + k, d.received[w], d.payload[w])
+            out.append(d)
         return out
 
     def reset_counts(self, worlds: NDArray[np.bool_]) -> None:

@@ -242,7 +242,13 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         if not (success or failure or truncated):
             obs[:] = next_obs
             continue
-        # the episode's end
+        # the episode's end: what is still in flight arrives first (SPEC 2)
+        for k in range(link.delay):
+            deliver_world(link, t + k, received, payload)
+            if learned:
+                deliver_world(hazard_link, t + k, hazard_received, hazard_payload)
+                receive_hazards_world(team, hazard_received, hazard_payload)
+            receive_world(p, team, received, payload)
         for n in range(n_agents):
             hits += moved.hit[n]
         cb_size += end_world(p, team, success, at_target, failure, s.returns)

@@ -263,6 +263,11 @@ def _episode(
         if max_steps is not None and tracker.cycles >= max_steps:
             tracker.truncated |= _acting(m, env)[0]
             break
+    # what is still in flight arrives before the end-of-episode work (SPEC 2), as in the loop
+    for delivery, hazard in zip(link.flush(), hazards.flush(), strict=True):
+        if learned:
+            learner.receive_hazards(hazard)
+        learner.receive(delivery)
     success = tracker.success(success_fn)
     reached = _info_flags(m, tracker.infos, "at_target")
     failure = np.array([any(bool(i.get("failure", False)) for i in tracker.infos.values())])
