@@ -13,9 +13,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from dcbrl.experiments.loop import train  # noqa: E402
-from dcbrl.learners import make_params  # noqa: E402
-from scaling import make_scenario  # noqa: E402
+from dcbrl.experiments.loop import train
+from dcbrl.learners import make_params
+from scaling import make_scenario
 
 WORLDS = 4
 CELLS = ((2, 400), (64, 100))  #: (N, episodes)

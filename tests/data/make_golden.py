@@ -4,6 +4,8 @@ The file pins the results of the four algorithms so that speed work cannot chang
 (issue 6): `tests/experiments/test_golden.py` recomputes every case and compares bit for bit.
 Regenerate only when a rule changes on purpose, and say so in the commit:
     .venv/bin/python tests/data/make_golden.py
+Re-made for issue 11 (SPEC 2's sharing scope, SPEC 4 step 7's merge after a success);
+`golden_records_v1.npz` keeps the DCBRL records of before, which `OLD_RULES` reproduce.
 """
 
 from __future__ import annotations
@@ -87,6 +89,22 @@ def compute(sc: str, ch: str, alg: str, params: dict[str, Any]) -> dict[str, np.
         digest.update(np.ascontiguousarray(arr).tobytes())
     out["state_sha256"] = np.frombuffer(digest.digest(), dtype=np.uint8)
     return out
+
+
+#: The rules before SPEC 2's sharing scope and SPEC 4 step 7's on-success merge: with these
+#: options the DCBRL cases must give `golden_records_v1.npz` (the records made before them).
+OLD_RULES: dict[str, dict[str, Any]] = {
+    alg: {"share_scope": "all", **({"merge_shared": "always"} if alg == "dcbrl" else {})}
+    for alg in ALGORITHMS
+}
+
+
+def old_rule_cases() -> list[tuple[str, str, str, dict[str, Any]]]:
+    """The cases `golden_records_v1.npz` pins under `OLD_RULES`: DCBRL's, the records that the
+    new rules moved (the baselines' scenarios here have one target or team targets, where the
+    scope changes nothing), on the perfect channel: with a delay, messages in flight at an
+    episode's end now arrive before its end (SPEC 2), which has no old-rule option."""
+    return [c for c in cases() if c[2] == "dcbrl" and c[1] == "perfect"]
 
 
 def main() -> None:

@@ -11,7 +11,7 @@ import numpy as np
 
 from dcbrl._jit import jit, jit_inline
 from dcbrl.arrays import Bool, F, I, Table
-from dcbrl.learners import consensus
+from dcbrl.learners.consensus import weighted
 
 
 @jit_inline
@@ -52,6 +52,36 @@ BLEND_PAIRWISE_MAX = 8
 
 
 @jit_inline
+def choose_allowed(q: Table, n: int, o: int, epsilon: float, u_explore: float, u_pick: float,
+                   allowed: Bool) -> int:
+    """`choose` among the actions `allowed` [A] leaves (SPEC 6.3): a uniform allowed action with
+    probability epsilon, else a greedy one among them, ties broken by `u_pick`. With every
+    action allowed (or none: nothing to mask) it is `choose`, draw for draw."""
+    n_actions, n_allowed = q.shape[2], 0
+    for a in range(n_actions):
+        n_allowed += allowed[a]
+    if n_allowed == 0 or n_allowed == n_actions:
+        return choose(q, n, o, epsilon, u_explore, u_pick)
+    best = -np.inf
+    for a in range(n_actions):
+        if allowed[a]:
+            best = max(best, float(q[n, o, a]))
+    if u_explore < epsilon:
+        kth = min(int(u_pick * n_allowed), n_allowed - 1)
+    else:
+        n_max = 0
+        for a in range(n_actions):
+            n_max += allowed[a] and q[n, o, a] == best
+        kth = int(u_pick * n_max)
+    for a in range(n_actions):
+        if allowed[a] and (u_explore < epsilon or q[n, o, a] == best):
+            if kth == 0:
+                return a
+            kth -= 1
+    return int(n_actions - 1)
+
+
+@jit_inline
 def blend_world(
     q: Table, received: Bool, payload: F, w_self: float, alpha2: float
 ) -> None:
@@ -81,7 +111,7 @@ def blend_world(
                 if received[s2, r] and int(payload[s2, 0]) == o and int(payload[s2, 1]) == a:
                     total += payload[s2, 2]
                     count += 1
-            q[r, o, a] = consensus.weighted(float(q[r, o, a]), total / count, w_self, alpha2)
+            q[r, o, a] = weighted(float(q[r, o, a]), total / count, w_self, alpha2)
 
 
 @jit
@@ -112,7 +142,7 @@ def _blend_sorted(q: Table, received: Bool, payload: F, w_self: float, alpha2: f
                     count += 1
                 j += 1
             if count > 0:
-                q[r, o, a] = consensus.weighted(float(q[r, o, a]), total / count, w_self, alpha2)
+                q[r, o, a] = weighted(float(q[r, o, a]), total / count, w_self, alpha2)
             i = j
 
 
