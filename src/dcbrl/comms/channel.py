@@ -94,9 +94,10 @@ def send_world(link: Link, due: int, mask: NDArray[np.bool_], payload: NDArray[n
     n_agents, width, max_range, drop = mask.shape[0], link.width, link.max_range, link.drop
     sent, deliveries = 0, 0
     for s in range(n_agents):
-        alone = True
-        for r in range(n_agents):
-            alone &= not peers[s, r]
+        alone = True  # no peer in scope (only looked up for a sender)
+        if mask[s]:
+            for r in range(n_agents):
+                alone &= not peers[s, r]
         sent += mask[s] and not alone
         for r in range(n_agents):
             ok = mask[s] and peers[s, r]
