@@ -17,19 +17,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-SCHEMA = """
-CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT);
-CREATE TABLE runs (
-    run_id TEXT PRIMARY KEY, algorithm TEXT, seed INTEGER, params TEXT, variant TEXT,
-    channel TEXT, episodes INTEGER, status TEXT, wall_seconds REAL, package_version TEXT,
-    git_revision TEXT, finished_at TEXT
-);
-CREATE TABLE episodes (
-    run_id TEXT, algorithm TEXT, seed INTEGER, episode INTEGER, phase INTEGER, success INTEGER,
-    team_return REAL, steps INTEGER, messages INTEGER, bytes INTEGER, cb_size INTEGER,
-    PRIMARY KEY (run_id, episode)
-);
-"""
+from dcbrl.experiments.records import COLUMNS
+from dcbrl.experiments.store import SCHEMA_VERSION, _create_sql
+
+#: The documented schema (docs/results-store.md), as the store creates it: the episode columns
+#: follow `EpisodeRecords`, so fields added there (hits, interventions) are filled below too.
+SCHEMA = ";\n".join(_create_sql()) + ";"
 
 ALGOS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
 #: Success probability per phase of each algorithm in the synthetic data.
@@ -47,11 +40,14 @@ def make_store(
     episodes: int = 60,
     variants: Mapping[str, Sequence[dict[str, Any]]] | None = None,
     extra_runs: Sequence[dict[str, Any]] = (),
+    eval_every: int = 0,
 ) -> Path:
     """Write a store at `path` (3 equal phases) and return the path.
 
     `variants` maps an algorithm to its swept values (one dict per variant); an algorithm not in it
-    has the single variant ``{}``. A ``p_cb`` value scales DCBRL's success probability.
+    has the single variant ``{}``. A ``p_cb`` value scales DCBRL's success probability. With
+    `eval_every` > 0 each run has 5 greedy evaluation episodes (SPEC 6.1) after every
+    `eval_every` episodes, succeeding with the run's success probability raised by 0.1.
     """
     n_phases = len(SHORTEST)
     per_phase = episodes // n_phases
@@ -65,7 +61,7 @@ def make_store(
     con = sqlite3.connect(path)
     con.executescript(SCHEMA)
     con.executemany("INSERT INTO meta VALUES (?, ?)", [
-        ("schema_version", "1"), ("config", config),
+        ("schema_version", SCHEMA_VERSION), ("config", config),
         ("config_hash", hashlib.sha256(config.encode()).hexdigest()),
         ("scenario", json.dumps(scenario)), ("shortest_paths", json.dumps(SHORTEST)),
         ("created", "2024-06-01T12:00:00+00:00"),
@@ -74,7 +70,7 @@ def make_store(
     for algo in algorithms:
         for variant in (variants or {}).get(algo, [{}]):
             for seed in range(seeds):
-                _insert_run(con, algo, variant, seed, episodes, per_phase, channel)
+                _insert_run(con, algo, variant, seed, episodes, per_phase, channel, eval_every)
     for row in extra_runs:
         con.execute("INSERT INTO runs VALUES (?,?,?,?,?,?,?,?,?,?,?,?)", tuple(row.values()))
     con.commit()
@@ -84,7 +80,7 @@ def make_store(
 
 def _insert_run(
     con: sqlite3.Connection, algo: str, variant: dict[str, Any], seed: int, episodes: int,
-    per_phase: int, channel: dict[str, Any],
+    per_phase: int, channel: dict[str, Any], eval_every: int = 0,
 ) -> None:
     params: dict[str, Any] = {"alpha": 0.1, "gamma": 0.95, "epsilon": 0.1}
     if algo == "dcbrl":
@@ -95,6 +91,7 @@ def _insert_run(
     rng = np.random.default_rng([seed, int(run_id, 16) % 2**32])
     scale = float(variant.get("p_cb", 1.0))
     rows = []
+    evals = []
     cb = 0
     for e in range(episodes):
         phase = min(e // per_phase, len(SHORTEST) - 1)
@@ -106,13 +103,22 @@ def _insert_run(
         msgs = int(rng.integers(0, steps + 1)) if algo == "dcbrl" else steps
         if algo == "dcbrl":
             cb = min(25, cb + int(ok))
-        rows.append((run_id, algo, seed, e, phase, int(ok), ret, steps, msgs, msgs * 24, cb))
+        hits = 0 if ok else int(rng.integers(0, 2))
+        row = {"phase": phase, "success": int(ok), "team_return": ret, "steps": steps,
+               "messages": msgs, "bytes": msgs * 24, "cb_size": cb, "hits": hits,
+               "interventions": int(rng.integers(0, 3))}
+        rows.append((run_id, algo, seed, e, *(row[name] for name in COLUMNS)))
+        if eval_every and (e + 1) % eval_every == 0:
+            for _ in range(5):
+                g = bool(rng.random() < min(1.0, p + 0.1))
+                evals.append((run_id, e + 1, phase, int(g), 190.0 if g else -110.0, steps))
     con.execute("INSERT INTO runs VALUES (?,?,?,?,?,?,?,?,?,?,?,?)", (
         run_id, algo, seed, json.dumps(params, sort_keys=True),
         json.dumps(variant, sort_keys=True), json.dumps(channel, sort_keys=True), episodes,
         "done", 0.5, "0.1.0", "abc1234", "2024-06-01T12:01:00+00:00",
     ))
-    con.executemany("INSERT INTO episodes VALUES (?,?,?,?,?,?,?,?,?,?,?)", rows)
+    con.executemany(f"INSERT INTO episodes VALUES ({', '.join('?' * len(rows[0]))})", rows)
+    con.executemany("INSERT INTO evaluations VALUES (?, ?, ?, ?, ?, ?)", evals)
 
 
 @pytest.fixture(scope="module")

@@ -215,7 +215,7 @@ def test_foreign_schema(tmp_path: Path) -> None:
 def test_other_schema_version(store_factory: StoreFactory) -> None:
     out = store_factory(seeds=1, episodes=6, algorithms=("ma-ql",))
     con = sqlite3.connect(out / "results.sqlite")
-    con.execute("UPDATE meta SET value = '2' WHERE key = 'schema_version'")
+    con.execute("UPDATE meta SET value = '99' WHERE key = 'schema_version'")
     con.commit()
     con.close()
     with pytest.raises(ReportError, match="schema_version"):

@@ -30,6 +30,7 @@ from pydantic import (
 from dcbrl.comms.channel import ChannelConfig
 from dcbrl.envs.scenario import Scenario, ScenarioError, load_scenario
 from dcbrl.errors import InputError
+from dcbrl.experiments.records import EvalSchedule
 from dcbrl.learners import ALGORITHMS, make_params
 from dcbrl.learners.params import LearnerParams
 from dcbrl.limits import (
@@ -45,6 +46,10 @@ from dcbrl.limits import (
 )
 
 Scalar = bool | int | float | str | None
+#: Greedy evaluation episodes after each `eval_every` training episodes (SPEC 6.1), at most; and
+#: all evaluation episodes of a run, at most (their records take 25 bytes each, per world).
+MAX_EVAL_EPISODES = 1_000
+MAX_EVALUATIONS = MAX_EPISODES
 
 
 class ConfigError(InputError):
@@ -114,6 +119,12 @@ class ExperimentConfig(BaseModel):
     chunk: Count = Field(
         5, description="seeds per job; a job runs its seeds one after another in one process"
     )
+    eval_every: Annotated[int, Field(gt=0, le=MAX_EPISODES)] = Field(
+        100, description="greedy evaluation (SPEC 6.1) after every k training episodes"
+    )
+    eval_episodes: Annotated[int, Field(ge=0, le=MAX_EVAL_EPISODES)] = Field(
+        5, description="greedy evaluation episodes each time (0: no evaluation)"
+    )
     save_teams: Annotated[int, Field(ge=0, le=MAX_SEEDS)] = Field(
         1, description="save the trained teams of the first k seeds of each variant"
     )
@@ -141,6 +152,13 @@ class ExperimentConfig(BaseModel):
         if isinstance(data, dict):
             check_channel(data.get("channel"), sweep=True, unknown="unknown parameter")
         return data
+
+    @property
+    def evaluation(self) -> EvalSchedule | None:
+        """The greedy evaluation schedule (SPEC 6.1), None when `eval_episodes` is 0."""
+        if self.eval_episodes == 0:
+            return None
+        return EvalSchedule(self.eval_every, self.eval_episodes)
 
     @property
     def seed_list(self) -> list[int]:
@@ -176,6 +194,7 @@ class Plan:
     config: ExperimentConfig
     scenario: Scenario
     episodes: int
+    evaluation: EvalSchedule | None
     variants: list[Variant]
     runs: list[Run]
     config_json: str
@@ -213,6 +232,14 @@ def plan(config: ExperimentConfig, base_dir: Path | None = None) -> Plan:
     except ScenarioError as err:
         raise ConfigError(f"scenario: {err}") from None
     episodes = config.episodes or scenario.total_episodes
+    evaluation = config.evaluation
+    if evaluation is not None and evaluation.count(episodes) > MAX_EVALUATIONS:
+        raise ConfigError(
+            f"eval_every = {config.eval_every}, eval_episodes = {config.eval_episodes}: "
+            f"{evaluation.count(episodes)} evaluation episodes per run of {episodes} episodes, "
+            f"more than the {MAX_EVALUATIONS} allowed"
+        )
+    eval_identity = None if evaluation is None else [evaluation.every, evaluation.episodes]
     # The scenario's [channel] is the default; the experiment's [channel] keys override it.
     channel_values: dict[str, Scalar | list[Scalar]] = {}
     if scenario.channel is not None:
@@ -251,6 +278,7 @@ def plan(config: ExperimentConfig, base_dir: Path | None = None) -> Plan:
     identity = {
         "scenario": scenario.model_dump(mode="json"),
         "episodes": episodes,
+        "evaluation": eval_identity,
         "seeds": config.seed_list,
         "variants": [
             {"algorithm": v.algorithm, "params": v.params.model_dump(mode="json"),
@@ -260,20 +288,22 @@ def plan(config: ExperimentConfig, base_dir: Path | None = None) -> Plan:
     }
     config_json = json.dumps(identity, sort_keys=True)
     runs = [
-        Run(v, seed, _run_id(v, seed, episodes, scenario))
+        Run(v, seed, _run_id(v, seed, episodes, scenario, eval_identity))
         for v in variants
         for seed in config.seed_list
     ]
     return Plan(
-        config, scenario, episodes, variants, runs, config_json,
+        config, scenario, episodes, evaluation, variants, runs, config_json,
         hashlib.sha256(config_json.encode()).hexdigest(),
     )
 
 
-def _run_id(v: Variant, seed: int, episodes: int, scenario: Scenario) -> str:
+def _run_id(v: Variant, seed: int, episodes: int, scenario: Scenario,
+            evaluation: list[int] | None) -> str:
+    """A stable hash of everything that determines the run's records (its evaluations too)."""
     key = json.dumps(
         [v.algorithm, v.params.model_dump(mode="json"), v.channel.model_dump(mode="json"),
-         seed, episodes, scenario.model_dump(mode="json")],
+         seed, episodes, scenario.model_dump(mode="json"), evaluation],
         sort_keys=True,
     )
     return hashlib.sha256(key.encode()).hexdigest()[:20]

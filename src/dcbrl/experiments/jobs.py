@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from dcbrl.comms.channel import ChannelConfig
 from dcbrl.envs.scenario import Scenario
 from dcbrl.experiments.loop import train
+from dcbrl.experiments.records import EvalSchedule
 from dcbrl.learners import make_params
 
 
@@ -35,6 +36,7 @@ class Job:
     scenario: dict[str, Any]
     episodes: int
     keep_state: tuple[int, ...] = ()  # seeds whose trained team is returned for saving
+    evaluation: tuple[int, int] | None = None  # greedy evaluation (every, episodes), SPEC 6.1
 
     def describe(self) -> str:
         return (f"{self.algorithm} params={self.params} channel={self.channel} "
@@ -45,6 +47,8 @@ class Job:
 class JobResult:
     job: Job
     records: list[dict[str, NDArray[np.generic]]] = field(default_factory=list)
+    #: per seed, its greedy evaluation episodes (`EvalRecords.world`); empty without evaluation
+    evaluations: list[dict[str, NDArray[np.generic]]] = field(default_factory=list)
     teams: dict[int, dict[str, NDArray[np.generic]]] = field(default_factory=dict)
     wall_seconds: float = 0.0
     error: str | None = None
@@ -70,6 +74,7 @@ def run_job(job: Job, progress: Callable[[int], None] | None = None) -> JobResul
             job.episodes,
             ChannelConfig.model_validate(job.channel),
             tick,
+            evaluation=None if job.evaluation is None else EvalSchedule(*job.evaluation),
         )
     except Exception:
         wall = time.perf_counter() - start
@@ -83,4 +88,6 @@ def run_job(job: Job, progress: Callable[[int], None] | None = None) -> JobResul
         if seed in job.keep_state
     }
     records = [result.records.world(b) for b in range(len(job.seeds))]
-    return JobResult(job, records, teams, time.perf_counter() - start)
+    evals = result.evaluations
+    evaluations = [] if evals is None else [evals.world(b) for b in range(len(job.seeds))]
+    return JobResult(job, records, evaluations, teams, time.perf_counter() - start)

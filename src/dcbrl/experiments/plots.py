@@ -35,19 +35,31 @@ class RunData:
 
     seed: int
     arrays: Mapping[str, NDArray[np.float64]]
+    #: its greedy evaluation episodes (SPEC 6.1), keyed by `records.EVAL_COLUMNS`' names; None
+    #: when the run was not evaluated
+    evaluations: Mapping[str, NDArray[np.float64]] | None = None
 
     @property
     def n_episodes(self) -> int:
         return int(self.arrays["success"].size)
 
     def metrics(self, n_phases: int) -> dict[str, float]:
-        """The per-seed metrics of `stats.seed_metrics` for this run."""
+        """The per-seed metrics of `stats.seed_metrics` for this run, with those of its greedy
+        evaluations (`stats.greedy_metrics`) and the per-episode means of the counts the
+        records hold beyond the paper's (`stats.EXTRA_COUNTS`: obstacle hits, interventions)."""
         a = self.arrays
-        return stats.seed_metrics(
+        out = stats.seed_metrics(
             phase=a["phase"], success=a["success"], team_return=a["team_return"],
             steps=a["steps"], messages=a["messages"], bytes_=a["bytes"], cb_size=a["cb_size"],
             n_phases=n_phases,
         )
+        for name in stats.EXTRA_COUNTS:
+            if name in a:
+                out[f"{name}_per_episode"] = stats.per_episode(a[name])
+        if self.evaluations is not None and self.evaluations["success"].size:
+            ev = self.evaluations
+            out |= stats.greedy_metrics(ev["success"], ev["phase"], n_phases)
+        return out
 
 
 @dataclass(frozen=True)
@@ -74,6 +86,22 @@ class GroupData:
         for i, r in enumerate(self.runs):
             out[i, : r.n_episodes] = r.arrays[name]
         return out
+
+    def greedy_curve(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """(evaluation points, greedy success [seeds, points]) (SPEC 6.1): per seed, the share
+        of the evaluation episodes played after each number of training episodes that
+        succeeded (NaN where a seed has no evaluation there); None without evaluations."""
+        evaluated = [r.evaluations for r in self.runs if r.evaluations is not None]
+        if not evaluated:
+            return None
+        points = np.unique(np.concatenate([ev["episode"] for ev in evaluated]))
+        out = np.full((len(evaluated), points.size), np.nan)
+        for i, ev in enumerate(evaluated):
+            at = np.searchsorted(points, ev["episode"])
+            total = np.bincount(at, weights=ev["success"], minlength=points.size)
+            count = np.bincount(at, minlength=points.size)
+            np.divide(total, count, out=out[i], where=count > 0)
+        return points.astype(np.float64), out
 
     def success_interval(self) -> stats.Interval:
         """Success rate over all episodes: mean over seeds and bootstrap interval."""
@@ -149,13 +177,19 @@ def figure2(
     (b) total steps of successful episodes, smoothed and summarised the same way, with the
     shortest-path floor of each phase; (c) success rate over all episodes, mean over seeds with
     a 95 % bootstrap interval, and the paper's reported rates (`paper_rates`, fractions keyed by
-    algorithm) as markers. Phase changes are thin dotted red vertical lines.
+    algorithm) as markers; (d) training success, smoothed the same way (mean over seeds), and
+    greedy success (SPEC 6.1) at each evaluation point, mean over seeds with a 95 % bootstrap
+    band; (e) obstacle hits and safety-mask interventions per episode (SPEC 6.3), smoothed, mean
+    over seeds, when the records hold them. Phase changes are thin dotted red vertical lines.
     """
     breaks = _breaks(groups)
     palette = colors(len(groups))
-    fig = plt.figure(figsize=(16, 5.2), layout="constrained")
-    gs = fig.add_gridspec(1, 3, width_ratios=[2.2, 2.2, max(1.2, 0.35 * len(groups))])
+    fig = plt.figure(figsize=(16, 9.6), layout="constrained")
+    gs = fig.add_gridspec(2, 3, width_ratios=[2.2, 2.2, max(1.2, 0.35 * len(groups))])
     ax_r, ax_s, ax_b = (fig.add_subplot(gs[0, i]) for i in range(3))
+    ax_g, ax_h = fig.add_subplot(gs[1, 0]), fig.add_subplot(gs[1, 1])
+    counts = [name for name in stats.EXTRA_COUNTS
+              if any(name in r.arrays for g in groups for r in g.runs)]
 
     for g, color in zip(groups, palette, strict=True):
         ret = stats.moving_average(g.matrix("team_return"), window, breaks=breaks)
@@ -170,13 +204,29 @@ def figure2(
         ax_s.plot(x, m, color=color, linewidth=1.2, rasterized=True)
         ax_s.fill_between(x, lo, hi, color=color, alpha=0.2, linewidth=0, rasterized=True)
 
+        train = stats.moving_average(g.matrix("success"), window, breaks=breaks)
+        ax_g.plot(x, 100 * np.nanmean(train, axis=0), color=color, linewidth=1.0, alpha=0.6,
+                  rasterized=True)
+        greedy = g.greedy_curve()
+        if greedy is not None:
+            gx, curves = greedy
+            m, lo, hi = stats.bootstrap_band(curves)
+            ax_g.plot(gx, 100 * m, color=color, linewidth=1.4, linestyle="--", marker=".",
+                      markersize=3)
+            ax_g.fill_between(gx, 100 * lo, 100 * hi, color=color, alpha=0.15, linewidth=0)
+        for name, style in zip(counts, ("-", ":"), strict=False):
+            if all(name in r.arrays for r in g.runs):
+                c = stats.moving_average(g.matrix(name), window, breaks=breaks)
+                ax_h.plot(x, np.nanmean(c, axis=0), color=color, linewidth=1.1,
+                          linestyle=style, rasterized=True)
+
     if shortest_paths and groups:
         longest = max((r for g in groups for r in g.runs), key=lambda r: r.n_episodes)
         floor = floor_curve(longest.arrays["phase"], shortest_paths)
         ax_s.plot(np.arange(floor.size), floor, color="black", linewidth=1.0,
                   drawstyle="steps-post", label="shortest-path floor (sum over agents)")
 
-    for ax in (ax_r, ax_s):
+    for ax in (ax_r, ax_s, ax_g, ax_h):
         for i, b in enumerate(breaks):
             ax.axvline(b, **PHASE_LINE, label="phase change" if i == 0 and ax is ax_r else None)
         ax.set_xlabel("episode")
@@ -185,6 +235,16 @@ def figure2(
     ax_r.set_title(f"(a) Average team reward, moving average of {window} episodes")
     ax_s.set_ylabel("total steps of successful episodes")
     ax_s.set_title(f"(b) Total steps to success, moving average of {window} episodes")
+    ax_g.set_ylabel("success rate (%)")
+    ax_g.set_ylim(0, 105)
+    ax_g.set_title(f"(d) Training success (solid, moving average of {window}) and greedy "
+                   "success (dashed, SPEC 6.1)", fontsize=10)
+    ax_h.set_ylabel("per episode")
+    if counts:
+        ax_h.set_title(f"(e) {' (solid) and '.join(counts)} (dotted) per episode, moving "
+                       f"average of {window}", fontsize=10)
+    else:
+        ax_h.set_title("(e) obstacle hits and interventions: not in these records", fontsize=10)
 
     xs = np.arange(len(groups))
     paper_drawn = False

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from dcbrl.errors import InputError
 from dcbrl.experiments import stats
 from dcbrl.experiments.plots import GroupData, RunData, Scalar, figure2, sweep_figure
-from dcbrl.experiments.records import COLUMNS
+from dcbrl.experiments.records import COLUMNS, EVAL_COLUMNS
 from dcbrl.experiments.store import FILENAME as STORE
 from dcbrl.experiments.store import schema_problem
 from dcbrl.learners.params import LABELS
@@ -152,6 +152,33 @@ def _check_ranges(arrays: dict[str, NDArray[np.float64]], run_id: str, path: Pat
                               f"over [{lo:g}, {hi:g}], must be {bound}")
 
 
+_EVAL_SQL = f"SELECT {', '.join(EVAL_COLUMNS)} FROM evaluations WHERE run_id = ? ORDER BY rowid"
+
+
+def _evaluations(con: sqlite3.Connection, path: Path, run_id: str,
+                 n_phases: int) -> dict[str, NDArray[np.float64]] | None:
+    """The run's greedy evaluation episodes (SPEC 6.1) as arrays, None when it has none;
+    refuses values of the wrong type or range as `_check_ranges` does for the episodes."""
+    rows = con.execute(_EVAL_SQL, (run_id,)).fetchall()
+    if not rows:
+        return None
+    try:
+        arr = np.asarray(rows, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ReportError(f"{path}: corrupt store: run {run_id}: the evaluations table holds "
+                          "non-numeric values") from None
+    out = {name: arr[:, i] for i, name in enumerate(EVAL_COLUMNS)}
+    limits = {"success": 1.0, "phase": float(n_phases - 1)}
+    for name, dt in EVAL_COLUMNS.items():
+        a = out[name]
+        bad = (~np.isfinite(a)) if dt.kind == "f" else (
+            (a < 0) | (a > limits.get(name, np.inf)) | (a != np.floor(a)))
+        if np.any(bad):
+            raise ReportError(f"{path}: corrupt store: run {run_id}: evaluations.{name} holds "
+                              f"{a[bad][0]:g}, out of its range")
+    return out
+
+
 def _json(text: str | None, what: str, path: Path, kind: type = dict) -> Any:
     """Parse a JSON field of the store, which must hold a `kind` (an object or a list)."""
     if text is None:
@@ -230,7 +257,8 @@ def load_results(path: Path) -> Results:
             arrays = {name: arr[:, i + 1] for i, name in enumerate(COLUMNS)}
             _check_ranges(arrays, info.run_id, path, phase_limit)
             key = (info.algorithm, json.dumps(info.variant, sort_keys=True))
-            data.setdefault(key, []).append(RunData(info.seed, arrays))
+            evaluations = _evaluations(con, path, info.run_id, phase_limit)
+            data.setdefault(key, []).append(RunData(info.seed, arrays, evaluations))
     except sqlite3.DatabaseError as err:
         raise ReportError(f"{path}: cannot read the store ({err})") from None
     finally:
@@ -304,6 +332,14 @@ def _pct_iv(row: SummaryRow, key: str) -> str:
     return format_interval(row.metrics[key], scale=100, digits=2, unit=" %")
 
 
+def _greedy_iv(row: SummaryRow, key: str) -> str:
+    """A greedy success cell: ``n/a`` for a group without evaluations."""
+    iv = row.metrics.get(key)
+    if iv is None:
+        return "n/a"
+    return format_interval(iv, scale=100, digits=2, unit=" %", seeds=row.seeds)
+
+
 def _num_iv(row: SummaryRow, key: str, digits: int = 1) -> str:
     return format_interval(row.metrics[key], digits=digits, seeds=row.seeds)
 
@@ -373,7 +409,11 @@ def _markdown(res: Results, rows: list[SummaryRow], window: int, figures: list[P
         "## Success rate and costs",
         "",
     ]
+    greedy = any(r.evaluations is not None for g in res.groups for r in g.runs)
+    extra = [name for name in stats.EXTRA_COUNTS if name in COLUMNS]
     header = ["algorithm", "seeds", "success rate [95 % CI]"]
+    if greedy:
+        header.append("greedy success [95 % CI]")
     if res.is_paper:
         header.append("paper's success rate")
     header += ["steps to success", "messages / episode", "bytes / episode",
@@ -382,6 +422,8 @@ def _markdown(res: Results, rows: list[SummaryRow], window: int, figures: list[P
     body = []
     for row in rows:
         cells = [row.label, str(row.seeds), _pct_iv(row, "success")]
+        if greedy:
+            cells.append(_greedy_iv(row, "greedy_success"))
         if res.is_paper:
             p = row.paper_success
             cells.append(f"{100 * p:.2f} % (paper)" if p is not None else "n/a")
@@ -392,6 +434,19 @@ def _markdown(res: Results, rows: list[SummaryRow], window: int, figures: list[P
         body.append(cells)
     lines += markdown_table(header, body)
     lines.append("")
+    if greedy:
+        lines += ["Greedy success (SPEC 6.1): the share of the greedy evaluation episodes "
+                  "(epsilon = 0, p_cb = 1, nothing learned) that succeeded, per seed, then the "
+                  "mean over seeds with the same bootstrap interval; the evaluation episodes are "
+                  "not training episodes and do not count in any other column.", ""]
+    if extra:
+        lines += ["Per episode, mean over seeds [95 % CI]: obstacle hits (`hits`) and choices "
+                  "the safety mask changed (`interventions`, SPEC 6.3).", ""]
+        lines += markdown_table(
+            ["algorithm", *(f"{name} / episode" for name in extra)],
+            [[row.label, *(_num_iv(row, f"{name}_per_episode", 3) for name in extra)]
+             for row in rows])
+        lines.append("")
     if res.is_paper:
         note = (f"The paper's rates are those it reports over its {PAPER_EPISODES} episodes "
                 "(the paper does not state how many seeds); they are shown for comparison, "
@@ -408,6 +463,13 @@ def _markdown(res: Results, rows: list[SummaryRow], window: int, figures: list[P
     lines += markdown_table(["algorithm", *(f"phase {k + 1}" for k in range(n_ph))],
                     [[row.label, *(_pct_iv(row, f"success_phase_{k}") for k in range(n_ph))]
                      for row in rows])
+    if greedy:
+        lines += ["", "Greedy success per phase [95 % CI] (evaluation episodes played in that "
+                  "phase):", ""]
+        lines += markdown_table(
+            ["algorithm", *(f"phase {k + 1}" for k in range(n_ph))],
+            [[row.label, *(_greedy_iv(row, f"greedy_success_phase_{k}") for k in range(n_ph))]
+             for row in rows])
     lines += ["", "Steps to success per phase [95 % CI] (successful episodes only):", ""]
     lines += markdown_table(["algorithm", *(f"phase {k + 1}" for k in range(n_ph))],
                     [[row.label,

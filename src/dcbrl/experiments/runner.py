@@ -17,6 +17,7 @@ import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from tqdm import tqdm
 
@@ -134,6 +135,8 @@ def make_jobs(plan: Plan, todo: list[Run], chunk: int) -> list[Job]:
                 scenario=plan.scenario.model_dump(mode="json"),
                 episodes=plan.episodes,
                 keep_state=tuple(r.seed for r in part if r.seed in keep),
+                evaluation=None if plan.evaluation is None
+                else (plan.evaluation.every, plan.evaluation.episodes),
             ))
     return jobs
 
@@ -167,10 +170,12 @@ def run_plan(
                 return
             per_run = result.wall_seconds / len(job.seeds)
             params, channel = dump_json(job.params), dump_json(job.channel)
+            evals: list[dict[str, Any] | None] = [*result.evaluations] or [None] * len(job.seeds)
             store.write_runs([
                 RunRow(run_id, job.algorithm, seed, params, job.variant, channel, per_run,
-                       package_version(), git_revision(), rec)
-                for seed, run_id, rec in zip(job.seeds, job.run_ids, result.records, strict=True)
+                       package_version(), git_revision(), rec, ev)
+                for seed, run_id, rec, ev in zip(job.seeds, job.run_ids, result.records, evals,
+                                                 strict=True)
             ])
             summary.stored += len(job.seeds)
             if on_team is not None:

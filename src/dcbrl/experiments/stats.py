@@ -28,6 +28,12 @@ BOOTSTRAP_SEED = 20240601
 LEVEL = 0.95
 #: Default smoothing window of the learning curves, in episodes.
 WINDOW = 50
+#: Fraction of a run's last episodes over which `success_last` is measured (issue 11 states its
+#: targets over the last 500 of 2000 episodes).
+LAST_FRACTION = 0.25
+#: Per-episode counts beyond the paper's, reported as means per episode when the records hold
+#: them: obstacle hits, and choices the safety mask changed (SPEC 6.3).
+EXTRA_COUNTS = ("hits", "interventions")
 #: Upper bound of the elements of one bootstrap block (memory stays ~100 MB at most).
 _BLOCK = 4_000_000
 
@@ -158,6 +164,23 @@ def steps_of_successes(steps: ArrayLike, success: ArrayLike) -> FloatArray:
     return np.where(np.asarray(success, dtype=bool), np.asarray(steps, dtype=np.float64), np.nan)
 
 
+def success_last(success: ArrayLike, fraction: float = LAST_FRACTION) -> float:
+    """Success rate over the last `fraction` of the episodes (at least one episode)."""
+    s = np.asarray(success, dtype=np.float64)
+    if not s.size:
+        return float("nan")
+    return _mean(s[s.size - max(1, int(round(fraction * s.size))):])
+
+
+def greedy_metrics(success: ArrayLike, phase: ArrayLike, n_phases: int) -> dict[str, float]:
+    """Greedy success (SPEC 6.1) of one run's evaluation episodes: ``greedy_success`` over all of
+    them and ``greedy_success_phase_k`` over those played in phase k (NaN where none was)."""
+    out = {"greedy_success": success_rate(success)}
+    for k, v in enumerate(success_rate_per_phase(success, phase, n_phases)):
+        out[f"greedy_success_phase_{k}"] = float(v)
+    return out
+
+
 def seed_metrics(
     *,
     phase: ArrayLike,
@@ -171,12 +194,14 @@ def seed_metrics(
 ) -> dict[str, float]:
     """Every metric of one run (one seed) from its episode arrays, keyed by metric name.
 
-    Keys: ``success``, ``success_phase_k``, ``steps_to_success``, ``steps_to_success_phase_k``,
+    Keys: ``success``, ``success_last`` (the last `LAST_FRACTION` of the episodes),
+    ``success_phase_k``, ``steps_to_success``, ``steps_to_success_phase_k``,
     ``team_return``, ``messages_per_episode``, ``messages_per_success``, ``bytes_per_episode``,
     ``bytes_per_success``, ``cb_final``, ``cb_mean`` (k = 0-based phase).
     """
     out = {
         "success": success_rate(success),
+        "success_last": success_last(success),
         "steps_to_success": steps_to_success(steps, success),
         "team_return": per_episode(team_return),
         "messages_per_episode": per_episode(messages),

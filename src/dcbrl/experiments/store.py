@@ -7,7 +7,8 @@ own (SQLite's `application_id` and `user_version`, set when dcbrl creates the fi
 database, a store of another experiment (another config hash), a read-only or locked store is
 refused with `StoreError` before anything is trained or written.
 
-The store owns the schema; `EpisodeRecords` (experiments/records.py) gives the episode columns.
+The store owns the schema; `EpisodeRecords` and `EvalRecords` (experiments/records.py) give the
+columns of the `episodes` and `evaluations` tables.
 """
 
 from __future__ import annotations
@@ -25,12 +26,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dcbrl.errors import InputError
-from dcbrl.experiments.records import COLUMNS
+from dcbrl.experiments.records import COLUMNS, EVAL_COLUMNS
 
 FILENAME = "results.sqlite"
 #: The first bytes of every SQLite 3 database file.
 SQLITE_MAGIC = b"SQLite format 3\x00"
-SCHEMA_VERSION = "1"
+#: 2: the `evaluations` table (greedy evaluation, SPEC 6.1); a version-1 store is refused.
+SCHEMA_VERSION = "2"
 #: SQLite `PRAGMA application_id` of a dcbrl store: the bytes "dcbl".
 APPLICATION_ID = 0x6463626C
 #: SQLite `PRAGMA user_version` of a store of this schema (SCHEMA_VERSION as an integer).
@@ -54,11 +56,19 @@ EPISODE_COLUMNS: dict[str, str] = {
     **{name: ("REAL" if dt.kind == "f" else "INTEGER") + " NOT NULL"
        for name, dt in COLUMNS.items()},
 }
+#: The `evaluations` table (SPEC 6.1): the run, then one column per `EvalRecords` field; a run's
+#: rows in the order they were played (rowid order), `eval_every`-th episode by episode.
+EVALUATION_COLUMNS: dict[str, str] = {
+    "run_id": "TEXT NOT NULL",
+    **{name: ("REAL" if dt.kind == "f" else "INTEGER") + " NOT NULL"
+       for name, dt in EVAL_COLUMNS.items()},
+}
 #: Every table and its columns, in order (docs/results-store.md).
 TABLES: dict[str, tuple[str, ...]] = {
     "meta": ("key", "value"),
     "runs": tuple(RUN_COLUMNS),
     "episodes": tuple(EPISODE_COLUMNS),
+    "evaluations": tuple(EVALUATION_COLUMNS),
 }
 
 
@@ -71,6 +81,8 @@ def _create_sql() -> list[str]:
         f"CREATE TABLE runs ({cols(RUN_COLUMNS)})",
         f"CREATE TABLE episodes ({cols(EPISODE_COLUMNS)}, PRIMARY KEY (run_id, episode)) "
         "WITHOUT ROWID",
+        f"CREATE TABLE evaluations ({cols(EVALUATION_COLUMNS)})",
+        "CREATE INDEX evaluations_run ON evaluations (run_id)",
     ]
 
 
@@ -90,8 +102,10 @@ def schema_problem(db: sqlite3.Connection) -> str | None:
     if app_id not in (0, APPLICATION_ID):
         return f"not a dcbrl results store (SQLite application_id {app_id:#x})"
     if app_id == APPLICATION_ID and version != USER_VERSION:
+        older = (" (made by an older dcbrl: run the experiment again into a new folder, or "
+                 "report it with the dcbrl that made it)" if version < USER_VERSION else "")
         return (f"a dcbrl store of schema version {version}; "
-                f"this dcbrl reads and writes {USER_VERSION}")
+                f"this dcbrl reads and writes {USER_VERSION}{older}")
     tables = {str(r[0]) for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     for table, columns in TABLES.items():
         if table not in tables:
@@ -109,7 +123,8 @@ def schema_problem(db: sqlite3.Connection) -> str | None:
 
 @dataclass(frozen=True)
 class RunRow:
-    """One finished run to store: its `runs` row and its episode arrays (`EpisodeRecords.world`)."""
+    """One finished run to store: its `runs` row, its episode arrays (`EpisodeRecords.world`) and
+    its greedy evaluation arrays (`EvalRecords.world`, None without evaluation)."""
 
     run_id: str
     algorithm: str
@@ -121,6 +136,7 @@ class RunRow:
     version: str
     revision: str
     episodes: Mapping[str, NDArray[np.generic]]
+    evaluations: Mapping[str, NDArray[np.generic]] | None = None
 
 
 class ResultsStore:
@@ -229,7 +245,7 @@ class ResultsStore:
         return {r[0] for r in self.db.execute("SELECT run_id FROM runs WHERE status = 'done'")}
 
     def write_runs(self, runs: Sequence[RunRow]) -> None:
-        """Store finished runs (one job's) and all their episodes in a single transaction.
+        """Store finished runs (one job's), their episodes and evaluations in one transaction.
 
         Rows go to SQLite straight from the arrays (`tolist` per column, zipped), so writing
         costs about a microsecond per episode. Values that SQLite cannot hold are refused.
@@ -239,6 +255,7 @@ class ResultsStore:
         finished = datetime.now(UTC).isoformat(timespec="seconds")
         names = tuple(COLUMNS)
         marks = ", ".join("?" for _ in EPISODE_COLUMNS)
+        eval_marks = ", ".join("?" for _ in EVALUATION_COLUMNS)
         try:
             with self.transaction() as db:
                 for run in runs:
@@ -254,6 +271,10 @@ class ResultsStore:
                         zip(repeat(run.run_id), repeat(run.algorithm), repeat(run.seed),
                             range(n), *cols, strict=False),
                     )
+                    if run.evaluations is not None:
+                        ev = [run.evaluations[name].tolist() for name in EVAL_COLUMNS]
+                        db.executemany(f"INSERT INTO evaluations VALUES ({eval_marks})",
+                                       zip(repeat(run.run_id), *ev, strict=False))
         except sqlite3.Error as err:
             raise self._error(err, "store the finished runs") from None
 
@@ -262,14 +283,18 @@ def _check_run(run: RunRow) -> None:
     """Refuse a run whose values do not fit the store's columns (nothing is written)."""
     if not INT64.min <= run.seed <= INT64.max:
         raise StoreError(f"seed {run.seed} does not fit an SQLite INTEGER (64-bit)")
-    lengths = {name: len(run.episodes[name]) for name in COLUMNS}
-    if len(set(lengths.values())) != 1:
-        raise StoreError(f"run {run.run_id}: episode columns of unequal lengths {lengths}")
-    for name, dtype in COLUMNS.items():
-        kind = np.asarray(run.episodes[name]).dtype.kind
-        if (kind == "f") != (dtype.kind == "f") or kind not in "biuf":
-            raise StoreError(f"run {run.run_id}: episode column {name} is {kind!r}, "
-                             f"expected {dtype}")
+    tables = [("episode", run.episodes, COLUMNS)]
+    if run.evaluations is not None:
+        tables.append(("evaluation", run.evaluations, EVAL_COLUMNS))
+    for what, arrays, columns in tables:
+        lengths = {name: len(arrays[name]) for name in columns}
+        if len(set(lengths.values())) != 1:
+            raise StoreError(f"run {run.run_id}: {what} columns of unequal lengths {lengths}")
+        for name, dtype in columns.items():
+            kind = np.asarray(arrays[name]).dtype.kind
+            if (kind == "f") != (dtype.kind == "f") or kind not in "biuf":
+                raise StoreError(f"run {run.run_id}: {what} column {name} is {kind!r}, "
+                                 f"expected {dtype}")
 
 
 def dump_json(obj: object) -> str:
