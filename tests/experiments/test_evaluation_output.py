@@ -1,0 +1,127 @@
+"""Greedy evaluation (SPEC 6.1) from the experiment keys to the store, report and figure.
+
+The kernel's side (`train(evaluation=...)`) is replaced by a fake `train` that returns made-up
+records of the documented shapes, so these tests check only the output side: the schedule that
+reaches `train`, the `evaluations` table written with its run, and what the report makes of it.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+
+from dcbrl.experiments import jobs
+from dcbrl.experiments.config import ConfigError, ExperimentConfig, parse_config, plan
+from dcbrl.experiments.records import EpisodeRecords, EvalRecords, EvalSchedule
+from dcbrl.experiments.report import build_report, load_results
+from dcbrl.experiments.runner import Execution, run_experiment
+from dcbrl.experiments.store import EVALUATION_COLUMNS
+
+CALLS: list[EvalSchedule | None] = []
+
+
+def fake_train(scenario: Any, algorithm: str, params: Any, seeds: list[int],
+               episodes: int | None = None, channel: Any = None, progress: Any = None,
+               evaluation: EvalSchedule | None = None, init: Any = None) -> Any:
+    """Records [B, E] and evaluations [B, K] as the kernel would shape them (values from seeds)."""
+    CALLS.append(evaluation)
+    n = int(episodes or scenario.total_episodes)
+    rec = EpisodeRecords.empty(len(seeds), n)
+    rng = np.random.default_rng(seeds)
+    rec.success[:] = rng.random(rec.success.shape) < 0.5
+    rec.steps[:] = 10
+    evals = None
+    if evaluation is not None and evaluation.every > 0:
+        k = evaluation.count(n)
+        evals = EvalRecords.empty(len(seeds), k)
+        evals.episode[:] = (np.arange(k) // evaluation.episodes + 1) * evaluation.every
+        evals.success[:] = rng.random(evals.success.shape) < 0.8
+        evals.steps[:] = 7
+    if progress is not None:
+        progress(n * len(seeds))
+    return SimpleNamespace(records=rec, evaluations=evals, learner=SimpleNamespace(state=dict))
+
+
+@pytest.fixture
+def patched(monkeypatch: pytest.MonkeyPatch) -> list[EvalSchedule | None]:
+    CALLS.clear()
+    monkeypatch.setattr(jobs, "train", fake_train)
+    return CALLS
+
+
+def config(tmp_path: Path, **keys: Any) -> ExperimentConfig:
+    return ExperimentConfig.model_validate({
+        "scenario": "paper", "seeds": 2, "episodes": 40, "save_teams": 0,
+        "algorithms": {"dcbrl": {}, "ma-ql": {}}, "out": str(tmp_path), **keys})
+
+
+def test_the_keys_default_to_every_100_episodes_5_and_are_strict() -> None:
+    assert ExperimentConfig().evaluation == EvalSchedule(100, 5)
+    assert ExperimentConfig(eval_episodes=0).evaluation is None
+    for bad in ({"eval_every": 0}, {"eval_every": "5"}, {"eval_episodes": -1},
+                {"eval_episodes": True}, {"eval_episodes": 10**6}):
+        with pytest.raises(ConfigError, match="eval_"):
+            parse_config(bad)
+    with pytest.raises(ConfigError, match="evaluation episodes per run"):
+        plan(ExperimentConfig(episodes=100_000, eval_every=1, eval_episodes=2))
+
+
+def test_the_schedule_is_part_of_the_experiment_s_identity(tmp_path: Path) -> None:
+    a, b, off = (plan(config(tmp_path, **k)) for k in
+                 ({}, {"eval_every": 20}, {"eval_episodes": 0}))
+    assert len({a.config_hash, b.config_hash, off.config_hash}) == 3
+    assert not {r.run_id for r in a.runs} & {r.run_id for r in b.runs}
+
+
+def test_evaluations_are_stored_with_their_run_and_reported(
+        tmp_path: Path, patched: list[EvalSchedule | None]) -> None:
+    out = tmp_path / "exp"
+    outcome = run_experiment(config(tmp_path, eval_every=10, eval_episodes=3), out,
+                             Execution(workers=1, show_progress=False))
+    assert not outcome.summary.failures
+    assert patched and all(s == EvalSchedule(10, 3) for s in patched)
+    with sqlite3.connect(out / "results.sqlite") as con:
+        cols = [r[1] for r in con.execute("PRAGMA table_info(evaluations)")]
+        per_run = dict(con.execute("SELECT run_id, COUNT(*) FROM evaluations GROUP BY run_id"))
+        runs = {r[0] for r in con.execute("SELECT run_id FROM runs")}
+        rate = con.execute("SELECT AVG(success) FROM evaluations e JOIN runs r USING (run_id) "
+                           "WHERE r.algorithm = 'dcbrl'").fetchone()[0]
+    assert cols == list(EVALUATION_COLUMNS)
+    assert set(per_run) == runs and set(per_run.values()) == {EvalSchedule(10, 3).count(40)}
+    res = load_results(out / "results.sqlite")
+    g = next(g for g in res.groups if g.algorithm == "dcbrl")
+    assert all(r.evaluations is not None for r in g.runs)
+    ours = np.mean([r.metrics(res.n_phases)["greedy_success"] for r in g.runs])
+    assert ours == pytest.approx(rate)
+    points, curves = g.greedy_curve() or (None, None)
+    assert points is not None and curves is not None
+    assert list(points) == [10, 20, 30, 40] and curves.shape == (2, 4)
+    text = (out / "report.md").read_text()
+    assert "greedy success [95 % CI]" in text and "Greedy success per phase" in text
+    assert f"{100 * rate:.2f} %" in text
+
+
+def test_evaluation_off_stores_none_and_the_report_says_nothing_of_it(
+        tmp_path: Path, patched: list[EvalSchedule | None]) -> None:
+    out = tmp_path / "off"
+    run_experiment(config(tmp_path, eval_episodes=0), out,
+                   Execution(workers=1, show_progress=False))
+    assert patched and all(s is None for s in patched)
+    with sqlite3.connect(out / "results.sqlite") as con:
+        assert con.execute("SELECT COUNT(*) FROM evaluations").fetchone()[0] == 0
+    assert "greedy" not in (out / "report.md").read_text().lower()
+
+
+def test_a_corrupt_evaluation_is_refused(store_factory: Any) -> None:
+    out = store_factory(seeds=2, episodes=30, algorithms=("dcbrl",), eval_every=10)
+    build_report(out)
+    with sqlite3.connect(out / "results.sqlite") as con:
+        con.execute("UPDATE evaluations SET success = 3 WHERE rowid = 2")
+    from dcbrl.experiments.report import ReportError
+    with pytest.raises(ReportError, match="evaluations.success"):
+        load_results(out / "results.sqlite")
