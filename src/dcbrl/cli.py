@@ -162,6 +162,15 @@ def cmd_study_team_size(args: argparse.Namespace) -> int:
     return _print_study(team_size.run(study, _execution(args)))
 
 
+def cmd_study_safety(args: argparse.Namespace) -> int:
+    from dcbrl.experiments.studies import safety
+
+    study = safety.SafetyStudy(**_given(args, [
+        "maps", "sizes", "variants", "algorithms", "seeds", "episodes", "eval_every",
+        "eval_episodes"]))
+    return _print_study(safety.run(study, _execution(args)))
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from dcbrl.experiments.report import build_report
     from dcbrl.limits import check_path_text
@@ -259,9 +268,31 @@ def _numbers(kind: Callable[[str], float], what: str) -> Callable[[str], list[fl
     return parse
 
 
+def _names(what: str) -> Callable[[str], list[str]]:
+    """An argparse type: comma-separated names (the study checks that it knows them)."""
+
+    def parse(text: str) -> list[str]:
+        items = [t.strip() for t in text.split(",") if t.strip()]
+        if not items:
+            raise argparse.ArgumentTypeError(f"{text!r}: give at least one {what}")
+        return items
+
+    return parse
+
+
+def _nonnegative(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 0")
+    return value
+
+
 def _add_studies(sub: Any) -> None:
     """The `study` commands; their defaults (stated in the help) are the studies' dataclasses'."""
-    p = sub.add_parser("study", help="run a ready-made study (channel faults, team size)",
+    p = sub.add_parser("study", help="run a ready-made study (channel faults, team size, safety)",
                        description="Studies beyond the paper; see docs/studies.md. Each resumes "
                        "if stopped and writes study.md, study.json and its figure into --out.")
     ssub = p.add_subparsers(dest="study_command", required=True, metavar="STUDY")
@@ -296,6 +327,33 @@ def _add_studies(sub: Any) -> None:
     q.add_argument("--out", help="output folder (default results/study-team-size)")
     _add_backend(q)
     q.set_defaults(func=cmd_study_team_size)
+
+    q = ssub.add_parser(
+        "safety", help="the paper's rules against each extension of SPEC 6, and all combined",
+        description="On lander-32, mars-crater and the team-size maps: the paper's sharing "
+        "rules, scoped on-success sharing, safety sensed / learned, epsilon decay, DCBRL's own "
+        "outcome and all combined, four algorithms, greedy evaluation on; one experiment per "
+        "(map, variant) in --out/<map>/<variant>. Variants: paper, scoped, sensed, learned, "
+        "decay, own, all-learned, all-sensed (docs/studies.md).")
+    q.add_argument("--maps", type=_names("map"),
+                   help="comma-separated maps (default lander-32,mars-crater,team-size)")
+    q.add_argument("--sizes", type=_numbers(int, "team size"),
+                   help="team sizes of the team-size maps, 1..64 (default 2,4,8,16,32,64)")
+    q.add_argument("--variants", type=_names("variant"),
+                   help="comma-separated variants (default: all eight)")
+    q.add_argument("--algorithms", type=_names("algorithm"),
+                   help="comma-separated algorithms (default dcbrl,ma-ql,ma-lql,ma-hql)")
+    q.add_argument("--seeds", type=_positive, help="seeds per experiment (default 5)")
+    q.add_argument("--episodes", type=_positive,
+                   help="episodes per run (default: 2000 on the lander maps, 4000 on "
+                   "mars-crater)")
+    q.add_argument("--eval-every", dest="eval_every", type=_positive,
+                   help="greedy evaluation after every k episodes (default 100)")
+    q.add_argument("--eval-episodes", dest="eval_episodes", type=_nonnegative,
+                   help="greedy evaluation episodes each time, 0 for none (default 5)")
+    q.add_argument("--out", help="output folder (default results/study-safety)")
+    _add_backend(q)
+    q.set_defaults(func=cmd_study_safety)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

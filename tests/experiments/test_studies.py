@@ -54,7 +54,7 @@ def test_channel_study_runs_reports_and_resumes(
 
 
 KEYS = {"variant", "algorithm", "success", "greedy_success", "success_ci", "hits_per_episode",
-        "messages_per_agent_episode", "seconds_per_agent_step", "seeds"}
+        "messages_per_agent_episode", "seconds_per_agent_step", "seeds", "success_last"}
 
 
 def check_study_json(out: Path, name: str, axes: set[str], n_rows: int, *, seeds: int,
@@ -65,7 +65,6 @@ def check_study_json(out: Path, name: str, axes: set[str], n_rows: int, *, seeds
     for row in doc["rows"]:
         assert set(row) == KEYS | axes
         assert row["variant"] == {} and row["seeds"] == seeds
-        assert row["greedy_success"] is None and row["hits_per_episode"] is None
         folder = out / f"n{row['agents']}" if "agents" in row else out
         variant = {f"channel.{k}": row[k] for k in axes if k != "agents"}
         with sqlite3.connect(folder / "results.sqlite") as con:
@@ -74,7 +73,17 @@ def check_study_json(out: Path, name: str, axes: set[str], n_rows: int, *, seeds
                 "FROM episodes e JOIN runs r USING (run_id) WHERE r.algorithm = ? AND "
                 "r.variant = ? GROUP BY run_id",
                 (row["algorithm"], json.dumps(variant, sort_keys=True))).fetchall()
+            greedy = con.execute(
+                "SELECT AVG(e.success) FROM evaluations e JOIN runs r USING (run_id) WHERE "
+                "r.algorithm = ? AND r.variant = ? GROUP BY run_id",
+                (row["algorithm"], json.dumps(variant, sort_keys=True))).fetchall()
+            columns = {c[1] for c in con.execute("PRAGMA table_info(episodes)")}
         assert len(per_run) == seeds
+        if greedy:
+            assert math.isclose(row["greedy_success"], sum(r[0] for r in greedy) / len(greedy))
+        else:
+            assert row["greedy_success"] is None
+        assert (row["hits_per_episode"] is None) == ("hits" not in columns)
         n = int(row.get("agents", n_agents))  # type: ignore[call-overload]
         assert math.isclose(row["success"], sum(r[0] for r in per_run) / seeds)
         low, high = row["success_ci"]
@@ -167,7 +176,7 @@ def test_greedy_success_is_read_from_an_evaluations_table(tmp_path: Path) -> Non
 
     store = tmp_path / "s.sqlite"
     with sqlite3.connect(store) as con:
-        con.execute("CREATE TABLE evaluations (run TEXT, episode INTEGER, success INTEGER)")
+        con.execute("CREATE TABLE evaluations (run_id TEXT, episode INTEGER, success INTEGER)")
         con.executemany("INSERT INTO evaluations VALUES (?, ?, ?)",
                         [("a", 0, 1), ("a", 100, 0), ("b", 0, 1), ("c", 0, 0)])
     assert greedy_success(store, ["a", "b"]) == 0.75

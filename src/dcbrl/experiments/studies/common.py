@@ -46,8 +46,10 @@ class StudyRow:
     """One row of ``study.json``: one (variant, algorithm, axis value), summarised over seeds.
 
     `success` and `greedy_success` are means over seeds (fractions), `success_ci` the 95 %
-    bootstrap interval of `success`; `greedy_success` and `hits_per_episode` are None while the
-    store has no greedy evaluations (table `evaluations`) or hit counts.
+    bootstrap interval of `success`, `success_last` the training success over the last quarter
+    of the episodes (`stats.LAST_FRACTION`); `greedy_success` and `hits_per_episode` are None
+    when the store has no greedy evaluations (table `evaluations`) or hit counts. `extra` holds
+    a study's own keys (e.g. the variant's name).
     """
 
     variant: dict[str, Scalar]
@@ -60,12 +62,15 @@ class StudyRow:
     messages_per_agent_episode: float
     seconds_per_agent_step: float
     seeds: int
+    success_last: float = float("nan")
+    extra: dict[str, Scalar] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"variant": self.variant, "algorithm": self.algorithm,
-                               **self.axis}
+        out: dict[str, Any] = {**self.extra, "variant": self.variant,
+                               "algorithm": self.algorithm, **self.axis}
         out |= {
-            "success": _finite(self.success), "greedy_success": self.greedy_success,
+            "success": _finite(self.success), "success_last": _finite(self.success_last),
+            "greedy_success": self.greedy_success,
             "success_ci": [_finite(self.success_ci[0]), _finite(self.success_ci[1])],
             "hits_per_episode": self.hits_per_episode,
             "messages_per_agent_episode": _finite(self.messages_per_agent_episode),
@@ -81,7 +86,9 @@ def _finite(x: float) -> float | None:
 
 def greedy_success(store: Path, run_ids: Sequence[str]) -> float | None:
     """Mean over the runs of their greedy success rate, from the store's `evaluations` table
-    (SPEC 6.1; columns run, episode, phase, success, ...); None when the store has none."""
+    (SPEC 6.1; columns run_id, episode, phase, success, ...); None when the store has none.
+    SQL over the store, for stores read without `load_results`; `study_row` takes the same
+    numbers from the loaded runs."""
     con = sqlite3.connect(f"file:{quote(str(store.resolve()))}?mode=ro", uri=True)
     try:
         has = con.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' "
@@ -91,29 +98,44 @@ def greedy_success(store: Path, run_ids: Sequence[str]) -> float | None:
         ids = list(run_ids)
         marks = ", ".join("?" for _ in ids)
         rates = [float(r[0]) for r in con.execute(
-            f"SELECT AVG(success) FROM evaluations WHERE run IN ({marks}) GROUP BY run", ids)]
+            f"SELECT AVG(success) FROM evaluations WHERE run_id IN ({marks}) GROUP BY run_id",
+            ids)]
     finally:
         con.close()
     return float(np.mean(rates)) if rates else None
 
 
-def study_row(res: Results, g: GroupData, axis: dict[str, Scalar], n_agents: int) -> StudyRow:
-    """The `StudyRow` of group `g` of the store `res`; `axis` keys are left out of `variant`."""
+def _mean_of(values: Sequence[float]) -> float | None:
+    finite = [v for v in values if math.isfinite(v)]
+    return float(np.mean(finite)) if finite else None
+
+
+def study_row(res: Results, g: GroupData, axis: dict[str, Scalar], n_agents: int, *,
+              variant: dict[str, Scalar] | None = None,
+              extra: dict[str, Scalar] | None = None) -> StudyRow:
+    """The `StudyRow` of group `g` of the store `res`; `axis` keys are left out of `variant`
+    (default: the group's swept values; a study whose variants are separate experiments gives
+    its own). Greedy success and hits per episode come from the loaded runs when they hold
+    them (`RunData.metrics`)."""
     runs = {r.seed: r for r in res.group_runs(g)}
+    metrics = [r.metrics(res.n_phases) for r in g.runs]
     per_step = [runs[r.seed].wall_seconds / max(float(np.sum(r.arrays["steps"])), 1.0)
                 for r in g.runs]
     per_agent = [float(np.mean(r.arrays["messages"])) / n_agents for r in g.runs]
     success = g.success_interval()
     axis_keys = {f"channel.{k}" for k in axis} | set(axis)
+    own = dict(g.variant) if variant is None else dict(variant)
     return StudyRow(
-        variant={k: v for k, v in g.variant.items() if k not in axis_keys},
+        variant={k: v for k, v in own.items() if k not in axis_keys},
         algorithm=g.algorithm, axis=axis,
         success=success.mean, success_ci=(success.low, success.high),
-        greedy_success=greedy_success(res.path, [runs[r.seed].run_id for r in g.runs]),
-        hits_per_episode=None,
+        greedy_success=_mean_of([m.get("greedy_success", math.nan) for m in metrics]),
+        hits_per_episode=_mean_of([m.get("hits_per_episode", math.nan) for m in metrics]),
         messages_per_agent_episode=float(np.mean(per_agent)),
         seconds_per_agent_step=float(np.mean(per_step)),
         seeds=len(g.runs),
+        success_last=float(np.mean([m["success_last"] for m in metrics])),
+        extra=dict(extra or {}),
     )
 
 
