@@ -125,3 +125,33 @@ def test_a_corrupt_evaluation_is_refused(store_factory: Any) -> None:
     from dcbrl.experiments.report import ReportError
     with pytest.raises(ReportError, match="evaluations.success"):
         load_results(out / "results.sqlite")
+
+
+def test_bands_are_computed_at_few_episodes_but_every_phase_change() -> None:
+    from dcbrl.experiments.plots import band_episodes
+
+    at = band_episodes(3000, [1000, 2000], points=400)
+    assert at[0] == 0 and at[-1] == 2999 and len(at) <= 400 + 5
+    assert {999, 1000, 1999, 2000} <= set(at.tolist())
+    assert np.all(np.diff(at) > 0) and np.max(np.diff(at)) <= 8
+    assert band_episodes(10).tolist() == list(range(10))
+
+
+def test_hits_and_interventions_are_reported_and_plotted(tmp_path: Path) -> None:
+    """The per-episode counts of SPEC 6.3, when the records hold them (hand-made runs here)."""
+    from dcbrl.experiments.plots import GroupData, RunData, figure2
+
+    rng = np.random.default_rng(0)
+    runs = [RunData(s, {"phase": np.zeros(60), "success": rng.random(60) < 0.5,
+                        "team_return": rng.random(60), "steps": np.full(60, 9.0),
+                        "messages": np.ones(60), "bytes": np.ones(60), "cb_size": np.ones(60),
+                        "hits": np.full(60, float(s)), "interventions": np.ones(60)})
+            for s in range(3)]
+    metrics = runs[2].metrics(1)
+    assert metrics["hits_per_episode"] == 2.0 and metrics["interventions_per_episode"] == 1.0
+    assert "greedy_success" not in metrics
+    assert 0.0 <= metrics["success_last"] <= 1.0
+    assert metrics["success_last"] == pytest.approx(np.mean(runs[2].arrays["success"][45:]))
+    written = figure2([GroupData("dcbrl", {}, runs)], tmp_path)
+    svg = next(p for p in written if p.suffix == ".svg").read_text()
+    assert "(e) hits (solid) and interventions (dotted)" in svg

@@ -120,11 +120,16 @@ def _fmt_value(v: Scalar) -> str:
 
 
 def save_figure(fig: Any, out_dir: Path, stem: str) -> list[Path]:
-    """Write `fig` as ``stem.png`` (DPI) and ``stem.svg`` into `out_dir`, then close it."""
+    """Write `fig` as ``stem.png`` (DPI) and ``stem.svg`` into `out_dir`, then close it.
+
+    The layout (constrained, which keeps every label inside the figure) is computed once, for
+    the PNG, and kept for the SVG: laying out the text again costs as much as drawing."""
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [out_dir / f"{stem}.png", out_dir / f"{stem}.svg"]
-    fig.savefig(paths[0], dpi=DPI, bbox_inches="tight")
-    fig.savefig(paths[1], bbox_inches="tight")
+    # zlib level 3: about half the time of the default 6 for a 13 % larger file
+    fig.savefig(paths[0], dpi=DPI, pil_kwargs={"compress_level": 3})
+    fig.set_layout_engine("none")
+    fig.savefig(paths[1])
     plt.close(fig)
     return paths
 
@@ -161,6 +166,38 @@ def floor_curve(
     return out
 
 
+#: Episodes at which a learning curve's bootstrap band is computed, at most: the curves are
+#: moving averages over `stats.WINDOW` episodes, so a band at every k-th episode (k = episodes /
+#: BAND_POINTS rounded up, and at every phase change) draws the same shape at a fraction of the
+#: cost; the mean curve itself is drawn at every episode.
+BAND_POINTS = 400
+
+
+def band_episodes(n: int, breaks: Sequence[int] = (),
+                  points: int = BAND_POINTS) -> NDArray[np.intp]:
+    """The episodes 0..n-1 at which a band is computed: every k-th, the last, and each phase
+    change and the episode before it (so a band never bridges a phase change)."""
+    k = max(1, -(-n // points))
+    at = {*range(0, n, k), n - 1, *(b for b in breaks if 0 < b < n),
+          *(b - 1 for b in breaks if 0 < b < n)}
+    return np.array(sorted(at), dtype=np.intp)
+
+
+def _banded(ax: Any, x: NDArray[np.int_], curves: NDArray[np.float64], color: Any,
+            label: str | None = None, breaks: Sequence[int] = ()) -> None:
+    """The mean over seeds of `curves` [seeds, episodes] at every episode, and its 95 %
+    pointwise bootstrap band at `band_episodes` (rasterised: dense, in the SVG too)."""
+    finite = np.isfinite(curves)
+    count = finite.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(count > 0, np.where(finite, curves, 0.0).sum(axis=0)
+                        / np.maximum(count, 1), np.nan)
+    ax.plot(x, mean, color=color, linewidth=1.2, label=label, rasterized=True)
+    at = band_episodes(curves.shape[1], breaks)
+    _, lo, hi = stats.bootstrap_band(curves[:, at])
+    ax.fill_between(x[at], lo, hi, color=color, alpha=0.2, linewidth=0, rasterized=True)
+
+
 def figure2(
     groups: Sequence[GroupData],
     out_dir: Path,
@@ -193,16 +230,10 @@ def figure2(
 
     for g, color in zip(groups, palette, strict=True):
         ret = stats.moving_average(g.matrix("team_return"), window, breaks=breaks)
-        m, lo, hi = stats.bootstrap_band(ret)
-        x = np.arange(m.size)
-        ax_r.plot(x, m, color=color, linewidth=1.2, label=g.label, rasterized=True)
-        ax_r.fill_between(x, lo, hi, color=color, alpha=0.2, linewidth=0, rasterized=True)
-
+        x = np.arange(ret.shape[1])
+        _banded(ax_r, x, ret, color, label=g.label, breaks=breaks)
         st = stats.steps_of_successes(g.matrix("steps"), g.matrix("success") == 1)
-        st = stats.moving_average(st, window, breaks=breaks)
-        m, lo, hi = stats.bootstrap_band(st)
-        ax_s.plot(x, m, color=color, linewidth=1.2, rasterized=True)
-        ax_s.fill_between(x, lo, hi, color=color, alpha=0.2, linewidth=0, rasterized=True)
+        _banded(ax_s, x, stats.moving_average(st, window, breaks=breaks), color, breaks=breaks)
 
         train = stats.moving_average(g.matrix("success"), window, breaks=breaks)
         ax_g.plot(x, 100 * np.nanmean(train, axis=0), color=color, linewidth=1.0, alpha=0.6,
