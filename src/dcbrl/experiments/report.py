@@ -22,7 +22,14 @@ from numpy.typing import NDArray
 
 from dcbrl.errors import InputError
 from dcbrl.experiments import stats
-from dcbrl.experiments.plots import GroupData, RunData, Scalar, figure2, sweep_figure
+from dcbrl.experiments.plots import (
+    BAND_POINTS,
+    GroupData,
+    RunData,
+    Scalar,
+    figure2,
+    sweep_figure,
+)
 from dcbrl.experiments.records import COLUMNS, EVAL_COLUMNS
 from dcbrl.experiments.store import FILENAME as STORE
 from dcbrl.experiments.store import schema_problem
@@ -404,7 +411,10 @@ def _markdown(res: Results, rows: list[SummaryRow], window: int, figures: list[P
         f"Figure curves are smoothed per seed by a trailing moving average of {window} episodes "
         "that restarts at each phase change, then averaged over seeds with a pointwise "
         f"{int(100 * stats.LEVEL)} % percentile bootstrap band ({stats.CURVE_RESAMPLES} "
-        "resamples of the seeds).",
+        f"resamples of the seeds, computed at every k-th episode so at most about "
+        f"{BAND_POINTS} per curve, and at each phase change). Greedy success curves: per "
+        "seed the share of successful evaluation episodes at each evaluation point, then the "
+        "mean over seeds with the same band.",
         "",
         "## Success rate and costs",
         "",
