@@ -383,6 +383,7 @@ def _parameters(res: Results) -> list[str]:
 
 def _markdown(res: Results, rows: list[SummaryRow], window: int, figures: list[Path]) -> str:
     n_ph = res.n_phases
+    greedy = any(r.evaluations is not None for g in res.groups for r in g.runs)
     episodes = sorted({r.episodes for r in res.runs})
     lines = [
         f"# Experiment report: scenario `{res.scenario_name}`",
@@ -412,14 +413,14 @@ def _markdown(res: Results, rows: list[SummaryRow], window: int, figures: list[P
         "that restarts at each phase change, then averaged over seeds with a pointwise "
         f"{int(100 * stats.LEVEL)} % percentile bootstrap band ({stats.CURVE_RESAMPLES} "
         f"resamples of the seeds, computed at every k-th episode so at most about "
-        f"{BAND_POINTS} per curve, and at each phase change). Greedy success curves: per "
-        "seed the share of successful evaluation episodes at each evaluation point, then the "
-        "mean over seeds with the same band.",
+        f"{BAND_POINTS} per curve, and at each phase change)."
+        + (" Greedy success curves: per seed the share of successful evaluation episodes at "
+           "each evaluation point, then the mean over seeds with the same band."
+           if greedy else ""),
         "",
         "## Success rate and costs",
         "",
     ]
-    greedy = any(r.evaluations is not None for g in res.groups for r in g.runs)
     extra = [name for name in stats.EXTRA_COUNTS if name in COLUMNS]
     header = ["algorithm", "seeds", "success rate [95 % CI]"]
     if greedy:
