@@ -113,7 +113,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     config = parse_config(
         {"name": "paper", "scenario": "paper", "seeds": args.seeds, "episodes": args.episodes,
-         "out": str(args.out)}, "reproduce",
+         "out": str(args.out), "eval_every": args.eval_every,
+         "eval_episodes": args.eval_episodes}, "reproduce",
     )
     return _print_outcome(run_experiment(config, Path(args.out), _execution(args)))
 
@@ -199,10 +200,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("reproduce", help="run the paper's experiment end to end",
                        description="The paper preset, the four algorithms, N seeds, 3000 episodes; "
-                       "writes results.sqlite, figure2.png/svg and report.md. Resumes if stopped.")
+                       "writes results.sqlite, figure2.png/svg and report.md. Resumes if stopped. "
+                       "Greedy evaluation (SPEC 6.1) is on: it plays extra episodes without "
+                       "exploration and leaves the training records unchanged.")
     p.add_argument("--seeds", type=_positive, default=30, help="number of seeds (default 30)")
     p.add_argument("--episodes", type=_positive, default=None,
                    help="episodes per run (default: the preset's 3000)")
+    p.add_argument("--eval-every", dest="eval_every", type=_positive, default=100,
+                   help="greedy evaluation after every k episodes (default 100)")
+    p.add_argument("--eval-episodes", dest="eval_episodes", type=_nonnegative, default=5,
+                   help="greedy evaluation episodes each time, 0 for none (default 5)")
     p.add_argument("--out", default="results/paper", help="output folder (default results/paper)")
     _add_backend(p)
     p.set_defaults(func=cmd_reproduce)

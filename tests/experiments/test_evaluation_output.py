@@ -155,3 +155,19 @@ def test_hits_and_interventions_are_reported_and_plotted(tmp_path: Path) -> None
     written = figure2([GroupData("dcbrl", {}, runs)], tmp_path)
     svg = next(p for p in written if p.suffix == ".svg").read_text()
     assert "(e) hits (solid) and interventions (dotted)" in svg
+
+
+@pytest.mark.parametrize(("options", "schedule"), [
+    ([], EvalSchedule(100, 5)), (["--eval-every", "10", "--eval-episodes", "2"],
+                                 EvalSchedule(10, 2)), (["--eval-episodes", "0"], None)])
+def test_reproduce_evaluates_by_default(tmp_path: Path, patched: list[EvalSchedule | None],
+                                        options: list[str], schedule: EvalSchedule | None,
+                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    from dcbrl.cli import main
+    from dcbrl.experiments import runner
+
+    monkeypatch.setattr(runner, "team_saver", lambda plan, out: None)  # the fake has no team
+
+    assert main(["reproduce", "--seeds", "1", "--episodes", "20", "--workers", "1",
+                 "--no-progress", "--out", str(tmp_path / "r"), *options]) == 0
+    assert patched and all(s == schedule for s in patched)
