@@ -257,6 +257,8 @@ def outputs(study: SafetyStudy) -> list[Path]:
     if sized:
         ax = axes[0][-1]
         styles = ["-", "--", "-.", ":"]
+        # DCBRL's variants in colours no algorithm uses in the other panels
+        variant_colors = colors(len(algos) + len(names))[len(algos):]
         for k, v in enumerate(names):
             for algo in algos:
                 pts = sorted(((int(r.axis["agents"]), r.success_last)  # type: ignore[arg-type]
@@ -265,9 +267,10 @@ def outputs(study: SafetyStudy) -> list[Path]:
                 if not pts or (algo != "dcbrl" and len(algos) > 1 and v not in ("paper",
                                                                              "all-learned")):
                     continue
-                ax.plot([p[0] for p in pts], [100 * p[1] for p in pts], marker="o",
-                        color=palette[algo] if algo != "dcbrl" else colors(len(names))[k],
+                ax.plot([p[0] for p in pts], [100 * p[1] for p in pts],
+                        color=palette[algo] if algo != "dcbrl" else variant_colors[k],
                         linestyle=styles[k % 4] if algo == "dcbrl" else ":",
+                        marker="o" if algo == "dcbrl" else "x",
                         label=f"{LABELS.get(algo, algo)} {v}")
         ax.set_xscale("log", base=2)
         ax.set_xticks(list(study.sizes), [str(n) for n in study.sizes])
