@@ -113,7 +113,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     config = parse_config(
         {"name": "paper", "scenario": "paper", "seeds": args.seeds, "episodes": args.episodes,
-         "out": str(args.out)}, "reproduce",
+         "out": str(args.out), "eval_every": args.eval_every,
+         "eval_episodes": args.eval_episodes}, "reproduce",
     )
     return _print_outcome(run_experiment(config, Path(args.out), _execution(args)))
 
@@ -162,6 +163,15 @@ def cmd_study_team_size(args: argparse.Namespace) -> int:
     return _print_study(team_size.run(study, _execution(args)))
 
 
+def cmd_study_safety(args: argparse.Namespace) -> int:
+    from dcbrl.experiments.studies import safety
+
+    study = safety.SafetyStudy(**_given(args, [
+        "maps", "sizes", "variants", "algorithms", "seeds", "episodes", "eval_every",
+        "eval_episodes"]))
+    return _print_study(safety.run(study, _execution(args)))
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from dcbrl.experiments.report import build_report
     from dcbrl.limits import check_path_text
@@ -190,10 +200,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("reproduce", help="run the paper's experiment end to end",
                        description="The paper preset, the four algorithms, N seeds, 3000 episodes; "
-                       "writes results.sqlite, figure2.png/svg and report.md. Resumes if stopped.")
+                       "writes results.sqlite, figure2.png/svg and report.md. Resumes if stopped. "
+                       "Greedy evaluation (SPEC 6.1) is on: it plays extra episodes without "
+                       "exploration and leaves the training records unchanged.")
     p.add_argument("--seeds", type=_positive, default=30, help="number of seeds (default 30)")
     p.add_argument("--episodes", type=_positive, default=None,
                    help="episodes per run (default: the preset's 3000)")
+    p.add_argument("--eval-every", dest="eval_every", type=_positive, default=100,
+                   help="greedy evaluation after every k episodes (default 100)")
+    p.add_argument("--eval-episodes", dest="eval_episodes", type=_nonnegative, default=5,
+                   help="greedy evaluation episodes each time, 0 for none (default 5)")
     p.add_argument("--out", default="results/paper", help="output folder (default results/paper)")
     _add_backend(p)
     p.set_defaults(func=cmd_reproduce)
@@ -259,9 +275,31 @@ def _numbers(kind: Callable[[str], float], what: str) -> Callable[[str], list[fl
     return parse
 
 
+def _names(what: str) -> Callable[[str], list[str]]:
+    """An argparse type: comma-separated names (the study checks that it knows them)."""
+
+    def parse(text: str) -> list[str]:
+        items = [t.strip() for t in text.split(",") if t.strip()]
+        if not items:
+            raise argparse.ArgumentTypeError(f"{text!r}: give at least one {what}")
+        return items
+
+    return parse
+
+
+def _nonnegative(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 0")
+    return value
+
+
 def _add_studies(sub: Any) -> None:
     """The `study` commands; their defaults (stated in the help) are the studies' dataclasses'."""
-    p = sub.add_parser("study", help="run a ready-made study (channel faults, team size)",
+    p = sub.add_parser("study", help="run a ready-made study (channel faults, team size, safety)",
                        description="Studies beyond the paper; see docs/studies.md. Each resumes "
                        "if stopped and writes study.md, study.json and its figure into --out.")
     ssub = p.add_subparsers(dest="study_command", required=True, metavar="STUDY")
@@ -296,6 +334,33 @@ def _add_studies(sub: Any) -> None:
     q.add_argument("--out", help="output folder (default results/study-team-size)")
     _add_backend(q)
     q.set_defaults(func=cmd_study_team_size)
+
+    q = ssub.add_parser(
+        "safety", help="the paper's rules against each extension of SPEC 6, and all combined",
+        description="On lander-32, mars-crater and the team-size maps: the paper's sharing "
+        "rules, scoped on-success sharing, safety sensed / learned, epsilon decay, DCBRL's own "
+        "outcome and all combined, four algorithms, greedy evaluation on; one experiment per "
+        "(map, variant) in --out/<map>/<variant>. Variants: paper, scoped, sensed, learned, "
+        "decay, own, all-learned, all-sensed (docs/studies.md).")
+    q.add_argument("--maps", type=_names("map"),
+                   help="comma-separated maps (default lander-32,mars-crater,team-size)")
+    q.add_argument("--sizes", type=_numbers(int, "team size"),
+                   help="team sizes of the team-size maps, 1..64 (default 2,4,8,16,32,64)")
+    q.add_argument("--variants", type=_names("variant"),
+                   help="comma-separated variants (default: all eight)")
+    q.add_argument("--algorithms", type=_names("algorithm"),
+                   help="comma-separated algorithms (default dcbrl,ma-ql,ma-lql,ma-hql)")
+    q.add_argument("--seeds", type=_positive, help="seeds per experiment (default 5)")
+    q.add_argument("--episodes", type=_positive,
+                   help="episodes per run (default: 2000 on the lander maps, 4000 on "
+                   "mars-crater)")
+    q.add_argument("--eval-every", dest="eval_every", type=_positive,
+                   help="greedy evaluation after every k episodes (default 100)")
+    q.add_argument("--eval-episodes", dest="eval_episodes", type=_nonnegative,
+                   help="greedy evaluation episodes each time, 0 for none (default 5)")
+    q.add_argument("--out", help="output folder (default results/study-safety)")
+    _add_backend(q)
+    q.set_defaults(func=cmd_study_safety)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
