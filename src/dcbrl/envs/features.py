@@ -76,6 +76,26 @@ def encode_agent(
     out[DISTANCE] = min(abs(dr) + abs(dc), max_distance)
 
 
+@jit_inline
+def agent_code(
+    p: int, target: int, obstacles: BoolArray, phase: int, height: int, width: int,
+    max_distance: int, radix: IntArray,
+) -> int:
+    """One agent's exact feature index, ``feature_index(encode_agent(...))`` without the vector:
+    the grid's o^p with ``observation = "features"`` (`dcbrl.envs.grid.observe_world`)."""
+    r, c = p // width, p % width
+    code = 0
+    for k in range(8):
+        nr, nc = r + _DR[k], c + _DC[k]
+        inside = 0 <= nr < height and 0 <= nc < width
+        if not inside or obstacles[phase, nr * width + nc]:
+            code += radix[k]
+    dr, dc = target // width - r, target % width - c
+    code += (_sign(dr) + 1) * radix[DIRECTION] + (_sign(dc) + 1) * radix[DIRECTION + 1]
+    code += min(abs(dr) + abs(dc), max_distance) * radix[DISTANCE]
+    return int(code)
+
+
 @jit
 def encode_world(
     pos: IntArray, targets: IntArray, obstacles: BoolArray, phase: int, height: int, width: int,

@@ -26,6 +26,7 @@ import numpy as np
 
 from dcbrl._jit import jit, jit_inline
 from dcbrl.arrays import Bool, F, I
+from dcbrl.envs.features import agent_code
 from dcbrl.envs.scenario import MOVES, Scenario
 
 
@@ -45,6 +46,10 @@ class EnvSpec(NamedTuple):
     r_target: float  #: reward of reaching the target (+100)
     r_step: float  #: reward of any other move (-1)
     max_steps: int  #: the step cap of an episode (truncation)
+    height: int  #: grid rows
+    width: int  #: grid columns
+    feature_radix: I  #: [D] mixed radix of the feature index (SPEC 6.5), or [0]: no features
+    feature_max_distance: int  #: the clip of the distance feature
 
 
 class WorldState(NamedTuple):
@@ -85,7 +90,13 @@ def phase_of(env: EnvSpec, episode: int) -> int:
 @jit_inline
 def observe_world(env: EnvSpec, pos: I, phase: int, obs: I) -> None:
     """o^p of one world's agents into obs [N]: the cell, times 256 plus the neighbour code when
-    the scenario observes neighbours."""
+    the scenario observes neighbours; with features the exact index of the agent's feature
+    vector (`dcbrl.envs.features.agent_code`, towards its own target)."""
+    if env.feature_radix.shape[0] > 0:
+        for n in range(pos.shape[0]):
+            obs[n] = agent_code(pos[n], env.targets[n], env.obstacles, phase, env.height,
+                                env.width, env.feature_max_distance, env.feature_radix)
+        return
     codes = env.codes
     for n in range(pos.shape[0]):
         obs[n] = pos[n] if codes.shape[1] == 0 else pos[n] * 256 + codes[phase, pos[n]]
@@ -153,7 +164,8 @@ class GridWorlds:
             nr, nc = rows + dr, cols + dc
             inside = (nr >= 0) & (nr < h) & (nc >= 0) & (nc < w)
             self.next_cell[:, a] = np.where(inside, nr * w + nc, cells)
-        self.neighbour_code = self._neighbour_codes() if sc.options.observation != "cell" else None
+        neighbours = sc.options.observation == "cell+neighbors"
+        self.neighbour_code = self._neighbour_codes() if neighbours else None
         #: what the kernels read of the scenario
         self.spec = self._spec()
         self.pos = np.zeros((n_worlds, self.n_agents), dtype=np.int64)
@@ -185,7 +197,14 @@ class GridWorlds:
         return EnvSpec(self.starts, self.targets, self.target_cells, self.team,
                        self.scenario.options.collisions, self.next_cell, self.obstacles,
                        self.phase_starts, codes, float(r.obstacle), float(r.target), float(r.step),
-                       self.scenario.max_steps)
+                       self.scenario.max_steps, *self._feature_spec())
+
+    def _feature_spec(self) -> tuple[int, int, I, int]:
+        """EnvSpec's grid and feature fields (height, width, radix, clip); radix [0]: cells."""
+        sc, layout = self.scenario, self.scenario.feature_layout
+        if layout is None:
+            return sc.height, sc.width, np.zeros(0, np.int64), 0
+        return sc.height, sc.width, layout.radix, layout.max_distance
 
     def world(self, w: int) -> WorldState:
         """World w's state arrays (views: the kernels write into this object's arrays)."""

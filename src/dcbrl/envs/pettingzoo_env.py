@@ -6,6 +6,17 @@ them onto the PettingZoo API so that any PettingZoo learner can use the environm
 - Agents are ``agent_0 .. agent_{N-1}``; observations are 0-d ``np.int64`` arrays holding the
   cell code in ``Discrete(scenario.n_observations)`` (NumPy arrays, as PettingZoo's API test
   expects; ``int(obs)`` gives the code), actions ``Discrete(scenario.n_actions)``.
+- When the scenario observes features (``[options] observation = "features"``, SPEC 6.5) an
+  observation is instead the agent's feature vector, an ``np.int64`` array [11] in
+  ``FeatureLayout.space()``, a ``MultiDiscrete`` (8 neighbour obstacle bits, the signs of the
+  target's row and column offsets in -1..1, the clipped Manhattan distance; see
+  `dcbrl.envs.features`). ``FeatureLayout.index`` of the vector is the core's o^p.
+- ``action_mask=True`` (off by default) makes each observation a dict
+  ``{"observation": obs, "action_mask": mask}`` as in PettingZoo's classic environments, with
+  the space ``Dict(observation=..., action_mask=MultiBinary(n_actions))``: ``mask[a]`` is 0 for
+  a move into an obstacle of the current phase, 1 otherwise (a move off the grid, a no-op, and
+  "stay" are allowed). The mask is advice: the dynamics do not change, and a masked move still
+  hits the obstacle.
 - An agent that reaches its target is terminated and leaves ``self.agents`` (it takes no further
   actions, SPEC: "stays there"). When the episode ends (success, failure, truncation at the step
   cap) every remaining agent is terminated (success, failure) or truncated (step cap) and
@@ -76,7 +87,8 @@ class GridWorldParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo shi
     }
 
     def __init__(
-        self, scenario: str | Path | Scenario = "paper", render_mode: str | None = None
+        self, scenario: str | Path | Scenario = "paper", render_mode: str | None = None,
+        action_mask: bool = False,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -88,9 +100,9 @@ class GridWorldParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo shi
         self.core = GridWorlds(self.scenario, n_worlds=1)
         self.possible_agents: list[str] = [f"agent_{i}" for i in range(self.scenario.n_agents)]
         self._index = {name: i for i, name in enumerate(self.possible_agents)}
-        self._observation_spaces = {
-            a: spaces.Discrete(self.scenario.n_observations) for a in self.possible_agents
-        }
+        self.layout = self.scenario.feature_layout
+        self.action_mask = bool(action_mask)
+        self._observation_spaces = {a: self._space() for a in self.possible_agents}
         self._action_spaces = {
             a: spaces.Discrete(self.scenario.n_actions) for a in self.possible_agents
         }
@@ -100,8 +112,21 @@ class GridWorldParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo shi
         self.core.reset()
 
     # ---- spaces (the same object on every call, so that seeding them works) ---------------------
-    def observation_space(self, agent: str) -> spaces.Discrete:
-        """Discrete(n_observations): the agent's cell index (with the neighbour code if enabled)."""
+    def _space(self) -> spaces.Space[Any]:
+        """One agent's observation space (module docstring): the code, or the feature vector,
+        in a dict with the action mask when `action_mask` is on."""
+        inner: spaces.Space[Any] = (
+            spaces.Discrete(self.scenario.n_observations) if self.layout is None
+            else self.layout.space()
+        )
+        if not self.action_mask:
+            return inner
+        return spaces.Dict({"observation": inner,
+                            "action_mask": spaces.MultiBinary(self.scenario.n_actions)})
+
+    def observation_space(self, agent: str) -> spaces.Space[Any]:
+        """Discrete(n_observations): the agent's cell index (with the neighbour code if enabled);
+        MultiDiscrete with features; a Dict with the action mask (module docstring)."""
         return self._observation_spaces[agent]
 
     def action_space(self, agent: str) -> spaces.Discrete:
@@ -138,8 +163,8 @@ class GridWorldParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo shi
         self._started = True
         self._ended = False
         self.agents = self.possible_agents[:]
-        obs = self.core.observe()[0]
-        observations = {a: np.array(obs[self._index[a]], dtype=np.int64) for a in self.agents}
+        obs = self._observations(self.core.observe()[0])
+        observations = {a: obs[self._index[a]] for a in self.agents}
         infos = {a: {"episode": episode, "phase": self.phase} for a in self.agents}
         return observations, infos
 
@@ -186,10 +211,11 @@ class GridWorldParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo shi
             acts[0, self._index[agent]] = int(a)
         res = self.core.step(acts)
         live = self.agents
+        obs = self._observations(res.next_obs[0])
         observations, rewards, terminations, truncations, infos = {}, {}, {}, {}, {}
         for agent in live:
             i = self._index[agent]
-            observations[agent] = np.array(res.next_obs[0, i], dtype=np.int64)
+            observations[agent] = obs[i]
             rewards[agent] = float(res.rewards[0, i])
             terminations[agent] = bool(res.absorbing[0, i])
             truncations[agent] = bool(res.truncated[0]) and not terminations[agent]
@@ -199,6 +225,23 @@ class GridWorldParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo shi
             a for a in live if not (terminations[a] or truncations[a]) and not self._ended
         ]
         return observations, rewards, terminations, truncations, infos
+
+    def _observations(self, codes: NDArray[np.int64]) -> list[Any]:
+        """Each agent's observation from the core's o^p codes [N] (module docstring)."""
+        if self.layout is None:
+            obs: list[Any] = [np.array(c, dtype=np.int64) for c in codes]
+        else:
+            obs = list(self.layout.decode(codes))
+        if not self.action_mask:
+            return obs
+        masks = self.action_masks()
+        return [{"observation": o, "action_mask": m} for o, m in zip(obs, masks, strict=True)]
+
+    def action_masks(self) -> NDArray[np.int8]:
+        """[N, n_actions] 1 where agent i's move a does not enter an obstacle of this phase."""
+        nxt = self.core.next_cell[self.core.pos[0]]  # [N, A]
+        mask: NDArray[np.int8] = (~self.core.obstacles[self.phase][nxt]).astype(np.int8)
+        return mask
 
     def _step_info(self, res: StepResult, i: int) -> dict[str, Any]:
         """What a learner or a logger wants to know about agent i's step and the team's outcome."""

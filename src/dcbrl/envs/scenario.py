@@ -25,8 +25,16 @@ Target rules (``[options] targets``) [ours]:
 
 A scenario may carry a ``[channel]`` table (`ChannelConfig`: ``delay``, ``drop``, ``range``): the
 default channel of experiments on it; an experiment's own ``[channel]`` keys override it key by
-key. New optional fields (``channel``, ``options.targets``) are left out of the serialized model
-while at their defaults, so existing scenarios keep their identity hashes (and stores resume).
+key. New optional fields (``channel``, ``options.targets``, ``options.feature_max_distance``) are
+left out of the serialized model while at their defaults, so existing scenarios keep their identity
+hashes (and stores resume).
+
+Observations (``[options] observation``): ``"cell"`` (default, the paper's o^p),
+``"cell+neighbors"``, or ``"features"`` (SPEC 6.5, `dcbrl.envs.features`): what the agent senses,
+not where it is, so a case or a Q-table row carries to other cells, other targets and unseen maps.
+``feature_max_distance`` (default 8, only with features) clips the distance feature. With
+features the agent's own target (``agents[i].target``) gives the direction, also under
+``targets = "team"``.
 """
 
 from __future__ import annotations
@@ -56,6 +64,7 @@ from pydantic import (
 )
 
 from dcbrl.comms.channel import ChannelConfig
+from dcbrl.envs.features import DEFAULT_MAX_DISTANCE, FeatureLayout
 from dcbrl.envs.generate import Generator, generate_obstacles
 from dcbrl.errors import InputError
 from dcbrl.limits import (
@@ -89,6 +98,9 @@ def _reward(value: Any) -> float | int:
 
 
 Reward = Annotated[float | int, PlainValidator(_reward)]
+
+#: Largest `feature_max_distance`: the longest Manhattan distance on the largest grid.
+MAX_FEATURE_DISTANCE = 2 * (MAX_SIDE - 1)
 
 #: Action codes of Discrete(4) (+ optional "stay"): (row delta, column delta).
 MOVES: tuple[tuple[int, int], ...] = ((-1, 0), (1, 0), (0, -1), (0, 1), (0, 0))
@@ -133,20 +145,42 @@ class Options(_Model):
 
     stay_action: StrictBool = False
     collisions: StrictBool = False
-    observation: Literal["cell", "cell+neighbors"] = "cell"
+    #: o^p: ``"cell"`` (the paper's cell index), ``"cell+neighbors"`` (times the 8-bit
+    #: neighbour code) or ``"features"`` (SPEC 6.5, `dcbrl.envs.features`: the 8 neighbour
+    #: obstacle bits, the signs of the target's row and column offsets and the Manhattan distance
+    #: clipped to `feature_max_distance`; o^p is the vector's exact index, whatever the grid).
+    observation: Literal["cell", "cell+neighbors", "features"] = "cell"
+    #: The clip of the distance feature (``observation = "features"`` only; SPEC 6.5's
+    #: scenario-level maximum).
+    feature_max_distance: Annotated[StrictInt, Field(ge=0, le=MAX_FEATURE_DISTANCE)] = (
+        DEFAULT_MAX_DISTANCE
+    )
     #: ``"own"``: each agent must reach its own target; ``"team"``: every target cell must be
     #: claimed by some agent (the module docstring gives the exact rule).
     targets: Literal["own", "team"] = "own"
+
+    @model_validator(mode="after")
+    def _distance_needs_features(self) -> Options:
+        """A distance clip is a feature setting: refused with the cell observations."""
+        if self.feature_max_distance != DEFAULT_MAX_DISTANCE and self.observation != "features":
+            raise ValueError(
+                f"feature_max_distance = {self.feature_max_distance} applies only with "
+                f'observation = "features" (observation is {self.observation!r})'
+            )
+        return self
 
     @model_serializer(mode="wrap")
     def _drop_defaults(
         self, handler: SerializerFunctionWrapHandler, info: SerializationInfo
     ) -> dict[str, Any]:
-        """Leave `targets` out while it is "own", so that scenarios written before the option
-        existed serialize (and hash) exactly as before."""
+        """Leave `targets` out while it is "own" and `feature_max_distance` while it is the
+        default, so that scenarios written before the options existed serialize (and hash)
+        exactly as before."""
         data: dict[str, Any] = handler(self)
         if data.get("targets") == "own":
             del data["targets"]
+        if data.get("feature_max_distance") == DEFAULT_MAX_DISTANCE:
+            del data["feature_max_distance"]
         return data
 
 
@@ -205,8 +239,20 @@ class Scenario(_Model):
         return 5 if self.options.stay_action else 4
 
     @property
+    def feature_layout(self) -> FeatureLayout | None:
+        """The feature space (SPEC 6.5) when the scenario observes features, else None."""
+        if self.options.observation != "features":
+            return None
+        return FeatureLayout(self.height, self.width, self.options.feature_max_distance)
+
+    @property
     def n_observations(self) -> int:
-        """Size of the observation space: cells, times 2^8 neighbour patterns if enabled."""
+        """Size of the observation space: cells, times 2^8 neighbour patterns if enabled; with
+        features the number of distinct feature vectors (`FeatureLayout.size`, 2^8 x 9 x (M+1)
+        for the clip M), whatever the grid's size."""
+        layout = self.feature_layout
+        if layout is not None:
+            return layout.size
         return self.n_cells * (256 if self.options.observation == "cell+neighbors" else 1)
 
     @property
