@@ -9,10 +9,17 @@ from typing import Any
 import numpy as np
 import pytest
 
-from dcbrl.envs.scenario import Scenario, load_scenario
+from dcbrl.envs.scenario import Scenario, load_scenario, parse_scenario
 from dcbrl.experiments.loop import train
 from dcbrl.learners import make_params
-from dcbrl.learners.io import FORMAT_VERSION, TeamFileError, load_team, package_version, save_team
+from dcbrl.learners.io import (
+    FORMAT_VERSION,
+    TeamFileError,
+    load_team,
+    observation_meta,
+    package_version,
+    save_team,
+)
 from dcbrl.learners.pettingzoo_driver import greedy_actions
 
 ALGORITHMS = ["dcbrl", "ma-ql", "ma-lql", "ma-hql"]
@@ -49,7 +56,9 @@ def rewrite(src: Path, dst: Path, **changes: Any) -> Path:
     e = entries(src)
     meta = json.loads(e["meta"].tobytes())
     for key, value in changes.items():
-        if key.startswith("meta_"):
+        if key.startswith("meta_") and value is None:
+            del meta[key.removeprefix("meta_")]
+        elif key.startswith("meta_"):
             meta[key.removeprefix("meta_")] = value
         elif value is None:
             del e[key]
@@ -141,8 +150,9 @@ def test_foreign_npz_is_refused(tmp_path: Path) -> None:
 
 def test_wrong_format_or_version_is_refused(tmp_path: Path, saved: dict[str, Any]) -> None:
     src = saved["ma-ql"][0]
-    with pytest.raises(TeamFileError, match="format version 2 is not supported"):
-        load_team(rewrite(src, tmp_path / "v2.npz", meta_format_version=2))
+    newer = FORMAT_VERSION + 1
+    with pytest.raises(TeamFileError, match=f"format version {newer} is not supported"):
+        load_team(rewrite(src, tmp_path / "v3.npz", meta_format_version=FORMAT_VERSION + 1))
     with pytest.raises(TeamFileError, match="meta format is 'something-else'"):
         load_team(rewrite(src, tmp_path / "fmt.npz", meta_format="something-else"))
     with pytest.raises(TeamFileError, match="unknown algorithm 'ppo'"):
@@ -165,7 +175,10 @@ def test_arrays_that_do_not_fit_the_scenario_are_refused(
     src = saved["dcbrl"][0]
     bigger = paper.model_dump(mode="json") | {"width": 6}
     with pytest.raises(TeamFileError, match=r"'q' has shape \(2, 25, 4\).*give \(2, 30, 4\)"):
-        load_team(rewrite(src, tmp_path / "wide.npz", meta_scenario=bigger))
+        load_team(rewrite(src, tmp_path / "wide.npz", meta_scenario=bigger,
+                          meta_observation=observation_meta(parse_scenario(bigger))))
+    with pytest.raises(TeamFileError, match="n_observations.: 25.*does not match.*30"):
+        load_team(rewrite(src, tmp_path / "wide2.npz", meta_scenario=bigger))
     with pytest.raises(TeamFileError, match="invalid scenario"):
         load_team(rewrite(src, tmp_path / "sc.npz", meta_scenario={"width": 5}))
     with pytest.raises(TeamFileError, match="do not match"):
@@ -221,3 +234,48 @@ def test_parameters_doc_is_generated() -> None:
 
     doc = Path(__file__).parents[2] / "docs" / "parameters.md"
     assert doc.read_text(encoding="utf-8") == parameters_markdown() + "\n"
+
+
+# ---- format version 2: the observation kind and the feature layout -------------------------------
+def test_meta_records_the_observation(saved: dict[str, Any], paper: Scenario) -> None:
+    meta = load_team(saved["dcbrl"][0]).meta
+    assert meta["format_version"] == 2
+    assert meta["observation"] == {"kind": "cell", "n_observations": 25, "features": None}
+
+
+def test_version_1_file_still_loads(tmp_path: Path, saved: dict[str, Any]) -> None:
+    """A file as version 1 wrote it (no `observation` in meta) loads with the same arrays."""
+    src = saved["dcbrl"][0]
+    old = rewrite(src, tmp_path / "v1.npz", meta_format_version=1, meta_observation=None)
+    assert "observation" not in json.loads(entries(old)["meta"].tobytes())
+    team = load_team(old)
+    assert team.meta["format_version"] == 1
+    for name, array in load_team(src).learner.state().items():
+        np.testing.assert_array_equal(team.learner.state()[name], array)
+
+
+def test_version_2_needs_the_observation(tmp_path: Path, saved: dict[str, Any]) -> None:
+    src = saved["ma-ql"][0]
+    with pytest.raises(TeamFileError, match="meta lacks observation"):
+        load_team(rewrite(src, tmp_path / "none.npz", meta_observation=None))
+    wrong = {"kind": "features", "n_observations": 25, "features": None}
+    with pytest.raises(TeamFileError, match="does not match its scenario"):
+        load_team(rewrite(src, tmp_path / "wrong.npz", meta_observation=wrong))
+
+
+@pytest.mark.parametrize("algorithm", ["dcbrl", "ma-hql"])
+def test_feature_team_round_trip(tmp_path: Path, paper: Scenario, algorithm: str) -> None:
+    data = paper.model_dump(mode="json")
+    data["options"] |= {"observation": "features", "feature_max_distance": 5}
+    sc = parse_scenario(data)
+    params = make_params(algorithm)
+    result = train(sc, algorithm, params, [3], episodes=40)
+    path = save_team(tmp_path / "f.npz", result.learner, algorithm, params, sc, seed=3)
+    team = load_team(path)
+    assert team.scenario == sc
+    layout = team.meta["observation"]
+    assert layout == observation_meta(sc)
+    assert layout["kind"] == "features" and layout["features"]["max_distance"] == 5
+    assert layout["n_observations"] == int(np.prod(layout["features"]["nvec"])) == 2**8 * 9 * 6
+    for name, array in result.learner.state().items():
+        np.testing.assert_array_equal(team.learner.state()[name][0], array[0])

@@ -4,8 +4,10 @@ The file (``docs/team-file.md``) is a NumPy archive written by ``np.savez_compre
 ``np.load(..., allow_pickle=False)``: data only, never code. It holds the learner's state arrays of
 one world (``learner.state()[name][k]``, shape [N, ...]) under their state names, plus ``meta``: a
 uint8 array of UTF-8 JSON with the format name and version, the algorithm, its parameters, the
-scenario, the seed, the episodes trained and the package version. Everything read is checked; a file
-that is not a valid team file raises `TeamFileError` naming the problem.
+scenario, the seed, the episodes trained and the package version, and (version 2) what o^p is:
+the observation kind and, for features, the layout of the exact feature index (the rows of the
+tables). Version 1 files still load. Everything read is checked; a file that is not a valid team
+file raises `TeamFileError` naming the problem.
 """
 
 from __future__ import annotations
@@ -30,12 +32,17 @@ from dcbrl.limits import MAX_META_BYTES, MAX_SEED, check_input_file, describe
 from dcbrl.streams import world_generators
 
 FORMAT = "dcbrl-team"
-FORMAT_VERSION = 1
+#: Version 2 added `meta["observation"]` (observation kind and feature layout).
+FORMAT_VERSION = 2
+#: Versions this reader loads: 1 (before feature observations; o^p a cell code) and 2.
+READABLE_VERSIONS = (1, 2)
 META_KEY = "meta"
 META_FIELDS = (
     "format", "format_version", "algorithm", "params", "scenario", "seed", "episodes_trained",
     "package_version",
 )
+#: Fields a version adds to `META_FIELDS`.
+META_FIELDS_SINCE = {2: ("observation",)}
 
 
 #: Axes of a state array [N, ...] in the file, by the learner's ndim [B, N, ...].
@@ -62,6 +69,19 @@ def package_version() -> str:
         return version("dcbrl")
     except PackageNotFoundError:  # running from a source tree that is not installed
         return "unknown"
+
+
+def observation_meta(scenario: Scenario) -> dict[str, Any]:
+    """`meta["observation"]`: the kind of o^p, the number of codes O (the tables' rows) and, for
+    features (SPEC 6.5), the exact index's layout: per-feature value counts ``nvec`` and first
+    values ``start`` (feature 0 least significant) and the distance clip."""
+    layout = scenario.feature_layout
+    features = None if layout is None else {
+        "nvec": [int(v) for v in layout.nvec], "start": [int(v) for v in layout.start],
+        "max_distance": layout.max_distance,
+    }
+    return {"kind": scenario.options.observation, "n_observations": scenario.n_observations,
+            "features": features}
 
 
 def team_arrays(learner: Learner, world: int) -> dict[str, NDArray[Any]]:
@@ -103,6 +123,7 @@ def save_team(
         "seed": seed,
         "episodes_trained": episodes_trained,
         "package_version": package_version(),
+        "observation": observation_meta(scenario),
     }
     encoded = np.frombuffer(json.dumps(meta, sort_keys=True).encode("utf-8"), dtype=np.uint8)
     target = Path(path)
@@ -202,12 +223,18 @@ def _read_meta(path: Path, archive: np.lib.npyio.NpzFile) -> dict[str, Any]:
             f"{path}: not a dcbrl team file: meta format is {meta.get('format')!r}, "
             f"expected {FORMAT!r}"
         )
-    if meta.get("format_version") != FORMAT_VERSION:
+    version = meta.get("format_version")
+    if isinstance(version, bool) or version not in READABLE_VERSIONS:
+        readable = ", ".join(str(v) for v in READABLE_VERSIONS)
         raise TeamFileError(
-            f"{path}: team file format version {meta.get('format_version')!r} is not supported "
-            f"(this dcbrl reads version {FORMAT_VERSION})"
+            f"{path}: team file format version {version!r} is not supported "
+            f"(this dcbrl reads versions {readable})"[:300]
         )
-    missing = [f for f in META_FIELDS if f not in meta]
+    required = list(META_FIELDS)
+    for since, added in META_FIELDS_SINCE.items():
+        if version >= since:
+            required += added
+    missing = [f for f in required if f not in meta]
     if missing:
         raise TeamFileError(f"{path}: meta lacks {', '.join(missing)}")
     if meta["algorithm"] not in ALGORITHMS:
@@ -279,6 +306,11 @@ def load_team(path: str | Path) -> LoadedTeam:
         meta = _read_meta(p, archive)
         algorithm: str = meta["algorithm"]
         params, scenario = _meta_models(p, algorithm, meta)
+        if "observation" in meta and meta["observation"] != observation_meta(scenario):
+            raise TeamFileError(
+                f"{p}: meta observation {json.dumps(meta['observation'])[:200]} does not match "
+                f"its scenario's {json.dumps(observation_meta(scenario))}"
+            )
         learner = _fresh_learner(algorithm, params, scenario, meta["seed"])
         expected = learner.state()
         entries = _read_state(p, archive, expected, scenario.n_actions)
