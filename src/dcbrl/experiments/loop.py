@@ -39,6 +39,7 @@ from dcbrl.envs.scenario import Scenario
 from dcbrl.experiments.records import EpisodeRecords
 from dcbrl.learners import Learner, make_learner
 from dcbrl.learners.base import N_UNIFORMS, LearnParams, StepBuffers, TeamState, Transition, world
+from dcbrl.learners.io import carry_state
 from dcbrl.learners.params import LearnerParams
 from dcbrl.learners.step import act_world, end_world, learn_world, receive_world
 from dcbrl.streams import world_generators
@@ -144,8 +145,12 @@ def train(
     episodes: int | None = None,
     channel: ChannelConfig | None = None,
     progress: Callable[[int], None] | None = None,
+    init: Learner | None = None,
 ) -> TrainResult:
-    """Train one team per seed; returns the per-episode records [len(seeds), E] and the teams."""
+    """Train one team per seed; returns the per-episode records [len(seeds), E] and the teams.
+
+    `init`: a trained learner whose state (Q-tables, case bases) starts every world (transfer;
+    `dcbrl.learners.io.carry_state`), instead of empty tables."""
     seeds = list(seeds)
     n_worlds, n_agents = len(seeds), scenario.n_agents
     n_episodes = episodes if episodes is not None else scenario.total_episodes
@@ -153,6 +158,8 @@ def train(
     env = GridWorlds(scenario, 1).spec  # the scenario's lookup tables
     learner = make_learner(algorithm, params, n_agents, scenario.n_observations,
                            scenario.n_actions, world_generators(seeds, "learner"))
+    if init is not None:
+        carry_state(init, learner)
     rec = EpisodeRecords.empty(n_worlds, n_episodes)
     learner_rngs = learner.uniforms.generators  # the "learner" streams
     # the channel's streams are drawn only with drop > 0 (the kernel's argument otherwise idle)

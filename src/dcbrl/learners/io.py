@@ -93,6 +93,28 @@ def team_arrays(learner: Learner, world: int) -> dict[str, NDArray[Any]]:
     return {name: np.array(a[world]) for name, a in arrays.items()}
 
 
+def carry_state(init: Learner, learner: Learner) -> None:
+    """Start every world of `learner` from the trained team `init` (transfer): its state arrays
+    (Q-tables, case bases) copied world by world when both have B worlds, else world 0 of a
+    B = 1 `init` into each world. Raises ValueError when the algorithms' states or the shapes
+    [N, O, ...] differ (another algorithm, team size, observation space)."""
+    src, dst = init.state(), learner.state()
+    if set(src) != set(dst):
+        raise ValueError(f"init: state arrays {sorted(src)} do not match {sorted(dst)} "
+                         "(another algorithm?)")
+    carried = {}
+    for name, want in dst.items():
+        got = src[name]
+        if got.shape[1:] != want.shape[1:] or got.shape[0] not in (1, want.shape[0]):
+            raise ValueError(
+                f"init: state {name!r} of shape {got.shape} cannot start worlds of shape "
+                f"{want.shape} ([worlds, agents, observations, ...]: the same team and "
+                "observation space, and 1 world or one per seed)"
+            )
+        carried[name] = np.broadcast_to(got, want.shape).astype(want.dtype)
+    learner.load_state(carried)
+
+
 def save_team(
     path: str | Path,
     learner: Learner,

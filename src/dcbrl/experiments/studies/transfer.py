@@ -1,0 +1,297 @@
+"""``dcbrl study transfer``: does a trained team carry to unseen maps (issue 14, SPEC 6.5)?
+
+Maps of one generator family: the team-size study's 32 x 32 lander map (`team_size.lander_map`,
+N agents at the lander, 4 targets 8 cells away) with craters of other generator seeds. Each
+(algorithm, observation) trains one team per seed on the training maps (one phase per map,
+`train_episodes` each), then plays `episodes` episodes on each unseen map twice: ``"carried"``
+(`train(..., init=trained)`: the case bases, Q-tables and, for MA-LQL, temperatures of the
+trained team start every world) and ``"scratch"`` (empty tables). Training success is the mean
+over those first episodes; greedy success is one greedy episode (`greedy_actions`: the case's
+action where one exists, else the first maximal Q; the grid is deterministic, so one episode
+is the policy's outcome) per world on the map, before (``greedy_success_start``) and after
+(``greedy_success``) those episodes. Means and 95 % bootstrap intervals are over seeds, each
+seed's value averaged over the unseen maps.
+
+The study calls `train` directly (no results store): it does not resume, and a rerun
+recomputes every cell. Writes ``study.json`` (``{"study": "transfer", "rows": [...]}``, the
+rows of `common.StudyRow` with axis keys ``observation`` and ``init``, plus
+``greedy_success_start`` and ``cb_size``), ``study.md`` and ``transfer.png``/``.svg``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib import pyplot as plt
+
+from dcbrl.envs.generate import with_team_size
+from dcbrl.envs.grid import GridWorlds
+from dcbrl.envs.scenario import Scenario, ScenarioError, parse_scenario
+from dcbrl.experiments import stats
+from dcbrl.experiments.config import ConfigError
+from dcbrl.experiments.loop import train
+from dcbrl.experiments.studies.common import (
+    StudyOutcome,
+    StudyRow,
+    algorithm_order,
+    colors,
+    format_interval,
+    markdown_table,
+    save_figure,
+)
+from dcbrl.experiments.studies.team_size import LANDER, MAX_AGENTS, lander_map
+from dcbrl.learners import ALGORITHMS, Learner, make_learner, make_params
+from dcbrl.learners.params import LABELS
+from dcbrl.learners.pettingzoo_driver import greedy_actions
+from dcbrl.streams import world_generators
+
+NAME = "transfer"
+OBSERVATIONS = ("cell", "features")
+INITS = ("carried", "scratch")
+#: The crater generator of the family [ours]: the lander-32 map's density and crater radius.
+DENSITY, CRATER_RADIUS = 0.08, 1
+
+
+@dataclass(frozen=True)
+class TransferStudy:
+    """The study's settings: generator seeds of the training and the unseen maps, episodes."""
+
+    train_maps: tuple[int, ...] = (11, 12, 13, 14)
+    test_maps: tuple[int, ...] = (101, 102, 103)
+    train_episodes: int = 500  # per training map
+    episodes: int = 200  # on each unseen map
+    seeds: int = 5
+    agents: int = 8
+    algorithms: tuple[str, ...] = tuple(ALGORITHMS)
+    observations: tuple[str, ...] = OBSERVATIONS
+    out: Path = Path("results/study-transfer")
+
+    def __post_init__(self) -> None:
+        for what, maps in (("train_maps", self.train_maps), ("test_maps", self.test_maps)):
+            if not maps:
+                raise ConfigError(f"{what}: give at least one generator seed")
+            if len(set(maps)) != len(maps):
+                raise ConfigError(f"{what}: a generator seed is repeated ({maps})")
+            if any(s < 0 for s in maps):
+                raise ConfigError(f"{what}: generator seeds must be >= 0 ({maps})")
+        seen = set(self.train_maps) & set(self.test_maps)
+        if seen:
+            raise ConfigError(f"test_maps: {sorted(seen)} are also training maps (not unseen)")
+        for what, n in (("train_episodes", self.train_episodes), ("episodes", self.episodes),
+                        ("seeds", self.seeds)):
+            if n < 1:
+                raise ConfigError(f"{what}: {n} must be positive")
+        if not 1 <= self.agents <= MAX_AGENTS:
+            raise ConfigError(f"agents: {self.agents} must be in 1..{MAX_AGENTS}")
+        unknown = [a for a in self.algorithms if a not in ALGORITHMS]
+        if unknown or not self.algorithms:
+            raise ConfigError(f"algorithms: {unknown or 'none'} (known: {', '.join(ALGORITHMS)})")
+        bad = [o for o in self.observations if o not in OBSERVATIONS]
+        if bad or not self.observations:
+            raise ConfigError(f"observations: {bad or 'none'} (known: {', '.join(OBSERVATIONS)})")
+
+
+def family_map(maps: Sequence[int], episodes: int, agents: int, observation: str) -> Scenario:
+    """The lander map with one phase of `episodes` episodes per crater generator seed."""
+    data = with_team_size(lander_map(episodes), agents, LANDER)
+    data["name"] = f"lander-32-craters-{'-'.join(str(s) for s in maps)}"
+    data["phases"] = [{"episodes": episodes, "generator": {
+        "seed": s, "density": DENSITY, "crater_radius": CRATER_RADIUS}} for s in maps]
+    data["options"] = {"observation": observation}
+    try:
+        return parse_scenario(data, f"crater map(s) {list(maps)}")
+    except ScenarioError as err:
+        raise ConfigError(f"generator seed(s) {list(maps)}: {err}") from None
+
+
+def greedy_play(scenario: Scenario, learner: Learner, episode: int = 0) -> np.ndarray:
+    """[B] success of one greedy episode per world (the learner is not changed)."""
+    n_worlds = next(iter(learner.state().values())).shape[0]
+    worlds = GridWorlds(scenario, n_worlds)
+    worlds.reset()
+    worlds.episode[:] = episode
+    obs = worlds.observe()
+    live = np.ones(n_worlds, dtype=bool)
+    success = np.zeros(n_worlds, dtype=bool)
+    while live.any():
+        res = worlds.step(greedy_actions(learner, obs), live)
+        success |= res.success & live
+        live &= ~res.ended
+        obs = res.next_obs
+    return success
+
+
+@dataclass
+class _Cell:
+    """One (algorithm, observation, init): per-seed values averaged over the unseen maps."""
+
+    success: list[np.ndarray] = field(default_factory=list)  # [seeds] per map
+    greedy: list[np.ndarray] = field(default_factory=list)
+    greedy_start: list[np.ndarray] = field(default_factory=list)
+    cb_size: list[np.ndarray] = field(default_factory=list)
+    messages: list[float] = field(default_factory=list)
+    seconds_per_agent_step: list[float] = field(default_factory=list)
+
+
+def run(study: TransferStudy) -> StudyOutcome:
+    """Train, carry to each unseen map and compare with learning from scratch; write outputs."""
+    seeds = list(range(study.seeds))
+    train_maps = {o: family_map(study.train_maps, study.train_episodes, study.agents, o)
+                  for o in study.observations}
+    test_maps = {(o, m): family_map((m,), study.episodes, study.agents, o)
+                 for o in study.observations for m in study.test_maps}
+    cells: dict[tuple[str, str, str], _Cell] = {}
+    for algorithm in study.algorithms:
+        params = make_params(algorithm, {})
+        for obs in study.observations:
+            trained = train(train_maps[obs], algorithm, params, seeds).learner
+            for m in study.test_maps:
+                sc = test_maps[(obs, m)]
+                for init in INITS:
+                    start = trained if init == "carried" else None
+                    cell = cells.setdefault((algorithm, obs, init), _Cell())
+                    if start is not None:
+                        cell.greedy_start.append(greedy_play(sc, start).astype(float))
+                    t0 = time.perf_counter()
+                    res = train(sc, algorithm, params, seeds, init=start)
+                    wall = time.perf_counter() - t0
+                    rec = res.records
+                    if start is None:  # the greedy policy of empty tables
+                        fresh = make_learner(algorithm, params, sc.n_agents, sc.n_observations,
+                                             sc.n_actions, world_generators(seeds, "learner"))
+                        cell.greedy_start.append(greedy_play(sc, fresh).astype(float))
+                    cell.success.append(rec.success.mean(axis=1))
+                    cell.greedy.append(greedy_play(sc, res.learner).astype(float))
+                    cell.cb_size.append(rec.cb_size[:, -1].astype(float))
+                    cell.messages.append(float(rec.messages.mean()) / sc.n_agents)
+                    cell.seconds_per_agent_step.append(wall / max(float(rec.steps.sum()), 1.0))
+    rows = [_row(study, key, cell) for key, cell in cells.items()]
+    outcome = StudyOutcome()
+    outcome.written = write_outputs(study, rows)
+    return outcome
+
+
+@dataclass(frozen=True)
+class TransferRow:
+    """A `StudyRow` with the transfer study's own columns."""
+
+    row: StudyRow
+    greedy_success_start: float
+    cb_size: float | None
+    success_iv: stats.Interval
+    greedy_iv: stats.Interval
+
+    def to_json(self) -> dict[str, Any]:
+        return self.row.to_json() | {"greedy_success_start": self.greedy_success_start,
+                                     "cb_size": self.cb_size}
+
+
+def _row(study: TransferStudy, key: tuple[str, str, str], cell: _Cell) -> TransferRow:
+    algorithm, obs, init = key
+    per_seed = np.mean(cell.success, axis=0)  # [seeds]: mean over the unseen maps
+    success = stats.bootstrap_mean(per_seed)
+    greedy = stats.bootstrap_mean(np.mean(cell.greedy, axis=0))
+    cb = float(np.mean(cell.cb_size)) if algorithm == "dcbrl" else None
+    row = StudyRow(
+        variant={"agents": study.agents, "train_maps": len(study.train_maps),
+                 "train_episodes": study.train_episodes, "test_maps": len(study.test_maps),
+                 "episodes": study.episodes},
+        algorithm=algorithm, axis={"observation": obs, "init": init},
+        success=success.mean, success_ci=(success.low, success.high),
+        greedy_success=greedy.mean, hits_per_episode=None,
+        messages_per_agent_episode=float(np.mean(cell.messages)),
+        seconds_per_agent_step=float(np.mean(cell.seconds_per_agent_step)),
+        seeds=study.seeds,
+    )
+    return TransferRow(row, float(np.mean(cell.greedy_start)), cb, success, greedy)
+
+
+def write_outputs(study: TransferStudy, rows: Sequence[TransferRow]) -> list[Path]:
+    """``study.json``, ``study.md`` and the figure into `study.out`."""
+    out = study.out
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "study.json"
+    text = json.dumps({"study": NAME, "rows": [r.to_json() for r in rows]}, indent=1,
+                      allow_nan=False)
+    path.write_text(text + "\n", encoding="utf-8")
+    return [path, _markdown(study, rows), *_figure(study, rows)]
+
+
+def _by_key(rows: Sequence[TransferRow]) -> dict[tuple[str, str, str], TransferRow]:
+    return {(r.row.algorithm, str(r.row.axis["observation"]), str(r.row.axis["init"])): r
+            for r in rows}
+
+
+def _markdown(study: TransferStudy, rows: Sequence[TransferRow]) -> Path:
+    by = _by_key(rows)
+    body = []
+    for algorithm in algorithm_order([r.row.algorithm for r in rows]):
+        for obs in study.observations:
+            carried, scratch = by[(algorithm, obs, "carried")], by[(algorithm, obs, "scratch")]
+            c, z = carried.row.success, scratch.row.success
+            ratio_text = f"{c / z:.2f}" if z > 0 else ("inf (scratch 0)" if c > 0 else "n/a")
+            for r in (carried, scratch):
+                body.append([
+                    LABELS.get(algorithm, algorithm), obs, str(r.row.axis["init"]),
+                    format_interval(r.success_iv, scale=100, unit=" %"),
+                    f"{100 * r.greedy_success_start:.0f} %",
+                    format_interval(r.greedy_iv, scale=100, unit=" %"),
+                    "" if r.cb_size is None else f"{r.cb_size:.0f}",
+                    ratio_text if r is carried else "",
+                ])
+    header = ["algorithm", "observation", "init", f"success, first {study.episodes} episodes",
+              "greedy before", f"greedy after {study.episodes}", "cases (DCBRL)",
+              "carried / scratch"]
+    lines = [
+        "# Study: transfer to unseen maps",
+        "",
+        f"{study.agents} agents on the 32 x 32 lander map; trained on crater generator seeds "
+        f"{list(study.train_maps)} ({study.train_episodes} episodes each), then "
+        f"{study.episodes} episodes on each unseen map (seeds {list(study.test_maps)}), carried "
+        f"team against empty tables; {study.seeds} seeds (95 % bootstrap intervals over seeds, "
+        "each seed averaged over the unseen maps). Greedy: one greedy episode per world on the "
+        "map before and after those episodes. Default learner parameters.",
+        "",
+        *markdown_table(header, body),
+        "",
+    ]
+    path = study.out / "study.md"
+    path.write_text("\n".join(lines), encoding="utf-8")
+    return path
+
+
+def _figure(study: TransferStudy, rows: Sequence[TransferRow]) -> list[Path]:
+    by = _by_key(rows)
+    algorithms = algorithm_order([r.row.algorithm for r in rows])
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    palette = colors(len(study.observations) * len(INITS))
+    n_bars = len(study.observations) * len(INITS)
+    width = 0.8 / n_bars
+    x = np.arange(len(algorithms))
+    for ax, what in zip(axes, ("success", "greedy"), strict=True):
+        k = 0
+        for obs in study.observations:
+            for init in INITS:
+                ivs = [by[(a, obs, init)].success_iv if what == "success"
+                       else by[(a, obs, init)].greedy_iv for a in algorithms]
+                m = np.array([100 * iv.mean for iv in ivs])
+                err = np.nan_to_num(np.array([[100 * (iv.mean - iv.low) for iv in ivs],
+                                              [100 * (iv.high - iv.mean) for iv in ivs]]))
+                ax.bar(x + (k - (n_bars - 1) / 2) * width, m, width, yerr=err, capsize=2,
+                       color=palette[k], label=f"{obs}, {init}",
+                       hatch="" if init == "carried" else "//")
+                k += 1
+        ax.set_xticks(x, [LABELS.get(a, a) for a in algorithms])
+        ax.set_title(f"training success, first {study.episodes} episodes" if what == "success"
+                     else f"greedy success after {study.episodes} episodes")
+        ax.set_ylim(0, 100)
+    axes[0].set_ylabel("success (%)")
+    axes[1].legend(fontsize=8)
+    fig.suptitle("Transfer to unseen crater maps")
+    return save_figure(fig, study.out, "transfer")
