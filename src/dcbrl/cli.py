@@ -297,6 +297,29 @@ def _add_studies(sub: Any) -> None:
     _add_backend(q)
     q.set_defaults(func=cmd_study_team_size)
 
+    # ---- study transfer (the features engineer's block; studies/transfer.py) ----
+    q = ssub.add_parser("transfer", help="carry a trained team to unseen crater maps",
+                        description="Train on crater maps of the lander family, then compare the "
+                        "carried team with learning from scratch on unseen maps, cells and "
+                        "features, four algorithms (trains in-process, does not resume).")
+    q.add_argument("--train-maps", type=_numbers(int, "generator seed"),
+                   help="crater generator seeds of the training maps (default 11,12,13,14)")
+    q.add_argument("--test-maps", type=_numbers(int, "generator seed"),
+                   help="generator seeds of the unseen maps (default 101,102,103)")
+    q.add_argument("--train-episodes", type=_positive, help="episodes per training map (500)")
+    q.add_argument("--episodes", type=_positive, help="episodes on each unseen map (200)")
+    q.add_argument("--seeds", type=_positive, help="seeds (default 5)")
+    q.add_argument("--agents", type=_positive, help="agents at the lander, 1..64 (default 8)")
+    q.add_argument("--out", help="output folder (default results/study-transfer)")
+
+    def cmd_study_transfer(args: argparse.Namespace) -> int:
+        from dcbrl.experiments.studies import transfer
+
+        names = ["train_maps", "test_maps", "train_episodes", "episodes", "seeds", "agents"]
+        return _print_study(transfer.run(transfer.TransferStudy(**_given(args, names))))
+
+    q.set_defaults(func=cmd_study_transfer)
+
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
