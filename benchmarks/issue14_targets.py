@@ -4,7 +4,9 @@
     PYTHONPATH=src python benchmarks/issue14_targets.py lander   # episodes to 50 % success
     PYTHONPATH=src python benchmarks/issue14_targets.py mars     # case-base size and success
     PYTHONPATH=src python benchmarks/issue14_targets.py paper    # where features may lose
+    PYTHONPATH=src python benchmarks/issue14_targets.py mars '{"outcome": "own"}'  # parameters
 
+An optional JSON object of learner parameters applies to every algorithm (default: none).
 Prints one JSON line per (preset, algorithm, observation): the mean training success, the
 first episode at which the 100-episode rolling success reaches 50 % per seed (null: never),
 and DCBRL's final case-base size (cases over the team), per seed and on average.
@@ -41,15 +43,17 @@ def first_reaching(success: np.ndarray, level: float = 0.5) -> int | None:
     return int(hit[0]) + WINDOW if hit.size else None
 
 
-def measure(name: str, algorithms: tuple[str, ...]) -> None:
+def measure(name: str, algorithms: tuple[str, ...], overrides: dict[str, object]) -> None:
     for algorithm in algorithms:
+        params = make_params(algorithm, overrides)
         for observation in ("cell", "features"):
             sc = observing(name, observation)
             t0 = time.perf_counter()
-            res = train(sc, algorithm, make_params(algorithm, {}), SEEDS, channel=sc.channel)
+            res = train(sc, algorithm, params, SEEDS, channel=sc.channel)
             rec = res.records
             print(json.dumps({
                 "preset": name, "algorithm": algorithm, "observation": observation,
+                "params": overrides,
                 "episodes": int(rec.success.shape[1]), "seeds": len(SEEDS),
                 "success": round(float(rec.success.mean()), 4),
                 "success_last_500": round(float(rec.success[:, -500:].mean()), 4),
@@ -62,11 +66,12 @@ def measure(name: str, algorithms: tuple[str, ...]) -> None:
 
 if __name__ == "__main__":
     which = sys.argv[1] if len(sys.argv) > 1 else "lander"
+    given = json.loads(sys.argv[2]) if len(sys.argv) > 2 else {}
     if which == "lander":
-        measure("lander-32", ("dcbrl",))
+        measure("lander-32", ("dcbrl",), given)
     elif which == "mars":
-        measure("mars-crater", ("dcbrl",))
+        measure("mars-crater", ("dcbrl",), given)
     elif which == "paper":
-        measure("paper", ALGORITHMS)
+        measure("paper", tuple(ALGORITHMS), given)
     else:
         raise SystemExit(f"unknown target {which!r}: lander, mars or paper")
