@@ -316,7 +316,8 @@ def _add_studies(sub: Any) -> None:
         from dcbrl.experiments.studies import transfer
 
         names = ["train_maps", "test_maps", "train_episodes", "episodes", "seeds", "agents"]
-        return _print_study(transfer.run(transfer.TransferStudy(**_given(args, names))))
+        study = transfer.TransferStudy(**_given(args, names))
+        return _print_study(transfer.run(study, lambda line: print(line, file=sys.stderr)))
 
     q.set_defaults(func=cmd_study_transfer)
 

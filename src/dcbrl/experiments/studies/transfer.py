@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -139,8 +139,9 @@ class _Cell:
     seconds_per_agent_step: list[float] = field(default_factory=list)
 
 
-def run(study: TransferStudy) -> StudyOutcome:
-    """Train, carry to each unseen map and compare with learning from scratch; write outputs."""
+def run(study: TransferStudy, log: Callable[[str], None] | None = None) -> StudyOutcome:
+    """Train, carry to each unseen map and compare with learning from scratch; write outputs.
+    `log` receives a line per trained (algorithm, observation) (the CLI prints it to stderr)."""
     seeds = list(range(study.seeds))
     train_maps = {o: family_map(study.train_maps, study.train_episodes, study.agents, o)
                   for o in study.observations}
@@ -150,6 +151,9 @@ def run(study: TransferStudy) -> StudyOutcome:
     for algorithm in study.algorithms:
         params = make_params(algorithm, {})
         for obs in study.observations:
+            if log is not None:
+                log(f"transfer: {algorithm}, {obs}: training on {len(study.train_maps)} maps, "
+                    f"then {len(study.test_maps)} unseen maps")
             trained = train(train_maps[obs], algorithm, params, seeds).learner
             for m in study.test_maps:
                 sc = test_maps[(obs, m)]
