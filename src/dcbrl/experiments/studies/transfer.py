@@ -296,6 +296,8 @@ def _figure(study: TransferStudy, rows: Sequence[TransferRow]) -> list[Path]:
                      else f"greedy success after {study.episodes} episodes")
         ax.set_ylim(0, 100)
     axes[0].set_ylabel("success (%)")
-    axes[1].legend(fontsize=8)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8,
+               bbox_to_anchor=(0.5, -0.06))
     fig.suptitle("Transfer to unseen crater maps")
     return save_figure(fig, study.out, "transfer")
