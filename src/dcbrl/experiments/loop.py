@@ -59,6 +59,7 @@ from dcbrl.learners.base import (
     Transition,
     world,
 )
+from dcbrl.learners.io import carry_state
 from dcbrl.learners.params import LearnerParams
 from dcbrl.learners.step import (
     act_world,
@@ -284,13 +285,16 @@ def train(
     channel: ChannelConfig | None = None,
     progress: Callable[[int], None] | None = None,
     evaluation: EvalSchedule | None = None,
+    init: Learner | None = None,
     threads: int | None = 1,
 ) -> TrainResult:
     """Train one team per seed; returns the per-episode records [len(seeds), E] and the teams,
     and with `evaluation` the greedy evaluation records [len(seeds), K] (SPEC 6.1).
 
-    The worlds run on `threads` threads (None: one per CPU core), with identical results; the
-    default 1 leaves the cores to a runner's worker processes (each already one per core)."""
+    `init`: a trained learner whose state (Q-tables, case bases) starts every world (transfer;
+    `dcbrl.learners.io.carry_state`), instead of empty tables. The worlds run on `threads`
+    threads (None: one per CPU core), with identical results; the default 1 leaves the cores to
+    a runner's worker processes (each already one per core)."""
     seeds = list(seeds)
     n_worlds, n_agents = len(seeds), scenario.n_agents
     n_episodes = episodes if episodes is not None else scenario.total_episodes
@@ -298,6 +302,8 @@ def train(
     env = GridWorlds(scenario, 1).spec  # the scenario's lookup tables
     learner = make_learner(algorithm, params, n_agents, scenario.n_observations,
                            scenario.n_actions, world_generators(seeds, "learner"))
+    if init is not None:
+        carry_state(init, learner)
     rec = EpisodeRecords.empty(n_worlds, n_episodes)
     schedule = evaluation or EvalSchedule(every=0)
     evals = EvalRecords.empty(n_worlds, schedule.count(n_episodes))
