@@ -161,3 +161,18 @@ def test_driver_runs_on_the_wrapper_and_learns_drift() -> None:
     last = np.mean([h["return"] for h in history[-20:]])
     assert last > first
     assert all(not h["success"] for h in history)
+
+
+def test_dcbrl_without_successes_retains_nothing() -> None:
+    """success_fn always False (an env with no success, e.g. simple_spread): RETAIN stores no
+    case, so DCBRL's case base stays empty and nothing is sent."""
+    env = TileCodingWrapper(Drift(), low=-3.0, high=3.0, tiles=12, dims=(0,))
+    learner, history = train_parallel_env(
+        env, "dcbrl", None, episodes=30, seed=0, success_fn=lambda i, r: False
+    )
+    assert not learner.state()["cb_present"].any()
+    assert sum(h["messages"] for h in history) == 0
+    _, with_success = train_parallel_env(
+        env, "dcbrl", None, episodes=30, seed=0, success_fn=lambda i, r: True
+    )
+    assert sum(h["messages"] for h in with_success) > 0
