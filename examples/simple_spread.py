@@ -57,10 +57,10 @@ def make_env(args: argparse.Namespace) -> Any:
 def random_returns(env: Any, episodes: int, seed: int) -> list[float]:
     """Team returns of the uniform random policy (each agent's action space, seeded)."""
     out = []
+    for i, agent in enumerate(env.possible_agents):
+        env.action_space(agent).seed(seed * 1000 + i)
     for e in range(episodes):
         env.reset(seed=seed if e == 0 else None)
-        for i, agent in enumerate(env.possible_agents):
-            env.action_space(agent).seed(seed * 1000 + i if e == 0 else None)
         total = 0.0
         while env.agents:
             actions = {a: env.action_space(a).sample() for a in env.agents}
