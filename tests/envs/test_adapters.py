@@ -95,6 +95,7 @@ def test_lbforaging_through_the_adapter() -> None:
     parallel_api_test(env, num_cycles=60)
     wrapped = TileCodingWrapper(env, tiles=7, dims=(0, 1, 3, 4))
     assert wrapped.observation_space("agent_0") == spaces.Discrete(7**4)
+    parallel_api_test(wrapped, num_cycles=60)
     _, history = train_parallel_env(wrapped, "ma-ql", None, episodes=5, seed=0)
     assert len(history) == 5 and all(isinstance(h["success"], bool) for h in history)
 
