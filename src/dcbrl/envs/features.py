@@ -21,7 +21,7 @@ bits of the index are the neighbour code of ``"cell+neighbors"``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 import numpy as np
 from gymnasium.spaces import MultiDiscrete
@@ -29,8 +29,16 @@ from numpy.typing import NDArray
 
 from dcbrl._jit import jit, jit_inline
 
-if TYPE_CHECKING:
-    from dcbrl.envs.grid import GridWorlds
+
+class _Grid(Protocol):
+    """What the feature helpers read of a `dcbrl.envs.grid.GridWorlds` (named structurally, so
+    that this module, which the grid's observation calls, does not import the grid)."""
+
+    scenario: Any
+    pos: Any
+    phase: Any
+    targets: Any
+    obstacles: Any
 
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
@@ -179,7 +187,7 @@ class FeatureLayout:
         return int(np.prod(self.nvec))
 
     @classmethod
-    def of(cls, worlds: GridWorlds, max_distance: int = DEFAULT_MAX_DISTANCE) -> FeatureLayout:
+    def of(cls, worlds: _Grid, max_distance: int = DEFAULT_MAX_DISTANCE) -> FeatureLayout:
         """The layout of a `GridWorlds`' grid."""
         return cls(worlds.scenario.height, worlds.scenario.width, max_distance)
 
@@ -213,7 +221,7 @@ class FeatureLayout:
         return out.reshape((*np.shape(codes), N_FEATURES))
 
 
-def observe(worlds: GridWorlds, layout: FeatureLayout, pos: IntArray | None = None) -> IntArray:
+def observe(worlds: _Grid, layout: FeatureLayout, pos: IntArray | None = None) -> IntArray:
     """Feature vectors [B, N, D] of every agent of B worlds (at `pos` [B, N], default their
     positions), each world in its own phase, towards each agent's own target cell."""
     p = worlds.pos if pos is None else pos
