@@ -14,7 +14,9 @@ from typing import NamedTuple
 from dcbrl._jit import jit
 from dcbrl.arrays import F
 from dcbrl.cbr.case_base import CaseBase, CaseStores
-from dcbrl.cbr.retain import adopt_case, forget_case
+from dcbrl.cbr.reputation import (  # sender trust (SPEC 6.4)
+    SenderTrust, TrustGate, credit_sender, end_trust, merge_received, retain_own)
+from dcbrl.cbr.retain import forget_case
 from dcbrl.cbr.revise import revise_case
 
 
@@ -28,7 +30,8 @@ class TrustRules(NamedTuple):
 
 
 @jit
-def end_episode(stores: CaseStores, success: bool, returns: F, rules: TrustRules) -> int:
+def end_episode(stores: CaseStores, success: bool, returns: F, rules: TrustRules,
+                trust: SenderTrust | None = None, gate: TrustGate | None = None) -> int:
     """Steps 5-8 for one world's agents (stores [N, O], returns [N]); returns the change in the
     number of stored cases."""
     change = 0
@@ -40,10 +43,13 @@ def end_episode(stores: CaseStores, success: bool, returns: F, rules: TrustRules
                 continue
             if used[o]:  # 5. REVISE
                 revise_case(cb, o, success, returns[n], rules.trust_up, rules.trust_down)
+                credit_sender(trust, n, o, success)  # SPEC 6.4: the sender's r or s
             if tcb.present[n, o] and success:  # 6. RETAIN, er = this episode's return
-                change += adopt_case(cb, o, tcb.action[n, o], returns[n], rules.tv0)
+                change += retain_own(trust, cb, n, o, tcb.action[n, o], returns[n], rules.tv0)
             if others.present[n, o]:  # 7. merge TCB_others
-                change += adopt_case(cb, o, others.action[n, o], others.er[n, o], rules.tv0)
+                change += merge_received(trust, gate, cb, n, o, others.action[n, o],
+                                         others.er[n, o], rules.tv0)
             change -= forget_case(cb, o, rules.trust_min)  # 8. removal
             used[o] = tcb.present[n, o] = others.present[n, o] = False  # the stores emptied
+    end_trust(trust, gate)  # SPEC 6.4: who fell below sender_trust_min
     return change

@@ -6,16 +6,21 @@ When several cases for one observation arrive in an episode, the one with the hi
 
 from __future__ import annotations
 
+import numpy as np
+
 from dcbrl._jit import jit_inline
+from numpy.typing import NDArray
+
 from dcbrl.arrays import Bool, F
 from dcbrl.cbr.case_base import Received
 from dcbrl.cbr.retain import better
 
 
 @jit_inline
-def collect_world(others: Received, received: Bool, payload: F) -> None:
+def collect_world(others: Received, received: Bool, payload: F,
+                  sender: NDArray[np.int16] | None = None) -> None:
     """One world's delivery: received [N_sender, N_receiver], payload [N, 4] = <o, a, tv, er>,
-    into the receivers' TCB_others [N, O]."""
+    into the receivers' TCB_others [N, O]; `sender` [N, O] records who sent each (SPEC 6.4)."""
     present, action, er = others.present, others.action, others.er
     n_agents = received.shape[0]
     for r in range(n_agents):
@@ -36,3 +41,5 @@ def collect_world(others: Received, received: Bool, payload: F) -> None:
                 present[r, o] = True
                 action[r, o] = int(payload[s, 1])
                 er[r, o] = payload[s, 3]
+                if sender is not None:
+                    sender[r, o] = s

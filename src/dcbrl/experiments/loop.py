@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from dcbrl._jit import jit
 from dcbrl.arrays import Bool, F, I
 from dcbrl.comms.channel import ChannelConfig, Link, deliver_world, make_link, send_world
+from dcbrl.comms.faults import FaultTable, corrupt_world, fault_table
 from dcbrl.envs.grid import (
     EnvSpec,
     GridWorlds,
@@ -68,7 +69,7 @@ class TrainResult:
 @jit
 def run_world(p: LearnParams, learner_rng: np.random.Generator,
               channel_rng: np.random.Generator, env: EnvSpec, team: TeamState, link: Link,
-              records: Records) -> None:
+              records: Records, faults: FaultTable, fault_rng: np.random.Generator) -> None:
     """Play all the episodes of one world, updating its team state and filling its records."""
     n_agents = env.starts.shape[0]
     n_episodes = records.success.shape[0]
@@ -106,6 +107,8 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         observe_world(env, s.pos, phase, next_obs)
         # learn, and who sends
         learn_world(p, team, tr, moved.acting, u, buf)
+        corrupt_world(faults, episode, p.algorithm == 3, buf.send, buf.message,  # SPEC 6.4
+                      team.q.shape[2], fault_rng)
         # communicate: send, deliver what is due, receive
         if link.drop > 0:
             u_drop = drop_block[t % BLOCK]
@@ -144,8 +147,11 @@ def train(
     episodes: int | None = None,
     channel: ChannelConfig | None = None,
     progress: Callable[[int], None] | None = None,
+    faults: Sequence[tuple[Sequence[int], str, int]] = (),
 ) -> TrainResult:
-    """Train one team per seed; returns the per-episode records [len(seeds), E] and the teams."""
+    """Train one team per seed; returns the per-episode records [len(seeds), E] and the teams.
+
+    `faults`: (agents, kind, start) of the faulty senders (SPEC 6.4, `dcbrl.comms.faults`)."""
     seeds = list(seeds)
     n_worlds, n_agents = len(seeds), scenario.n_agents
     n_episodes = episodes if episodes is not None else scenario.total_episodes
@@ -157,11 +163,13 @@ def train(
     learner_rngs = learner.uniforms.generators  # the "learner" streams
     # the channel's streams are drawn only with drop > 0 (the kernel's argument otherwise idle)
     channel_rngs = world_generators(seeds, "channel") if cfg.drop > 0 else learner_rngs
+    table = fault_table(n_agents, faults)
+    fault_rngs = world_generators(seeds, "faults")
     for b in range(n_worlds):
         link = make_link(cfg, learner.message, n_agents, scenario.width)
         records = Records(**{f.name: getattr(rec, f.name)[b] for f in fields(rec)})
         run_world(learner.kernel_params, learner_rngs[b], channel_rngs[b], env,
-                  world(learner.team, b), link, records)
+                  world(learner.team, b), link, records, table, fault_rngs[b])
         if progress is not None:
             progress(n_episodes)
     return TrainResult(rec, learner)

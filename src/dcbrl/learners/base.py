@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from dcbrl.arrays import Bool, F, I, Table
 from dcbrl.cbr.case_base import CaseStores
 from dcbrl.cbr.cycle import TrustRules
+from dcbrl.cbr.reputation import SenderTrust, TrustGate
 from dcbrl.comms.channel import Delivery
 from dcbrl.comms.messages import MessageKind
 from dcbrl.learners.consensus import self_weight
@@ -64,6 +65,8 @@ class LearnParams(NamedTuple):
     share_cases: bool = False  #: broadcast each reused case a^c [paper] (DCBRLParams.share_cases)
     #: REVISE/RETAIN/removal trust values [ours; tv0 paper] (DCBRLParams.trust_*, tv0)
     trust: TrustRules = TrustRules(0.0, 0.0, 0.0, 0.0)
+    #: the sender-trust defence [SPEC 6.4] (DCBRLParams.sender_trust, sender_trust_min)
+    gate: TrustGate = TrustGate(False, 0.3)
 
 
 def learn_params(algorithm: Algorithm, p: LearnerParams) -> LearnParams:
@@ -79,7 +82,8 @@ def learn_params(algorithm: Algorithm, p: LearnerParams) -> LearnParams:
     if isinstance(p, DCBRLParams):
         out = out._replace(p_cb=p.p_cb, solver_only=p.q_update == "solver-only",
                            share_cases=p.share_cases,
-                           trust=TrustRules(p.trust_up, p.trust_down, p.trust_min, p.tv0))
+                           trust=TrustRules(p.trust_up, p.trust_down, p.trust_min, p.tv0),
+                           gate=TrustGate(p.sender_trust == "beta", p.sender_trust_min))
     return out
 
 
@@ -89,6 +93,7 @@ class TeamState(NamedTuple):
     q: Table  #: Q[o, a] of each agent, starting at 0 [ours]
     temperature: F  #: lenient T(s, a) (MA-LQL; [1, 1, 1] per world for the others)
     cases: CaseStores  #: CB, used, TCB, TCB_others (DCBRL; O = 0 for the others)
+    trust: SenderTrust  #: per-sender reputation and case origins [SPEC 6.4] (DCBRL)
 
 
 class Transition(NamedTuple):

@@ -86,6 +86,13 @@ class DCBRLParams(LearnerParams):
     q_update: Literal["always", "solver-only"] = Field(
         "always", description="update Q after every step, or only after solver steps [ours]"
     )
+    sender_trust: Literal["none", "beta"] = Field(
+        "none", description="adopt received cases by the sender's beta reputation (r + 1) / "
+        "(r + s + 2), tv0 = reputation [SPEC 6.4; lit: Josang and Ismail 2002]"
+    )
+    sender_trust_min: float = Field(
+        0.3, ge=0, le=1, description="with beta: no case adopted from a sender below [SPEC 6.4]"
+    )
 
 
 ALGORITHMS: dict[str, type[LearnerParams]] = {

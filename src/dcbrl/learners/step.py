@@ -11,6 +11,7 @@ from __future__ import annotations
 from dcbrl._jit import jit, jit_inline
 from dcbrl.arrays import Bool, F, I
 from dcbrl.cbr.cycle import end_episode
+from dcbrl.cbr.reputation import gate_world
 from dcbrl.cbr.share import collect_world
 from dcbrl.learners.base import Algorithm, LearnParams, StepBuffers, TeamState, Transition
 from dcbrl.learners.dcbrl import act_cases
@@ -60,7 +61,8 @@ def learn_world(p: LearnParams, team: TeamState, tr: Transition, acting: Bool, u
 def receive_world(p: LearnParams, team: TeamState, received: Bool, payload: F) -> None:
     """Take in the delivered messages: cases into TCB_others (DCBRL), else the Q blend."""
     if p.algorithm == Algorithm.DCBRL:
-        collect_world(team.cases.others, received, payload)
+        gate_world(team.trust, p.gate, received)  # SPEC 6.4: drop distrusted senders
+        collect_world(team.cases.others, received, payload, team.trust.others_from)
     else:
         blend_world(team.q, received, payload, p.w_self, p.alpha2)
 
@@ -69,5 +71,5 @@ def receive_world(p: LearnParams, team: TeamState, received: Bool, payload: F) -
 def end_world(p: LearnParams, team: TeamState, success: bool, returns: F) -> int:
     """The episode's end (DCBRL: SPEC 4 steps 5-8); returns the change in stored cases."""
     if p.algorithm == Algorithm.DCBRL:
-        return end_episode(team.cases, success, returns, p.trust)
+        return end_episode(team.cases, success, returns, p.trust, team.trust, p.gate)
     return 0

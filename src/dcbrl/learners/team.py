@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from dcbrl.arrays import Bool, F, I, Table
 from dcbrl.cbr.case_base import CaseBase, NewCases, Received, empty_stores, size
+from dcbrl.cbr.reputation import empty_trust
 from dcbrl.comms.channel import Delivery
 from dcbrl.comms.messages import CASE, Q_VALUE, MessageKind
 from dcbrl.learners.base import (
@@ -62,7 +63,8 @@ class Team:
                        else np.ones((b, 1, 1, 1)))
         slots = n_obs if self.algorithm == Algorithm.DCBRL else 0
         self.team = TeamState(np.zeros(shape, dtype=params.dtype), temperature,
-                              empty_stores((b, n_agents, slots)))
+                              empty_stores((b, n_agents, slots)),
+                              empty_trust((b,), n_agents, slots))
         self.uniforms = UniformStream(generators, (n_agents, N_UNIFORMS))
         self._u = np.zeros((b, n_agents, N_UNIFORMS))
         self._buf = StepBuffers(np.zeros((b, n_agents), np.int64), np.zeros((b, n_agents), bool),

@@ -1,0 +1,84 @@
+"""Faulty and lying senders (SPEC 6.4): what a faulty agent's broadcast becomes on the link.
+
+A faulty agent learns for itself like any other; only what it sends lies. The transform
+`corrupt_world` rewrites one world's outgoing messages (buf.send, buf.message) in one place, after
+the learners decided what to send and before the channel (`dcbrl.experiments.loop.run_world`),
+for DCBRL's cases a^c = <o, a, tv, er> and the baselines' Q-entries (o, a, Q) alike:
+
+- ``silent``: sends nothing (no message is counted);
+- ``random-cases``: the message's action a is replaced by a uniform random action [ours: for a
+  Q-entry too, so the true value is reported for a random action];
+- ``inverted``: a becomes the opposite move, up <-> down, left <-> right (stay stays);
+- ``inflated``: er (a case) or Q (a Q-entry) is reported `INFLATE` above the truth [ours].
+
+Each fault starts at its episode `start` (a sleeper is honest before). Random actions come from
+the world's own "faults" stream (`dcbrl.streams`), drawn only when a random-cases liar sends, so
+runs without faults draw nothing and stay bit for bit what they were.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dcbrl._jit import jit_inline
+
+#: Kind codes of the kernel; index = code, 0 = honest.
+KINDS: tuple[str, ...] = ("honest", "silent", "random-cases", "inverted", "inflated")
+HONEST, SILENT, RANDOM_CASES, INVERTED, INFLATED = range(5)
+#: What an inflated liar adds to er or Q [ours]: ten times the paper's target reward (100), far
+#: above any return or Q-value of the presets (whose rewards are at most 100 in magnitude).
+INFLATE = 1000.0
+
+
+class FaultTable(NamedTuple):
+    """One world's faults as the kernel reads them: per agent, its kind code and start episode."""
+
+    kind: NDArray[np.int8]  #: [N] a `KINDS` code (0: honest)
+    start: NDArray[np.int64]  #: [N] first faulty episode (0: faulty from the start)
+    inflate: float  #: the `inflated` offset on er or Q (`INFLATE`)
+
+
+def fault_table(n_agents: int, faults: Sequence[tuple[Sequence[int], str, int]] = ()
+                ) -> FaultTable:
+    """The kernel's table from (agents, kind, start) triples (validated beforehand; a later
+    entry naming the same agent overrides an earlier one)."""
+    kind = np.zeros(n_agents, np.int8)
+    start = np.zeros(n_agents, np.int64)
+    for agents, name, first in faults:
+        for a in agents:
+            kind[a] = KINDS.index(name)
+            start[a] = first
+    return FaultTable(kind, start, INFLATE)
+
+
+@jit_inline
+def opposite(action: int) -> int:
+    """The opposite move of the grid's codes (0 up, 1 down, 2 left, 3 right; 4 stay stays)."""
+    return action ^ 1 if action < 4 else action
+
+
+@jit_inline
+def corrupt_world(faults: FaultTable, episode: int, cases: bool, send: NDArray[np.bool_],
+                  message: NDArray[np.float64], n_actions: int, rng: np.random.Generator
+                  ) -> None:
+    """Rewrite the faulty senders' messages of one world in place (send [N], message [N, F]).
+
+    `cases`: the messages are DCBRL cases <o, a, tv, er> (else Q-entries (o, a, Q)).
+    """
+    kind, start = faults.kind, faults.start
+    for n in range(send.shape[0]):
+        k = kind[n]
+        if k == HONEST or not send[n] or episode < start[n]:
+            continue
+        if k == SILENT:
+            send[n] = False
+        elif k == RANDOM_CASES:
+            message[n, 1] = float(min(int(rng.random() * n_actions), n_actions - 1))
+        elif k == INVERTED:
+            message[n, 1] = float(opposite(int(message[n, 1])))
+        elif k == INFLATED:
+            message[n, 3 if cases else 2] += faults.inflate
