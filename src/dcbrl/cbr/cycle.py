@@ -15,7 +15,13 @@ from dcbrl._jit import jit
 from dcbrl.arrays import F
 from dcbrl.cbr.case_base import CaseBase, CaseStores
 from dcbrl.cbr.reputation import (  # sender trust (SPEC 6.4)
-    SenderTrust, TrustGate, credit_sender, end_trust, merge_received, retain_own)
+    SenderTrust,
+    TrustGate,
+    credit_sender,
+    end_trust,
+    merge_received,
+    retain_own,
+)
 from dcbrl.cbr.retain import forget_case
 from dcbrl.cbr.revise import revise_case
 

@@ -56,7 +56,7 @@ def empty_trust(shape: tuple[int, ...], n_agents: int, n_slots: int) -> SenderTr
 @jit_inline
 def reputation(trust: SenderTrust, r: int, s: int) -> float:
     """Receiver r's beta reputation of sender s: (r + 1) / (r + s + 2)."""
-    return (trust.up[r, s] + 1.0) / (trust.up[r, s] + trust.down[r, s] + 2.0)
+    return float((trust.up[r, s] + 1.0) / (trust.up[r, s] + trust.down[r, s] + 2.0))
 
 
 @jit_inline

@@ -7,10 +7,9 @@ When several cases for one observation arrive in an episode, the one with the hi
 from __future__ import annotations
 
 import numpy as np
-
-from dcbrl._jit import jit_inline
 from numpy.typing import NDArray
 
+from dcbrl._jit import jit_inline
 from dcbrl.arrays import Bool, F
 from dcbrl.cbr.case_base import Received
 from dcbrl.cbr.retain import better

@@ -30,6 +30,7 @@ from pydantic import (
 from dcbrl.comms.channel import ChannelConfig
 from dcbrl.envs.scenario import Scenario, ScenarioError, load_scenario
 from dcbrl.errors import InputError
+from dcbrl.experiments.faults import FaultSpec, check_faults, fault_triples
 from dcbrl.learners import ALGORITHMS, make_params
 from dcbrl.learners.params import LearnerParams
 from dcbrl.limits import (
@@ -118,6 +119,7 @@ class ExperimentConfig(BaseModel):
         1, description="save the trained teams of the first k seeds of each variant"
     )
     channel: dict[str, Scalar | list[Scalar]] = Field(default_factory=dict)
+    faults: list[FaultSpec] = Field(default_factory=list, description="faulty senders [SPEC 6.4]")
     algorithms: dict[str, dict[str, Scalar | list[Scalar]]] = Field(
         default_factory=lambda: {name: dict[str, Scalar | list[Scalar]]() for name in ALGORITHMS}
     )
@@ -213,6 +215,11 @@ def plan(config: ExperimentConfig, base_dir: Path | None = None) -> Plan:
     except ScenarioError as err:
         raise ConfigError(f"scenario: {err}") from None
     episodes = config.episodes or scenario.total_episodes
+    try:
+        check_faults(config.faults, scenario.n_agents)
+    except ValueError as err:
+        raise ConfigError(f"faults: {err}") from None
+    faults = fault_triples(config.faults)
     # The scenario's [channel] is the default; the experiment's [channel] keys override it.
     channel_values: dict[str, Scalar | list[Scalar]] = {}
     if scenario.channel is not None:
@@ -258,9 +265,11 @@ def plan(config: ExperimentConfig, base_dir: Path | None = None) -> Plan:
             for v in variants
         ],
     }
+    if faults:  # SPEC 6.4: part of the identity, which stays as it was without faults
+        identity["faults"] = faults
     config_json = json.dumps(identity, sort_keys=True)
     runs = [
-        Run(v, seed, _run_id(v, seed, episodes, scenario))
+        Run(v, seed, _run_id(v, seed, episodes, scenario, faults))
         for v in variants
         for seed in config.seed_list
     ]
@@ -270,10 +279,11 @@ def plan(config: ExperimentConfig, base_dir: Path | None = None) -> Plan:
     )
 
 
-def _run_id(v: Variant, seed: int, episodes: int, scenario: Scenario) -> str:
+def _run_id(v: Variant, seed: int, episodes: int, scenario: Scenario,
+            faults: tuple[Any, ...] = ()) -> str:
     key = json.dumps(
         [v.algorithm, v.params.model_dump(mode="json"), v.channel.model_dump(mode="json"),
-         seed, episodes, scenario.model_dump(mode="json")],
+         seed, episodes, scenario.model_dump(mode="json")] + ([faults] if faults else []),
         sort_keys=True,
     )
     return hashlib.sha256(key.encode()).hexdigest()[:20]

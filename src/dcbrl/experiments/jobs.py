@@ -35,6 +35,7 @@ class Job:
     scenario: dict[str, Any]
     episodes: int
     keep_state: tuple[int, ...] = ()  # seeds whose trained team is returned for saving
+    faults: tuple[tuple[tuple[int, ...], str, int], ...] = ()  # (agents, kind, start) [SPEC 6.4]
 
     def describe(self) -> str:
         return (f"{self.algorithm} params={self.params} channel={self.channel} "
@@ -70,6 +71,7 @@ def run_job(job: Job, progress: Callable[[int], None] | None = None) -> JobResul
             job.episodes,
             ChannelConfig.model_validate(job.channel),
             tick,
+            faults=job.faults,
         )
     except Exception:
         wall = time.perf_counter() - start

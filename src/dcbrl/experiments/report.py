@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from dcbrl.errors import InputError
 from dcbrl.experiments import stats
+from dcbrl.experiments.faults import fault_lines
 from dcbrl.experiments.plots import GroupData, RunData, Scalar, figure2, sweep_figure
 from dcbrl.experiments.records import COLUMNS
 from dcbrl.experiments.store import FILENAME as STORE
@@ -432,6 +433,7 @@ def _markdown(res: Results, rows: list[SummaryRow], window: int, figures: list[P
     channels = list(dict.fromkeys(json.dumps(r.channel, sort_keys=True) for r in res.runs))
     lines += ["### Channel", ""]
     lines += [f"- `{c}`" for c in channels]
+    lines += fault_lines(res.meta.get("config"))  # SPEC 6.4: which agents lied, and how
     if res.is_sweep:
         lines += ["", "Swept values per group:", ""]
         lines += [f"- {g.label}: {_code(dict(g.variant))}" for g in res.groups]

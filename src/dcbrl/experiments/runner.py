@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 from dcbrl.experiments.backends import Backend, InProcessBackend, chunks, make_backend
 from dcbrl.experiments.config import ConfigError, ExperimentConfig, Plan, Run, plan
+from dcbrl.experiments.faults import fault_triples
 from dcbrl.experiments.jobs import Job, JobResult
 from dcbrl.experiments.report import build_report
 from dcbrl.experiments.store import ResultsStore, RunRow, dump_json
@@ -134,6 +135,7 @@ def make_jobs(plan: Plan, todo: list[Run], chunk: int) -> list[Job]:
                 scenario=plan.scenario.model_dump(mode="json"),
                 episodes=plan.episodes,
                 keep_state=tuple(r.seed for r in part if r.seed in keep),
+                faults=fault_triples(plan.config.faults),
             ))
     return jobs
 

@@ -1,0 +1,90 @@
+"""The beta sender reputation (SPEC 6.4), worked by hand on small case stores."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dcbrl.cbr.case_base import empty_stores
+from dcbrl.cbr.cycle import TrustRules, end_episode
+from dcbrl.cbr.reputation import OWN, TrustGate, empty_trust, gate_world, reputation
+from dcbrl.cbr.share import collect_world
+
+RULES = TrustRules(0.1, 0.2, 0.3, 0.5)
+BETA = TrustGate(True, 0.3)
+NONE = TrustGate(False, 0.3)
+
+
+def _world(n: int = 2, o: int = 3):
+    s = empty_stores((1, n, o))
+    t = empty_trust((1,), n, o)
+    first = lambda tree: type(tree)(*(x[0] for x in tree))  # noqa: E731
+    return type(s)(first(s.cb), s.used[0], first(s.tcb), first(s.others)), first(t)
+
+
+def test_reputation_is_r_plus_one_over_r_plus_s_plus_two() -> None:
+    _, t = _world()
+    assert reputation(t, 0, 1) == 0.5
+    t.up[0, 1], t.down[0, 1] = 2.0, 0.0
+    assert reputation(t, 0, 1) == 0.75
+    t.up[0, 1], t.down[0, 1] = 1.0, 4.0
+    assert reputation(t, 0, 1) == 2.0 / 7.0
+
+
+def test_revise_credits_the_sender_of_the_used_case() -> None:
+    s, t = _world()
+    s.cb.present[0, 1], s.cb.action[0, 1], s.cb.er[0, 1] = True, 2, 50.0
+    t.origin[0, 1] = 1  # agent 0's case for o = 1 came from agent 1
+    s.used[0, 1] = True
+    end_episode(s, True, np.array([60.0, 60.0]), RULES, t, NONE)
+    assert (t.up[0, 1], t.down[0, 1]) == (1.0, 0.0)
+    s.used[0, 1] = True
+    end_episode(s, False, np.array([-100.0, -100.0]), RULES, t, NONE)
+    assert (t.up[0, 1], t.down[0, 1]) == (1.0, 1.0)
+    assert t.up.sum() + t.down.sum() == 2.0  # nobody else credited
+    assert t.episodes[0] == 2
+
+
+def test_own_cases_credit_nobody_and_retain_marks_own() -> None:
+    s, t = _world()
+    s.tcb.present[1, 2], s.tcb.action[1, 2] = True, 3
+    t.origin[1, 2] = 0  # a stale origin is overwritten by RETAIN
+    end_episode(s, True, np.array([70.0, 70.0]), RULES, t, NONE)
+    assert s.cb.present[1, 2] and t.origin[1, 2] == OWN
+    s.used[1, 2] = True
+    end_episode(s, False, np.array([-100.0, -100.0]), RULES, t, NONE)
+    assert t.up.sum() + t.down.sum() == 0.0
+
+
+def test_merge_records_origin_and_beta_sets_tv0_and_gates() -> None:
+    for gate, expect_tv in ((NONE, 0.5), (BETA, 0.75)):
+        s, t = _world()
+        t.up[0, 1] = 2.0  # reputation of 1 at 0: 3 / 4
+        s.others.present[0, 0], s.others.action[0, 0], s.others.er[0, 0] = True, 1, 40.0
+        t.others_from[0, 0] = 1
+        assert end_episode(s, False, np.array([-1.0, -1.0]), RULES, t, gate) == 1
+        assert t.origin[0, 0] == 1 and s.cb.tv[0, 0] == expect_tv
+    s, t = _world()
+    t.down[0, 1] = 3.0  # reputation 1 / 5 = 0.2 < 0.3
+    s.others.present[0, 0], s.others.er[0, 0] = True, 40.0
+    t.others_from[0, 0] = 1
+    assert end_episode(s, False, np.array([-1.0, -1.0]), RULES, t, BETA) == 0
+    assert not s.cb.present[0, 0]
+    assert t.distrusted_at[0, 1] == 1 and t.distrusted_at[1, 0] == -1
+
+
+def test_gate_drops_distrusted_senders_and_collect_names_the_sender() -> None:
+    s, t = _world(3, 4)
+    t.down[2, 0] = 3.0  # receiver 2 distrusts sender 0
+    received = np.ones((3, 3), np.bool_)
+    np.fill_diagonal(received, False)
+    payload = np.array([[1.0, 0, 0.5, 10.0], [1.0, 1, 0.5, 5.0], [2.0, 2, 0.5, 7.0]])
+    none = received.copy()
+    gate_world(t, NONE, none)
+    np.testing.assert_array_equal(none, received)
+    gate_world(t, BETA, received)
+    assert not received[0, 2] and received[0, 1] and received[1, 2]
+    collect_world(s.others, received, payload, t.others_from)
+    assert t.others_from[1, 1] == 0  # agent 1 keeps sender 0's case for o = 1 (higher er)
+    assert t.others_from[2, 1] == 1  # agent 2 refused sender 0: sender 1's case
+    assert s.others.action[2, 1] == 1
+    assert t.others_from[0, 2] == 2 and t.others_from[0, 1] == 1

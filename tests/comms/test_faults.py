@@ -1,0 +1,112 @@
+"""Fault models (SPEC 6.4): what each faulty sender puts on the link, and what it leaves alone."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dcbrl.comms.channel import ChannelConfig
+from dcbrl.comms.faults import INFLATE, KINDS, corrupt_world, fault_table, opposite
+from dcbrl.envs.scenario import load_scenario
+from dcbrl.experiments.loop import train
+from dcbrl.learners import make_params
+
+
+def _messages() -> tuple[np.ndarray, np.ndarray]:
+    """Four senders' cases <o, a, tv, er>: agent 3 does not send."""
+    send = np.array([True, True, True, False])
+    message = np.array([[5.0, 0, 0.5, 80.0], [6.0, 2, 0.5, 90.0], [7.0, 4, 0.5, 70.0],
+                        [8.0, 1, 0.5, 60.0]])
+    return send, message
+
+
+def test_opposite_moves() -> None:
+    assert [opposite(a) for a in range(5)] == [1, 0, 3, 2, 4]
+
+
+@pytest.mark.parametrize("cases", [True, False])
+def test_each_kind_sends_what_it_should(cases: bool) -> None:
+    rng = np.random.default_rng(7)
+    for kind in KINDS[1:]:
+        send, message = _messages()
+        if not cases:
+            message = message[:, :3].copy()  # Q-entries (o, a, Q)
+        before = message.copy()
+        table = fault_table(4, [((0, 1, 3), kind, 0)])
+        corrupt_world(table, 0, cases, send, message, 4, rng)
+        # agent 2 is honest: unchanged; agent 3 sends nothing: unchanged
+        assert send[2] and not send[3]
+        np.testing.assert_array_equal(message[2:], before[2:])
+        if kind == "silent":
+            assert not send[0] and not send[1]
+            continue
+        assert send[0] and send[1]
+        np.testing.assert_array_equal(message[:, 0], before[:, 0])  # the observation stays
+        if kind == "inverted":
+            assert message[0, 1] == 1.0 and message[1, 1] == 3.0  # up -> down, left -> right
+        if kind == "inflated":
+            f = 3 if cases else 2
+            np.testing.assert_array_equal(message[:2, f], before[:2, f] + INFLATE)
+            np.testing.assert_array_equal(message[:2, 1], before[:2, 1])
+        if kind == "random-cases":
+            assert set(message[:2, 1]) <= {0.0, 1.0, 2.0, 3.0}
+
+
+def test_random_cases_draws_from_its_stream() -> None:
+    send, message = _messages()
+    corrupt_world(fault_table(4, [((0, 1), "random-cases", 0)]), 0, True, send, message, 4,
+                  np.random.default_rng(3))
+    expected = np.random.default_rng(3).random(2)
+    assert list(message[:2, 1]) == [float(int(u * 4)) for u in expected]
+
+
+def test_a_sleeper_is_honest_before_its_start() -> None:
+    send, message = _messages()
+    before = message.copy()
+    table = fault_table(4, [((0,), "silent", 10), ((1,), "inverted", 10)])
+    corrupt_world(table, 9, True, send, message, 4, np.random.default_rng(0))
+    assert send[0] and send[1]
+    np.testing.assert_array_equal(message, before)
+    corrupt_world(table, 10, True, send, message, 4, np.random.default_rng(0))
+    assert not send[0] and message[1, 1] == 3.0
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return load_scenario("paper")
+
+
+def _state(result):
+    return result.learner.state()
+
+
+@pytest.mark.parametrize("algorithm", ["dcbrl", "ma-ql"])
+def test_a_faulty_agent_learns_as_an_honest_one(paper, algorithm: str) -> None:
+    """With every message lost (drop = 1), an agent's own Q and CB are the same honest or lying."""
+    lost = ChannelConfig(drop=1.0)
+    params = make_params(algorithm, {})
+    honest = train(paper, algorithm, params, [0, 1], 300, lost)
+    for kind in KINDS[1:]:
+        lying = train(paper, algorithm, params, [0, 1], 300, lost, faults=[((0, 1), kind, 0)])
+        for name, arr in _state(honest).items():
+            np.testing.assert_array_equal(_state(lying)[name], arr, err_msg=f"{kind}: {name}")
+        np.testing.assert_array_equal(lying.records.success, honest.records.success)
+        if kind == "silent":
+            assert lying.records.messages.sum() == 0 < honest.records.messages.sum()
+        else:
+            np.testing.assert_array_equal(lying.records.messages, honest.records.messages)
+
+
+def test_faults_change_what_arrives_and_are_deterministic(paper) -> None:
+    params = make_params("dcbrl", {})
+    faults = [((1,), "random-cases", 100)]
+    a = train(paper, "dcbrl", params, [4, 5], 600, faults=faults)
+    b = train(paper, "dcbrl", params, [4, 5], 600, faults=faults)
+    for name, arr in _state(a).items():
+        np.testing.assert_array_equal(_state(b)[name], arr)
+    np.testing.assert_array_equal(a.records.success, b.records.success)
+    honest = train(paper, "dcbrl", params, [4, 5], 600)
+    # the sleeper is honest for its first 100 episodes: the records agree until then
+    np.testing.assert_array_equal(a.records.success[:, :100], honest.records.success[:, :100])
+    # and its lies reach its teammate's case base
+    assert any(not np.array_equal(_state(a)[k], _state(honest)[k]) for k in _state(a))
