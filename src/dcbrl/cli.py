@@ -162,6 +162,15 @@ def cmd_study_team_size(args: argparse.Namespace) -> int:
     return _print_study(team_size.run(study, _execution(args)))
 
 
+def cmd_study_faults(args: argparse.Namespace) -> int:
+    from dcbrl.experiments.studies import faults
+
+    study = faults.FaultsStudy(**_given(args, ["seeds", "episodes", "fractions", "kinds"]))
+    for path in faults.run(study).written:
+        print(path)
+    return 0
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from dcbrl.experiments.report import build_report
     from dcbrl.limits import check_path_text
@@ -296,6 +305,20 @@ def _add_studies(sub: Any) -> None:
     q.add_argument("--out", help="output folder (default results/study-team-size)")
     _add_backend(q)
     q.set_defaults(func=cmd_study_team_size)
+
+    q = ssub.add_parser("faults", help="success with faulty and lying teammates (SPEC 6.4)",
+                        description="The four algorithms on an 8-agent map with the first k "
+                        "agents faulty, every fault kind, DCBRL with and without sender_trust "
+                        "= beta; see docs/faults.md.")
+    q.add_argument("--seeds", type=_positive, help="seeds per cell (default 20)")
+    q.add_argument("--episodes", type=_positive, help="episodes per run (default 1000)")
+    q.add_argument("--fractions", type=_numbers(float, "fraction"),
+                   help="comma-separated faulty fractions k/8 (default 0,0.125,0.25,0.5)")
+    q.add_argument("--kinds", type=lambda t: [k.strip() for k in t.split(",")],
+                   help="comma-separated fault kinds (default silent,random-cases,inverted,"
+                   "inflated)")
+    q.add_argument("--out", help="output folder (default results/study-faults)")
+    q.set_defaults(func=cmd_study_faults)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

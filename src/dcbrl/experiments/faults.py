@@ -42,10 +42,10 @@ def check_faults(faults: Sequence[FaultSpec], n_agents: int) -> None:
     for i, f in enumerate(faults):
         for a in f.agents:
             if a >= n_agents:
-                raise ValueError(f"[[faults]] #{i + 1}: agent {a} is not in the scenario "
+                raise ValueError(f"table {i + 1}: agent {a} is not in the scenario "
                                  f"(agents 0..{n_agents - 1})")
             if a in seen:
-                raise ValueError(f"[[faults]] #{i + 1}: agent {a} is named by two fault tables")
+                raise ValueError(f"table {i + 1}: agent {a} is named by two fault tables")
             seen.add(a)
 
 

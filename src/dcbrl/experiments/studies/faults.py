@@ -1,0 +1,267 @@
+"""``dcbrl study faults`` (SPEC 6.4): success when some teammates lie, with and without a defence.
+
+On `paper_8` (the paper's 5 x 5 grid and phase-1 wall with 8 agents sharing its target, so a
+teammate's case or Q-entry for a cell is as good as one's own), the four algorithms train with
+the first k agents faulty, k / 8 in `fractions`, for every kind of `dcbrl.comms.faults`, and DCBRL
+with and without ``sender_trust = "beta"``; plus each algorithm without sharing, to show what
+honest sharing is worth there. Runs call `train` directly (no results store: the study is cheap).
+
+Beside success (the mean over seeds of each run's success rate over all episodes, with its 95 %
+bootstrap interval), DCBRL's rows carry SPEC 6.4's metrics, read from the final reputation state
+(`dcbrl.cbr.reputation.SenderTrust`) over the honest receivers: when each receiver first held a
+liar below ``sender_trust_min``, the share of honest (receiver, sender) pairs ever distrusted, and
+the share of the honest agents' case bases that came from faulty senders.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dcbrl.comms.faults import KINDS
+from dcbrl.envs.scenario import Scenario
+from dcbrl.experiments import stats
+from dcbrl.experiments.config import ConfigError
+from dcbrl.experiments.loop import TrainResult, train
+from dcbrl.experiments.studies.common import algorithm_order, colors, markdown_table, save_figure
+from dcbrl.learners import make_params
+from dcbrl.learners.params import LABELS
+
+#: The four algorithms, in the paper's order.
+ALGORITHMS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
+#: The paper's 5 x 5 map, phase 1, with 8 agents on the top rows and one shared target [ours].
+STARTS = ((0, 0), (0, 4), (0, 1), (0, 3), (0, 2), (1, 0), (1, 4), (1, 2))
+
+
+def paper_8(episodes: int) -> Scenario:
+    """The study's map: the paper's grid and first wall, 8 agents, every target (4, 2)."""
+    return Scenario.model_validate({
+        "name": "paper-8",
+        "description": "the paper's 5 x 5 grid and phase-1 wall, 8 agents, one shared target",
+        "width": 5, "height": 5, "max_steps": 100,
+        "agents": [{"start": list(s), "target": [4, 2]} for s in STARTS],
+        "phases": [{"episodes": episodes, "obstacles": [[2, 1], [2, 2], [2, 3]]}],
+    })
+
+
+@dataclass(frozen=True)
+class FaultsStudy:
+    """The study's settings (the CLI's defaults)."""
+
+    seeds: int = 20
+    episodes: int = 1000
+    fractions: tuple[float, ...] = (0.0, 1 / 8, 1 / 4, 1 / 2)
+    kinds: tuple[str, ...] = KINDS[1:]
+    algorithms: tuple[str, ...] = ALGORITHMS
+    sender_trust_min: float = 0.3
+    out: Path = Path("results/study-faults")
+
+    def __post_init__(self) -> None:
+        if self.seeds < 1 or self.episodes < 1:
+            raise ConfigError("seeds and episodes must be positive")
+        if not self.fractions or not self.kinds or not self.algorithms:
+            raise ConfigError("give at least one faulty fraction, kind and algorithm")
+        for f in self.fractions:
+            if not 0 <= f <= 1 or abs(f * len(STARTS) - round(f * len(STARTS))) > 1e-9:
+                raise ConfigError(f"faulty fraction {f}: must be k / {len(STARTS)}, k = 0..8")
+        for k in self.kinds:
+            if k not in KINDS[1:]:
+                raise ConfigError(f"unknown fault kind {k!r} (known: {', '.join(KINDS[1:])})")
+        for a in self.algorithms:
+            if a not in ALGORITHMS:
+                raise ConfigError(f"unknown algorithm {a!r} (known: {', '.join(ALGORITHMS)})")
+        if not 0 <= self.sender_trust_min <= 1:
+            raise ConfigError(f"sender_trust_min {self.sender_trust_min} must be in [0, 1]")
+
+
+@dataclass
+class FaultsOutcome:
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    written: list[Path] = field(default_factory=list)
+
+
+def _sharing_off(algorithm: str) -> dict[str, Any]:
+    return {"share_cases": False} if algorithm == "dcbrl" else {"share": False}
+
+
+def trust_metrics(result: TrainResult, liars: Sequence[int], threshold: int = 100
+                  ) -> dict[str, Any]:
+    """SPEC 6.4's metrics from DCBRL's final reputation state, over the honest receivers."""
+    t = result.learner.team.trust
+    n = t.up.shape[1]
+    honest = [a for a in range(n) if a not in liars]
+    at = t.distrusted_at  # [B, receiver, sender], -1 never
+    out: dict[str, Any] = {}
+    if liars:
+        pairs = at[:, honest][:, :, list(liars)].ravel()
+        caught = pairs[pairs >= 0]
+        out["liar_pairs_distrusted"] = float(np.mean(pairs >= 0))
+        within = (pairs >= 0) & (pairs <= threshold)
+        out["liar_pairs_distrusted_within_100"] = float(np.mean(within))
+        out["episodes_to_distrust_median"] = float(np.median(caught)) if caught.size else None
+        out["episodes_to_distrust_max"] = int(caught.max()) if caught.size else None
+    honest_pairs = [(r, s) for r in honest for s in honest if r != s]
+    if honest_pairs:
+        ever = np.array([at[:, r, s] >= 0 for r, s in honest_pairs])  # [pairs, B]
+        out["honest_pairs_distrusted"] = float(ever.mean())
+        by_any = np.array([[np.any(at[b, honest, s] >= 0) for s in honest]
+                           for b in range(at.shape[0])])  # [B, honest senders]
+        out["honest_senders_distrusted"] = float(by_any.mean())
+    present = result.learner.team.cases.cb.present[:, honest]
+    origin = t.origin[:, honest]
+    faulty = np.isin(origin, np.asarray(list(liars), np.int16)) & present
+    out["faulty_case_share"] = float(faulty.sum() / max(int(present.sum()), 1))
+    out["received_case_share"] = float(((origin >= 0) & present).sum()
+                                       / max(int(present.sum()), 1))
+    return out
+
+
+def _row(study: FaultsStudy, algorithm: str, fraction: float, kind: str, defence: str,
+         sharing: bool) -> dict[str, Any]:
+    k = round(fraction * len(STARTS))
+    liars = list(range(k))
+    extra: dict[str, Any] = {} if sharing else _sharing_off(algorithm)
+    if algorithm == "dcbrl" and defence == "beta":
+        extra |= {"sender_trust": "beta", "sender_trust_min": study.sender_trust_min}
+    faults = [(tuple(liars), kind, 0)] if liars else []
+    result = train(paper_8(study.episodes), algorithm, make_params(algorithm, extra),
+                   list(range(study.seeds)), study.episodes, faults=faults)
+    per_seed = result.records.success.mean(axis=1)
+    iv = stats.bootstrap_mean(per_seed)
+    row: dict[str, Any] = {
+        "algorithm": algorithm, "faulty_fraction": fraction, "kind": kind if liars else "none",
+        "defence": defence, "sharing": sharing, "faulty_agents": liars,
+        "success": iv.mean, "success_ci": [iv.low, iv.high], "greedy_success": None,
+        "seeds": study.seeds, "episodes": study.episodes,
+        "messages_per_agent_episode": float(result.records.messages.mean()) / len(STARTS),
+    }
+    if algorithm == "dcbrl":
+        row |= trust_metrics(result, liars)
+    return row
+
+
+def run(study: FaultsStudy) -> FaultsOutcome:
+    """Train every cell of the grid, then write study.json, study.md and the figure."""
+    _check_out(study.out)
+    out = FaultsOutcome()
+    for algorithm in algorithm_order(list(study.algorithms)):
+        defences = ("none", "beta") if algorithm == "dcbrl" else ("none",)
+        out.rows.append(_row(study, algorithm, 0.0, "none", "none", False))
+        for defence in defences:
+            for fraction in study.fractions:
+                for kind in (study.kinds if fraction > 0 else ("none",)):
+                    out.rows.append(_row(study, algorithm, fraction, kind, defence, True))
+    _add_losses(out.rows)
+    study.out.mkdir(parents=True, exist_ok=True)
+    path = study.out / "study.json"
+    path.write_text(json.dumps({"study": "faults", "rows": out.rows}, indent=1,
+                               allow_nan=False) + "\n", encoding="utf-8")
+    md = study.out / "study.md"
+    md.write_text(markdown(study, out.rows), encoding="utf-8")
+    out.written += [path, md, *figure(out.rows, study.out)]
+    return out
+
+
+def _check_out(folder: Path) -> None:
+    """Refuse an output folder whose study.json is not a faults study's (never overwrite it)."""
+    path = folder / "study.json"
+    if folder.exists() and not folder.is_dir():
+        raise ConfigError(f"--out {folder}: not a folder")
+    if path.exists():
+        try:
+            ok = json.loads(path.read_text(encoding="utf-8")).get("study") == "faults"
+        except (OSError, ValueError, AttributeError):
+            ok = False
+        if not ok:
+            raise ConfigError(f"{path} is not a faults study's file; choose another --out")
+
+
+def _add_losses(rows: list[dict[str, Any]]) -> None:
+    """Each row's success loss in points against its algorithm's honest sharing team."""
+    honest = {r["algorithm"]: r["success"] for r in rows
+              if r["sharing"] and r["faulty_fraction"] == 0 and r["defence"] == "none"}
+    for r in rows:
+        r["loss_points"] = 100 * (honest[r["algorithm"]] - r["success"])
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}"
+
+
+def markdown(study: FaultsStudy, rows: Sequence[dict[str, Any]]) -> str:
+    """study.md: the settings, the honest-sharing check, and one table of every cell."""
+    lines = ["# Study: faulty and lying teammates (SPEC 6.4)", "",
+             f"Map `paper-8` (5 x 5, the paper's phase-1 wall, 8 agents, one target), "
+             f"{study.episodes} episodes, {study.seeds} seeds; the first k of 8 agents faulty "
+             f"from episode 0; `sender_trust_min` = {study.sender_trust_min}. Success: mean over "
+             "seeds of the run's success rate over all episodes (95 % bootstrap interval). "
+             "Loss: points below the algorithm's honest sharing team.", "",
+             "## Does honest sharing help here?", ""]
+    body = []
+    for a in algorithm_order(list(dict.fromkeys(r["algorithm"] for r in rows))):
+        on = next(r for r in rows if r["algorithm"] == a and r["sharing"]
+                  and r["faulty_fraction"] == 0 and r["defence"] == "none")
+        off = next(r for r in rows if r["algorithm"] == a and not r["sharing"])
+        gain = 100 * (on["success"] - off["success"])
+        body.append([LABELS[a], _ci(on), _ci(off), f"{gain:+.1f}"])
+    lines += markdown_table(["algorithm", "honest sharing %", "no sharing %", "gain (points)"],
+                            body)
+    lines += ["", "## Every cell", ""]
+    body = []
+    for r in rows:
+        if not r["sharing"]:
+            continue
+        body.append([LABELS[r["algorithm"]], r["defence"], f"{r['faulty_fraction']:.3g}",
+                     r["kind"], _ci(r), f"{r['loss_points']:+.1f}",
+                     _pct(r.get("liar_pairs_distrusted")),
+                     _num(r.get("episodes_to_distrust_median")),
+                     _pct(r.get("honest_pairs_distrusted")), _pct(r.get("faulty_case_share"))])
+    lines += markdown_table(
+        ["algorithm", "defence", "faulty", "kind", "success %", "loss", "liar pairs caught %",
+         "median episodes to catch", "honest pairs distrusted %", "CB from liars %"], body)
+    lines += ["", "Liar pairs: (honest receiver, liar) pairs whose reputation fell below "
+              "`sender_trust_min` at some episode's end (kept under either defence; it gates "
+              "only under `beta`). Honest pairs: the same for (honest receiver, honest sender).",
+              ""]
+    return "\n".join(lines)
+
+
+def _ci(r: dict[str, Any]) -> str:
+    lo, hi = r["success_ci"]
+    return f"{100 * r['success']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def _num(x: float | None) -> str:
+    return "-" if x is None else f"{x:g}"
+
+
+def figure(rows: Sequence[dict[str, Any]], out: Path) -> list[Path]:
+    """Success against the faulty fraction, one panel per kind, a line per (algorithm, defence)."""
+    import matplotlib.pyplot as plt
+
+    kinds = [k for k in dict.fromkeys(r["kind"] for r in rows) if k != "none"]
+    lines = list(dict.fromkeys((r["algorithm"], r["defence"]) for r in rows if r["sharing"]))
+    fig, axes = plt.subplots(1, max(len(kinds), 1), figsize=(4 * max(len(kinds), 1), 3.4),
+                             sharey=True, squeeze=False)
+    palette = colors(len(lines))
+    for ax, kind in zip(axes[0], kinds, strict=False):
+        for (alg, defence), c in zip(lines, palette, strict=True):
+            pts = sorted((r["faulty_fraction"], r) for r in rows if r["sharing"]
+                         and r["algorithm"] == alg and r["defence"] == defence
+                         and r["kind"] in ("none", kind))
+            x = [p[0] for p in pts]
+            y = [100 * p[1]["success"] for p in pts]
+            lo = [100 * (p[1]["success"] - p[1]["success_ci"][0]) for p in pts]
+            hi = [100 * (p[1]["success_ci"][1] - p[1]["success"]) for p in pts]
+            ax.errorbar(x, y, yerr=[lo, hi], marker="o", capsize=3, color=c,
+                        label=f"{LABELS[alg]}" + (" + beta" if defence == "beta" else ""))
+        ax.set_title(kind)
+        ax.set_xlabel("faulty fraction")
+    axes[0][0].set_ylabel("success %")
+    axes[0][-1].legend(fontsize=7)
+    return save_figure(fig, out, "faults")
