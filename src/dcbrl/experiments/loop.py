@@ -39,7 +39,15 @@ from dcbrl.envs.grid import (
 from dcbrl.envs.scenario import Scenario
 from dcbrl.experiments.records import EpisodeRecords
 from dcbrl.learners import Learner, make_learner
-from dcbrl.learners.base import N_UNIFORMS, LearnParams, StepBuffers, TeamState, Transition, world
+from dcbrl.learners.base import (
+    N_UNIFORMS,
+    Algorithm,
+    LearnParams,
+    StepBuffers,
+    TeamState,
+    Transition,
+    world,
+)
 from dcbrl.learners.params import LearnerParams
 from dcbrl.learners.step import act_world, end_world, learn_world, receive_world
 from dcbrl.streams import world_generators
@@ -107,8 +115,8 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         observe_world(env, s.pos, phase, next_obs)
         # learn, and who sends
         learn_world(p, team, tr, moved.acting, u, buf)
-        corrupt_world(faults, episode, p.algorithm == 3, buf.send, buf.message,  # SPEC 6.4
-                      team.q.shape[2], fault_rng)
+        corrupt_world(faults, episode, p.algorithm == Algorithm.DCBRL, buf.send, buf.message,
+                      team.q.shape[2], fault_rng)  # SPEC 6.4: what faulty senders send
         # communicate: send, deliver what is due, receive
         if link.drop > 0:
             u_drop = drop_block[t % BLOCK]
