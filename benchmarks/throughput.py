@@ -44,10 +44,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from dcbrl.envs.scenario import Scenario, load_scenario  # noqa: E402
-from dcbrl.experiments.loop import train  # noqa: E402
-from dcbrl.learners import LABELS, make_params  # noqa: E402
-from plain_loop import run as plain_run  # noqa: E402
+from dcbrl.envs.scenario import Scenario, load_scenario
+from dcbrl.experiments.loop import train
+from dcbrl.learners import LABELS, make_params
+from plain_loop import run as plain_run
 
 ALGORITHMS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
 #: Episodes per cell by B (a few seconds each on a 2-core laptop-class machine).
@@ -79,9 +79,13 @@ class Cell:
         return self.agent_steps / self.seconds
 
 
+#: Threads `train` runs the worlds on (0: one per CPU core); set by --threads.
+THREADS: int | None = 1
+
+
 def run_train(sc: Scenario, alg: str, b: int, episodes: int) -> tuple[int, float]:
     """(agent-steps, success rate) of one batched training run."""
-    res = train(sc, alg, make_params(alg), list(range(b)), episodes)
+    res = train(sc, alg, make_params(alg), list(range(b)), episodes, threads=THREADS)
     return int(res.records.steps.sum(dtype=np.int64)), float(res.records.success.mean())
 
 
@@ -146,10 +150,14 @@ def main() -> None:
     ap.add_argument("--min-seconds", type=float, default=1.0,
                     help="repeat a train cell until it has taken this long in total")
     ap.add_argument("--no-memory", action="store_true", help="skip the tracemalloc pass")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="threads train runs the worlds on (0: one per CPU core)")
     ap.add_argument("--ref-seconds", type=float, default=1.0,
                     help="minimum time of each reference measurement (two per B)")
     args = ap.parse_args()
     sc = load_scenario("paper")
+    global THREADS
+    THREADS = args.threads or None
     algs = [a for a in args.algorithms.split(",") if a]
     batches = [int(x) for x in args.batches.split(",") if x]
     table = QUICK_EPISODES if args.quick else EPISODES

@@ -113,7 +113,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     config = parse_config(
         {"name": "paper", "scenario": "paper", "seeds": args.seeds, "episodes": args.episodes,
-         "out": str(args.out)}, "reproduce",
+         "out": str(args.out), "eval_every": args.eval_every,
+         "eval_episodes": args.eval_episodes}, "reproduce",
     )
     return _print_outcome(run_experiment(config, Path(args.out), _execution(args)))
 
@@ -162,6 +163,15 @@ def cmd_study_team_size(args: argparse.Namespace) -> int:
     return _print_study(team_size.run(study, _execution(args)))
 
 
+def cmd_study_safety(args: argparse.Namespace) -> int:
+    from dcbrl.experiments.studies import safety
+
+    study = safety.SafetyStudy(**_given(args, [
+        "maps", "sizes", "variants", "algorithms", "seeds", "episodes", "eval_every",
+        "eval_episodes"]))
+    return _print_study(safety.run(study, _execution(args)))
+
+
 def cmd_study_faults(args: argparse.Namespace) -> int:
     from dcbrl.experiments.studies import faults
 
@@ -199,10 +209,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("reproduce", help="run the paper's experiment end to end",
                        description="The paper preset, the four algorithms, N seeds, 3000 episodes; "
-                       "writes results.sqlite, figure2.png/svg and report.md. Resumes if stopped.")
+                       "writes results.sqlite, figure2.png/svg and report.md. Resumes if stopped. "
+                       "Greedy evaluation (SPEC 6.1) is on: it plays extra episodes without "
+                       "exploration and leaves the training records unchanged.")
     p.add_argument("--seeds", type=_positive, default=30, help="number of seeds (default 30)")
     p.add_argument("--episodes", type=_positive, default=None,
                    help="episodes per run (default: the preset's 3000)")
+    p.add_argument("--eval-every", dest="eval_every", type=_positive, default=100,
+                   help="greedy evaluation after every k episodes (default 100)")
+    p.add_argument("--eval-episodes", dest="eval_episodes", type=_nonnegative, default=5,
+                   help="greedy evaluation episodes each time, 0 for none (default 5)")
     p.add_argument("--out", default="results/paper", help="output folder (default results/paper)")
     _add_backend(p)
     p.set_defaults(func=cmd_reproduce)
@@ -268,9 +284,31 @@ def _numbers(kind: Callable[[str], float], what: str) -> Callable[[str], list[fl
     return parse
 
 
+def _names(what: str) -> Callable[[str], list[str]]:
+    """An argparse type: comma-separated names (the study checks that it knows them)."""
+
+    def parse(text: str) -> list[str]:
+        items = [t.strip() for t in text.split(",") if t.strip()]
+        if not items:
+            raise argparse.ArgumentTypeError(f"{text!r}: give at least one {what}")
+        return items
+
+    return parse
+
+
+def _nonnegative(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 0")
+    return value
+
+
 def _add_studies(sub: Any) -> None:
     """The `study` commands; their defaults (stated in the help) are the studies' dataclasses'."""
-    p = sub.add_parser("study", help="run a ready-made study (channel faults, team size)",
+    p = sub.add_parser("study", help="run a ready-made study (channel faults, team size, safety)",
                        description="Studies beyond the paper; see docs/studies.md. Each resumes "
                        "if stopped and writes study.md, study.json and its figure into --out.")
     ssub = p.add_subparsers(dest="study_command", required=True, metavar="STUDY")
@@ -306,6 +344,58 @@ def _add_studies(sub: Any) -> None:
     _add_backend(q)
     q.set_defaults(func=cmd_study_team_size)
 
+    q = ssub.add_parser(
+        "safety", help="the paper's rules against each extension of SPEC 6, and all combined",
+        description="On lander-32, mars-crater and the team-size maps: the paper's sharing "
+        "rules, scoped on-success sharing, safety sensed / learned, epsilon decay, DCBRL's own "
+        "outcome and all combined, four algorithms, greedy evaluation on; one experiment per "
+        "(map, variant) in --out/<map>/<variant>. Variants: paper, scoped, sensed, learned, "
+        "decay, own, all-learned, all-sensed (docs/studies.md).")
+    q.add_argument("--maps", type=_names("map"),
+                   help="comma-separated maps (default lander-32,mars-crater,team-size)")
+    q.add_argument("--sizes", type=_numbers(int, "team size"),
+                   help="team sizes of the team-size maps, 1..64 (default 2,4,8,16,32,64)")
+    q.add_argument("--variants", type=_names("variant"),
+                   help="comma-separated variants (default: all eight)")
+    q.add_argument("--algorithms", type=_names("algorithm"),
+                   help="comma-separated algorithms (default dcbrl,ma-ql,ma-lql,ma-hql)")
+    q.add_argument("--seeds", type=_positive, help="seeds per experiment (default 5)")
+    q.add_argument("--episodes", type=_positive,
+                   help="episodes per run (default: 2000 on the lander maps, 4000 on "
+                   "mars-crater)")
+    q.add_argument("--eval-every", dest="eval_every", type=_positive,
+                   help="greedy evaluation after every k episodes (default 100)")
+    q.add_argument("--eval-episodes", dest="eval_episodes", type=_nonnegative,
+                   help="greedy evaluation episodes each time, 0 for none (default 5)")
+    q.add_argument("--out", help="output folder (default results/study-safety)")
+    _add_backend(q)
+    q.set_defaults(func=cmd_study_safety)
+
+    # ---- study transfer (the features engineer's block; studies/transfer.py) ----
+    q = ssub.add_parser("transfer", help="carry a trained team to unseen crater maps",
+                        description="Train on crater maps of the lander family, then compare the "
+                        "carried team with learning from scratch on unseen maps, cells and "
+                        "features, four algorithms (trains in-process, does not resume).")
+    q.add_argument("--train-maps", type=_numbers(int, "generator seed"),
+                   help="crater generator seeds of the training maps (default 11,12,13,14)")
+    q.add_argument("--test-maps", type=_numbers(int, "generator seed"),
+                   help="generator seeds of the unseen maps (default 101,102,103)")
+    q.add_argument("--train-episodes", type=_positive, help="episodes per training map (500)")
+    q.add_argument("--episodes", type=_positive, help="episodes on each unseen map (200)")
+    q.add_argument("--seeds", type=_positive, help="seeds (default 5)")
+    q.add_argument("--agents", type=_positive, help="agents at the lander, 1..64 (default 8)")
+    q.add_argument("--out", help="output folder (default results/study-transfer)")
+
+    def cmd_study_transfer(args: argparse.Namespace) -> int:
+        from dcbrl.experiments.studies import transfer
+
+        names = ["train_maps", "test_maps", "train_episodes", "episodes", "seeds", "agents"]
+        study = transfer.TransferStudy(**_given(args, names))
+        return _print_study(transfer.run(study, lambda line: print(line, file=sys.stderr)))
+
+    q.set_defaults(func=cmd_study_transfer)
+
+    # ---- study faults (the faults engineer's block; studies/faults.py) ----
     q = ssub.add_parser("faults", help="success with faulty and lying teammates (SPEC 6.4)",
                         description="The four algorithms on an 8-agent map with the first k "
                         "agents faulty, every fault kind, DCBRL with and without sender_trust "

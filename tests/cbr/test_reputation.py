@@ -12,6 +12,7 @@ from dcbrl.cbr.share import collect_world
 RULES = TrustRules(0.1, 0.2, 0.3, 0.5)
 BETA = TrustGate(True, 0.3)
 NONE = TrustGate(False, 0.3)
+WON, LOST = np.array([True, True]), np.array([False, False])  # both agents' outcome
 
 
 def _world(n: int = 2, o: int = 3):
@@ -35,23 +36,46 @@ def test_revise_credits_the_sender_of_the_used_case() -> None:
     s.cb.present[0, 1], s.cb.action[0, 1], s.cb.er[0, 1] = True, 2, 50.0
     t.origin[0, 1] = 1  # agent 0's case for o = 1 came from agent 1
     s.used[0, 1] = True
-    end_episode(s, True, np.array([60.0, 60.0]), RULES, t, NONE)
+    end_episode(s, WON, np.array([60.0, 60.0]), RULES, t, NONE)
     assert (t.up[0, 1], t.down[0, 1]) == (1.0, 0.0)
     s.used[0, 1] = True
-    end_episode(s, False, np.array([-100.0, -100.0]), RULES, t, NONE)
+    end_episode(s, LOST, np.array([-100.0, -100.0]), RULES, t, NONE)
     assert (t.up[0, 1], t.down[0, 1]) == (1.0, 1.0)
     assert t.up.sum() + t.down.sum() == 2.0  # nobody else credited
     assert t.episodes[0] == 2
+
+
+def test_revise_credits_each_agents_own_outcome() -> None:
+    """outcome = "own": the per-agent outcome end_episode gets is the one counted for r or s."""
+    s, t = _world()
+    for n in (0, 1):
+        s.cb.present[n, 1], s.cb.er[n, 1] = True, 50.0
+        t.origin[n, 1] = 1 - n  # each agent's case came from the other
+        s.used[n, 1] = True
+    end_episode(s, np.array([True, False]), np.array([60.0, -100.0]),
+                RULES._replace(own_outcome=True), t, NONE)
+    assert (t.up[0, 1], t.down[0, 1]) == (1.0, 0.0)  # agent 0 reached its target
+    assert (t.up[1, 0], t.down[1, 0]) == (0.0, 1.0)  # agent 1 did not
+
+
+def test_failure_merges_nothing_unless_merge_always() -> None:
+    """merge_shared (SPEC 4 step 7) gates the received case before the reputation is asked."""
+    for rules, grown in ((RULES, 0), (RULES._replace(merge_always=True), 1)):
+        s, t = _world()
+        s.others.present[0, 0], s.others.er[0, 0] = True, 40.0
+        t.others_from[0, 0] = 1
+        assert end_episode(s, LOST, np.array([-1.0, -1.0]), rules, t, BETA) == grown
+        assert t.origin[0, 0] == (1 if grown else OWN)
 
 
 def test_own_cases_credit_nobody_and_retain_marks_own() -> None:
     s, t = _world()
     s.tcb.present[1, 2], s.tcb.action[1, 2] = True, 3
     t.origin[1, 2] = 0  # a stale origin is overwritten by RETAIN
-    end_episode(s, True, np.array([70.0, 70.0]), RULES, t, NONE)
+    end_episode(s, WON, np.array([70.0, 70.0]), RULES, t, NONE)
     assert s.cb.present[1, 2] and t.origin[1, 2] == OWN
     s.used[1, 2] = True
-    end_episode(s, False, np.array([-100.0, -100.0]), RULES, t, NONE)
+    end_episode(s, LOST, np.array([-100.0, -100.0]), RULES, t, NONE)
     assert t.up.sum() + t.down.sum() == 0.0
 
 
@@ -61,13 +85,13 @@ def test_merge_records_origin_and_beta_sets_tv0_and_gates() -> None:
         t.up[0, 1] = 2.0  # reputation of 1 at 0: 3 / 4
         s.others.present[0, 0], s.others.action[0, 0], s.others.er[0, 0] = True, 1, 40.0
         t.others_from[0, 0] = 1
-        assert end_episode(s, False, np.array([-1.0, -1.0]), RULES, t, gate) == 1
+        assert end_episode(s, WON, np.array([-1.0, -1.0]), RULES, t, gate) == 1
         assert t.origin[0, 0] == 1 and s.cb.tv[0, 0] == expect_tv
     s, t = _world()
     t.down[0, 1] = 3.0  # reputation 1 / 5 = 0.2 < 0.3
     s.others.present[0, 0], s.others.er[0, 0] = True, 40.0
     t.others_from[0, 0] = 1
-    assert end_episode(s, False, np.array([-1.0, -1.0]), RULES, t, BETA) == 0
+    assert end_episode(s, WON, np.array([-1.0, -1.0]), RULES, t, BETA) == 0
     assert not s.cb.present[0, 0]
     assert t.distrusted_at[0, 1] == 1 and t.distrusted_at[1, 0] == -1
 

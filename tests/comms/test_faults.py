@@ -9,6 +9,7 @@ from dcbrl.comms.channel import ChannelConfig
 from dcbrl.comms.faults import INFLATE, KINDS, corrupt_world, fault_table, opposite
 from dcbrl.envs.scenario import load_scenario
 from dcbrl.experiments.loop import train
+from dcbrl.experiments.records import EvalSchedule
 from dcbrl.learners import make_params
 
 
@@ -110,3 +111,21 @@ def test_faults_change_what_arrives_and_are_deterministic(paper) -> None:
     np.testing.assert_array_equal(a.records.success[:, :100], honest.records.success[:, :100])
     # and its lies reach its teammate's case base
     assert any(not np.array_equal(_state(a)[k], _state(honest)[k]) for k in _state(a))
+
+
+@pytest.mark.parametrize("algorithm", ["dcbrl", "ma-ql"])
+def test_greedy_evaluation_leaves_a_faulty_run_unchanged(paper, algorithm: str) -> None:
+    """Evaluation episodes (SPEC 6.1) send nothing, so they draw nothing from the "faults"
+    stream: training with faults gives the same records and team with evaluation on or off."""
+    params = make_params(algorithm, {"sender_trust": "beta"} if algorithm == "dcbrl" else {})
+    faults = [((0,), "random-cases", 0), ((1,), "inverted", 50)]
+    off = train(paper, algorithm, params, [2, 3], 250, faults=faults)
+    on = train(paper, algorithm, params, [2, 3], 250, faults=faults,
+               evaluation=EvalSchedule(every=50, episodes=3))
+    assert on.evaluations is not None and on.evaluations.success.shape == (2, 15)
+    for name in ("success", "team_return", "steps", "messages", "cb_size"):
+        np.testing.assert_array_equal(getattr(on.records, name), getattr(off.records, name))
+    for name, arr in _state(off).items():
+        np.testing.assert_array_equal(_state(on)[name], arr)
+    for on_arr, off_arr in zip(on.learner.team.trust, off.learner.team.trust, strict=True):
+        np.testing.assert_array_equal(on_arr, off_arr)  # the reputations too

@@ -26,6 +26,7 @@ import numpy as np
 
 from dcbrl._jit import jit, jit_inline
 from dcbrl.arrays import Bool, F, I
+from dcbrl.envs.features import agent_code
 from dcbrl.envs.scenario import MOVES, Scenario
 
 
@@ -45,6 +46,10 @@ class EnvSpec(NamedTuple):
     r_target: float  #: reward of reaching the target (+100)
     r_step: float  #: reward of any other move (-1)
     max_steps: int  #: the step cap of an episode (truncation)
+    height: int  #: grid rows
+    width: int  #: grid columns
+    feature_radix: I  #: [D] mixed radix of the feature index (SPEC 6.5), or [0]: no features
+    feature_max_distance: int  #: the clip of the distance feature
 
 
 class WorldState(NamedTuple):
@@ -85,10 +90,33 @@ def phase_of(env: EnvSpec, episode: int) -> int:
 @jit_inline
 def observe_world(env: EnvSpec, pos: I, phase: int, obs: I) -> None:
     """o^p of one world's agents into obs [N]: the cell, times 256 plus the neighbour code when
-    the scenario observes neighbours."""
+    the scenario observes neighbours; with features the exact index of the agent's feature
+    vector (`dcbrl.envs.features.agent_code`, towards its own target)."""
+    if env.feature_radix.shape[0] > 0:
+        for n in range(pos.shape[0]):
+            obs[n] = agent_code(pos[n], env.targets[n], env.obstacles, phase, env.height,
+                                env.width, env.feature_max_distance, env.feature_radix)
+        return
     codes = env.codes
     for n in range(pos.shape[0]):
         obs[n] = pos[n] if codes.shape[1] == 0 else pos[n] * 256 + codes[phase, pos[n]]
+
+
+@jit_inline
+def sensed_mask_world(env: EnvSpec, pos: I, phase: int, allowed: Bool) -> None:
+    """Safety "sensed" (SPEC 6.3): allowed [N, A] is False for each move into a cell that is an
+    obstacle now (the 4 neighbours' obstacle bits of this phase); a move off the grid, which
+    leaves the agent where it is, stays allowed, so an allowed action always exists."""
+    next_cell, obstacles = env.next_cell, env.obstacles
+    for n in range(pos.shape[0]):
+        for a in range(allowed.shape[1]):
+            allowed[n, a] = not obstacles[phase, next_cell[pos[n], a]]
+
+
+def share_targets(env: EnvSpec, share_scope: str) -> I | None:
+    """The targets that define the sharing scope (SPEC 2, `comms.channel.scope_peers`): each
+    agent's own target under "same-target", none (every agent) under "all" or team targets."""
+    return env.targets if share_scope == "same-target" and not env.team else None
 
 
 @jit_inline
@@ -153,7 +181,8 @@ class GridWorlds:
             nr, nc = rows + dr, cols + dc
             inside = (nr >= 0) & (nr < h) & (nc >= 0) & (nc < w)
             self.next_cell[:, a] = np.where(inside, nr * w + nc, cells)
-        self.neighbour_code = self._neighbour_codes() if sc.options.observation != "cell" else None
+        neighbours = sc.options.observation == "cell+neighbors"
+        self.neighbour_code = self._neighbour_codes() if neighbours else None
         #: what the kernels read of the scenario
         self.spec = self._spec()
         self.pos = np.zeros((n_worlds, self.n_agents), dtype=np.int64)
@@ -185,7 +214,14 @@ class GridWorlds:
         return EnvSpec(self.starts, self.targets, self.target_cells, self.team,
                        self.scenario.options.collisions, self.next_cell, self.obstacles,
                        self.phase_starts, codes, float(r.obstacle), float(r.target), float(r.step),
-                       self.scenario.max_steps)
+                       self.scenario.max_steps, *self._feature_spec())
+
+    def _feature_spec(self) -> tuple[int, int, I, int]:
+        """EnvSpec's grid and feature fields (height, width, radix, clip); radix [0]: cells."""
+        sc, layout = self.scenario, self.scenario.feature_layout
+        if layout is None:
+            return sc.height, sc.width, np.zeros(0, np.int64), 0
+        return sc.height, sc.width, layout.radix, layout.max_distance
 
     def world(self, w: int) -> WorldState:
         """World w's state arrays (views: the kernels write into this object's arrays)."""
@@ -205,6 +241,15 @@ class GridWorlds:
         spec, out = self.spec, np.empty_like(p)
         for w in range(p.shape[0]):
             observe_world(spec, p[w], phase_of(spec, int(self.episode[w])), out[w])
+        return out
+
+    def sensed_mask(self) -> Bool:
+        """[B, N, A] the moves safety "sensed" leaves each agent now (`sensed_mask_world`); the
+        PettingZoo façade's action mask."""
+        spec, phase = self.spec, self.phase
+        out = np.ones((self.n_worlds, self.n_agents, spec.next_cell.shape[1]), dtype=bool)
+        for w in range(self.n_worlds):
+            sensed_mask_world(spec, self.pos[w], int(phase[w]), out[w])
         return out
 
     def reset(self) -> I:
