@@ -37,6 +37,7 @@ class Job:
     episodes: int
     keep_state: tuple[int, ...] = ()  # seeds whose trained team is returned for saving
     evaluation: tuple[int, int] | None = None  # greedy evaluation (every, episodes), SPEC 6.1
+    faults: tuple[tuple[tuple[int, ...], str, int], ...] = ()  # (agents, kind, start) [SPEC 6.4]
 
     def describe(self) -> str:
         return (f"{self.algorithm} params={self.params} channel={self.channel} "
@@ -75,6 +76,7 @@ def run_job(job: Job, progress: Callable[[int], None] | None = None) -> JobResul
             ChannelConfig.model_validate(job.channel),
             tick,
             evaluation=None if job.evaluation is None else EvalSchedule(*job.evaluation),
+            faults=job.faults,
         )
     except Exception:
         wall = time.perf_counter() - start

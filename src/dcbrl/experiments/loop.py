@@ -34,6 +34,7 @@ from dcbrl.comms.channel import (
     scope_peers,
     send_world,
 )
+from dcbrl.comms.faults import FaultTable, corrupt_world, fault_table
 from dcbrl.comms.messages import HAZARD
 from dcbrl.envs.grid import (
     EnvSpec,
@@ -52,6 +53,7 @@ from dcbrl.experiments.records import EpisodeRecords, EvalRecords, EvalSchedule
 from dcbrl.learners import Learner, make_learner
 from dcbrl.learners.base import (
     N_UNIFORMS,
+    Algorithm,
     LearnParams,
     Safety,
     StepBuffers,
@@ -180,9 +182,11 @@ def evaluate_world(ev: Evaluation, env: EnvSpec, team: TeamState, phase: int, tr
 @jit_nogil
 def run_world(p: LearnParams, learner_rng: np.random.Generator,
               channel_rng: np.random.Generator, env: EnvSpec, team: TeamState, link: Link,
-              hazard_link: Link, records: Records, ev: Evaluation) -> None:
+              hazard_link: Link, records: Records, ev: Evaluation, faults: FaultTable,
+              fault_rng: np.random.Generator) -> None:
     """Play all the episodes of one world, updating its team state and filling its records
-    (and, every ev.every episodes, its greedy evaluation records)."""
+    (and, every ev.every episodes, its greedy evaluation records); `faults` rewrites what the
+    faulty senders send, from `fault_rng` (SPEC 6.4), in training episodes only."""
     n_agents, n_actions = env.starts.shape[0], env.next_cell.shape[1]
     n_episodes = records.success.shape[0]
     s = new_state(env)
@@ -225,6 +229,8 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         observe_world(env, s.pos, phase, next_obs)
         # learn, and who sends
         learn_world(p, team, tr, moved.acting, u, buf)
+        corrupt_world(faults, episode, p.algorithm == Algorithm.DCBRL, buf.send, buf.message,
+                      team.q.shape[2], fault_rng)  # SPEC 6.4: what faulty senders send
         # communicate: send, deliver what is due, receive
         if link.drop > 0:
             u_drop = drop_block[t % BLOCK]
@@ -286,13 +292,15 @@ def train(
     progress: Callable[[int], None] | None = None,
     evaluation: EvalSchedule | None = None,
     init: Learner | None = None,
+    faults: Sequence[tuple[Sequence[int], str, int]] = (),
     threads: int | None = 1,
 ) -> TrainResult:
     """Train one team per seed; returns the per-episode records [len(seeds), E] and the teams,
     and with `evaluation` the greedy evaluation records [len(seeds), K] (SPEC 6.1).
 
     `init`: a trained learner whose state (Q-tables, case bases) starts every world (transfer;
-    `dcbrl.learners.io.carry_state`), instead of empty tables. The worlds run on `threads`
+    `dcbrl.learners.io.carry_state`), instead of empty tables. `faults`: (agents, kind, start)
+    of the faulty senders (SPEC 6.4, `dcbrl.comms.faults`). The worlds run on `threads`
     threads (None: one per CPU core), with identical results; the default 1 leaves the cores to
     a runner's worker processes (each already one per core)."""
     seeds = list(seeds)
@@ -313,6 +321,8 @@ def train(
     # the channel's streams are drawn only with drop > 0 (the kernel's argument otherwise idle)
     channel_rngs = world_generators(seeds, "channel") if cfg.drop > 0 else learner_rngs
     peers = scope_peers(share_targets(env, params.share_scope), n_agents)
+    table = fault_table(n_agents, faults)
+    fault_rngs = world_generators(seeds, "faults")
 
     def play(b: int) -> None:
         link = make_link(cfg, learner.message, n_agents, scenario.width, peers)
@@ -321,7 +331,7 @@ def train(
         ev = Evaluation(schedule.every, schedule.episodes, p_eval, eval_rngs[b],
                         EvalRecs(**{f.name: getattr(evals, f.name)[b] for f in fields(evals)}))
         run_world(learner.kernel_params, learner_rngs[b], channel_rngs[b], env,
-                  world(learner.team, b), link, hazard_link, records, ev)
+                  world(learner.team, b), link, hazard_link, records, ev, table, fault_rngs[b])
 
     # run_world releases the GIL, so worlds run on parallel threads; each writes only its own
     # slices and draws only from its own generators, so the results do not depend on `threads`

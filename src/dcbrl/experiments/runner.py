@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from dcbrl.experiments.backends import Backend, InProcessBackend, chunks, make_backend
 from dcbrl.experiments.config import ConfigError, ExperimentConfig, Plan, Run, plan
+from dcbrl.experiments.faults import fault_triples
 from dcbrl.experiments.jobs import Job, JobResult
 from dcbrl.experiments.report import build_report
 from dcbrl.experiments.store import ResultsStore, RunRow, dump_json
@@ -137,6 +138,7 @@ def make_jobs(plan: Plan, todo: list[Run], chunk: int) -> list[Job]:
                 keep_state=tuple(r.seed for r in part if r.seed in keep),
                 evaluation=None if plan.evaluation is None
                 else (plan.evaluation.every, plan.evaluation.episodes),
+                faults=fault_triples(plan.config.faults),
             ))
     return jobs
 

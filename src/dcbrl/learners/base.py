@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from dcbrl.arrays import Bool, F, I, Table
 from dcbrl.cbr.case_base import CaseStores
 from dcbrl.cbr.cycle import TrustRules
+from dcbrl.cbr.reputation import SenderTrust, TrustGate
 from dcbrl.comms.channel import Delivery
 from dcbrl.comms.messages import MessageKind
 from dcbrl.learners.consensus import self_weight
@@ -68,6 +69,8 @@ class LearnParams(NamedTuple):
     share_cases: bool = False  #: broadcast each reused case a^c [paper] (DCBRLParams.share_cases)
     #: REVISE/RETAIN/removal trust values [ours; tv0 paper] (DCBRLParams.trust_*, tv0)
     trust: TrustRules = TrustRules(0.0, 0.0, 0.0, 0.0)
+    #: the sender-trust defence [SPEC 6.4] (DCBRLParams.sender_trust, sender_trust_min)
+    gate: TrustGate = TrustGate(False, 0.3)
 
 
 class Safety(IntEnum):
@@ -93,7 +96,8 @@ def learn_params(algorithm: Algorithm, p: LearnerParams) -> LearnParams:
         out = out._replace(p_cb=p.p_cb, solver_only=p.q_update == "solver-only",
                            share_cases=p.share_cases,
                            trust=TrustRules(p.trust_up, p.trust_down, p.trust_min, p.tv0,
-                                            p.merge_shared == "always", p.outcome == "own"))
+                                            p.merge_shared == "always", p.outcome == "own"),
+                           gate=TrustGate(p.sender_trust == "beta", p.sender_trust_min))
     return out
 
 
@@ -106,6 +110,7 @@ class TeamState(NamedTuple):
     episodes: I  #: [1] training episodes ended (epsilon_e and hazard ages, SPEC 6.2-6.3)
     hazard: I  #: [N, O, A] episode a hit at (o, a) was last confirmed, -1: none (O = 0 unless
     #: safety = "learned")
+    trust: SenderTrust  #: per-sender reputation and case origins [SPEC 6.4] (DCBRL)
 
 
 class Transition(NamedTuple):

@@ -13,6 +13,7 @@ import numpy as np
 from dcbrl._jit import jit, jit_inline
 from dcbrl.arrays import Bool, F, I
 from dcbrl.cbr.cycle import end_episode
+from dcbrl.cbr.reputation import gate_world
 from dcbrl.cbr.share import collect_world
 from dcbrl.learners.base import (
     Algorithm,
@@ -107,7 +108,8 @@ def learn_world(p: LearnParams, team: TeamState, tr: Transition, acting: Bool, u
 def receive_world(p: LearnParams, team: TeamState, received: Bool, payload: F) -> None:
     """Take in the delivered messages: cases into TCB_others (DCBRL), else the Q blend."""
     if p.algorithm == Algorithm.DCBRL:
-        collect_world(team.cases.others, received, payload)
+        gate_world(team.trust, p.gate, received)  # SPEC 6.4: drop distrusted senders
+        collect_world(team.cases.others, received, payload, team.trust.others_from)
     else:
         blend_world(team.q, received, payload, p.w_self, p.alpha2)
 
@@ -137,5 +139,5 @@ def end_world(p: LearnParams, team: TeamState, success: bool, reached: Bool, fai
         outcome = np.empty(reached.shape[0], np.bool_)
         for n in range(reached.shape[0]):
             outcome[n] = (reached[n] and not failure) if p.trust.own_outcome else success
-        return end_episode(team.cases, outcome, returns, p.trust)
+        return end_episode(team.cases, outcome, returns, p.trust, team.trust, p.gate)
     return 0
