@@ -563,30 +563,38 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario") -> Scenario:
         raise ScenarioError(format_validation_error(err, source)) from None
 
 
-def preset_names() -> list[str]:
-    """Names of the scenarios shipped with the package."""
-    folder = resources.files("dcbrl.envs") / "presets"
+def preset_names(package: str = "dcbrl.envs") -> list[str]:
+    """Names of the scenarios shipped with the package (`package`'s ``presets`` folder)."""
+    folder = resources.files(package) / "presets"
     names = (p.name for p in folder.iterdir())
     return sorted(n.removesuffix(".toml") for n in names if n.endswith(".toml"))
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a preset by name (``"paper"``) or a scenario TOML file by path."""
-    text: str
+def read_scenario_toml(
+    name_or_path: str | Path, package: str = "dcbrl.envs",
+    error: type[InputError] = ScenarioError, what: str = "scenario file",
+) -> dict[str, Any]:
+    """The TOML mapping of a preset of `package` by name, or of a scenario file by path (checked
+    by `dcbrl.limits.read_text_file`); `error` with a message naming the problem otherwise."""
     source = str(name_or_path)
-    if isinstance(name_or_path, str) and name_or_path in preset_names():
-        text = (resources.files("dcbrl.envs") / "presets" / f"{name_or_path}.toml").read_text()
+    presets = preset_names(package)
+    if isinstance(name_or_path, str) and name_or_path in presets:
+        text = (resources.files(package) / "presets" / f"{name_or_path}.toml").read_text()
     else:
         try:
-            text = read_text_file(name_or_path, "scenario file")
+            text = read_text_file(name_or_path, what)
         except InputError as err:
-            hint = f", and not a preset (presets: {', '.join(preset_names())})"
-            missing = str(err).endswith("no such scenario file")
-            raise ScenarioError(f"{err}{hint if missing else ''}") from None
+            hint = f", and not a preset (presets: {', '.join(presets)})"
+            missing = str(err).endswith(f"no such {what}")
+            raise error(f"{err}{hint if missing else ''}") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise ScenarioError(f"{source}: not valid TOML ({err})") from None
+        raise error(f"{source}: not valid TOML ({err})") from None
     except RecursionError:
-        raise ScenarioError(f"{source}: not valid TOML (nested too deeply)") from None
-    return parse_scenario(data, source)
+        raise error(f"{source}: not valid TOML (nested too deeply)") from None
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a preset by name (``"paper"``) or a scenario TOML file by path."""
+    return parse_scenario(read_scenario_toml(name_or_path), str(name_or_path))

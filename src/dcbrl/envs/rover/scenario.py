@@ -14,9 +14,7 @@ strides for each rover's own target (`reachability`).
 from __future__ import annotations
 
 import math
-import tomllib
 from functools import cached_property
-from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -25,7 +23,8 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from dcbrl._jit import jit
-from dcbrl.envs.scenario import ScenarioError
+from dcbrl.envs.scenario import ScenarioError, preset_names, read_scenario_toml
+from dcbrl.limits import describe
 
 #: Documented limits (docs/rover.md) [ours]: they bound the kernels' arrays and validation time.
 MAX_ROVERS = 64
@@ -357,50 +356,22 @@ def bfs_grid(free: NDArray[np.bool_], goal: NDArray[np.bool_]) -> NDArray[np.int
     return dist
 
 
-def _format(err: ValidationError, source: str) -> str:
-    """One line per problem, naming the field path."""
-    lines = [f"{source}: invalid rover scenario"]
-    for e in err.errors():
-        loc = ".".join(str(x) for x in e["loc"]) or "(top level)"
-        msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
-        lines.append(f"  {loc}: {msg.removeprefix('Value error, ')}")
-    return "\n".join(lines)
-
-
 def parse_rover_scenario(data: dict[str, Any], source: str = "scenario") -> RoverScenario:
     """Validate a mapping (as read from TOML) into a RoverScenario, or raise RoverScenarioError."""
     try:
         return RoverScenario.model_validate(data)
     except ValidationError as err:
-        raise RoverScenarioError(_format(err, source)) from None
+        problems = describe(err, "  ")
+        raise RoverScenarioError(f"{source}: invalid rover scenario\n{problems}") from None
 
 
 def rover_preset_names() -> list[str]:
     """Names of the rover scenarios shipped with the package."""
-    folder = resources.files("dcbrl.envs.rover") / "presets"
-    names = (p.name for p in folder.iterdir())
-    return sorted(n.removesuffix(".toml") for n in names if n.endswith(".toml"))
+    return preset_names("dcbrl.envs.rover")
 
 
 def load_rover_scenario(name_or_path: str | Path) -> RoverScenario:
     """Load a rover preset by name (``"rover-crater"``) or a rover scenario TOML file by path."""
-    source = str(name_or_path)
-    if isinstance(name_or_path, str) and name_or_path in rover_preset_names():
-        folder = resources.files("dcbrl.envs.rover") / "presets"
-        text = (folder / f"{name_or_path}.toml").read_text(encoding="utf-8")
-    else:
-        path = Path(name_or_path)
-        if not path.is_file():
-            raise RoverScenarioError(
-                f"{source}: no such rover scenario file, and not a preset (presets: "
-                f"{', '.join(rover_preset_names())})"
-            )
-        try:
-            text = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as err:
-            raise RoverScenarioError(f"{source}: cannot read the file ({err})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise RoverScenarioError(f"{source}: not valid TOML ({err})") from None
-    return parse_rover_scenario(data, source)
+    data = read_scenario_toml(name_or_path, "dcbrl.envs.rover", RoverScenarioError,
+                              "rover scenario file")
+    return parse_rover_scenario(data, str(name_or_path))
