@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 from dcbrl.cli import main
 
 EXPERIMENT = "seeds = 1\nepisodes = 4\nsave_teams = 0\n[algorithms.ma-ql]\n"
-FUZZ = settings(max_examples=15, deadline=None,
+FUZZ = settings(max_examples=15, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
                                        HealthCheck.too_slow])
 NAMES = st.sampled_from(["meta", "runs", "episodes", "data", "evaluations"])
@@ -136,7 +136,9 @@ def test_a_corrupt_store_gives_a_clear_error_not_a_crash_or_a_hang(
     with sqlite3.connect(store) as con:
         where = "" if every_row else " WHERE rowid IN (SELECT rowid FROM runs LIMIT 1)" \
             if table == "runs" else " WHERE episode = 1"
-        con.execute(f"UPDATE {table} SET {col} = ?{where}", (value,))
+        # OR IGNORE: a corruption the schema's own constraints refuse (a duplicate episode key)
+        # leaves that row as it was; the report must then succeed or refuse just the same
+        con.execute(f"UPDATE OR IGNORE {table} SET {col} = ?{where}", (value,))
     before = store.read_bytes()
     code, err = cli(["report", str(folder)])
     check(code, err)
