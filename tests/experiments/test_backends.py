@@ -85,7 +85,8 @@ def test_ctrl_c_stops_cleanly_keeping_finished_runs(tmp_path: Path) -> None:
     while stored_runs(out) < 2 and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.02)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    # a worker still compiling the kernels (cold cache) finishes that before it stops
+    _, err = proc.communicate(timeout=300)
     kept = stored_runs(out)
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err

@@ -76,6 +76,26 @@ _AGENT_COLOURS = (
 )
 
 
+
+def next_episode(options: dict[str, Any], phase_starts: list[int], started: bool, ended: bool,
+                 current: int) -> int:
+    """The episode a façade's reset starts: ``options["episode"]``, the first episode of
+    ``options["phase"]``, else 0 at the first reset, the next after an ended episode, or the
+    current one again (shared by the grid and rover façades)."""
+    if "episode" in options:
+        k = options["episode"]
+        if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 0:
+            raise ValueError(f"options['episode'] must be an integer >= 0, got {k!r}")
+        return int(k)
+    if "phase" in options:
+        p, n = options["phase"], len(phase_starts)
+        if isinstance(p, bool) or not isinstance(p, int | np.integer) or not 0 <= p < n:
+            raise ValueError(f"options['phase'] must be an integer in 0..{n - 1}, got {p!r}")
+        return phase_starts[int(p)]
+    if not started:
+        return 0
+    return current + 1 if ended else current
+
 class GridWorldParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo ships no types
     """The DCBRL dynamic grid world of one scenario for PettingZoo's parallel API."""
 
@@ -170,20 +190,8 @@ class GridWorldParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo shi
 
     def _next_episode(self, options: dict[str, Any]) -> int:
         """The episode index a reset starts, from the options or the counter."""
-        if "episode" in options:
-            k = options["episode"]
-            if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 0:
-                raise ValueError(f"options['episode'] must be an integer >= 0, got {k!r}")
-            return int(k)
-        if "phase" in options:
-            p = options["phase"]
-            n = len(self.scenario.phases)
-            if isinstance(p, bool) or not isinstance(p, int | np.integer) or not 0 <= p < n:
-                raise ValueError(f"options['phase'] must be an integer in 0..{n - 1}, got {p!r}")
-            return self.scenario.phase_starts[int(p)]
-        if not self._started:
-            return 0
-        return self.episode + 1 if self._ended else self.episode
+        return next_episode(options, self.scenario.phase_starts, self._started, self._ended,
+                            self.episode)
 
     def step(
         self, actions: dict[str, Any]

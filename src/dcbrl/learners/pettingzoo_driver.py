@@ -190,24 +190,12 @@ def evaluate_parallel_env(
     player.kernel_params = player.kernel_params._replace(epsilon=0.0, epsilon_min=0.0, p_cb=1.0)
     player.uniforms = UniformStream(world_generators([seed], "evaluation"), player.uniforms.shape)
     m, core = space_map(env), _grid(env)
-    out = []
-    for e in range(episodes):
-        raw_obs, infos = env.reset(seed=seed if e == 0 else None)
-        obs = m.observations(raw_obs)
-        tracker = _Tracker(m, infos)
-        while env.agents:
-            acting = _acting(m, env)
-            actions = player.act(obs, acting, core.sensed_mask() if core is not None else None)
-            raw_next, rewards, terms, truncs, infos = env.step(m.env_actions(actions, acting))
-            tracker.step(acting, rewards, terms, truncs, infos)
-            obs = m.observations(raw_next, obs)
-            if max_steps is not None and tracker.cycles >= max_steps:
-                tracker.truncated |= _acting(m, env)[0]
-                break
-        episode = tracker.record(tracker.success(success_fn))
-        episode["messages"], episode["bytes"] = 0, 0
-        out.append(episode)
-    return out
+
+    def choose(obs: I, acting: Bool) -> I:
+        return player.act(obs, acting, core.sensed_mask() if core is not None else None)
+
+    return [_play(env, m, choose, seed if e == 0 else None, success_fn, max_steps)
+            for e in range(episodes)]
 
 
 def _grid(env: ParallelEnv) -> GridWorlds | None:
@@ -408,13 +396,24 @@ def play_episode(
     """
     m = space_map(env)
     gen = rng if rng is not None else np.random.default_rng(seed)
+
+    def choose(obs: I, acting: Bool) -> I:
+        return greedy_actions(learner, obs) if greedy else behaviour_actions(learner, obs, gen)
+
+    return _play(env, m, choose, seed, success_fn, max_steps)
+
+
+def _play(env: ParallelEnv, m: SpaceMap, choose: Callable[[I, Bool], I], seed: int | None,
+          success_fn: SuccessFn | None, max_steps: int | None) -> Episode:
+    """One episode in which `choose(obs, acting)` picks the actions and nothing is learned or
+    sent (greedy evaluation, `play_episode`); the per-episode dict of training, no messages."""
     raw_obs, infos = env.reset(seed=seed)
     obs = m.observations(raw_obs)
     tracker = _Tracker(m, infos)
     while env.agents:
         acting = _acting(m, env)
-        actions = greedy_actions(learner, obs) if greedy else behaviour_actions(learner, obs, gen)
-        raw_next, rewards, terms, truncs, infos = env.step(m.env_actions(actions, acting))
+        raw_next, rewards, terms, truncs, infos = env.step(m.env_actions(choose(obs, acting),
+                                                                         acting))
         tracker.step(acting, rewards, terms, truncs, infos)
         obs = m.observations(raw_next, obs)
         if max_steps is not None and tracker.cycles >= max_steps:

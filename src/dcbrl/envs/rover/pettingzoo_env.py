@@ -30,6 +30,7 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from dcbrl import register_envs
+from dcbrl.envs.pettingzoo_env import next_episode
 from dcbrl.envs.rover.dynamics import (
     N_HEADINGS,
     OBS_HIGH,
@@ -139,20 +140,8 @@ class RoverParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo ships n
 
     def _next_episode(self, options: dict[str, Any]) -> int:
         """The episode index a reset starts, from the options or the counter."""
-        if "episode" in options:
-            k = options["episode"]
-            if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 0:
-                raise ValueError(f"options['episode'] must be an integer >= 0, got {k!r}")
-            return int(k)
-        if "phase" in options:
-            p = options["phase"]
-            n = len(self.scenario.phases)
-            if isinstance(p, bool) or not isinstance(p, int | np.integer) or not 0 <= p < n:
-                raise ValueError(f"options['phase'] must be an integer in 0..{n - 1}, got {p!r}")
-            return self.scenario.phase_starts[int(p)]
-        if not self._started:
-            return 0
-        return self.episode + 1 if self._ended else self.episode
+        return next_episode(options, self.scenario.phase_starts, self._started, self._ended,
+                            self.episode)
 
     def step(
         self, actions: dict[str, Any]
