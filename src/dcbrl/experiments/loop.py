@@ -149,6 +149,7 @@ def evaluate_world(ev: Evaluation, env: EnvSpec, team: TeamState, phase: int, tr
     s, moved = new_state(env), step_out(n_agents)
     buf = new_buffers(n_agents, n_actions, 1)
     obs, acting = np.empty(n_agents, np.int64), np.zeros(n_agents, np.bool_)
+    keys = np.zeros((n_agents, 0), np.float32)  # the vector observation (none yet on the grid)
     used, tcb = team.cases.used, team.cases.tcb.present
     dcbrl = used.shape[1] > 0
     for _ in range(ev.episodes):
@@ -163,7 +164,7 @@ def evaluate_world(ev: Evaluation, env: EnvSpec, team: TeamState, phase: int, tr
                 sensed_mask_world(env, s.pos, phase, buf.allowed)
             elif p.safety == Safety.LEARNED:
                 buf.allowed[:] = True
-            act_world(p, team, obs, acting, u, buf)
+            act_world(p, team, obs, keys, acting, u, buf)
             if dcbrl:
                 for n in range(n_agents):
                     used[n, obs[n]] = False
@@ -193,6 +194,7 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
     moved = step_out(n_agents)
     buf = new_buffers(n_agents, n_actions, link.ring_payload.shape[2])
     obs, next_obs = np.empty(n_agents, np.int64), np.empty(n_agents, np.int64)
+    keys = np.zeros((n_agents, 0), np.float32)  # the vector observation (none yet on the grid)
     tr = Transition(obs, buf.actions, moved.rewards, next_obs, moved.absorbing, moved.hit)
     acting = np.zeros(n_agents, np.bool_)
     u_block, u_drop = np.empty((BLOCK, n_agents, N_UNIFORMS)), np.ones((n_agents, n_agents))
@@ -223,7 +225,7 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
             sensed_mask_world(env, s.pos, phase, buf.allowed)
         elif learned:
             buf.allowed[:] = True
-        act_world(p, team, obs, acting, u, buf)
+        act_world(p, team, obs, keys, acting, u, buf)
         # env step
         success, failure, truncated = step_world(env, s, buf.actions, phase, moved)
         observe_world(env, s.pos, phase, next_obs)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from dcbrl._jit import jit, jit_inline
-from dcbrl.arrays import Bool, F, I
+from dcbrl.arrays import F32, Bool, F, I
 from dcbrl.cbr.cycle import end_episode
 from dcbrl.cbr.reputation import gate_world
 from dcbrl.cbr.share import collect_world
@@ -52,9 +52,13 @@ def mask_hazards(p: LearnParams, team: TeamState, obs: I, allowed: Bool) -> None
 
 
 @jit_inline
-def act_world(p: LearnParams, team: TeamState, obs: I, acting: Bool, u: F, buf: StepBuffers
-              ) -> None:
+def act_world(p: LearnParams, team: TeamState, obs: I, keys: F32, acting: Bool, u: F,
+              buf: StepBuffers) -> None:
     """a^p of every agent into buf.actions (DCBRL: steps 1-2 of SPEC 4, else epsilon-greedy).
+
+    obs [N]: each agent's o^p as a table row (cell, feature index or tile); keys [N, D]: the
+    same observation as a vector (SPEC 6.5; D = 0 where the world gives none), which
+    similarity retrieval reads.
 
     The one place actions are chosen. With safety on, the caller has set buf.allowed (the
     sensed mask, `envs.grid.sensed_mask_world`, or all True) and learned hazards are masked

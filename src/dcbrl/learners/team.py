@@ -75,6 +75,7 @@ class Team:
                               empty_trust((b,), n_agents, slots))
         self.uniforms = UniformStream(generators, (n_agents, N_UNIFORMS))
         self._u = np.zeros((b, n_agents, N_UNIFORMS))
+        self._keys = np.zeros((n_agents, 0), np.float32)  # vector observations: none yet
         self._buf = StepBuffers(np.zeros((b, n_agents), np.int64), np.zeros((b, n_agents), bool),
                                 np.zeros((b, n_agents), bool), np.zeros((b, n_agents)),
                                 np.zeros((b, n_agents), bool),
@@ -95,8 +96,8 @@ class Team:
         self._buf.allowed[...] = (True if allowed is None or self.params.safety != "sensed"
                                   else allowed)
         for b in range(self.n_worlds):
-            act_world(self.kernel_params, world(self.team, b), obs[b], acting[b], self._u[b],
-                      world(self._buf, b))
+            act_world(self.kernel_params, world(self.team, b), obs[b], self._keys, acting[b],
+                      self._u[b], world(self._buf, b))
         return self._buf.actions.copy()
 
     def learn(self, obs: I, actions: I, rewards: F, next_obs: I, absorbing: Bool, acting: Bool,
