@@ -31,7 +31,7 @@ from numba.core import ir, types
 from numba.core.compiler import CompilerBase, DefaultPassBuilder
 from numba.core.compiler_machinery import FunctionPass, PassManager, register_pass
 from numba.core.ir_utils import build_definitions, replace_var_names
-from numba.core.typed_passes import NopythonTypeInference
+from numba.core.typed_passes import InlineOverloads, NopythonTypeInference
 
 Fn = TypeVar("Fn", bound=Callable[..., Any])
 
@@ -173,14 +173,32 @@ class HoistFieldReads(FunctionPass):
         return changed
 
 
+@register_pass(mutates_CFG=False, analysis_only=False)  # type: ignore[no-untyped-call]
+class ShareStructuresAgain(ShareStructures):
+    """`ShareStructures` once more after numba inlines ``overload(inline="always")`` bodies
+    (`dcbrl.envs.world`'s per-world dispatch), which arrive with their own tuple copies."""
+
+    _name = "dcbrl_share_structures_again"
+
+
+@register_pass(mutates_CFG=False, analysis_only=False)  # type: ignore[no-untyped-call]
+class HoistFieldReadsAgain(HoistFieldReads):
+    """`HoistFieldReads` once more after the inlined overload bodies (as above)."""
+
+    _name = "dcbrl_hoist_field_reads_again"
+
+
 class _Compiler(CompilerBase):
-    """numba's nopython pipeline with `ShareStructures` and `HoistFieldReads` after typing."""
+    """numba's nopython pipeline with `ShareStructures` and `HoistFieldReads` after typing,
+    and again after the inlining of overloads."""
 
     def define_pipelines(self) -> list[PassManager]:
         pm: PassManager = DefaultPassBuilder.define_nopython_pipeline(  # type: ignore[no-untyped-call]
             self.state)
         pm.add_pass_after(HoistFieldReads, NopythonTypeInference)  # type: ignore[no-untyped-call]
         pm.add_pass_after(ShareStructures, NopythonTypeInference)  # type: ignore[no-untyped-call]
+        pm.add_pass_after(HoistFieldReadsAgain, InlineOverloads)  # type: ignore[no-untyped-call]
+        pm.add_pass_after(ShareStructuresAgain, InlineOverloads)  # type: ignore[no-untyped-call]
         pm.finalize()  # type: ignore[no-untyped-call]
         return [pm]
 

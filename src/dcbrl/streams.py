@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 #: Sub-streams spawned from each run's seed, by purpose; a new purpose appends, never reorders.
-PURPOSES = ("learner", "channel", "evaluation", "faults")
+PURPOSES = ("learner", "channel", "evaluation", "faults", "env")
 
 
 def world_generators(seeds: Sequence[int], purpose: str) -> list[np.random.Generator]:

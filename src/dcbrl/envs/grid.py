@@ -25,8 +25,8 @@ from typing import NamedTuple
 import numpy as np
 
 from dcbrl._jit import jit, jit_inline
-from dcbrl.arrays import Bool, F, I
-from dcbrl.envs.features import agent_code
+from dcbrl.arrays import F32, Bool, F, I
+from dcbrl.envs.features import agent_code, encode_agent
 from dcbrl.envs.scenario import MOVES, Scenario
 
 
@@ -100,6 +100,27 @@ def observe_world(env: EnvSpec, pos: I, phase: int, obs: I) -> None:
     codes = env.codes
     for n in range(pos.shape[0]):
         obs[n] = pos[n] if codes.shape[1] == 0 else pos[n] * 256 + codes[phase, pos[n]]
+
+
+@jit_inline
+def observe_keys_world(env: EnvSpec, pos: I, phase: int, obs: I, keys: F32) -> None:
+    """`observe_world` into obs [N], and with keys [N, D] of D > 0 (``observation =
+    "features"``) each agent's feature vector as float32 (`dcbrl.envs.features.encode_agent`):
+    the vector o^p that similarity RETRIEVE reads (SPEC 6.5)."""
+    observe_world(env, pos, phase, obs)
+    if keys.shape[1] > 0:
+        for n in range(pos.shape[0]):
+            encode_agent(pos[n], env.targets[n], env.obstacles, phase, env.height, env.width,
+                         env.feature_max_distance, keys[n])
+
+
+@jit
+def new_world_state(env: EnvSpec) -> WorldState:
+    """A world's episode state at its starts (episode 0)."""
+    n_agents = env.starts.shape[0]
+    return WorldState(env.starts.copy(), np.zeros(n_agents, np.bool_),
+                      np.zeros(env.target_cells.shape[0], np.bool_), np.zeros(1, np.int64),
+                      np.zeros(1, np.int64), np.zeros(n_agents), np.zeros(n_agents, np.int64))
 
 
 @jit_inline

@@ -42,6 +42,7 @@ from __future__ import annotations
 import math
 import tomllib
 from collections import deque
+from collections.abc import Sequence
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
@@ -573,9 +574,11 @@ def preset_names(package: str = "dcbrl.envs") -> list[str]:
 def read_scenario_toml(
     name_or_path: str | Path, package: str = "dcbrl.envs",
     error: type[InputError] = ScenarioError, what: str = "scenario file",
+    also: Sequence[str] = (),
 ) -> dict[str, Any]:
     """The TOML mapping of a preset of `package` by name, or of a scenario file by path (checked
-    by `dcbrl.limits.read_text_file`); `error` with a message naming the problem otherwise."""
+    by `dcbrl.limits.read_text_file`); `error` with a message naming the problem otherwise
+    (`also`: more preset names for its hint, another world's)."""
     source = str(name_or_path)
     presets = preset_names(package)
     if isinstance(name_or_path, str) and name_or_path in presets:
@@ -584,7 +587,7 @@ def read_scenario_toml(
         try:
             text = read_text_file(name_or_path, what)
         except InputError as err:
-            hint = f", and not a preset (presets: {', '.join(presets)})"
+            hint = f", and not a preset (presets: {', '.join([*presets, *also])})"
             missing = str(err).endswith(f"no such {what}")
             raise error(f"{err}{hint if missing else ''}") from None
     try:

@@ -28,7 +28,9 @@ from pydantic import (
 )
 
 from dcbrl.comms.channel import ChannelConfig
-from dcbrl.envs.scenario import Scenario, ScenarioError, load_scenario
+from dcbrl.envs.resolve import AnyScenario, load_any_scenario
+from dcbrl.envs.rover.scenario import RoverScenario
+from dcbrl.envs.scenario import ScenarioError
 from dcbrl.errors import InputError
 from dcbrl.experiments.faults import FaultSpec, check_faults, fault_triples
 from dcbrl.experiments.records import EvalSchedule
@@ -107,7 +109,9 @@ class ExperimentConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     name: Annotated[str, Field(max_length=200)] = "experiment"
-    scenario: str = Field("paper", description="preset name or path to a scenario TOML")
+    scenario: str = Field(
+        "paper", description="preset name (grid or rover) or path to a scenario TOML"
+    )
     seeds: Annotated[int | list[int], PlainValidator(_seeds)] = Field(
         30, description="a count N (seeds 0..N-1) or an explicit list of seeds"
     )
@@ -127,7 +131,8 @@ class ExperimentConfig(BaseModel):
         5, description="greedy evaluation episodes each time (0: no evaluation)"
     )
     save_teams: Annotated[int, Field(ge=0, le=MAX_SEEDS)] = Field(
-        1, description="save the trained teams of the first k seeds of each variant"
+        1, description="save the trained teams of the first k seeds of each variant (rover "
+        "scenarios: 0, the only value allowed yet)"
     )
     channel: dict[str, Scalar | list[Scalar]] = Field(default_factory=dict)
     faults: list[FaultSpec] = Field(default_factory=list, description="faulty senders [SPEC 6.4]")
@@ -194,7 +199,7 @@ class Plan:
     """A validated experiment, resolved: its scenario, variants, runs and identity hash."""
 
     config: ExperimentConfig
-    scenario: Scenario
+    scenario: AnyScenario
     episodes: int
     evaluation: EvalSchedule | None
     variants: list[Variant]
@@ -230,9 +235,16 @@ def plan(config: ExperimentConfig, base_dir: Path | None = None) -> Plan:
         check_path_text(config.scenario, "scenario")
         if base_dir is not None and (base_dir / config.scenario).exists():
             scenario_ref = base_dir / config.scenario
-        scenario = load_scenario(scenario_ref)
+        scenario = load_any_scenario(scenario_ref)
     except ScenarioError as err:
         raise ConfigError(f"scenario: {err}") from None
+    if isinstance(scenario, RoverScenario):  # no team files for rovers yet: default 0
+        if "save_teams" in config.model_fields_set and config.save_teams > 0:
+            raise ConfigError(
+                f"save_teams = {config.save_teams}: team files of rover scenarios "
+                f"({scenario.name!r}) are not supported yet; set save_teams = 0 or leave it out"
+            )
+        config = config.model_copy(update={"save_teams": 0})
     episodes = config.episodes or scenario.total_episodes
     try:
         check_faults(config.faults, scenario.n_agents)
@@ -307,7 +319,7 @@ def plan(config: ExperimentConfig, base_dir: Path | None = None) -> Plan:
     )
 
 
-def _run_id(v: Variant, seed: int, episodes: int, scenario: Scenario,
+def _run_id(v: Variant, seed: int, episodes: int, scenario: AnyScenario,
             evaluation: list[int] | None, faults: tuple[Any, ...] = ()) -> str:
     """A stable hash of everything that determines the run's records (its evaluations too;
     the faults, SPEC 6.4, only when there are any, so run ids without faults are unchanged)."""

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dcbrl.comms.channel import ChannelConfig
-from dcbrl.envs.scenario import Scenario
+from dcbrl.envs.resolve import parse_any_scenario
 from dcbrl.experiments.loop import train
 from dcbrl.experiments.records import EvalSchedule
 from dcbrl.learners import make_params
@@ -68,7 +68,7 @@ def run_job(job: Job, progress: Callable[[int], None] | None = None) -> JobResul
 
     try:
         result = train(
-            Scenario.model_validate(job.scenario),
+            parse_any_scenario(job.scenario, "job scenario"),
             job.algorithm,
             make_params(job.algorithm, job.params),
             list(job.seeds),

@@ -36,19 +36,26 @@ from dcbrl.comms.channel import (
 )
 from dcbrl.comms.faults import FaultTable, corrupt_world, fault_table
 from dcbrl.comms.messages import HAZARD
-from dcbrl.envs.grid import (
-    EnvSpec,
-    GridWorlds,
-    WorldState,
-    observe_world,
+from dcbrl.envs.grid import step_out
+from dcbrl.envs.resolve import AnyScenario
+from dcbrl.envs.rover.kernels import RoverSpec
+from dcbrl.envs.world import (
+    Spec,
+    channel_width,
+    draws,
+    key_dim,
+    n_actions,
+    n_observations,
+    new_state,
+    observe,
     phase_of,
-    reset_world,
-    sensed_mask_world,
+    positions,
+    reset,
+    sensed_mask,
     share_targets,
-    step_out,
-    step_world,
+    step,
+    world_spec,
 )
-from dcbrl.envs.scenario import Scenario
 from dcbrl.experiments.records import EpisodeRecords, EvalRecords, EvalSchedule
 from dcbrl.learners import Learner, make_learner
 from dcbrl.learners.base import (
@@ -119,15 +126,6 @@ class TrainResult:
 
 
 @jit
-def new_state(env: EnvSpec) -> WorldState:
-    """A world's episode state at its starts (episode 0)."""
-    n_agents = env.starts.shape[0]
-    return WorldState(env.starts.copy(), np.zeros(n_agents, np.bool_),
-                      np.zeros(env.target_cells.shape[0], np.bool_), np.zeros(1, np.int64),
-                      np.zeros(1, np.int64), np.zeros(n_agents), np.zeros(n_agents, np.int64))
-
-
-@jit
 def new_buffers(n_agents: int, n_actions: int, fields: int) -> StepBuffers:
     """Zeroed step buffers of one world (every move allowed)."""
     return StepBuffers(np.zeros(n_agents, np.int64), np.zeros(n_agents, np.bool_),
@@ -138,30 +136,32 @@ def new_buffers(n_agents: int, n_actions: int, fields: int) -> StepBuffers:
 
 
 @jit
-def evaluate_world(ev: Evaluation, env: EnvSpec, team: TeamState, phase: int, trained: int,
+def evaluate_world(ev: Evaluation, env: Spec, team: TeamState, phase: int, trained: int,
                    k: int) -> int:
     """Greedy evaluation episodes (SPEC 6.1) after `trained` training episodes, in `phase`,
     into ev.records from row k; returns the next row. Only `act_world` runs: nothing is learned,
     sent or merged, and the marks a choice leaves (the CB case used, the TCB case) are cleared
-    after each step, so the team state is what it was."""
+    after each step, so the team state is what it was. The world's own draws (the rover's slip)
+    come from ev.rng after each step's uniforms."""
     p = ev.p
-    n_agents, n_actions = env.starts.shape[0], env.next_cell.shape[1]
+    n_agents = env.starts.shape[0]
     s, moved = new_state(env), step_out(n_agents)
-    buf = new_buffers(n_agents, n_actions, 1)
+    buf = new_buffers(n_agents, n_actions(env), 1)
     obs, acting = np.empty(n_agents, np.int64), np.zeros(n_agents, np.bool_)
-    keys = np.zeros((n_agents, 0), np.float32)  # the vector observation (none yet on the grid)
+    keys = np.zeros((n_agents, key_dim(env)), np.float32)  # o^p as a vector (SPEC 6.5)
     used, tcb = team.cases.used, team.cases.tcb.present
     dcbrl = used.shape[1] > 0
     for _ in range(ev.episodes):
-        reset_world(env, s)
+        reset(env, s)
         done = False
         while not done:
-            observe_world(env, s.pos, phase, obs)
+            observe(env, s, phase, obs, keys)
             u = ev.rng.random((n_agents, N_UNIFORMS))
+            noise = draws(env, ev.rng, 1, n_agents)[0]
             for n in range(n_agents):
                 acting[n] = not s.at_target[n]
             if p.safety == Safety.SENSED:
-                sensed_mask_world(env, s.pos, phase, buf.allowed)
+                sensed_mask(env, s, phase, buf.allowed)
             elif p.safety == Safety.LEARNED:
                 buf.allowed[:] = True
             act_world(p, team, obs, keys, acting, u, buf)
@@ -169,7 +169,7 @@ def evaluate_world(ev: Evaluation, env: EnvSpec, team: TeamState, phase: int, tr
                 for n in range(n_agents):
                     used[n, obs[n]] = False
                     tcb[n, obs[n]] = False
-            success, failure, truncated = step_world(env, s, buf.actions, phase, moved)
+            success, failure, truncated = step(env, s, buf.actions, phase, moved, noise)
             done = success or failure or truncated
         ev.records.episode[k] = trained
         ev.records.phase[k] = phase
@@ -182,19 +182,23 @@ def evaluate_world(ev: Evaluation, env: EnvSpec, team: TeamState, phase: int, tr
 
 @jit_nogil
 def run_world(p: LearnParams, learner_rng: np.random.Generator,
-              channel_rng: np.random.Generator, env: EnvSpec, team: TeamState, link: Link,
+              channel_rng: np.random.Generator, env: Spec, team: TeamState, link: Link,
               hazard_link: Link, records: Records, ev: Evaluation, faults: FaultTable,
-              fault_rng: np.random.Generator) -> None:
+              fault_rng: np.random.Generator, env_rng: np.random.Generator) -> None:
     """Play all the episodes of one world, updating its team state and filling its records
     (and, every ev.every episodes, its greedy evaluation records); `faults` rewrites what the
-    faulty senders send, from `fault_rng` (SPEC 6.4), in training episodes only."""
-    n_agents, n_actions = env.starts.shape[0], env.next_cell.shape[1]
+    faulty senders send, from `fault_rng` (SPEC 6.4), in training episodes only. `env` is a
+    grid or rover world (`dcbrl.envs.world`); its own draws (the rover's slip) come from
+    `env_rng`, one step's worth per step whatever the agents do."""
+    n_agents = env.starts.shape[0]
     n_episodes = records.success.shape[0]
     s = new_state(env)
     moved = step_out(n_agents)
-    buf = new_buffers(n_agents, n_actions, link.ring_payload.shape[2])
+    buf = new_buffers(n_agents, n_actions(env), link.ring_payload.shape[2])
     obs, next_obs = np.empty(n_agents, np.int64), np.empty(n_agents, np.int64)
-    keys = np.zeros((n_agents, 0), np.float32)  # the vector observation (none yet on the grid)
+    # o^p as a vector [N, D] (SPEC 6.5; D = 0: the world gives none), at s and at s'
+    keys = np.zeros((n_agents, key_dim(env)), np.float32)
+    next_keys = keys.copy()
     tr = Transition(obs, buf.actions, moved.rewards, next_obs, moved.absorbing, moved.hit)
     acting = np.zeros(n_agents, np.bool_)
     u_block, u_drop = np.empty((BLOCK, n_agents, N_UNIFORMS)), np.ones((n_agents, n_agents))
@@ -209,10 +213,13 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
     message_bytes, hits, k_eval = 0, 0, 0
     phase = phase_of(env, episode)
     at_target = s.at_target
-    observe_world(env, s.pos, phase, obs)
+    noise_block = draws(env, env_rng, BLOCK, n_agents)
+    observe(env, s, phase, obs, keys)
     while True:
         if t % BLOCK == 0:  # the world's uniforms, 4 per agent and step, used or not
             u_block = learner_rng.random((BLOCK, n_agents, N_UNIFORMS))
+            if t > 0:  # the world's own draws (none on the grid)
+                noise_block = draws(env, env_rng, BLOCK, n_agents)
             if link.drop > 0:
                 drop_block = channel_rng.random((BLOCK, n_agents, n_agents))
                 if learned:  # the hazards' own drops, after the knowledge messages' block
@@ -222,13 +229,14 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         for n in range(n_agents):
             acting[n] = not at_target[n]
         if p.safety == Safety.SENSED:
-            sensed_mask_world(env, s.pos, phase, buf.allowed)
+            sensed_mask(env, s, phase, buf.allowed)
         elif learned:
             buf.allowed[:] = True
         act_world(p, team, obs, keys, acting, u, buf)
         # env step
-        success, failure, truncated = step_world(env, s, buf.actions, phase, moved)
-        observe_world(env, s.pos, phase, next_obs)
+        success, failure, truncated = step(env, s, buf.actions, phase, moved,
+                                           noise_block[t % BLOCK])
+        observe(env, s, phase, next_obs, next_keys)
         # learn, and who sends
         learn_world(p, team, tr, moved.acting, u, buf)
         corrupt_world(faults, episode, p.algorithm == Algorithm.DCBRL, buf.send, buf.message,
@@ -237,13 +245,14 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         if link.drop > 0:
             u_drop = drop_block[t % BLOCK]
             hazard_drop = hazard_drop_block[t % BLOCK]
-        sent, _ = send_world(link, t + link.delay, buf.send, buf.message, s.pos, u_drop)
+        where = positions(env, s)
+        sent, _ = send_world(link, t + link.delay, buf.send, buf.message, where, u_drop)
         messages += sent
         message_bytes += sent * link.message_bytes
         deliver_world(link, t, received, payload)
         if learned:  # hazards: a message kind of its own, to every agent
             sent, _ = send_world(hazard_link, t + link.delay, buf.hazard_send,
-                                 buf.hazard_message, s.pos, hazard_drop)
+                                 buf.hazard_message, where, hazard_drop)
             messages += sent
             message_bytes += sent * hazard_link.message_bytes
             deliver_world(hazard_link, t, hazard_received, hazard_payload)
@@ -252,6 +261,7 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         receive_world(p, team, received, payload)
         if not (success or failure or truncated):
             obs[:] = next_obs
+            keys[:] = next_keys
             continue
         # the episode's end: what is still in flight arrives first (SPEC 2)
         for k in range(link.delay):
@@ -279,13 +289,13 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         if episode >= n_episodes:
             return
         s.episode[0] = episode
-        reset_world(env, s)
+        reset(env, s)
         phase = phase_of(env, episode)
-        observe_world(env, s.pos, phase, obs)
+        observe(env, s, phase, obs, keys)
 
 
 def train(
-    scenario: Scenario,
+    scenario: AnyScenario,
     algorithm: str,
     params: LearnerParams,
     seeds: Sequence[int],
@@ -304,13 +314,15 @@ def train(
     `dcbrl.learners.io.carry_state`), instead of empty tables. `faults`: (agents, kind, start)
     of the faulty senders (SPEC 6.4, `dcbrl.comms.faults`). The worlds run on `threads`
     threads (None: one per CPU core), with identical results; the default 1 leaves the cores to
-    a runner's worker processes (each already one per core)."""
+    a runner's worker processes (each already one per core). `scenario` is a grid `Scenario`
+    or a `RoverScenario` (`dcbrl.envs.world`); the rover's slip draws come from each seed's
+    "env" stream."""
     seeds = list(seeds)
     n_worlds, n_agents = len(seeds), scenario.n_agents
     n_episodes = episodes if episodes is not None else scenario.total_episodes
     cfg = channel or ChannelConfig()
-    env = GridWorlds(scenario, 1).spec  # the scenario's lookup tables
-    learner = make_learner(algorithm, params, n_agents, scenario.n_observations,
+    env = world_spec(scenario)  # the scenario's lookup tables
+    learner = make_learner(algorithm, params, n_agents, n_observations(scenario),
                            scenario.n_actions, world_generators(seeds, "learner"))
     if init is not None:
         carry_state(init, learner)
@@ -325,15 +337,19 @@ def train(
     peers = scope_peers(share_targets(env, params.share_scope), n_agents)
     table = fault_table(n_agents, faults)
     fault_rngs = world_generators(seeds, "faults")
+    # the world's own draws (rover slip); the grid draws none, so its argument stays idle
+    env_rngs = world_generators(seeds, "env") if isinstance(env, RoverSpec) else learner_rngs
+    width = channel_width(scenario)
 
     def play(b: int) -> None:
-        link = make_link(cfg, learner.message, n_agents, scenario.width, peers)
-        hazard_link = make_link(cfg, HAZARD, n_agents, scenario.width)
+        link = make_link(cfg, learner.message, n_agents, width, peers)
+        hazard_link = make_link(cfg, HAZARD, n_agents, width)
         records = Records(**{f.name: getattr(rec, f.name)[b] for f in fields(rec)})
         ev = Evaluation(schedule.every, schedule.episodes, p_eval, eval_rngs[b],
                         EvalRecs(**{f.name: getattr(evals, f.name)[b] for f in fields(evals)}))
         run_world(learner.kernel_params, learner_rngs[b], channel_rngs[b], env,
-                  world(learner.team, b), link, hazard_link, records, ev, table, fault_rngs[b])
+                  world(learner.team, b), link, hazard_link, records, ev, table, fault_rngs[b],
+                  env_rngs[b])
 
     # run_world releases the GIL, so worlds run on parallel threads; each writes only its own
     # slices and draws only from its own generators, so the results do not depend on `threads`

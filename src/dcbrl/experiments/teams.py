@@ -6,6 +6,7 @@ import json
 from collections.abc import Callable
 from pathlib import Path
 
+from dcbrl.envs.scenario import Scenario
 from dcbrl.experiments.config import Plan
 from dcbrl.experiments.jobs import Job, JobResult
 
@@ -24,6 +25,7 @@ def team_saver(plan: Plan, out_dir: Path) -> Callable[[Job, int, JobResult], Non
     from dcbrl.streams import world_generators
 
     sc = plan.scenario
+    assert isinstance(sc, Scenario), "config.plan refuses save_teams on rover scenarios"
 
     def save(job: Job, seed: int, result: JobResult) -> None:
         """Rebuild a one-world team from the job's arrays and write it."""

@@ -23,8 +23,9 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from dcbrl._jit import jit
+from dcbrl.comms.channel import ChannelConfig
 from dcbrl.envs.scenario import ScenarioError, preset_names, read_scenario_toml
-from dcbrl.limits import describe
+from dcbrl.limits import check_channel, describe
 
 #: Documented limits (docs/rover.md) [ours]: they bound the kernels' arrays and validation time.
 MAX_ROVERS = 64
@@ -137,6 +138,17 @@ class RoverScenario(_Model):
     phases: Annotated[list[Phase], Field(min_length=1, max_length=MAX_PHASES)]
     dynamics: Dynamics = Dynamics()
     rewards: Rewards = Rewards()
+    #: Default channel of experiments on this scenario, as the grid's (None: an ideal channel);
+    #: ``range`` is measured between the rovers' unit cells (`dcbrl.envs.rover.kernels`).
+    channel: ChannelConfig | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _strict_channel(cls, data: Any) -> Any:
+        """The channel fields strictly and within the limits (`dcbrl.limits.check_channel`)."""
+        if isinstance(data, dict):
+            check_channel(data.get("channel"))
+        return data
 
     def __eq__(self, other: object) -> bool:
         """Equal when every field is (the cached arrays are not compared)."""
@@ -157,6 +169,21 @@ class RoverScenario(_Model):
     @property
     def total_episodes(self) -> int:
         return sum(p.episodes for p in self.phases)
+
+    @property
+    def n_observations(self) -> int:
+        """Rows of a Q-table over o^p in the compiled loop: the tiles of the default coder
+        (`tiles.position_coder`, one tile per stride over the position)."""
+        from dcbrl.envs.rover.tiles import position_coder
+
+        return position_coder(self).n_rows
+
+    def shortest_paths(self) -> list[list[int | None]]:
+        """Each rover's validation path to its own target in strides, per phase [P][N]
+        (`reachability`, rounded up): the counterpart of the grid's BFS moves, an estimate of
+        the fewest steps (the 4-connected path is longer than the straight line)."""
+        stride = self.dynamics.stride
+        return [[math.ceil(d / stride - 1e-9) for d in row] for row in self.reachability()]
 
     @property
     def phase_starts(self) -> list[int]:

@@ -1,0 +1,47 @@
+"""The grid's side of the loop's world interface (`dcbrl.envs.world`): keys with features."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dcbrl.envs.features import N_FEATURES
+from dcbrl.envs.grid import GridWorlds
+from dcbrl.envs.scenario import load_scenario, parse_scenario, read_scenario_toml
+from dcbrl.envs.world import key_bounds, key_dim, new_state, observe, world_spec
+
+
+def features_scenario():  # type: ignore[no-untyped-def]
+    data = read_scenario_toml("mars-crater")
+    data.setdefault("options", {})["observation"] = "features"
+    return parse_scenario(data)
+
+
+def test_keys_are_the_feature_vectors_and_obs_their_index() -> None:
+    """With observation = "features": keys [N, 11] float32 are each agent's feature vector
+    (FeatureLayout.encode), obs its exact index; the bounds are the features' ranges."""
+    sc = features_scenario()
+    spec = world_spec(sc)
+    assert key_dim(spec) == N_FEATURES
+    worlds = GridWorlds(sc, 1)
+    layout = sc.feature_layout
+    assert layout is not None
+    rng = np.random.default_rng(1)
+    s = new_state(spec)
+    n = sc.n_agents
+    obs, keys = np.empty(n, np.int64), np.zeros((n, N_FEATURES), np.float32)
+    low, high = key_bounds(sc)
+    for phase in range(len(sc.phases)):
+        s.pos[:] = rng.integers(0, sc.n_cells, n)
+        observe(spec, s, phase, obs, keys)
+        vec = layout.encode(s.pos, worlds.targets, worlds.obstacles, phase)
+        assert np.array_equal(keys, vec.astype(np.float32))
+        assert np.array_equal(obs, layout.index(vec))
+        assert (keys >= low).all() and (keys <= high).all()
+
+
+def test_cells_give_no_keys() -> None:
+    sc = load_scenario("paper")
+    spec = world_spec(sc)
+    assert key_dim(spec) == 0
+    low, high = key_bounds(sc)
+    assert low.shape == high.shape == (0,)
