@@ -87,9 +87,9 @@ class _Fixed:
 
 
 def test_sensed_mask_is_safe_headings_of_the_observation(crater: RoverScenario) -> None:
-    """Heading k allowed iff its range reading exceeds one stride (safe_headings) and, where the
-    plane's edge clips the stride, its end is clear; when none is, the longest readings stay
-    allowed. Positions uniform on the plane (near craters, the band and the edges)."""
+    """Heading k allowed iff its range reading exceeds one stride (safe_headings) and its
+    slip-free stride, clipped to the plane, ends clear (the edge slides some strides off their
+    ray); when none is, the longest readings stay allowed. Positions uniform on the plane."""
     spec = world_spec(crater)
     n = crater.n_agents
     s = new_state(spec)
@@ -106,10 +106,8 @@ def test_sensed_mask_is_safe_headings_of_the_observation(crater: RoverScenario) 
         for i in range(n):
             expected = safe[i].copy()
             for k in np.flatnonzero(safe[i]):
-                raw = s.pos[i] + HEADINGS[k]
-                end = np.clip(raw, 0.0, 32.0)
-                if (end != raw).any() and in_hazard(end[0], end[1], 0, spec.craters,
-                                                    spec.storm, spec.storm_count):
+                end = np.clip(s.pos[i] + HEADINGS[k], 0.0, 32.0)
+                if in_hazard(end[0], end[1], 0, spec.craters, spec.storm, spec.storm_count):
                     expected[k] = False
                     edges += 1
             if not expected.any():

@@ -11,10 +11,11 @@ with the scenario's arrays gathered in a `RoverSpec` and one world's episode sta
   component within the Box bounds ``OBS_LOW``..``OBS_HIGH`` (so `cbr.similarity.range_weights`
   of those bounds weighs each component's full range 1);
 - safety "sensed": heading k is masked when the range finder along it reads no more than one
-  stride (`dynamics.safe_headings`), or when the plane's edge clips its slip-free stride to an
-  end inside a hazard (the band reaches the edges); when every heading is masked so, those with
-  the longest reading stay allowed [ours], so an allowed action always exists. Without slip no
-  allowed move enters a hazard; with slip it is a filter, not a guarantee;
+  stride (`dynamics.safe_headings`), or when its slip-free stride, clipped to the plane, ends
+  in a hazard all the same (the plane's edge slides a stride off its ray; a ray grazes a
+  corner); when every heading is masked so, those with the longest reading stay allowed
+  [ours], so an allowed action always exists. Without slip no allowed move enters a hazard;
+  with slip it is a filter, not a guarantee;
 - the channel's ``range``: rovers are placed on the unit cells of the plane (cell
   ``floor(y) * ceil(width) + floor(x)``) and the link measures Manhattan distance between cells
   [ours], the grid's rule on a grid of one-unit cells.
@@ -174,9 +175,10 @@ def observe_state(env: RoverSpec, s: RoverState, phase: int, obs: I, keys: F32) 
 @jit_inline
 def sensed_mask_state(env: RoverSpec, s: RoverState, phase: int, allowed: Bool) -> None:
     """Safety "sensed" (issue 16): allowed [N, 8] is False for each heading whose range finder
-    in o^p (s.vec) reads at most one stride, and for a heading whose slip-free stride the
-    plane's edge clips (the move slides along the edge, off the ray) to an end in a hazard
-    [ours]; if that masks every heading, the headings with the longest reading stay allowed."""
+    in o^p (s.vec) reads at most one stride, and for one whose slip-free stride, clipped to the
+    plane, ends in a hazard all the same [ours]: a stride the plane's edge slides off its ray, or
+    a ray that grazes a hazard's corner or closed edge (a tie in float arithmetic). If that masks
+    every heading, the headings with the longest reading stay allowed."""
     vec, pos, headings, limit = s.vec, s.pos, env.headings, env.stride / env.sensor_range
     for n in range(vec.shape[0]):
         longest = 0.0
@@ -185,13 +187,10 @@ def sensed_mask_state(env: RoverSpec, s: RoverState, phase: int, allowed: Bool) 
         for k in range(N_HEADINGS):
             r = vec[n, 2 + k]
             ok = r > limit
-            if ok:
-                x = pos[n, 0] + env.stride * headings[k, 0]
-                y = pos[n, 1] + env.stride * headings[k, 1]
-                cx, cy = min(max(x, 0.0), env.width), min(max(y, 0.0), env.height)
-                if (cx != x or cy != y) and in_hazard(cx, cy, phase, env.craters, env.storm,
-                                                      env.storm_count):
-                    ok = False
+            if ok:  # the slip-free stride's end (clipped to the plane) must be clear too
+                x = min(max(pos[n, 0] + env.stride * headings[k, 0], 0.0), env.width)
+                y = min(max(pos[n, 1] + env.stride * headings[k, 1], 0.0), env.height)
+                ok = not in_hazard(x, y, phase, env.craters, env.storm, env.storm_count)
             allowed[n, k] = ok or (longest <= limit and r == longest)
 
 
