@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import os
 import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import _Compiler
+from dcbrl._jit import NOT_IN_KERNELS, PACKAGE, PackageCacheLocator, _Compiler
 
 
 class Three(NamedTuple):
@@ -56,3 +61,52 @@ def test_inlined_kernels_share_the_callers_tuples_with_the_same_result() -> None
     expected = sum(_inner(Three(np.arange(3.0), np.ones(3), np.ones(2)), i % 3) for i in range(7))
     assert shared == plain == expected
     assert shared_increfs < plain_increfs
+
+
+def _python(code: str, path: Path, **env: str) -> str:
+    """Run `code` in a fresh interpreter with the package at `path` first; its stdout."""
+    environ = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    environ.update(PYTHONPATH=str(path), **env)
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=environ, timeout=120, check=True)
+    return done.stdout.strip()
+
+
+def test_no_kernel_module_imports_a_module_left_out_of_the_cache_key() -> None:
+    kernels = [
+        ".".join(p.relative_to(PACKAGE.parent).with_suffix("").parts).removesuffix(".__init__")
+        for p in sorted(PACKAGE.rglob("*.py"))
+        if re.search(r"^(from|import) (numba|dcbrl\._jit)", p.read_text(), re.M)
+    ]
+    assert "dcbrl.experiments.loop" in kernels
+    code = ("import importlib, sys\n"
+            f"for m in {kernels!r}: importlib.import_module(m)\n"
+            "print(' '.join(sorted(m for m in sys.modules if m.startswith('dcbrl.'))))")
+    loaded = set(_python(code, PACKAGE.parent).split())
+    left_out = {"dcbrl." + name.removesuffix(".py").replace("/", ".") for name in NOT_IN_KERNELS}
+    assert "dcbrl.experiments.loop" in loaded
+    assert not loaded & left_out
+
+
+def test_the_cache_folder_depends_on_the_kernel_sources_not_on_where_they_are(
+    tmp_path: Path,
+) -> None:
+    code = "import dcbrl._jit, numba; print(numba.config.CACHE_DIR)"
+    env = {"DCBRL_CACHE_DIR": str(tmp_path / "cache")}
+    here = _python(code, PACKAGE.parent, **env)
+    copy = tmp_path / "checkout"
+    shutil.copytree(PACKAGE, copy / "dcbrl", ignore=shutil.ignore_patterns("__pycache__"))
+    assert _python(code, copy, **env) == here  # another checkout: the same cache
+    (copy / "dcbrl" / "experiments" / "report.py").write_text("# edited\n", encoding="utf-8")
+    assert _python(code, copy, **env) == here  # not a kernel source
+    loop = copy / "dcbrl" / "experiments" / "loop.py"
+    loop.write_text(loop.read_text(encoding="utf-8") + "\n# edited\n", encoding="utf-8")
+    assert _python(code, copy, **env) != here  # a kernel source: a fresh cache
+
+
+def test_kernels_are_cached_by_their_path_in_the_package() -> None:
+    from dcbrl.learners import tabular
+
+    kernel: Any = tabular.row_max
+    path = PackageCacheLocator.from_function(kernel.py_func, tabular.__file__).get_cache_path()
+    assert Path(path) == Path(numba.config.CACHE_DIR) / "dcbrl-learners"

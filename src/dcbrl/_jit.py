@@ -1,11 +1,14 @@
 """Typed wrappers around numba's decorators: compiled kernels that keep their Python signatures.
 
 Kernels are cached on disk, so each compiles once per machine and type signature (the first
-run of a fresh install pays about 15 s of compilation, measured on 2 cores). numba checks a
-cached kernel against its own source file only, not against the kernels it calls; so the
-cache lives in a folder named by a hash of all of dcbrl's sources, and any change of any source
-starts a fresh cache. The folder is ``$DCBRL_CACHE_DIR``, else ``$XDG_CACHE_HOME/dcbrl`` or
-``~/.cache/dcbrl``, else the temp dir.
+run of a fresh install pays the compilation; README, "First run"). numba checks a cached kernel
+against its own source file only, not against the kernels it calls; so the cache lives in a
+folder named by a hash of the sources the kernels are built from (every source but the
+command line's and the experiment plumbing's, `NOT_IN_KERNELS`), and any change of one of them
+starts a fresh cache. Inside it a kernel is found by its module's path in the package
+(`PackageCacheLocator`), so another checkout of the same sources reuses the cache. The folder
+is ``$DCBRL_CACHE_DIR``, else ``$XDG_CACHE_HOME/dcbrl`` or ``~/.cache/dcbrl``, else the temp
+dir; ``$NUMBA_CACHE_DIR``, when set, is used as it is (numba's own layout).
 
 Every kernel compiles with numba's nopython pipeline plus two passes after type inference
 (`ShareStructures`, `HoistFieldReads`), so that the per-step kernels can take NamedTuples
@@ -19,7 +22,9 @@ passed on): index in place (``q[n, o, a]``, pass the array and n) in per-step co
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import inspect
 import os
 import tempfile
 from collections.abc import Callable
@@ -27,19 +32,36 @@ from pathlib import Path
 from typing import Any, TypeVar, cast
 
 import numba
-from numba.core import ir, types
+from numba.core import ir, sigutils, types
+from numba.core.caching import CacheImpl, UserProvidedCacheLocator
 from numba.core.compiler import CompilerBase, DefaultPassBuilder
 from numba.core.compiler_machinery import FunctionPass, PassManager, register_pass
 from numba.core.ir_utils import build_definitions, replace_var_names
 from numba.core.typed_passes import NopythonTypeInference
+from numba.extending import overload
 
 Fn = TypeVar("Fn", bound=Callable[..., Any])
 
 
+#: The package's folder: the root of the paths that name its kernels in the cache.
+PACKAGE = Path(__file__).resolve().parent
+#: Modules no kernel module imports (`tests/test_jit.py` checks it): the command line and the
+#: experiment plumbing (store, report, figures, backends). Left out of the cache's key, so that
+#: editing them does not recompile the kernels; every other source is in the key.
+NOT_IN_KERNELS = (
+    "cli.py", "experiments/backends.py", "experiments/jobs.py", "experiments/plots.py",
+    "experiments/report.py", "experiments/runner.py", "experiments/stats.py",
+    "experiments/store.py",
+)
+
+
 def _cache_dir() -> str:
+    """The folder of the kernels' cache, named by a hash of the sources they are built from."""
     digest = hashlib.sha256()
-    for path in sorted(Path(__file__).parent.rglob("*.py")):
-        digest.update(path.read_bytes())
+    for path in sorted(PACKAGE.rglob("*.py")):
+        name = path.relative_to(PACKAGE).as_posix()
+        if name not in NOT_IN_KERNELS:
+            digest.update(name.encode() + b"\0" + path.read_bytes())
     home = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     base = os.environ.get("DCBRL_CACHE_DIR") or str(Path(home) / "dcbrl")
     for root in (base, str(Path(tempfile.gettempdir()) / "dcbrl-cache")):
@@ -52,8 +74,28 @@ def _cache_dir() -> str:
     return ""
 
 
+class PackageCacheLocator(UserProvidedCacheLocator):
+    """Where numba caches a dcbrl kernel: the cache folder plus the kernel's module path inside
+    the package, not a hash of its absolute path (numba's default), so that another checkout
+    or install of the same sources reuses the cache instead of compiling again."""
+
+    def __init__(self, py_func: Callable[..., Any], py_file: str) -> None:
+        super().__init__(py_func, py_file)  # type: ignore[no-untyped-call]
+        inside = Path(py_file).resolve().parent.relative_to(PACKAGE).parts
+        self._cache_path = os.path.join(numba.config.CACHE_DIR,  # type: ignore[attr-defined]
+                                        "-".join(("dcbrl", *inside)))
+
+    @classmethod
+    def from_function(cls, py_func: Callable[..., Any], py_file: str) -> Any:
+        if not Path(py_file).resolve().is_relative_to(PACKAGE):
+            return None
+        return super().from_function(py_func, py_file)  # type: ignore[no-untyped-call]
+
+
 if not os.environ.get("NUMBA_CACHE_DIR"):
     numba.config.CACHE_DIR = _cache_dir()  # type: ignore[attr-defined]
+    if PackageCacheLocator not in CacheImpl._locator_classes:
+        CacheImpl._locator_classes.insert(0, PackageCacheLocator)
 
 
 def _holds_arrays(ty: types.Type) -> bool:
@@ -201,13 +243,51 @@ def jit_inline(fn: Fn) -> Fn:
     return cast(Fn, numba.njit(cache=True, inline="always", pipeline_class=_Compiler)(fn))
 
 
-def ufunc(*signatures: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+def ufunc(signature: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """Compile a scalar rule into a NumPy ufunc: it then takes scalars or arrays, in Python
-    and in kernels alike, so one function states the rule for every caller."""
+    and in kernels alike, so one function states the rule for every caller.
+
+    Nothing is compiled at import (loading one ufunc from numba's cache costs 0.1-0.2 s, ten of
+    them were half of ``import dcbrl.experiments.runner``): a Python call builds the ufunc
+    (`numba.vectorize`, cached on disk) on first use, and a kernel calls the scalar rule through
+    `numba.extending.overload`, its arguments and result converted to `signature`'s types as the
+    ufunc's single loop converts them, so both give the same values as before.
+    """
 
     def wrap(fn: Callable[..., Any]) -> Callable[..., Any]:
-        compiled: Callable[..., Any] = numba.vectorize(  # type: ignore[no-untyped-call]
-            list(signatures), cache=True)(fn)
-        return compiled
+        built: list[Callable[..., Any]] = []
+
+        @functools.wraps(fn)
+        def call(*args: Any) -> Any:
+            if not built:
+                built.append(numba.vectorize([signature], cache=True)(fn))  # type: ignore[no-untyped-call]
+            return built[0](*args)
+
+        def typer(*args: Any) -> Callable[..., Any]:
+            return impl
+
+        impl = _converting(fn, signature)
+        typer.__signature__ = inspect.signature(impl)  # type: ignore[attr-defined]
+        overload(call)(typer)
+        return call
 
     return wrap
+
+
+#: How a kernel converts a scalar to a ufunc signature's type (the types dcbrl's rules use).
+_CONVERT = {"float64": "float", "bool": "bool", "int64": "int"}
+
+
+def _converting(fn: Callable[..., Any], signature: str) -> Callable[..., Any]:
+    """A kernel-side implementation of `fn` with `fn`'s parameters, each converted to
+    `signature`'s argument type and the result to its return type."""
+    args, ret = sigutils.normalize_signature(signature)  # type: ignore[no-untyped-call]
+    names = list(inspect.signature(fn).parameters)
+    if len(names) != len(args):
+        raise TypeError(f"{fn.__name__}: {len(names)} parameters, signature {signature!r}")
+    body = ", ".join(f"{_CONVERT[str(t)]}({n})" for n, t in zip(names, args, strict=True))
+    source = (f"def {fn.__name__}({', '.join(names)}):\n"
+              f"    return {_CONVERT[str(ret)]}(_rule({body}))\n")
+    namespace: dict[str, Any] = {"_rule": numba.njit(cache=True)(fn)}
+    exec(source, namespace)  # noqa: S102 - a fixed template over fn's own parameter names
+    return cast(Callable[..., Any], namespace[fn.__name__])

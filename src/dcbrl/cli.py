@@ -37,10 +37,13 @@ def _positive(text: str) -> int:
 
 def _add_backend(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("execution")
-    g.add_argument("--backend", choices=["local", "ray"], default="local",
-                   help="local process pool (default) or Ray (needs dcbrl[ray])")
+    g.add_argument("--backend", choices=["local", "processes", "ray"], default="local",
+                   help="local: threads of this process (default; the compiled kernel runs "
+                   "without the GIL); processes: a local process pool; ray: Ray (needs "
+                   "dcbrl[ray])")
     g.add_argument("--workers", type=_positive, default=None,
-                   help="worker processes (default: the number of cores; 1 runs in-process)")
+                   help="parallel jobs: threads or processes (default: the number of cores; "
+                   "1 runs the jobs one after another in this thread)")
     g.add_argument("--address", default=None,
                    help="Ray cluster address (default: $RAY_ADDRESS, else a local instance)")
     g.add_argument("--chunk", type=_positive, default=None,

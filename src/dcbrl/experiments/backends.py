@@ -1,7 +1,11 @@
 """Execution backends: where jobs run. Only the parent process ever writes results.
 
-- ``local``: a process pool on this machine (``--workers N``, default the number of cores);
-  with ``--workers 1`` the jobs run in this process, one after another (`InProcessBackend`).
+- ``local``: threads of this process (``--workers N``, default the number of cores), one job
+  each at a time: the kernel (`run_world`) releases the GIL, so the jobs train in parallel
+  without starting and importing numba in worker processes (about 2 s of CPU each); with
+  ``--workers 1`` the jobs run one after another on the calling thread (`InProcessBackend`).
+- ``processes``: a process pool on this machine (``--workers N``, default the number of cores),
+  for jobs whose Python part is long beside the kernel's.
 - ``ray``: Ray tasks (the optional extra ``dcbrl[ray]``); ``ray.init()`` starts a local instance,
   ``address`` (or ``RAY_ADDRESS``) attaches to a running cluster.
 
@@ -14,8 +18,15 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import threading
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import (
+    FIRST_COMPLETED,
+    Future,
+    ProcessPoolExecutor,
+    ThreadPoolExecutor,
+    wait,
+)
 from typing import Any, Protocol
 
 from dcbrl.errors import InputError
@@ -43,6 +54,49 @@ class InProcessBackend:
             on_result(run_job(job, on_progress))
 
 
+class Cancelled(Exception):
+    """Raised in a job's thread by its progress callback once the run is interrupted."""
+
+
+class ThreadBackend:
+    """`workers` threads of this process, each running one job at a time (``local``).
+
+    Results are identical to `InProcessBackend`'s: each world draws only from its own seed's
+    streams and writes only its own records. On Ctrl-C (or any error) no new job starts, and a
+    running job stops at its next progress report, after the world it is training.
+    """
+
+    def __init__(self, workers: int | None = None) -> None:
+        self.workers = workers or os.cpu_count() or 1
+
+    def run(self, jobs: Sequence[Job], on_result: ResultFn, on_progress: ProgressFn) -> None:
+        stop = threading.Event()
+        lock = threading.Lock()
+        total = [0]
+
+        def count(n: int) -> None:
+            if stop.is_set():
+                raise Cancelled
+            with lock:
+                total[0] += n
+
+        pool = ThreadPoolExecutor(max_workers=min(self.workers, max(1, len(jobs))),
+                                  thread_name_prefix="dcbrl-job")
+        seen = 0
+        try:
+            pending: set[Future[JobResult]] = {pool.submit(run_job, job, count) for job in jobs}
+            while pending:
+                done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+                seen = _report_progress(total[0], seen, on_progress)
+                for fut in done:
+                    on_result(fut.result())
+        except BaseException:
+            stop.set()
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
 _counter: Any = None
 
 
@@ -62,7 +116,7 @@ def _pool_job(job: Job) -> JobResult:
     return run_job(job, _count)
 
 
-class LocalBackend:
+class ProcessBackend:
     """A process pool of `workers` processes on this machine (spawned, not forked)."""
 
     def __init__(self, workers: int | None = None) -> None:
@@ -188,14 +242,14 @@ def _probe_ray_address(address: str) -> None:
 
 
 def make_backend(name: str, workers: int | None = None, address: str | None = None) -> Backend:
-    """The backend called `name`; local with one worker runs in this process."""
+    """The backend called `name`; local or processes with one worker run in this process."""
     if name == "ray":
         return RayBackend(address, workers)
-    if name == "local":
+    if name in ("local", "processes"):
         if workers == 1:
             return InProcessBackend()
-        return LocalBackend(workers)
-    raise ValueError(f"unknown backend {name!r} (known: local, ray)")
+        return ThreadBackend(workers) if name == "local" else ProcessBackend(workers)
+    raise ValueError(f"unknown backend {name!r} (known: local, processes, ray)")
 
 
 def chunks(items: Sequence[Any], size: int) -> Iterator[Sequence[Any]]:
