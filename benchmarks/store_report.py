@@ -1,9 +1,10 @@
 """The store's write rate and the report's time, on a synthetic store the size of the paper run.
 
 Writes 4 algorithms x --seeds runs x --episodes episodes with `ResultsStore.write_runs`, one
-transaction per job of --chunk seeds (as the runner does), and prints episode rows per second;
-then times `build_report` on that store (read, summary, figures, report.md) in this process,
-with the import of the report's modules (matplotlib) timed apart.
+transaction per job of --chunk seeds (as the runner does), each run with the greedy evaluation
+episodes of `dcbrl reproduce` (5 after every 100), and prints episode rows per second; then
+times `build_report` on that store (read, summary, figures, report.md) in this process, with
+the import of the report's modules (matplotlib) timed apart and its steps timed one by one.
 
     python benchmarks/store_report.py                 # 30 seeds x 3000 episodes
 """
@@ -20,8 +21,8 @@ t_import = time.perf_counter()
 import numpy as np  # noqa: E402
 
 from dcbrl.envs.scenario import load_scenario  # noqa: E402
-from dcbrl.experiments import report  # noqa: E402
-from dcbrl.experiments.records import EpisodeRecords  # noqa: E402
+from dcbrl.experiments import plots, report  # noqa: E402
+from dcbrl.experiments.records import EpisodeRecords, EvalRecords, EvalSchedule  # noqa: E402
 from dcbrl.experiments.store import ResultsStore, RunRow  # noqa: E402
 
 t_import = time.perf_counter() - t_import
@@ -42,6 +43,20 @@ def synthetic(seeds: int, episodes: int, seed: int) -> EpisodeRecords:
     return rec
 
 
+def evaluations(seeds: int, episodes: int, seed: int) -> EvalRecords:
+    """Greedy evaluation records [seeds, K] as `dcbrl reproduce` stores them (5 per 100)."""
+    schedule = EvalSchedule()
+    rng = np.random.default_rng(seed + 100)
+    ev = EvalRecords.empty(seeds, schedule.count(episodes))
+    ev.episode[:] = np.repeat(np.arange(1, episodes // schedule.every + 1) * schedule.every,
+                              schedule.episodes)
+    ev.phase[:] = np.minimum(ev.episode * 3 // (episodes + 1), 2)
+    ev.success[:] = rng.random(ev.success.shape) < 0.9
+    ev.steps[:] = 14 + rng.integers(0, 5, ev.steps.shape)
+    ev.team_return[:] = np.where(ev.success, 200.0, -100.0) - ev.steps
+    return ev
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=30)
@@ -57,9 +72,10 @@ def main() -> None:
         jobs = []
         for k, algorithm in enumerate(ALGORITHMS):
             rec = synthetic(args.seeds, args.episodes, k)
+            ev = evaluations(args.seeds, args.episodes, k)
             for start in range(0, args.seeds, args.chunk):
                 jobs.append([RunRow(f"{algorithm}-{s}", algorithm, s, "{}", "{}", "{}", 1.0,
-                                    "bench", "bench", rec.world(s))
+                                    "bench", "bench", rec.world(s), ev.world(s))
                              for s in range(start, min(start + args.chunk, args.seeds))])
         t0 = time.perf_counter()
         for job in jobs:
@@ -71,17 +87,28 @@ def main() -> None:
         res = report.load_results(out / "results.sqlite")
         t_load = time.perf_counter() - t0
         t0 = time.perf_counter()
+        rows_ = report.summary_rows(res)
+        t_summary = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        plots.figure2(res.groups, out, shortest_paths=res.shortest_paths,
+                      paper_rates=report.PAPER_RATES)
+        t_figure = time.perf_counter() - t0
+        t0 = time.perf_counter()
         report.build_report(out)
         t_report = time.perf_counter() - t0
         svg = (out / "figure2.svg").stat().st_size
+        png = (out / "figure2.png").stat().st_size
+        assert len(rows_) == len(ALGORITHMS)
     print("| step | seconds | rate |\n| --- | ---: | ---: |")
     print(f"| write {rows:,} episode rows ({len(jobs)} transactions) | {t_write:.3f} | "
           f"{rows / t_write:,.0f} rows/s |")
     print(f"| import numpy, matplotlib, the report (once per process) | {t_import:.3f} | |")
     print(f"| read the store (load_results, {len(res.runs)} runs) | {t_load:.3f} | "
           f"{rows / t_load:,.0f} rows/s |")
+    print(f"| the summary (summary_rows: every metric's bootstrap interval) | {t_summary:.3f} | |")
+    print(f"| figure2.png and figure2.svg (bands, drawing, saving) | {t_figure:.3f} | |")
     print(f"| build_report (read, summary, figure2.png/svg, report.md) | {t_report:.3f} | "
-          f"SVG {svg / 1e6:.2f} MB |")
+          f"PNG {png / 1e6:.2f} MB, SVG {svg / 1e6:.2f} MB |")
 
 
 if __name__ == "__main__":

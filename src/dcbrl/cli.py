@@ -193,6 +193,16 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_migrate(args: argparse.Namespace) -> int:
+    from dcbrl.experiments.store import migrate
+    from dcbrl.limits import check_path_text
+
+    folder = check_path_text(args.folder, "results folder")
+    runs = migrate(folder)
+    print(f"{folder}: {runs} runs converted to store schema 3", file=sys.stderr)
+    return 0
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from dcbrl.experiments.replay import replay
 
@@ -238,6 +248,14 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Rebuild figure2.png/svg and report.md from results.sqlite.")
     p.add_argument("folder", help="results folder holding results.sqlite")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("migrate", help="convert a results folder's store to the current schema",
+                       description="Convert results.sqlite of schema 2 (one row per episode) to "
+                       "schema 3 (one array per run and field), in place and in one "
+                       "transaction, so that runs can be added to it again; dcbrl report reads "
+                       "both without converting (docs/results-store.md).")
+    p.add_argument("folder", help="results folder holding results.sqlite")
+    p.set_defaults(func=cmd_migrate)
 
     p = sub.add_parser("replay", help="watch a trained team play an episode",
                        description="Play one episode with a saved team (a .npz from a results "

@@ -18,11 +18,12 @@ import numpy as np
 import pytest
 
 from dcbrl.experiments.records import COLUMNS
-from dcbrl.experiments.store import SCHEMA_VERSION, _create_sql
+from dcbrl.experiments.store import APPLICATION_ID, _create_sql, encode
 
-#: The documented schema (docs/results-store.md), as the store creates it: the episode columns
-#: follow `EpisodeRecords`, so fields added there (hits, interventions) are filled below too.
-SCHEMA = ";\n".join(_create_sql()) + ";"
+#: The documented schemas (docs/results-store.md), as the store creates them: the episode
+#: columns follow `EpisodeRecords`, so fields added there (hits, interventions) are filled below
+#: too. Schema 3 is what dcbrl writes; schema 2 (one row per episode) what it still reads.
+SCHEMAS = {v: ";\n".join(_create_sql(v)) + ";" for v in (2, 3)}
 
 ALGOS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
 #: Success probability per phase of each algorithm in the synthetic data.
@@ -41,6 +42,7 @@ def make_store(
     variants: Mapping[str, Sequence[dict[str, Any]]] | None = None,
     extra_runs: Sequence[dict[str, Any]] = (),
     eval_every: int = 0,
+    schema: int = 3,
 ) -> Path:
     """Write a store at `path` (3 equal phases) and return the path.
 
@@ -48,6 +50,7 @@ def make_store(
     has the single variant ``{}``. A ``p_cb`` value scales DCBRL's success probability. With
     `eval_every` > 0 each run has 5 greedy evaluation episodes (SPEC 6.1) after every
     `eval_every` episodes, succeeding with the run's success probability raised by 0.1.
+    `schema` 2 writes the episodes one row each (`episodes`), 3 one array per field.
     """
     n_phases = len(SHORTEST)
     per_phase = episodes // n_phases
@@ -59,9 +62,12 @@ def make_store(
     }
     config = json.dumps({"synthetic": True, "episodes": episodes}, sort_keys=True)
     con = sqlite3.connect(path)
-    con.executescript(SCHEMA)
+    con.executescript(SCHEMAS[schema])
+    if schema == 3:  # schema 2 as made before the identity pragmas: known by tables and meta
+        con.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+        con.execute(f"PRAGMA user_version = {schema}")
     con.executemany("INSERT INTO meta VALUES (?, ?)", [
-        ("schema_version", SCHEMA_VERSION), ("config", config),
+        ("schema_version", str(schema)), ("config", config),
         ("config_hash", hashlib.sha256(config.encode()).hexdigest()),
         ("scenario", json.dumps(scenario)), ("shortest_paths", json.dumps(SHORTEST)),
         ("created", "2024-06-01T12:00:00+00:00"),
@@ -70,7 +76,8 @@ def make_store(
     for algo in algorithms:
         for variant in (variants or {}).get(algo, [{}]):
             for seed in range(seeds):
-                _insert_run(con, algo, variant, seed, episodes, per_phase, channel, eval_every)
+                _insert_run(con, algo, variant, seed, episodes, per_phase, channel, eval_every,
+                            schema)
     for row in extra_runs:
         con.execute("INSERT INTO runs VALUES (?,?,?,?,?,?,?,?,?,?,?,?)", tuple(row.values()))
     con.commit()
@@ -80,7 +87,7 @@ def make_store(
 
 def _insert_run(
     con: sqlite3.Connection, algo: str, variant: dict[str, Any], seed: int, episodes: int,
-    per_phase: int, channel: dict[str, Any], eval_every: int = 0,
+    per_phase: int, channel: dict[str, Any], eval_every: int = 0, schema: int = 3,
 ) -> None:
     params: dict[str, Any] = {"alpha": 0.1, "gamma": 0.95, "epsilon": 0.1}
     if algo == "dcbrl":
@@ -117,7 +124,13 @@ def _insert_run(
         json.dumps(variant, sort_keys=True), json.dumps(channel, sort_keys=True), episodes,
         "done", 0.5, "0.1.0", "abc1234", "2024-06-01T12:01:00+00:00",
     ))
-    con.executemany(f"INSERT INTO episodes VALUES ({', '.join('?' * len(rows[0]))})", rows)
+    if schema == 2:
+        con.executemany(f"INSERT INTO episodes VALUES ({', '.join('?' * len(rows[0]))})", rows)
+    else:
+        arrays = {name: np.array([r[4 + i] for r in rows], dtype=dt)
+                  for i, (name, dt) in enumerate(COLUMNS.items())}
+        con.execute(f"INSERT INTO episode_arrays VALUES ({', '.join('?' * (4 + len(COLUMNS)))})",
+                    (run_id, algo, seed, episodes, *encode(arrays, run_id)))
     con.executemany("INSERT INTO evaluations VALUES (?, ?, ?, ?, ?, ?)", evals)
 
 

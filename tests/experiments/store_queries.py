@@ -5,10 +5,12 @@ from __future__ import annotations
 import sqlite3
 from pathlib import Path
 
+from dcbrl.experiments.store import episodes_sql
+
 
 def episodes_table(folder: Path) -> list[tuple[object, ...]]:
     """Every episode row of the folder's store, in a fixed order."""
-    with sqlite3.connect(folder / "results.sqlite") as db:
+    with episodes_sql(folder / "results.sqlite") as db:
         return db.execute("SELECT * FROM episodes ORDER BY run_id, episode").fetchall()
 
 

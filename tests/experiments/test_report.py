@@ -18,6 +18,7 @@ from dcbrl.experiments.report import (
     load_results,
     summary_rows,
 )
+from dcbrl.experiments.store import episodes_sql
 from dcbrl.learners.params import LABELS
 
 StoreFactory = Callable[..., Path]
@@ -26,7 +27,7 @@ PAPER_TEXT = {"dcbrl": "90.30 %", "ma-ql": "79.93 %", "ma-lql": "50.83 %", "ma-h
 
 def sql_rates(store: Path) -> dict[tuple[str, str], float]:
     """Mean over seeds of each run's success rate, per (algorithm, variant), computed in SQL."""
-    con = sqlite3.connect(store)
+    con = episodes_sql(store)
     rows = con.execute(
         "SELECT algorithm, variant, AVG(rate) FROM ("
         "  SELECT r.algorithm, r.variant, AVG(e.success) AS rate FROM episodes e"
@@ -38,7 +39,7 @@ def sql_rates(store: Path) -> dict[tuple[str, str], float]:
 
 
 def sql_phase_rates(store: Path) -> dict[tuple[str, int], float]:
-    con = sqlite3.connect(store)
+    con = episodes_sql(store)
     rows = con.execute(
         "SELECT algorithm, phase, AVG(rate) FROM ("
         "  SELECT algorithm, run_id, phase, AVG(success) AS rate FROM episodes"
@@ -97,7 +98,7 @@ def test_summary_table_matches_sql(paper_dir: Path) -> None:
         iv = r.metrics["success"]
         assert iv.low <= iv.mean <= iv.high
         assert r.seeds == 3
-    con = sqlite3.connect(paper_dir / "results.sqlite")
+    con = episodes_sql(paper_dir / "results.sqlite")
     (steps,) = con.execute(
         "SELECT AVG(s) FROM (SELECT AVG(steps) AS s FROM episodes "
         "WHERE algorithm = 'dcbrl' AND success = 1 GROUP BY run_id)"
@@ -236,7 +237,7 @@ def test_report_error_is_a_value_error() -> None:
 def test_a_seed_without_success_is_left_out_of_steps_and_said_so(
     store_factory: StoreFactory,
 ) -> None:
-    out = store_factory(seeds=3, episodes=30, algorithms=("ma-hql",))
+    out = store_factory(seeds=3, episodes=30, algorithms=("ma-hql",), schema=2)
     con = sqlite3.connect(out / "results.sqlite")
     con.execute("UPDATE episodes SET success = 0 WHERE seed = 0")
     con.commit()
@@ -257,18 +258,25 @@ def summary_table(folder: Path) -> list[SummaryRow]:
     return summary_rows(load_results(folder / "results.sqlite"))
 
 
-@pytest.mark.parametrize(("sql", "message"), [
-    ("UPDATE runs SET seed = 'abc'", "runs.seed holds 'abc', not integer"),
-    ("UPDATE episodes SET success = 'yes' WHERE episode = 3", "episodes.success holds 'yes'"),
-    ("UPDATE episodes SET phase = 1000000000 WHERE episode = 5", "episodes.phase ranges over"),
-    ("UPDATE episodes SET success = 7 WHERE episode = 5", "episodes.success ranges over"),
-    ("UPDATE episodes SET steps = -1 WHERE episode = 5", "episodes.steps ranges over"),
+@pytest.mark.parametrize(("schema", "sql", "message"), [
+    (3, "UPDATE runs SET seed = 'abc'", "runs.seed holds 'abc', not integer"),
+    (2, "UPDATE episodes SET success = 'yes' WHERE episode = 3", "episodes.success holds 'yes'"),
+    (2, "UPDATE episodes SET phase = 1000000000 WHERE episode = 5", "episodes.phase ranges over"),
+    (2, "UPDATE episodes SET success = 7 WHERE episode = 5", "episodes.success ranges over"),
+    (2, "UPDATE episodes SET steps = -1 WHERE episode = 5", "episodes.steps ranges over"),
+    (3, "UPDATE episode_arrays SET success = 'yes'", "episode_arrays.success holds 'yes'"),
+    (3, "UPDATE episode_arrays SET phase = x'0000'", "episode_arrays.phase holds 2 bytes"),
+    (3, "UPDATE episode_arrays SET episodes = -1", "episode_arrays.episodes holds -1"),
+    (3, "UPDATE episode_arrays SET success = CAST(zeroblob(11) || x'07' AS BLOB)",
+     "episodes.success ranges over"),
+    (3, "UPDATE episode_arrays SET steps = CAST(zeroblob(88) || x'ffffffffffffffff' AS BLOB)",
+     "episodes.steps ranges over"),
 ])
 def test_corrupt_values_are_refused_with_their_column(
-    sql: str, message: str, store_factory: StoreFactory
+    schema: int, sql: str, message: str, store_factory: StoreFactory
 ) -> None:
     """A hand-edited or corrupt store: a clear ReportError naming the column, no crash or hang."""
-    out = store_factory(seeds=2, episodes=12)
+    out = store_factory(seeds=2, episodes=12, schema=schema)
     with sqlite3.connect(out / "results.sqlite") as con:
         con.execute(sql)
     with pytest.raises(ReportError, match=message):

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import sqlite3
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +20,7 @@ from dcbrl.cli import main
 from dcbrl.experiments import config as config_module
 from dcbrl.experiments import jobs
 from dcbrl.experiments.config import ConfigError
+from dcbrl.experiments.store import episodes_sql
 from dcbrl.experiments.studies import safety
 from dcbrl.learners import make_params
 
@@ -77,7 +77,7 @@ def test_a_tiny_study_writes_its_outputs_from_the_stores(tmp_path: Path,
         assert set(r) == keys and r["seeds"] == 2
         assert r["variant"] == safety.variant_params(r["name"], r["algorithm"])
         folder = out / r["scenario"] / r["name"]
-        with sqlite3.connect(folder / "results.sqlite") as con:
+        with episodes_sql(folder / "results.sqlite") as con:
             run_ids = [x[0] for x in con.execute(
                 "SELECT run_id FROM runs WHERE algorithm = ?", (r["algorithm"],))]
             last = [con.execute("SELECT AVG(success) FROM episodes WHERE run_id = ? AND "

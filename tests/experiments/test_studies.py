@@ -13,6 +13,7 @@ import pytest
 
 from dcbrl.cli import main
 from dcbrl.envs.scenario import parse_scenario
+from dcbrl.experiments.store import episodes_sql
 
 FAST = ["--workers", "1", "--no-progress"]
 
@@ -67,7 +68,7 @@ def check_study_json(out: Path, name: str, axes: set[str], n_rows: int, *, seeds
         assert row["variant"] == {} and row["seeds"] == seeds
         folder = out / f"n{row['agents']}" if "agents" in row else out
         variant = {f"channel.{k}": row[k] for k in axes if k != "agents"}
-        with sqlite3.connect(folder / "results.sqlite") as con:
+        with episodes_sql(folder / "results.sqlite") as con:
             per_run = con.execute(
                 "SELECT AVG(e.success), AVG(e.messages), SUM(e.steps), r.wall_seconds "
                 "FROM episodes e JOIN runs r USING (run_id) WHERE r.algorithm = ? AND "

@@ -25,7 +25,7 @@ EXPERIMENT = "seeds = 1\nepisodes = 4\nsave_teams = 0\n[algorithms.ma-ql]\n"
 FUZZ = settings(max_examples=15, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
                                        HealthCheck.too_slow])
-NAMES = st.sampled_from(["meta", "runs", "episodes", "data", "evaluations"])
+NAMES = st.sampled_from(["meta", "runs", "episodes", "episode_arrays", "data", "evaluations"])
 COLUMN = st.sampled_from(["key", "value", "name", "val", "id", "note", "run_id", "seed"])
 VALUES = st.one_of(st.integers(-(2**63), 2**63 - 1), st.floats(allow_nan=True),
                    st.text(max_size=8), st.binary(max_size=8), st.none())
@@ -116,14 +116,15 @@ def test_a_file_that_is_not_sqlite_is_refused(
 
 
 CORRUPTIBLE = [("runs", c) for c in ("seed", "episodes", "wall_seconds", "variant", "params")] + [
-    ("episodes", c) for c in ("episode", "phase", "success", "team_return", "steps", "messages",
-                              "bytes", "cb_size")]
+    ("episode_arrays", c) for c in ("episodes", "phase", "success", "team_return", "steps",
+                                    "messages", "bytes", "cb_size")]
 
 
 @settings(FUZZ, max_examples=10)
 @given(target=st.sampled_from(CORRUPTIBLE),
        value=st.one_of(st.integers(-(2**63), 2**63 - 1), st.floats(allow_nan=False),
-                       st.text(max_size=6), st.sampled_from(["abc", "yes", 10**9, -1, 1.5])),
+                       st.text(max_size=6), st.sampled_from(["abc", "yes", 10**9, -1, 1.5]),
+                       st.binary(max_size=40)),
        every_row=st.booleans())
 def test_a_corrupt_store_gives_a_clear_error_not_a_crash_or_a_hang(
     tmp_path: Path, experiment: Path, good_store: Path, target: tuple[str, str], value: object,
@@ -134,10 +135,9 @@ def test_a_corrupt_store_gives_a_clear_error_not_a_crash_or_a_hang(
     shutil.copy(good_store, store)
     table, col = target
     with sqlite3.connect(store) as con:
-        where = "" if every_row else " WHERE rowid IN (SELECT rowid FROM runs LIMIT 1)" \
-            if table == "runs" else " WHERE episode = 1"
-        # OR IGNORE: a corruption the schema's own constraints refuse (a duplicate episode key)
-        # leaves that row as it was; the report must then succeed or refuse just the same
+        where = "" if every_row else f" WHERE rowid IN (SELECT rowid FROM {table} LIMIT 1)"
+        # OR IGNORE: a corruption the schema's own constraints refuse leaves that row as it
+        # was; the report must then succeed or refuse just the same
         con.execute(f"UPDATE OR IGNORE {table} SET {col} = ?{where}", (value,))
     before = store.read_bytes()
     code, err = cli(["report", str(folder)])
@@ -152,7 +152,7 @@ def test_a_locked_store_is_refused_before_training(
     store = folder / "results.sqlite"
     shutil.copy(good_store, store)
     with sqlite3.connect(store) as con:  # a new run (another seed) would have to be trained
-        con.execute("DELETE FROM episodes")
+        con.execute("DELETE FROM episode_arrays")
         con.execute("DELETE FROM runs")
     before = store.read_bytes()
     other = sqlite3.connect(store, isolation_level=None)

@@ -123,13 +123,16 @@ def save_figure(fig: Any, out_dir: Path, stem: str) -> list[Path]:
     """Write `fig` as ``stem.png`` (DPI) and ``stem.svg`` into `out_dir`, then close it.
 
     The layout (constrained, which keeps every label inside the figure) is computed once, for
-    the PNG, and kept for the SVG: laying out the text again costs as much as drawing."""
+    the PNG, and kept for the SVG: laying out the text again costs as much as drawing. The
+    SVG's text is SVG text (``svg.fonttype = "none"``: the viewer's sans-serif font), not one
+    path per glyph, which took most of the SVG's time and size."""
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [out_dir / f"{stem}.png", out_dir / f"{stem}.svg"]
-    # zlib level 3: about half the time of the default 6 for a 13 % larger file
-    fig.savefig(paths[0], dpi=DPI, pil_kwargs={"compress_level": 3})
+    # zlib level 1: a third of the time of the default 6 for a somewhat larger file
+    fig.savefig(paths[0], dpi=DPI, pil_kwargs={"compress_level": 1})
     fig.set_layout_engine("none")
-    fig.savefig(paths[1])
+    with matplotlib.rc_context({"svg.fonttype": "none"}):
+        fig.savefig(paths[1])
     plt.close(fig)
     return paths
 
@@ -183,6 +186,16 @@ def band_episodes(n: int, breaks: Sequence[int] = (),
     return np.array(sorted(at), dtype=np.intp)
 
 
+#: Artists below this z-order are drawn as one image per axes in the SVG (`_raster`): the dense
+#: curves and bands, beneath the vector grid, phase lines, markers and text.
+RASTER_Z = 1.5
+
+
+def _raster(ax: Any) -> None:
+    """Rasterise `ax`'s dense curves (z-order below RASTER_Z) together, as one image."""
+    ax.set_rasterization_zorder(RASTER_Z)
+
+
 def _banded(ax: Any, x: NDArray[np.int_], curves: NDArray[np.float64], color: Any,
             label: str | None = None, breaks: Sequence[int] = ()) -> None:
     """The mean over seeds of `curves` [seeds, episodes] at every episode, and its 95 %
@@ -192,10 +205,10 @@ def _banded(ax: Any, x: NDArray[np.int_], curves: NDArray[np.float64], color: An
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = np.where(count > 0, np.where(finite, curves, 0.0).sum(axis=0)
                         / np.maximum(count, 1), np.nan)
-    ax.plot(x, mean, color=color, linewidth=1.2, label=label, rasterized=True)
+    ax.plot(x, mean, color=color, linewidth=1.2, label=label, zorder=RASTER_Z - 0.2)
     at = band_episodes(curves.shape[1], breaks)
     _, lo, hi = stats.bootstrap_band(curves[:, at])
-    ax.fill_between(x[at], lo, hi, color=color, alpha=0.2, linewidth=0, rasterized=True)
+    ax.fill_between(x[at], lo, hi, color=color, alpha=0.2, linewidth=0, zorder=RASTER_Z - 0.4)
 
 
 def figure2(
@@ -237,7 +250,7 @@ def figure2(
 
         train = stats.moving_average(g.matrix("success"), window, breaks=breaks)
         ax_g.plot(x, 100 * np.nanmean(train, axis=0), color=color, linewidth=1.0, alpha=0.6,
-                  rasterized=True)
+                  zorder=RASTER_Z - 0.2)
         greedy = g.greedy_curve()
         if greedy is not None:
             gx, curves = greedy
@@ -249,7 +262,7 @@ def figure2(
             if all(name in r.arrays for r in g.runs):
                 c = stats.moving_average(g.matrix(name), window, breaks=breaks)
                 ax_h.plot(x, np.nanmean(c, axis=0), color=color, linewidth=1.1,
-                          linestyle=style, rasterized=True)
+                          linestyle=style, zorder=RASTER_Z - 0.2)
 
     if shortest_paths and groups:
         longest = max((r for g in groups for r in g.runs), key=lambda r: r.n_episodes)
@@ -258,6 +271,7 @@ def figure2(
                   drawstyle="steps-post", label="shortest-path floor (sum over agents)")
 
     for ax in (ax_r, ax_s, ax_g, ax_h):
+        _raster(ax)
         for i, b in enumerate(breaks):
             ax.axvline(b, **PHASE_LINE, label="phase change" if i == 0 and ax is ax_r else None)
         ax.set_xlabel("episode")

@@ -32,8 +32,8 @@ from dcbrl.experiments.plots import (
     sweep_figure,
 )
 from dcbrl.experiments.records import COLUMNS, EVAL_COLUMNS
+from dcbrl.experiments.store import ARRAY_DTYPES, decode, schema_problem, schema_version
 from dcbrl.experiments.store import FILENAME as STORE
-from dcbrl.experiments.store import schema_problem
 from dcbrl.learners.params import LABELS
 
 #: The paper's reported success rates over its 3000 episodes (fractions) [paper].
@@ -113,7 +113,7 @@ def _connect(path: Path) -> sqlite3.Connection:
 
 
 def _check_schema(con: sqlite3.Connection, path: Path) -> None:
-    problem = schema_problem(con)
+    problem = schema_problem(con, read=True)
     if problem is not None:
         raise ReportError(f"{path}: {problem}")
 
@@ -187,6 +187,54 @@ def _evaluations(con: sqlite3.Connection, path: Path, run_id: str,
     return out
 
 
+Stored = dict[str, tuple[dict[str, NDArray[np.float64]] | None, int]]
+
+
+def _run_arrays(con: sqlite3.Connection, path: Path, runs: Sequence[RunInfo]) -> Stored:
+    """Schema 3: each run's episode arrays (float64) and episode count, from `episode_arrays`;
+    a BLOB that is not its run's `episodes` values of its field's type is refused, named."""
+    cols = ", ".join(COLUMNS)
+    out: Stored = {}
+    for run_id, n, *blobs in con.execute(f"SELECT run_id, episodes, {cols} FROM episode_arrays"):
+        if not isinstance(n, int) or n < 0:
+            raise ReportError(f"{path}: corrupt store: episode_arrays.episodes holds {n!r}, "
+                              "not a count")
+        arrays: dict[str, NDArray[np.float64]] = {}
+        for name, blob in zip(COLUMNS, blobs, strict=True):
+            a = decode(blob, name, n)
+            if a is None:
+                what = f"{len(blob)} bytes" if isinstance(blob, bytes) else repr(blob)[:40]
+                raise ReportError(
+                    f"{path}: corrupt store: run {run_id}: episode_arrays.{name} holds {what}, "
+                    f"not a BLOB of {n} {ARRAY_DTYPES[name].str} values")
+            arrays[name] = a.astype(np.float64)
+        out[str(run_id)] = (arrays if n else None, n)
+    return out
+
+
+def _run_rows(con: sqlite3.Connection, path: Path, runs: Sequence[RunInfo]) -> Stored:
+    """Schema 2: each run's episode rows from `episodes`, as arrays (float64) and their count;
+    refuses non-numeric values and gaps in the episode indices."""
+    cols = ", ".join(["episode", *COLUMNS])
+    out: Stored = {}
+    for info in runs:
+        ep = con.execute(
+            f"SELECT {cols} FROM episodes WHERE run_id = ? ORDER BY episode", (info.run_id,)
+        ).fetchall()
+        if not ep:
+            out[info.run_id] = (None, 0)
+            continue
+        try:
+            arr = np.asarray(ep, dtype=np.float64)
+        except (TypeError, ValueError):
+            _episode_types(con, path)
+        idx = arr[:, 0].astype(int)
+        if idx[0] != 0 or np.any(np.diff(idx) != 1):
+            raise ReportError(f"{path}: run {info.run_id} has gaps in its episode indices")
+        out[info.run_id] = ({name: arr[:, i + 1] for i, name in enumerate(COLUMNS)}, len(ep))
+    return out
+
+
 def _json(text: str | None, what: str, path: Path, kind: type = dict) -> Any:
     """Parse a JSON field of the store, which must hold a `kind` (an object or a list)."""
     if text is None:
@@ -244,25 +292,14 @@ def load_results(path: Path) -> Results:
         ]
         data: dict[tuple[str, str], list[RunData]] = {}
         incomplete: list[str] = []
-        cols = ", ".join(["episode", *COLUMNS])
+        read = _run_arrays if schema_version(con) == 3 else _run_rows
+        stored = read(con, path, runs)
         for info in runs:
-            ep = con.execute(
-                f"SELECT {cols} FROM episodes WHERE run_id = ? ORDER BY episode", (info.run_id,)
-            ).fetchall()
-            if len(ep) != info.episodes:
+            arrays, n = stored.get(info.run_id, (None, 0))
+            if n != info.episodes:
                 incomplete.append(info.run_id)
-            if not ep:
+            if arrays is None:
                 continue
-            try:
-                arr = np.asarray(ep, dtype=np.float64)
-            except (TypeError, ValueError):
-                _episode_types(con, path)
-            idx = arr[:, 0].astype(int)
-            if idx[0] != 0 or np.any(np.diff(idx) != 1):
-                raise ReportError(
-                    f"{path}: run {info.run_id} has gaps in its episode indices"
-                )
-            arrays = {name: arr[:, i + 1] for i, name in enumerate(COLUMNS)}
             _check_ranges(arrays, info.run_id, path, phase_limit)
             key = (info.algorithm, json.dumps(info.variant, sort_keys=True))
             evaluations = _evaluations(con, path, info.run_id, phase_limit)
