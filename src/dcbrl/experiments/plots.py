@@ -234,8 +234,13 @@ def figure2(
     """
     breaks = _breaks(groups)
     palette = colors(len(groups))
-    fig = plt.figure(figsize=(16, 9.6), layout="constrained")
-    gs = fig.add_gridspec(2, 3, width_ratios=[2.2, 2.2, max(1.2, 0.35 * len(groups))])
+    # a fixed layout: the constrained one cost more than drawing (0.9 of 2.7 s of CPU, measured
+    # with benchmarks/store_report.py); the bottom margin leaves room for the legend's rows
+    legend_rows = -(-(len(groups) + 3) // 6)
+    fig = plt.figure(figsize=(16, 9.6))
+    gs = fig.add_gridspec(2, 3, width_ratios=[2.2, 2.2, max(1.2, 0.35 * len(groups))],
+                          left=0.045, right=0.99, top=0.9, bottom=0.075 + 0.022 * legend_rows,
+                          wspace=0.2, hspace=0.32)
     ax_r, ax_s, ax_b = (fig.add_subplot(gs[0, i]) for i in range(3))
     ax_g, ax_h = fig.add_subplot(gs[1, 0]), fig.add_subplot(gs[1, 1])
     counts = [name for name in stats.EXTRA_COUNTS
@@ -314,7 +319,7 @@ def figure2(
     h2, l2 = ax_s.get_legend_handles_labels()
     h3, l3 = ax_b.get_legend_handles_labels()
     h2, l2 = h2 + h3, l2 + [f"{lab} (reported success rate)" for lab in l3]
-    fig.legend(handles + h2, labels + l2, loc="outside lower center",
+    fig.legend(handles + h2, labels + l2, loc="lower center", bbox_to_anchor=(0.5, 0.005),
                ncol=min(6, len(labels + l2)), fontsize=8, frameon=False)
     n_seeds = sorted({len(g.runs) for g in groups})
     caption = (
