@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import sqlite3
+import resource
 import subprocess
 import sys
 import tempfile
@@ -25,7 +25,14 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 
 from dcbrl.envs.scenario import load_scenario
+from dcbrl.experiments.store import episodes_sql
 from plain_loop import ALGORITHMS, run
+
+
+def cpu_of_children() -> float:
+    """User + system CPU seconds of the finished child processes so far."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def reproduce(out: Path, seeds: int, episodes: int | None) -> float:
@@ -51,8 +58,10 @@ def main() -> None:
         print(f"warm-up (untimed): dcbrl reproduce --seeds 1 --episodes 2: {warm:.2f} s",
               file=sys.stderr)
         out = Path(tmp) / "paper"
+        load_before, cpu0 = os.getloadavg(), cpu_of_children()
         t_repro = reproduce(out, args.seeds, args.episodes)
-        with sqlite3.connect(out / "results.sqlite") as db:
+        cpu_repro = cpu_of_children() - cpu0
+        with episodes_sql(out / "results.sqlite") as db:
             repro_steps = int(db.execute("SELECT SUM(steps) FROM episodes").fetchone()[0])
     sc = load_scenario("paper")
     t0 = time.perf_counter()
@@ -61,6 +70,7 @@ def main() -> None:
         for seed in range(plain_seeds):
             plain_steps += run(sc, seed, args.episodes, algorithm=algorithm).agent_steps
     t_plain = time.perf_counter() - t0
+    load_after = os.getloadavg()
     r_repro, r_plain = repro_steps / t_repro, plain_steps / t_plain
     scaled = "" if plain_seeds == args.seeds else (
         f" ({plain_seeds} seeds measured; {repro_steps / r_plain:.1f} s at its rate for the "
@@ -70,11 +80,13 @@ def main() -> None:
           f"{os.cpu_count()} CPUs, python {sys.version.split()[0]}")
     print("| | seconds | agent-steps | agent-steps/s |")
     print("| --- | ---: | ---: | ---: |")
-    print(f"| dcbrl reproduce (whole process, default workers) | {t_repro:.2f} | "
-          f"{repro_steps:,} | {r_repro:,.0f} |")
+    print(f"| dcbrl reproduce (whole process, default workers; {cpu_repro:.2f} s of CPU) | "
+          f"{t_repro:.2f} | {repro_steps:,} | {r_repro:,.0f} |")
     print(f"| plain Python loop (one process){scaled} | {t_plain:.2f} | {plain_steps:,} | "
           f"{r_plain:,.0f} |")
     print(f"\nratio (agent-steps/s, reproduce / plain): {r_repro / r_plain:.2f}x")
+    print("1/5/15-min load before the reproduce: " + " / ".join(f"{x:.2f}" for x in load_before)
+          + "; after the plain loop: " + " / ".join(f"{x:.2f}" for x in load_after))
 
 
 if __name__ == "__main__":

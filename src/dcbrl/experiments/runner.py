@@ -163,6 +163,8 @@ def run_plan(
             desc=f"{plan.config.name}: {len(todo)} runs", file=sys.stderr, smoothing=0.05,
         )
 
+        version = package_version()  # importlib.metadata: about 8 ms a call, so once
+
         def on_result(result: JobResult) -> None:
             job = result.job
             if result.error is not None:
@@ -175,7 +177,7 @@ def run_plan(
             evals: list[dict[str, Any] | None] = [*result.evaluations] or [None] * len(job.seeds)
             store.write_runs([
                 RunRow(run_id, job.algorithm, seed, params, job.variant, channel, per_run,
-                       package_version(), git_revision(), rec, ev)
+                       version, git_revision(), rec, ev)
                 for seed, run_id, rec, ev in zip(job.seeds, job.run_ids, result.records, evals,
                                                  strict=True)
             ])
