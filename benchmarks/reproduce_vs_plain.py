@@ -35,14 +35,18 @@ def cpu_of_children() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def reproduce(out: Path, seeds: int, episodes: int | None) -> float:
-    """Wall seconds of one `dcbrl reproduce` process into `out`."""
+def reproduce(out: Path, seeds: int, episodes: int | None, bytecode: bool) -> float:
+    """Wall seconds of one `dcbrl reproduce` process into `out` (with `bytecode`, allowed to
+    write and use Python's bytecode cache even if PYTHONDONTWRITEBYTECODE is set)."""
     argv = [sys.executable, "-m", "dcbrl.cli", "reproduce", "--out", str(out), "--seeds",
             str(seeds), "--no-progress"]
     if episodes is not None:
         argv += ["--episodes", str(episodes)]
+    env = {k: v for k, v in os.environ.items()
+           if not (bytecode and k == "PYTHONDONTWRITEBYTECODE")}
     t0 = time.perf_counter()
-    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                   env=env)
     return time.perf_counter() - t0
 
 
@@ -51,15 +55,18 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=30)
     ap.add_argument("--episodes", type=int, default=None, help="default: the preset's 3000")
     ap.add_argument("--plain-seeds", type=int, default=None, help="default: --seeds")
+    ap.add_argument("--write-bytecode", action="store_true",
+                    help="let dcbrl's processes cache their bytecode (__pycache__) as an "
+                    "installed package has, even when PYTHONDONTWRITEBYTECODE is set")
     args = ap.parse_args()
     plain_seeds = args.plain_seeds or args.seeds
     with tempfile.TemporaryDirectory() as tmp:
-        warm = reproduce(Path(tmp) / "warm", 1, 2)
+        warm = reproduce(Path(tmp) / "warm", 1, 2, args.write_bytecode)
         print(f"warm-up (untimed): dcbrl reproduce --seeds 1 --episodes 2: {warm:.2f} s",
               file=sys.stderr)
         out = Path(tmp) / "paper"
         load_before, cpu0 = os.getloadavg(), cpu_of_children()
-        t_repro = reproduce(out, args.seeds, args.episodes)
+        t_repro = reproduce(out, args.seeds, args.episodes, args.write_bytecode)
         cpu_repro = cpu_of_children() - cpu0
         with episodes_sql(out / "results.sqlite") as db:
             repro_steps = int(db.execute("SELECT SUM(steps) FROM episodes").fetchone()[0])
@@ -76,8 +83,10 @@ def main() -> None:
         f" ({plain_seeds} seeds measured; {repro_steps / r_plain:.1f} s at its rate for the "
         "reproduce's agent-steps)")
     episodes = args.episodes or sc.total_episodes
+    cache = ("bytecode cached" if args.write_bytecode or not os.environ.get(
+        "PYTHONDONTWRITEBYTECODE") else "PYTHONDONTWRITEBYTECODE set: sources compiled per run")
     print(f"# 4 algorithms x {args.seeds} seeds x {episodes} episodes, paper preset, "
-          f"{os.cpu_count()} CPUs, python {sys.version.split()[0]}")
+          f"{os.cpu_count()} CPUs, python {sys.version.split()[0]}, {cache}")
     print("| | seconds | agent-steps | agent-steps/s |")
     print("| --- | ---: | ---: | ---: |")
     print(f"| dcbrl reproduce (whole process, default workers; {cpu_repro:.2f} s of CPU) | "

@@ -1,4 +1,5 @@
-"""Backends: identical records on Ray, failures reported while other jobs finish, Ctrl-C."""
+"""Backends: identical records on threads, processes and Ray, failures reported while other
+jobs finish, Ctrl-C."""
 
 from __future__ import annotations
 
@@ -13,12 +14,43 @@ import pytest
 from store_queries import episodes_table, stored_runs
 
 import dcbrl.experiments.jobs as jobs
-from dcbrl.experiments.backends import make_backend
+from dcbrl.experiments.backends import ProcessBackend, ThreadBackend, make_backend
 from dcbrl.experiments.config import ExperimentConfig, plan
-from dcbrl.experiments.runner import run_plan
+from dcbrl.experiments.runner import make_jobs, run_plan
 
 ALL = {"dcbrl": {}, "ma-ql": {}, "ma-lql": {}, "ma-hql": {}}
 
+
+
+def test_threads_and_processes_give_the_records_of_one_thread(tmp_path: Path) -> None:
+    p = plan(ExperimentConfig(seeds=3, episodes=30, algorithms=ALL, channel={"drop": 0.3},
+                              save_teams=0))
+    run_plan(p, tmp_path / "one", make_backend("local", 1), chunk=2, show_progress=False)
+    threads = make_backend("local", 2)
+    assert isinstance(threads, ThreadBackend)
+    run_plan(p, tmp_path / "threads", threads, chunk=1, show_progress=False)
+    processes = make_backend("processes", 2)
+    assert isinstance(processes, ProcessBackend)
+    run_plan(p, tmp_path / "processes", processes, chunk=2, show_progress=False)
+    one = episodes_table(tmp_path / "one")
+    assert len(one) == 4 * 3 * 30
+    assert episodes_table(tmp_path / "threads") == one
+    assert episodes_table(tmp_path / "processes") == one
+
+
+def test_a_thread_backend_stops_starting_jobs_after_an_error(tmp_path: Path) -> None:
+    p = plan(ExperimentConfig(seeds=4, episodes=5, algorithms={"ma-ql": {}}, save_teams=0))
+    seen: list[int] = []
+
+    def fail_on_first(result: jobs.JobResult) -> None:
+        seen.append(result.job.job_id)
+        raise KeyboardInterrupt
+
+    backend = ThreadBackend(1)
+    todo = make_jobs(p, list(p.runs), 1)
+    with pytest.raises(KeyboardInterrupt):
+        backend.run(todo, fail_on_first, lambda n: None)
+    assert len(seen) == 1  # the other jobs were cancelled, not run and reported
 
 
 @pytest.mark.ray
