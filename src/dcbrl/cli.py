@@ -175,7 +175,8 @@ def cmd_study_safety(args: argparse.Namespace) -> int:
 def cmd_study_faults(args: argparse.Namespace) -> int:
     from dcbrl.experiments.studies import faults
 
-    study = faults.FaultsStudy(**_given(args, ["seeds", "episodes", "fractions", "kinds"]))
+    study = faults.FaultsStudy(**_given(args, ["seeds", "episodes", "fractions", "kinds",
+                                               "defences", "outcome"]))
     for path in faults.run(study).written:
         print(path)
     return 0
@@ -398,8 +399,8 @@ def _add_studies(sub: Any) -> None:
     # ---- study faults (the faults engineer's block; studies/faults.py) ----
     q = ssub.add_parser("faults", help="success with faulty and lying teammates (SPEC 6.4)",
                         description="The four algorithms on an 8-agent map with the first k "
-                        "agents faulty, every fault kind, DCBRL with and without sender_trust "
-                        "= beta; see docs/faults.md.")
+                        "agents faulty, every fault kind, DCBRL under each sender_trust defence; "
+                        "see docs/faults.md.")
     q.add_argument("--seeds", type=_positive, help="seeds per cell (default 20)")
     q.add_argument("--episodes", type=_positive, help="episodes per run (default 1000)")
     q.add_argument("--fractions", type=_numbers(float, "fraction"),
@@ -407,6 +408,11 @@ def _add_studies(sub: Any) -> None:
     q.add_argument("--kinds", type=lambda t: [k.strip() for k in t.split(",")],
                    help="comma-separated fault kinds (default silent,random-cases,inverted,"
                    "inflated)")
+    q.add_argument("--defences", type=lambda t: [k.strip() for k in t.split(",")],
+                   help="comma-separated DCBRL sender_trust defences (default none,beta,"
+                   "beta-bound)")
+    q.add_argument("--outcome", choices=("team", "own"),
+                   help="whose outcome DCBRL learns from, SPEC 6.6 (default team)")
     q.add_argument("--out", help="output folder (default results/study-faults)")
     q.set_defaults(func=cmd_study_faults)
 

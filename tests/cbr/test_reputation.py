@@ -3,14 +3,25 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from dcbrl.cbr.case_base import empty_stores
 from dcbrl.cbr.cycle import TrustRules, end_episode
-from dcbrl.cbr.reputation import OWN, TrustGate, empty_trust, gate_world, reputation
+from dcbrl.cbr.reputation import (
+    CONFIDENCE,
+    OWN,
+    TrustGate,
+    below_probability,
+    distrusted,
+    empty_trust,
+    gate_world,
+    reputation,
+)
 from dcbrl.cbr.share import collect_world
 
 RULES = TrustRules(0.1, 0.2, 0.3, 0.5)
 BETA = TrustGate(True, 0.3)
+BOUND = TrustGate(True, 0.3, bound=True, case_min=0.3)
 NONE = TrustGate(False, 0.3)
 WON, LOST = np.array([True, True]), np.array([False, False])  # both agents' outcome
 
@@ -112,3 +123,58 @@ def test_gate_drops_distrusted_senders_and_collect_names_the_sender() -> None:
     assert t.others_from[2, 1] == 1  # agent 2 refused sender 0: sender 1's case
     assert s.others.action[2, 1] == 1
     assert t.others_from[0, 2] == 2 and t.others_from[0, 1] == 1
+
+
+def test_below_probability_is_the_beta_cdf_worked_by_hand() -> None:
+    """Beta(1, 1) is uniform; Beta(1, b): 1 - (1 - x)^b; Beta(a, 1): x^a; Beta(2, 2): 3x^2 - 2x^3.
+    """
+    assert below_probability(0.0, 0.0, 0.3) == pytest.approx(0.3)
+    assert below_probability(0.0, 4.0, 0.3) == pytest.approx(1 - 0.7 ** 5)
+    assert below_probability(3.0, 0.0, 0.3) == pytest.approx(0.3 ** 4)
+    assert below_probability(1.0, 1.0, 0.3) == pytest.approx(3 * 0.09 - 2 * 0.027)
+    assert below_probability(2.0, 5.0, 0.0) == 0.0 and below_probability(2.0, 5.0, 1.0) == 1.0
+    # large counts: no underflow, and the mass concentrates around the mean 0.2
+    assert below_probability(199.0, 799.0, 0.3) > 0.999
+    assert below_probability(399.0, 599.0, 0.3) < 1e-6
+
+
+def test_the_mean_never_reaches_the_confidence_the_bound_rule_asks() -> None:
+    """`distrusted` skips the posterior for a mean at or above the threshold: P(rate < mean)
+    stays below 0.7 for every Beta(r + 1, s + 1) (its supremum is 1 - 1/e, at r = 0)."""
+    worst = max(below_probability(float(r), float(s), (r + 1) / (r + s + 2))
+                for r in range(0, 60, 3) for s in range(0, 60, 3))
+    assert 0.6 < worst < 0.7 < CONFIDENCE
+
+
+def test_the_mean_rule_judges_on_two_failures_the_bound_rule_on_eight() -> None:
+    """No success: the mean 1 / (s + 2) < 0.3 from s = 2; P(rate < 0.3) = 1 - 0.7^(s + 1) >= 0.95
+    from s = 8 (0.942 at s = 7)."""
+    _, t = _world()
+    for s, mean_rule, bound_rule in ((1, False, False), (2, True, False), (7, True, False),
+                                     (8, True, True)):
+        t.down[0, 1] = float(s)
+        assert distrusted(t, BETA, 0, 1) is mean_rule
+        assert distrusted(t, BOUND, 0, 1) is bound_rule
+    t.up[0, 1], t.down[0, 1] = 3.0, 30.0  # mean 4 / 35 = 0.11 and P(rate < 0.3) > 0.99
+    assert distrusted(t, BOUND, 0, 1)
+    t.up[0, 1], t.down[0, 1] = 6.0, 20.0  # mean 7 / 28 = 0.25 < 0.3, but P(rate < 0.3) = 0.74
+    assert distrusted(t, BETA, 0, 1) and not distrusted(t, BOUND, 0, 1)
+    # scipy.stats.beta.cdf(0.3, 7, 21) = 0.74367 (an independent reference)
+    assert below_probability(6.0, 20.0, 0.3) == pytest.approx(0.74367, abs=1e-4)
+
+
+def test_the_bound_rule_gates_and_records_by_its_own_judgement() -> None:
+    """Under "beta-bound" a sender at 0 successes and 3 failures (mean 0.2) is still adopted, at
+    tv0 = its mean raised to the removal threshold trust_min (0.3: else step 8 would remove the
+    case it just merged); distrusted_at follows the same rule."""
+    s, t = _world()
+    t.down[0, 1] = 3.0
+    s.others.present[0, 0], s.others.er[0, 0] = True, 40.0
+    t.others_from[0, 0] = 1
+    assert end_episode(s, WON, np.array([-1.0, -1.0]), RULES, t, BOUND) == 1
+    assert s.cb.tv[0, 0] == pytest.approx(0.3) and t.distrusted_at[0, 1] == -1
+    t.down[0, 1] = 9.0
+    s.others.present[0, 2], s.others.er[0, 2] = True, 40.0
+    t.others_from[0, 2] = 1
+    assert end_episode(s, WON, np.array([-1.0, -1.0]), RULES, t, BOUND) == 0  # refused
+    assert t.distrusted_at[0, 1] == 2

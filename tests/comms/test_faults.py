@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from dcbrl.comms.channel import ChannelConfig
-from dcbrl.comms.faults import INFLATE, KINDS, corrupt_world, fault_table, opposite
+from dcbrl.comms.faults import (
+    INFLATE,
+    KINDS,
+    corrupt_world,
+    fault_table,
+    opposite,
+    silence_hazards,
+)
 from dcbrl.envs.scenario import load_scenario
 from dcbrl.experiments.loop import train
 from dcbrl.experiments.records import EvalSchedule
@@ -19,6 +26,15 @@ def _messages() -> tuple[np.ndarray, np.ndarray]:
     message = np.array([[5.0, 0, 0.5, 80.0], [6.0, 2, 0.5, 90.0], [7.0, 4, 0.5, 70.0],
                         [8.0, 1, 0.5, 60.0]])
     return send, message
+
+
+def test_a_silent_agent_sends_no_hazard_and_the_others_do() -> None:
+    """SPEC 6.3 "learned": silent from its start episode; the other kinds report hazards."""
+    table = fault_table(4, [((0,), "silent", 0), ((1,), "inverted", 0), ((2,), "silent", 10)])
+    for episode, expect in ((0, [False, True, True, True]), (10, [False, True, False, True])):
+        hazard_send = np.ones(4, np.bool_)
+        silence_hazards(table, episode, hazard_send)
+        assert hazard_send.tolist() == expect
 
 
 def test_opposite_moves() -> None:

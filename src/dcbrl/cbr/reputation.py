@@ -8,10 +8,25 @@ received case is collected and merged only while its sender's reputation is at l
 ``sender_trust_min``, and it enters the CB with tv0 = that reputation. The counts, the origin of
 every CB case and the first episode each sender fell below the threshold are kept whatever the
 defence (they change no decision under "none"), for the study's metrics.
+
+Two rules decide "below the threshold" (`distrusted`):
+
+- ``beta`` (SPEC 6.4): the posterior mean (r + 1) / (r + s + 2) < sender_trust_min. Two failures
+  and no success already make 1/4 < 0.3, so an honest sender whose first adopted cases happen to
+  be used in failed episodes is judged on two observations.
+- ``beta-bound`` [ours, after Teacy et al. 2006, TRAVOS, which weighs a Beta reputation by the
+  confidence its evidence gives]: distrust only when the evidence makes it probable, i.e. the
+  posterior Beta(r + 1, s + 1) puts at least `CONFIDENCE` of its mass below sender_trust_min
+  (its upper 95 % credible bound is below the threshold). With no success that takes 8 failures
+  at 0.3 (1 - 0.7^9 >= 0.95). tv0 is the posterior mean, raised to the case removal threshold
+  `trust_min` of SPEC 4 step 8 (`TrustGate.case_min`): a sender the rule still trusts may have a
+  mean below sender_trust_min, and its case would otherwise be removed in the step that merged
+  it (after replacing the receiver's own).
 """
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -24,13 +39,20 @@ from dcbrl.cbr.retain import adopt_case, better
 
 #: `origin` of a case the agent made itself (RETAIN), or of an empty slot.
 OWN = -1
+#: ``beta-bound``: the posterior probability of a rate below sender_trust_min that distrusts [ours:
+#: the usual 95 %, not tuned]
+CONFIDENCE = 0.95
 
 
 class TrustGate(NamedTuple):
     """The defence's parameters (`DCBRLParams.sender_trust`, `sender_trust_min`)."""
 
-    beta: bool  #: sender_trust == "beta": gate adoption and set tv0 by reputation
+    beta: bool  #: sender_trust is "beta" or "beta-bound": gate adoption, tv0 = reputation
     trust_min: float  #: a sender below this reputation is not adopted from [SPEC 6.4: 0.3]
+    bound: bool = False  #: "beta-bound": below means P(rate < trust_min) >= CONFIDENCE [ours]
+    #: "beta-bound": a merged case's tv0 is at least this (DCBRLParams.trust_min, the case removal
+    #: threshold), so a case from a suspect but not distrusted sender is not removed at birth
+    case_min: float = 0.0
 
 
 class SenderTrust(NamedTuple):
@@ -60,13 +82,47 @@ def reputation(trust: SenderTrust, r: int, s: int) -> float:
 
 
 @jit_inline
+def below_probability(up: float, down: float, x: float) -> float:
+    """P(rate < x) under the posterior Beta(up + 1, down + 1) of whole counts up, down.
+
+    For whole a = up + 1, b = down + 1 the Beta CDF is a binomial tail: P(Bin(a + b - 1, x) >= a)
+    = 1 - sum_{k < a} C(n, k) x^k (1 - x)^(n - k), summed in logs (no underflow for large n).
+    """
+    if x <= 0.0:
+        return 0.0
+    if x >= 1.0:
+        return 1.0
+    a, n = int(up) + 1, int(up) + int(down) + 1
+    lx, l1x, head = math.log(x), math.log1p(-x), 0.0
+    for k in range(a):
+        head += math.exp(math.lgamma(n + 1.0) - math.lgamma(k + 1.0) - math.lgamma(n - k + 1.0)
+                         + k * lx + (n - k) * l1x)
+    return max(0.0, 1.0 - head)
+
+
+@jit_inline
+def distrusted(trust: SenderTrust, gate: TrustGate, r: int, s: int) -> bool:
+    """Whether receiver r holds sender s below gate.trust_min, by the gate's rule (module doc).
+
+    "beta-bound" asks the posterior only when the mean is below the threshold: for a Beta with
+    both parameters >= 1, P(rate < mean) < 0.7 (tested), so a mean at or above it never reaches
+    CONFIDENCE, and the sum is paid only for the few suspect senders.
+    """
+    if reputation(trust, r, s) >= gate.trust_min:
+        return False
+    if not gate.bound:
+        return True
+    return below_probability(trust.up[r, s], trust.down[r, s], gate.trust_min) >= CONFIDENCE
+
+
+@jit_inline
 def gate_world(trust: SenderTrust, gate: TrustGate, received: Bool) -> None:
     """With the beta defence, drop the deliveries received[s, r] from senders r distrusts."""
     if not gate.beta:
         return
     for s in range(received.shape[0]):
         for r in range(received.shape[1]):
-            if received[s, r] and reputation(trust, r, s) < gate.trust_min:
+            if received[s, r] and distrusted(trust, gate, r, s):
                 received[s, r] = False
 
 
@@ -104,9 +160,11 @@ def merge_received(trust: SenderTrust | None, gate: TrustGate | None, cb: CaseBa
     s = int(trust.others_from[n, o])
     tv = tv0
     if gate.beta and s >= 0:
-        tv = reputation(trust, n, s)
-        if tv < gate.trust_min:
+        if distrusted(trust, gate, n, s):
             return 0
+        tv = reputation(trust, n, s)
+        if gate.bound:
+            tv = max(tv, gate.case_min)
     if better(cb.present[o], cb.er[o], er):
         trust.origin[n, o] = s
     return adopt_case(cb, o, action, er, tv)
@@ -114,12 +172,13 @@ def merge_received(trust: SenderTrust | None, gate: TrustGate | None, cb: CaseBa
 
 @jit_inline
 def end_trust(trust: SenderTrust | None, gate: TrustGate | None) -> None:
-    """After an episode's REVISE: count it, and note who first fell below the threshold."""
+    """After an episode's REVISE: count it, and note who first fell below the threshold (by the
+    gate's rule; under "none" by the mean, as "beta" would)."""
     if trust is None or gate is None:
         return
     trust.episodes[0] += 1
     n = trust.up.shape[0]
     for r in range(n):
         for s in range(n):
-            if trust.distrusted_at[r, s] < 0 and reputation(trust, r, s) < gate.trust_min:
+            if trust.distrusted_at[r, s] < 0 and distrusted(trust, gate, r, s):
                 trust.distrusted_at[r, s] = trust.episodes[0]

@@ -11,6 +11,10 @@ for DCBRL's cases a^c = <o, a, tv, er> and the baselines' Q-entries (o, a, Q) al
 - ``inverted``: a becomes the opposite move, up <-> down, left <-> right (stay stays);
 - ``inflated``: er (a case) or Q (a Q-entry) is reported `INFLATE` above the truth [ours].
 
+A ``silent`` agent sends no hazard message either (SPEC 6.3's "learned" safety; `silence_hazards`);
+the other kinds report hazards truthfully [ours: a hazard is about the map, and the kinds of SPEC
+6.4 lie about cases and Q-entries].
+
 Each fault starts at its episode `start` (a sleeper is honest before). Random actions come from
 the world's own "faults" stream (`dcbrl.streams`), drawn only when a random-cases liar sends, so
 runs without faults draw nothing and stay bit for bit what they were.
@@ -82,3 +86,11 @@ def corrupt_world(faults: FaultTable, episode: int, cases: bool, send: NDArray[n
             message[n, 1] = float(opposite(int(message[n, 1])))
         elif k == INFLATED:
             message[n, 3 if cases else 2] += faults.inflate
+
+
+@jit_inline
+def silence_hazards(faults: FaultTable, episode: int, hazard_send: NDArray[np.bool_]) -> None:
+    """A silent agent sends nothing, hazards included (hazard_send [N], cleared in place)."""
+    for n in range(hazard_send.shape[0]):
+        if faults.kind[n] == SILENT and episode >= faults.start[n]:
+            hazard_send[n] = False

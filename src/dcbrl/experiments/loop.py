@@ -34,7 +34,7 @@ from dcbrl.comms.channel import (
     scope_peers,
     send_world,
 )
-from dcbrl.comms.faults import FaultTable, corrupt_world, fault_table
+from dcbrl.comms.faults import FaultTable, corrupt_world, fault_table, silence_hazards
 from dcbrl.comms.messages import HAZARD
 from dcbrl.envs.grid import (
     EnvSpec,
@@ -242,6 +242,7 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         message_bytes += sent * link.message_bytes
         deliver_world(link, t, received, payload)
         if learned:  # hazards: a message kind of its own, to every agent
+            silence_hazards(faults, episode, buf.hazard_send)  # SPEC 6.4: silent sends none
             sent, _ = send_world(hazard_link, t + link.delay, buf.hazard_send,
                                  buf.hazard_message, s.pos, hazard_drop)
             messages += sent

@@ -97,7 +97,8 @@ def learn_params(algorithm: Algorithm, p: LearnerParams) -> LearnParams:
                            share_cases=p.share_cases,
                            trust=TrustRules(p.trust_up, p.trust_down, p.trust_min, p.tv0,
                                             p.merge_shared == "always", p.outcome == "own"),
-                           gate=TrustGate(p.sender_trust == "beta", p.sender_trust_min))
+                           gate=TrustGate(p.sender_trust != "none", p.sender_trust_min,
+                                          p.sender_trust == "beta-bound", p.trust_min))
     return out
 
 

@@ -3,13 +3,16 @@
 On `paper_8` (the paper's 5 x 5 grid and phase-1 wall with 8 agents sharing its target, so a
 teammate's case or Q-entry for a cell is as good as one's own), the four algorithms train with
 the first k agents faulty, k / 8 in `fractions`, for every kind of `dcbrl.comms.faults`, and DCBRL
-with and without ``sender_trust = "beta"``; plus each algorithm without sharing, to show what
-honest sharing is worth there. Runs call `train` directly (no results store: the study is cheap).
+under each of `defences` (``sender_trust`` "none", "beta", "beta-bound"); plus each algorithm
+without sharing, to show what honest sharing is worth there. DCBRL learns from `outcome` (SPEC
+6.6: "team", the default, or "own"). Runs call `train` directly (no results store: the study
+is cheap).
 
 Beside success (the mean over seeds of each run's success rate over all episodes, with its 95 %
 bootstrap interval), DCBRL's rows carry SPEC 6.4's metrics, read from the final reputation state
 (`dcbrl.cbr.reputation.SenderTrust`) over the honest receivers: when each receiver first held a
-liar below ``sender_trust_min``, the share of honest (receiver, sender) pairs ever distrusted, and
+liar below ``sender_trust_min`` (by the row's rule; under "none" by the mean, gating nothing),
+when every honest receiver did, the share of honest (receiver, sender) pairs ever distrusted, and
 the share of the honest agents' case bases that came from faulty senders.
 """
 
@@ -34,6 +37,8 @@ from dcbrl.learners.params import LABELS
 
 #: The four algorithms, in the paper's order.
 ALGORITHMS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
+#: DCBRL's defences (`DCBRLParams.sender_trust`); the baselines have none (docs/faults.md).
+DEFENCES = ("none", "beta", "beta-bound")
 #: The paper's 5 x 5 map, phase 1, with 8 agents on the top rows and one shared target [ours].
 STARTS = ((0, 0), (0, 4), (0, 1), (0, 3), (0, 2), (1, 0), (1, 4), (1, 2))
 
@@ -59,6 +64,8 @@ class FaultsStudy:
     kinds: tuple[str, ...] = KINDS[1:]
     algorithms: tuple[str, ...] = ALGORITHMS
     sender_trust_min: float = 0.3
+    defences: tuple[str, ...] = DEFENCES
+    outcome: str = "team"
     out: Path = Path("results/study-faults")
 
     def __post_init__(self) -> None:
@@ -75,6 +82,13 @@ class FaultsStudy:
         for a in self.algorithms:
             if a not in ALGORITHMS:
                 raise ConfigError(f"unknown algorithm {a!r} (known: {', '.join(ALGORITHMS)})")
+        for d in self.defences:
+            if d not in DEFENCES:
+                raise ConfigError(f"unknown defence {d!r} (known: {', '.join(DEFENCES)})")
+        if not self.defences:
+            raise ConfigError("give at least one defence")
+        if self.outcome not in ("team", "own"):
+            raise ConfigError(f"outcome {self.outcome!r}: must be team or own")
         if not 0 <= self.sender_trust_min <= 1:
             raise ConfigError(f"sender_trust_min {self.sender_trust_min} must be in [0, 1]")
 
@@ -91,7 +105,14 @@ def _sharing_off(algorithm: str) -> dict[str, Any]:
 
 def trust_metrics(result: TrainResult, liars: Sequence[int], threshold: int = 100
                   ) -> dict[str, Any]:
-    """SPEC 6.4's metrics from DCBRL's final reputation state, over the honest receivers."""
+    """SPEC 6.4's metrics from DCBRL's final reputation state, over the honest receivers.
+
+    Per (honest receiver, liar) pair: ever distrusted, within `threshold` episodes, the median
+    and last episode it happened. Per (liar, seed): the episode by which every honest receiver
+    distrusted it (`liars_distrusted_by_all*`). Honest senders: the share of (receiver, sender)
+    pairs ever distrusted, and of senders distrusted by anyone. The share of the honest agents'
+    case bases that came from liars, and from any teammate.
+    """
     t = result.learner.team.trust
     n = t.up.shape[1]
     honest = [a for a in range(n) if a not in liars]
@@ -105,6 +126,14 @@ def trust_metrics(result: TrainResult, liars: Sequence[int], threshold: int = 10
         out["liar_pairs_distrusted_within_100"] = float(np.mean(within))
         out["episodes_to_distrust_median"] = float(np.median(caught)) if caught.size else None
         out["episodes_to_distrust_max"] = int(caught.max()) if caught.size else None
+        block = at[:, honest][:, :, list(liars)]  # [B, honest receivers, liars]
+        by_all = np.where((block >= 0).all(axis=1), block.max(axis=1), -1).ravel()
+        out["liars_distrusted_by_all"] = float(np.mean(by_all >= 0))
+        out["liars_distrusted_by_all_within_100"] = float(np.mean((by_all >= 0)
+                                                                  & (by_all <= threshold)))
+        done = by_all[by_all >= 0]
+        out["episodes_to_distrust_by_all_median"] = (float(np.median(done)) if done.size
+                                                     else None)
     honest_pairs = [(r, s) for r in honest for s in honest if r != s]
     if honest_pairs:
         ever = np.array([at[:, r, s] >= 0 for r, s in honest_pairs])  # [pairs, B]
@@ -126,8 +155,9 @@ def _row(study: FaultsStudy, algorithm: str, fraction: float, kind: str, defence
     k = round(fraction * len(STARTS))
     liars = list(range(k))
     extra: dict[str, Any] = {} if sharing else _sharing_off(algorithm)
-    if algorithm == "dcbrl" and defence == "beta":
-        extra |= {"sender_trust": "beta", "sender_trust_min": study.sender_trust_min}
+    if algorithm == "dcbrl":
+        extra |= {"sender_trust": defence, "sender_trust_min": study.sender_trust_min,
+                  "outcome": study.outcome}
     faults = [(tuple(liars), kind, 0)] if liars else []
     result = train(paper_8(study.episodes), algorithm, make_params(algorithm, extra),
                    list(range(study.seeds)), study.episodes, faults=faults)
@@ -136,6 +166,7 @@ def _row(study: FaultsStudy, algorithm: str, fraction: float, kind: str, defence
     row: dict[str, Any] = {
         "algorithm": algorithm, "faulty_fraction": fraction, "kind": kind if liars else "none",
         "defence": defence, "sharing": sharing, "faulty_agents": liars,
+        "outcome": study.outcome if algorithm == "dcbrl" else None,
         "success": iv.mean, "success_ci": [iv.low, iv.high], "greedy_success": None,
         "seeds": study.seeds, "episodes": study.episodes,
         "messages_per_agent_episode": float(result.records.messages.mean()) / len(STARTS),
@@ -150,7 +181,7 @@ def run(study: FaultsStudy) -> FaultsOutcome:
     _check_out(study.out)
     out = FaultsOutcome()
     for algorithm in algorithm_order(list(study.algorithms)):
-        defences = ("none", "beta") if algorithm == "dcbrl" else ("none",)
+        defences = study.defences if algorithm == "dcbrl" else ("none",)
         out.rows.append(_row(study, algorithm, 0.0, "none", "none", False))
         for defence in defences:
             for fraction in study.fractions:
@@ -198,7 +229,8 @@ def markdown(study: FaultsStudy, rows: Sequence[dict[str, Any]]) -> str:
     lines = ["# Study: faulty and lying teammates (SPEC 6.4)", "",
              f"Map `paper-8` (5 x 5, the paper's phase-1 wall, 8 agents, one target), "
              f"{study.episodes} episodes, {study.seeds} seeds; the first k of 8 agents faulty "
-             f"from episode 0; `sender_trust_min` = {study.sender_trust_min}. Success: mean over "
+             f"from episode 0; `sender_trust_min` = {study.sender_trust_min}; DCBRL's `outcome` = "
+             f"{study.outcome}. Success: mean over "
              "seeds of the run's success rate over all episodes (95 % bootstrap interval). "
              "Loss: points below the algorithm's honest sharing team.", "",
              "## Does honest sharing help here?", ""]
@@ -219,15 +251,20 @@ def markdown(study: FaultsStudy, rows: Sequence[dict[str, Any]]) -> str:
         body.append([LABELS[r["algorithm"]], r["defence"], f"{r['faulty_fraction']:.3g}",
                      r["kind"], _ci(r), f"{r['loss_points']:+.1f}",
                      _pct(r.get("liar_pairs_distrusted")),
+                     _pct(r.get("liar_pairs_distrusted_within_100")),
                      _num(r.get("episodes_to_distrust_median")),
-                     _pct(r.get("honest_pairs_distrusted")), _pct(r.get("faulty_case_share"))])
+                     _pct(r.get("liars_distrusted_by_all_within_100")),
+                     _pct(r.get("honest_pairs_distrusted")),
+                     _pct(r.get("honest_senders_distrusted")), _pct(r.get("faulty_case_share"))])
     lines += markdown_table(
         ["algorithm", "defence", "faulty", "kind", "success %", "loss", "liar pairs caught %",
-         "median episodes to catch", "honest pairs distrusted %", "CB from liars %"], body)
-    lines += ["", "Liar pairs: (honest receiver, liar) pairs whose reputation fell below "
-              "`sender_trust_min` at some episode's end (kept under either defence; it gates "
-              "only under `beta`). Honest pairs: the same for (honest receiver, honest sender).",
-              ""]
+         "within 100 %", "median episode caught", "liars caught by all within 100 %",
+         "honest pairs distrusted %", "honest senders distrusted %", "CB from liars %"], body)
+    lines += ["", "Liar pairs: (honest receiver, liar) pairs the receiver held below "
+              "`sender_trust_min` at some episode's end, by the row's rule (under `none` by the "
+              "mean, which then gates nothing). Liars caught by all: a liar every honest "
+              "receiver held below it. Honest pairs: the same for (honest receiver, honest "
+              "sender); honest senders: distrusted by at least one honest receiver.", ""]
     return "\n".join(lines)
 
 
@@ -259,7 +296,7 @@ def figure(rows: Sequence[dict[str, Any]], out: Path) -> list[Path]:
             lo = [100 * (p[1]["success"] - p[1]["success_ci"][0]) for p in pts]
             hi = [100 * (p[1]["success_ci"][1] - p[1]["success"]) for p in pts]
             ax.errorbar(x, y, yerr=[lo, hi], marker="o", capsize=3, color=c,
-                        label=f"{LABELS[alg]}" + (" + beta" if defence == "beta" else ""))
+                        label=f"{LABELS[alg]}" + (f" + {defence}" if defence != "none" else ""))
         ax.set_title(kind)
         ax.set_xlabel("faulty fraction")
     axes[0][0].set_ylabel("success %")
