@@ -145,3 +145,24 @@ def test_greedy_evaluation_leaves_a_faulty_run_unchanged(paper, algorithm: str) 
         np.testing.assert_array_equal(_state(on)[name], arr)
     for on_arr, off_arr in zip(on.learner.team.trust, off.learner.team.trust, strict=True):
         np.testing.assert_array_equal(on_arr, off_arr)  # the reputations too
+
+
+def test_silent_agents_send_no_hazards_in_training(paper) -> None:
+    """Safety "learned" (SPEC 6.3): hazards are messages too, so a silent team sends none."""
+    params = make_params("ma-ql", {"safety": "learned", "share": False})
+    honest = train(paper, "ma-ql", params, [0], 200)
+    silent = train(paper, "ma-ql", params, [0], 200, faults=[((0, 1), "silent", 0)])
+    assert honest.records.messages.sum() > 0 and silent.records.hits.sum() > 0
+    assert silent.records.messages.sum() == 0
+    # each agent still masks the hazards it hit itself
+    assert (silent.learner.team.hazard >= 0).any()
+
+
+def test_beta_bound_runs_are_deterministic(paper) -> None:
+    params = make_params("dcbrl", {"sender_trust": "beta-bound"})
+    faults = [((0,), "inverted", 0)]
+    a = train(paper, "dcbrl", params, [1, 2], 300, faults=faults)
+    b = train(paper, "dcbrl", params, [1, 2], 300, faults=faults)
+    np.testing.assert_array_equal(a.records.success, b.records.success)
+    for x, y in zip(a.learner.team.trust, b.learner.team.trust, strict=True):
+        np.testing.assert_array_equal(x, y)

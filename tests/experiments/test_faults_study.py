@@ -62,8 +62,8 @@ def test_a_small_study_writes_its_rows(tmp_path: Path) -> None:
     data = json.loads((tmp_path / "s" / "study.json").read_text())
     assert data["study"] == "faults"
     rows = data["rows"]
-    # per algorithm: no sharing, then (defence x fractions): dcbrl 3 x 2, ma-ql 1 x 2
-    assert len(rows) == (1 + 6) + (1 + 2)
+    # per algorithm: no sharing, then (defence x fractions): 3 x 2 each
+    assert len(rows) == (1 + 6) + (1 + 6)
     for r in rows:
         assert {"faulty_fraction", "kind", "defence", "success", "greedy_success", "success_ci",
                 "seeds"} <= set(r)

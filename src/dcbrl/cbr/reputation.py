@@ -53,6 +53,9 @@ class TrustGate(NamedTuple):
     #: "beta-bound": a merged case's tv0 is at least this (DCBRLParams.trust_min, the case removal
     #: threshold), so a case from a suspect but not distrusted sender is not removed at birth
     case_min: float = 0.0
+    #: the baselines' Q-entry reputation: a shared Q within this of the receiver's own agrees
+    #: [ours: one step's reward on the presets, r_step = -1; not tuned] (`learners.tabular`)
+    tolerance: float = 1.0
 
 
 class SenderTrust(NamedTuple):

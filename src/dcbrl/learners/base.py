@@ -87,7 +87,10 @@ def learn_params(algorithm: Algorithm, p: LearnerParams) -> LearnParams:
                       p.epsilon_min, int(SAFETY[p.safety]), p.hazard_ttl)
     if isinstance(p, QParams):
         out = out._replace(share=p.share, w_self=self_weight(p.alpha1, p.consensus),
-                           alpha2=p.alpha2)
+                           alpha2=p.alpha2,
+                           gate=TrustGate(p.sender_trust != "none", p.sender_trust_min,
+                                          p.sender_trust == "beta-bound", 0.0,
+                                          p.sender_trust_tolerance))
     if isinstance(p, HystereticParams):
         out = out._replace(beta=p.beta)
     if isinstance(p, LenientParams):

@@ -61,6 +61,17 @@ class QParams(LearnerParams):
         description="blend alpha1*Q_self + alpha2*Q_shared [ours], or the paper's printed "
         "(1-alpha1)*Q_self + alpha2*Q_shared",
     )
+    sender_trust: Literal["none", "beta", "beta-bound"] = Field(
+        "none", description="blend a shared entry only while its sender's beta reputation (r: "
+        "entries within sender_trust_tolerance of the own Q, s: others) passes [ours, SPEC 6.4]"
+    )
+    sender_trust_min: float = Field(
+        0.3, ge=0, le=1, description="with beta: no entry blended from a sender below [ours]"
+    )
+    sender_trust_tolerance: float = Field(
+        1.0, ge=0, le=MAX_PARAMETER, description="a shared Q this close to the own agrees "
+        "[ours: one step's reward]"
+    )
 
 
 class HystereticParams(QParams):

@@ -25,7 +25,7 @@ from dcbrl.learners.base import (
 )
 from dcbrl.learners.dcbrl import act_cases
 from dcbrl.learners.independent import act_greedy, act_masked, td_update_world
-from dcbrl.learners.tabular import blend_world
+from dcbrl.learners.tabular import blend_world, judge_entries
 
 #: DCBRL's problem solver learns by Q-learning [paper].
 SOLVER_RULE = int(Algorithm.Q)
@@ -114,7 +114,8 @@ def receive_world(p: LearnParams, team: TeamState, received: Bool, payload: F) -
     if p.algorithm == Algorithm.DCBRL:
         gate_world(team.trust, p.gate, received)  # SPEC 6.4: drop distrusted senders
         collect_world(team.cases.others, received, payload, team.trust.others_from)
-    else:
+    else:  # SPEC 6.4 for the baselines: judge each Q-entry's sender, drop the distrusted
+        judge_entries(team.trust, p.gate, team.q, received, payload, int(team.episodes[0]))
         blend_world(team.q, received, payload, p.w_self, p.alpha2)
 
 

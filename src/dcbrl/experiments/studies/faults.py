@@ -2,8 +2,9 @@
 
 On `paper_8` (the paper's 5 x 5 grid and phase-1 wall with 8 agents sharing its target, so a
 teammate's case or Q-entry for a cell is as good as one's own), the four algorithms train with
-the first k agents faulty, k / 8 in `fractions`, for every kind of `dcbrl.comms.faults`, and DCBRL
-under each of `defences` (``sender_trust`` "none", "beta", "beta-bound"); plus each algorithm
+the first k agents faulty, k / 8 in `fractions`, for every kind of `dcbrl.comms.faults`, each
+under each of the `defences` (``sender_trust`` "none", "beta", "beta-bound": on cases for DCBRL, on
+Q-entries for the baselines, `dcbrl.learners.tabular.judge_entries`); plus each algorithm
 without sharing, to show what honest sharing is worth there. DCBRL learns from `outcome` (SPEC
 6.6: "team", the default, or "own"). Runs call `train` directly (no results store: the study
 is cheap).
@@ -37,7 +38,7 @@ from dcbrl.learners.params import LABELS
 
 #: The four algorithms, in the paper's order.
 ALGORITHMS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
-#: DCBRL's defences (`DCBRLParams.sender_trust`); the baselines have none (docs/faults.md).
+#: The defences (`sender_trust`): DCBRL's on cases, the baselines' on Q-entries (docs/faults.md).
 DEFENCES = ("none", "beta", "beta-bound")
 #: The paper's 5 x 5 map, phase 1, with 8 agents on the top rows and one shared target [ours].
 STARTS = ((0, 0), (0, 4), (0, 1), (0, 3), (0, 2), (1, 0), (1, 4), (1, 2))
@@ -141,6 +142,8 @@ def trust_metrics(result: TrainResult, liars: Sequence[int], threshold: int = 10
         by_any = np.array([[np.any(at[b, honest, s] >= 0) for s in honest]
                            for b in range(at.shape[0])])  # [B, honest senders]
         out["honest_senders_distrusted"] = float(by_any.mean())
+    if result.learner.team.cases.cb.present.shape[-1] == 0:  # the baselines: no case base
+        return out
     present = result.learner.team.cases.cb.present[:, honest]
     origin = t.origin[:, honest]
     faulty = np.isin(origin, np.asarray(list(liars), np.int16)) & present
@@ -155,9 +158,9 @@ def _row(study: FaultsStudy, algorithm: str, fraction: float, kind: str, defence
     k = round(fraction * len(STARTS))
     liars = list(range(k))
     extra: dict[str, Any] = {} if sharing else _sharing_off(algorithm)
+    extra |= {"sender_trust": defence, "sender_trust_min": study.sender_trust_min}
     if algorithm == "dcbrl":
-        extra |= {"sender_trust": defence, "sender_trust_min": study.sender_trust_min,
-                  "outcome": study.outcome}
+        extra |= {"outcome": study.outcome}
     faults = [(tuple(liars), kind, 0)] if liars else []
     result = train(paper_8(study.episodes), algorithm, make_params(algorithm, extra),
                    list(range(study.seeds)), study.episodes, faults=faults)
@@ -171,8 +174,7 @@ def _row(study: FaultsStudy, algorithm: str, fraction: float, kind: str, defence
         "seeds": study.seeds, "episodes": study.episodes,
         "messages_per_agent_episode": float(result.records.messages.mean()) / len(STARTS),
     }
-    if algorithm == "dcbrl":
-        row |= trust_metrics(result, liars)
+    row |= trust_metrics(result, liars)
     return row
 
 
@@ -181,7 +183,7 @@ def run(study: FaultsStudy) -> FaultsOutcome:
     _check_out(study.out)
     out = FaultsOutcome()
     for algorithm in algorithm_order(list(study.algorithms)):
-        defences = study.defences if algorithm == "dcbrl" else ("none",)
+        defences = study.defences
         out.rows.append(_row(study, algorithm, 0.0, "none", "none", False))
         for defence in defences:
             for fraction in study.fractions:
