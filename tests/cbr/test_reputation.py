@@ -146,6 +146,17 @@ def test_the_mean_never_reaches_the_confidence_the_bound_rule_asks() -> None:
     assert 0.6 < worst < 0.7 < CONFIDENCE
 
 
+def test_the_bound_rules_shortcuts_agree_with_the_posterior_sum() -> None:
+    """`distrusted` under "beta-bound" skips the sum by the mean and by Cantelli's bound; over a
+    grid of counts (small and large) it decides exactly as the sum does."""
+    _, t = _world()
+    for up in (0, 1, 2, 5, 9, 30, 100, 400, 3000):
+        for down in (0, 1, 2, 4, 7, 8, 20, 50, 300, 1000, 9000):
+            t.up[0, 1], t.down[0, 1] = float(up), float(down)
+            exact = below_probability(float(up), float(down), 0.3) >= CONFIDENCE
+            assert distrusted(t, BOUND, 0, 1) is exact, (up, down)
+
+
 def test_the_mean_rule_judges_on_two_failures_the_bound_rule_on_eight() -> None:
     """No success: the mean 1 / (s + 2) < 0.3 from s = 2; P(rate < 0.3) = 1 - 0.7^(s + 1) >= 0.95
     from s = 8 (0.942 at s = 7)."""

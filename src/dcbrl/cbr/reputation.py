@@ -88,18 +88,30 @@ def reputation(trust: SenderTrust, r: int, s: int) -> float:
 def below_probability(up: float, down: float, x: float) -> float:
     """P(rate < x) under the posterior Beta(up + 1, down + 1) of whole counts up, down.
 
-    For whole a = up + 1, b = down + 1 the Beta CDF is a binomial tail: P(Bin(a + b - 1, x) >= a)
-    = 1 - sum_{k < a} C(n, k) x^k (1 - x)^(n - k), summed in logs (no underflow for large n).
+    For whole a = up + 1, b = down + 1 the Beta CDF is a binomial tail: P(Bin(n, x) >= a), n =
+    a + b - 1, = 1 - sum_{k < a} C(n, k) x^k (1 - x)^(n - k). The terms are summed in logs from
+    k = a - 1 down (pmf(k - 1) = pmf(k) k (1 - x) / ((n - k + 1) x)), stopping once they fall
+    below 1e-17 of the sum while decreasing: O(sqrt(n)) terms, as the Q-entry evidence counts of
+    the baselines reach the tens of thousands.
     """
     if x <= 0.0:
         return 0.0
     if x >= 1.0:
         return 1.0
     a, n = int(up) + 1, int(up) + int(down) + 1
-    lx, l1x, head = math.log(x), math.log1p(-x), 0.0
-    for k in range(a):
-        head += math.exp(math.lgamma(n + 1.0) - math.lgamma(k + 1.0) - math.lgamma(n - k + 1.0)
-                         + k * lx + (n - k) * l1x)
+    odds = math.log1p(-x) - math.log(x)
+    k = a - 1
+    lt = (math.lgamma(n + 1.0) - math.lgamma(k + 1.0) - math.lgamma(n - k + 1.0)
+          + k * math.log(x) + (n - k) * math.log1p(-x))
+    head, top = 0.0, lt  # top: the largest log term so far
+    while k >= 0:
+        top = max(top, lt)
+        head += math.exp(lt)
+        step = math.log(k) - math.log(n - k + 1.0) + odds if k > 0 else 0.0
+        if k == 0 or (step < 0.0 and lt < top - 40.0):
+            break
+        lt += step
+        k -= 1
     return max(0.0, 1.0 - head)
 
 
@@ -107,13 +119,20 @@ def below_probability(up: float, down: float, x: float) -> float:
 def distrusted(trust: SenderTrust, gate: TrustGate, r: int, s: int) -> bool:
     """Whether receiver r holds sender s below gate.trust_min, by the gate's rule (module doc).
 
-    "beta-bound" asks the posterior only when the mean is below the threshold: for a Beta with
-    both parameters >= 1, P(rate < mean) < 0.7 (tested), so a mean at or above it never reaches
-    CONFIDENCE, and the sum is paid only for the few suspect senders.
+    "beta-bound" sums the posterior only where it must: a mean at or above the threshold never
+    reaches CONFIDENCE (for a Beta with both parameters >= 1, P(rate < mean) < 0.7, tested); a
+    threshold at least sqrt(C / (1 - C)) posterior deviations above the mean always does
+    (Cantelli's inequality: P(rate >= mean + l) <= var / (var + l^2) <= 1 - C), which settles the
+    large evidence counts of the baselines' Q-entries without the sum.
     """
-    if reputation(trust, r, s) >= gate.trust_min:
+    mean = reputation(trust, r, s)
+    if mean >= gate.trust_min:
         return False
     if not gate.bound:
+        return True
+    a, b = trust.up[r, s] + 1.0, trust.down[r, s] + 1.0
+    var = a * b / ((a + b) * (a + b) * (a + b + 1.0))
+    if (gate.trust_min - mean) ** 2 >= var * CONFIDENCE / (1.0 - CONFIDENCE):
         return True
     return below_probability(trust.up[r, s], trust.down[r, s], gate.trust_min) >= CONFIDENCE
 
