@@ -409,8 +409,8 @@ def _add_studies(sub: Any) -> None:
                    help="comma-separated fault kinds (default silent,random-cases,inverted,"
                    "inflated)")
     q.add_argument("--defences", type=lambda t: [k.strip() for k in t.split(",")],
-                   help="comma-separated DCBRL sender_trust defences (default none,beta,"
-                   "beta-bound)")
+                   help="comma-separated sender_trust defences (default none,beta,beta-bound,"
+                   "beta-agree; beta-agree is DCBRL's only)")
     q.add_argument("--outcome", choices=("team", "own"),
                    help="whose outcome DCBRL learns from, SPEC 6.6 (default team)")
     q.add_argument("--out", help="output folder (default results/study-faults)")

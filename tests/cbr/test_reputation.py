@@ -15,6 +15,7 @@ from dcbrl.cbr.reputation import (
     distrusted,
     empty_trust,
     gate_world,
+    judge_cases,
     reputation,
 )
 from dcbrl.cbr.share import collect_world
@@ -22,6 +23,7 @@ from dcbrl.cbr.share import collect_world
 RULES = TrustRules(0.1, 0.2, 0.3, 0.5)
 BETA = TrustGate(True, 0.3)
 BOUND = TrustGate(True, 0.3, bound=True, case_min=0.3)
+AGREE = BOUND._replace(agree=True)
 NONE = TrustGate(False, 0.3)
 WON, LOST = np.array([True, True]), np.array([False, False])  # both agents' outcome
 
@@ -189,3 +191,26 @@ def test_the_bound_rule_gates_and_records_by_its_own_judgement() -> None:
     t.others_from[0, 2] = 1
     assert end_episode(s, WON, np.array([-1.0, -1.0]), RULES, t, BOUND) == 0  # refused
     assert t.distrusted_at[0, 1] == 2
+
+
+def test_beta_agree_judges_each_received_case_by_the_receivers_own_q() -> None:
+    """Receiver 1's Q[o=2] = [5, 3.5, 0, -3]: best action 0 by more than 1, so a case with action
+    0 agrees and one with 1 or 3 disagrees; at o = 1 ([5, 4.5, 0, 0]: no clear preference) and at
+    o = 0 (flat) a case is no evidence."""
+    _, t = _world(3, 3)
+    q = np.zeros((3, 3, 4))
+    q[1, 2] = [5.0, 3.5, 0.0, -3.0]
+    q[1, 1] = [5.0, 4.5, 0.0, 0.0]
+    received = np.zeros((3, 3), np.bool_)
+    received[0, 1] = received[2, 1] = True
+    for a0, a2, up, down in ((0, 3, 1.0, 1.0), (0, 1, 2.0, 2.0)):
+        payload = np.array([[2.0, a0, 0.5, 9.0], [0.0, 0, 0.5, 0.0], [2.0, a2, 0.5, 9.0]])
+        judge_cases(t, AGREE, q, received, payload)
+        assert (t.up[1, 0], t.down[1, 2]) == (up, down) and t.down[1, 0] == t.up[1, 2] == 0
+    for o in (0.0, 1.0):
+        unclear = np.array([[o, 3, 0.5, 9.0], [0.0, 0, 0.5, 0.0], [o, 0, 0.5, 9.0]])
+        judge_cases(t, AGREE, q, received, unclear)
+    assert t.up.sum() + t.down.sum() == 4.0
+    judge_cases(t, BOUND, q, received, payload)  # the other rules take no such evidence
+    assert t.up.sum() + t.down.sum() == 4.0
+    assert received[0, 1] and received[2, 1]  # judging drops nothing; gate_world does

@@ -22,6 +22,12 @@ Two rules decide "below the threshold" (`distrusted`):
   `trust_min` of SPEC 4 step 8 (`TrustGate.case_min`): a sender the rule still trusts may have a
   mean below sender_trust_min, and its case would otherwise be removed in the step that merged
   it (after replacing the receiver's own).
+- ``beta-agree`` [ours]: the rule of "beta-bound", with more evidence: besides the outcomes,
+  every received case <o, a> counts r when a is the receiver's own clear greedy action at o (its
+  problem solver's Q[o, :], best by more than `TrustGate.tolerance`), s when it is another, and
+  nothing where the receiver has no clear preference (no experience of o, or Q still small). A
+  receiver does not need to adopt a case to judge it, so a distrusted honest sender keeps being
+  heard and can be trusted again.
 """
 
 from __future__ import annotations
@@ -33,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dcbrl._jit import jit_inline
-from dcbrl.arrays import Bool, F, I
+from dcbrl.arrays import Bool, F, I, Table
 from dcbrl.cbr.case_base import CaseBase
 from dcbrl.cbr.retain import adopt_case, better
 
@@ -53,9 +59,12 @@ class TrustGate(NamedTuple):
     #: "beta-bound": a merged case's tv0 is at least this (DCBRLParams.trust_min, the case removal
     #: threshold), so a case from a suspect but not distrusted sender is not removed at birth
     case_min: float = 0.0
-    #: the baselines' Q-entry reputation: a shared Q within this of the receiver's own agrees
-    #: [ours: one step's reward on the presets, r_step = -1; not tuned] (`learners.tabular`)
+    #: a shared Q (baselines), or the Q of a received case's action (beta-agree), within this
+    #: of the receiver's own agrees [ours: one step's reward on the presets, r_step = -1]
     tolerance: float = 1.0
+    #: "beta-agree": each received case is also evidence, by its action's agreement with the
+    #: receiver's own Q (`judge_cases`) [ours]
+    agree: bool = False
 
 
 class SenderTrust(NamedTuple):
@@ -135,6 +144,37 @@ def distrusted(trust: SenderTrust, gate: TrustGate, r: int, s: int) -> bool:
     if (gate.trust_min - mean) ** 2 >= var * CONFIDENCE / (1.0 - CONFIDENCE):
         return True
     return below_probability(trust.up[r, s], trust.down[r, s], gate.trust_min) >= CONFIDENCE
+
+
+@jit_inline
+def judge_cases(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, payload: F
+                ) -> None:
+    """"beta-agree": each delivered case <o, a, ...> (payload [N_sender, 4]) is evidence about its
+    sender where the receiver's own Q[o, :] (q [N, O, A]) has a clear greedy action, its best
+    more than gate.tolerance above every other: r if a is that action, else s. A row without
+    a clear preference (flat before any experience of o, or close values while Q is still
+    small) is no evidence."""
+    if not gate.agree:
+        return
+    for s in range(received.shape[0]):
+        for r in range(received.shape[1]):
+            if not received[s, r]:
+                continue
+            o, a = int(payload[s, 0]), int(payload[s, 1])
+            best = 0
+            for b in range(1, q.shape[2]):
+                if q[r, o, b] > q[r, o, best]:
+                    best = b
+            clear = True
+            for b in range(q.shape[2]):
+                if b != best and q[r, o, b] >= q[r, o, best] - gate.tolerance:
+                    clear = False
+            if not clear:
+                continue
+            if a == best:
+                trust.up[r, s] += 1.0
+            else:
+                trust.down[r, s] += 1.0
 
 
 @jit_inline

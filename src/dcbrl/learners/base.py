@@ -101,7 +101,9 @@ def learn_params(algorithm: Algorithm, p: LearnerParams) -> LearnParams:
                            trust=TrustRules(p.trust_up, p.trust_down, p.trust_min, p.tv0,
                                             p.merge_shared == "always", p.outcome == "own"),
                            gate=TrustGate(p.sender_trust != "none", p.sender_trust_min,
-                                          p.sender_trust == "beta-bound", p.trust_min))
+                                          p.sender_trust in ("beta-bound", "beta-agree"),
+                                          p.trust_min, p.sender_trust_tolerance,
+                                          p.sender_trust == "beta-agree"))
     return out
 
 

@@ -124,13 +124,19 @@ class DCBRLParams(LearnerParams):
         "team", description="REVISE, RETAIN and the merge use the team's success [paper], or "
         "the agent's own: at its target and no obstacle hit [ours, SPEC 6.6]"
     )
-    sender_trust: Literal["none", "beta", "beta-bound"] = Field(
+    sender_trust: Literal["none", "beta", "beta-bound", "beta-agree"] = Field(
         "none", description="adopt received cases by the sender's beta reputation (r + 1) / "
         "(r + s + 2), tv0 = reputation [SPEC 6.4; lit: Josang and Ismail 2002]; beta-bound: "
-        "distrust only when P(rate < sender_trust_min) >= 0.95 [ours; lit: TRAVOS]"
+        "distrust only when P(rate < sender_trust_min) >= 0.95 [ours; lit: TRAVOS]; "
+        "beta-agree: beta-bound, and each received case is evidence by its action's agreement "
+        "with the own Q [ours]"
     )
     sender_trust_min: float = Field(
         0.3, ge=0, le=1, description="with beta: no case adopted from a sender below [SPEC 6.4]"
+    )
+    sender_trust_tolerance: float = Field(
+        1.0, ge=0, le=MAX_PARAMETER, description="beta-agree: a case whose action's Q is this "
+        "close to the own greedy Q agrees [ours: one step's reward]"
     )
 
 

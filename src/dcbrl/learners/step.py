@@ -13,7 +13,7 @@ import numpy as np
 from dcbrl._jit import jit, jit_inline
 from dcbrl.arrays import F32, Bool, F, I
 from dcbrl.cbr.cycle import end_episode
-from dcbrl.cbr.reputation import gate_world
+from dcbrl.cbr.reputation import gate_world, judge_cases
 from dcbrl.cbr.share import collect_world
 from dcbrl.learners.base import (
     Algorithm,
@@ -112,6 +112,7 @@ def learn_world(p: LearnParams, team: TeamState, tr: Transition, acting: Bool, u
 def receive_world(p: LearnParams, team: TeamState, received: Bool, payload: F) -> None:
     """Take in the delivered messages: cases into TCB_others (DCBRL), else the Q blend."""
     if p.algorithm == Algorithm.DCBRL:
+        judge_cases(team.trust, p.gate, team.q, received, payload)  # beta-agree's evidence
         gate_world(team.trust, p.gate, received)  # SPEC 6.4: drop distrusted senders
         collect_world(team.cases.others, received, payload, team.trust.others_from)
     else:  # SPEC 6.4 for the baselines: judge each Q-entry's sender, drop the distrusted

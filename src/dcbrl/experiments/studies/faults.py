@@ -3,8 +3,9 @@
 On `paper_8` (the paper's 5 x 5 grid and phase-1 wall with 8 agents sharing its target, so a
 teammate's case or Q-entry for a cell is as good as one's own), the four algorithms train with
 the first k agents faulty, k / 8 in `fractions`, for every kind of `dcbrl.comms.faults`, each
-under each of the `defences` (``sender_trust`` "none", "beta", "beta-bound": on cases for DCBRL, on
-Q-entries for the baselines, `dcbrl.learners.tabular.judge_entries`); plus each algorithm
+under each of the `defences` (``sender_trust`` "none", "beta", "beta-bound", and DCBRL's
+"beta-agree": on cases for DCBRL, on Q-entries for the baselines,
+`dcbrl.learners.tabular.judge_entries`); plus each algorithm
 without sharing, to show what honest sharing is worth there. DCBRL learns from `outcome` (SPEC
 6.6: "team", the default, or "own"). Runs call `train` directly (no results store: the study
 is cheap).
@@ -39,7 +40,9 @@ from dcbrl.learners.params import LABELS
 #: The four algorithms, in the paper's order.
 ALGORITHMS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
 #: The defences (`sender_trust`): DCBRL's on cases, the baselines' on Q-entries (docs/faults.md).
-DEFENCES = ("none", "beta", "beta-bound")
+DEFENCES = ("none", "beta", "beta-bound", "beta-agree")
+#: DCBRL's only: the baselines' Q-entry reputation already judges by agreement.
+CASE_ONLY = ("beta-agree",)
 #: The paper's 5 x 5 map, phase 1, with 8 agents on the top rows and one shared target [ours].
 STARTS = ((0, 0), (0, 4), (0, 1), (0, 3), (0, 2), (1, 0), (1, 4), (1, 2))
 
@@ -183,7 +186,8 @@ def run(study: FaultsStudy) -> FaultsOutcome:
     _check_out(study.out)
     out = FaultsOutcome()
     for algorithm in algorithm_order(list(study.algorithms)):
-        defences = study.defences
+        defences = tuple(d for d in study.defences
+                         if algorithm == "dcbrl" or d not in CASE_ONLY)
         out.rows.append(_row(study, algorithm, 0.0, "none", "none", False))
         for defence in defences:
             for fraction in study.fractions:
