@@ -289,5 +289,6 @@ def _converting(fn: Callable[..., Any], signature: str) -> Callable[..., Any]:
     source = (f"def {fn.__name__}({', '.join(names)}):\n"
               f"    return {_CONVERT[str(ret)]}(_rule({body}))\n")
     namespace: dict[str, Any] = {"_rule": numba.njit(cache=True)(fn)}
-    exec(source, namespace)  # noqa: S102 - a fixed template over fn's own parameter names
+    # a fixed template over fn's own parameter names: no user input reaches it
+    exec(source, namespace)
     return cast(Callable[..., Any], namespace[fn.__name__])
