@@ -22,8 +22,9 @@ RULES = TrustRules(trust_up=0.1, trust_down=0.2, trust_min=0.3, tv0=0.5)
 
 def stores(n: int, o: int, cb: Sequence[tuple[int, int, int, float, float]] = ()
            ) -> CaseStores:
-    """One world's stores of n agents and o observations, the CB holding (agent, obs, a, tv, er)."""
-    s = empty_stores((n, o))
+    """One world's stores of n agents and o observations, the CB holding (agent, obs, a, tv, er),
+    without the touched list: the tests set the flags by hand, and every slot is scanned."""
+    s = empty_stores((n, o))._replace(touched=None)
     for k, obs, act, tv, er in cb:
         s.cb.present[k, obs] = True
         s.cb.action[k, obs] = act
@@ -193,3 +194,35 @@ def test_collect_goes_to_each_receiver_that_got_it() -> None:
     s = stores(3, 4)
     _deliver(s, 3, [(0, 1, 1, 10.0), (0, 2, 1, 10.0)])
     assert np.argwhere(s.others.present).tolist() == [[1, 2], [2, 2]]
+
+
+# ---- the touched list: the episode's end visits the touched slots only ---------------------------
+def test_touched_list_gives_the_full_scans_result() -> None:
+    """Random episodes of marks through `touch` (used, TCB, TCB_others): end_episode over the
+    touched list leaves the same CB and change as over every slot, and empties the list."""
+    from dcbrl.cbr.case_base import touch
+
+    rng = np.random.default_rng(5)
+    listed, scanned = empty_stores((3, 40)), empty_stores((3, 40))._replace(touched=None)
+    for episode in range(30):
+        for _ in range(25):
+            n, o, kind = int(rng.integers(3)), int(rng.integers(40)), int(rng.integers(3))
+            a, er = int(rng.integers(4)), float(rng.normal(50, 20))
+            for s in (listed, scanned):
+                touch(s.touched, n, o)
+                if kind == 0 and s.cb.present[n, o]:
+                    s.used[n, o] = True
+                elif kind == 1:
+                    s.tcb.present[n, o], s.tcb.action[n, o] = True, a
+                else:
+                    s.others.present[n, o], s.others.action[n, o] = True, a
+                    s.others.er[n, o] = er
+        won = rng.random(3) < 0.6
+        returns = rng.normal(50, 30, 3)
+        changes = [end_episode(s, won, returns, RULES) for s in (listed, scanned)]
+        assert changes[0] == changes[1], episode
+        for x, y in zip(listed.cb, scanned.cb, strict=True):
+            np.testing.assert_array_equal(x, y)
+        assert listed.touched is not None
+        assert listed.touched.filled.sum() == 0 and not listed.touched.listed.any()
+    assert scanned.cb.present.sum() > 5  # the episodes did build a CB

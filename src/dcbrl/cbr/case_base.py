@@ -6,6 +6,11 @@ CB, the temporary case base TCB (cases made this episode: o and a; RETAIN gives 
 episode's return) and TCB_others (cases received this episode: o, a and the sender's er; merged
 with tv0). `used` marks the CB cases reused this episode, for REVISE. Every store is a NamedTuple
 of arrays [..., O]: [B, N, O] in a learner, [N, O] for one world in the kernels (`world`).
+
+`Touched` lists, per agent, the slots the episode touched (used, TCB, TCB_others), so that the
+episode's end (`cbr.cycle.end_episode`) visits those slots only: O(touched), not O(O). Every
+write of those stores goes through `touch`. Stores built without it (``touched = None``) are
+scanned whole, for tests that set the stores' flags by hand.
 """
 
 from __future__ import annotations
@@ -13,7 +18,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numpy.typing import NDArray
 
+from dcbrl._jit import jit, jit_inline
 from dcbrl.arrays import Bool, F, I
 
 #: tv of a new case, and of a received one when merged [paper: tv = 0.5]; the default of `tv0`.
@@ -44,13 +51,24 @@ class Received(NamedTuple):
     er: F
 
 
+class Touched(NamedTuple):
+    """The slots the episode touched, per agent: slots[n, :filled[n]] in the order first touched;
+    listed marks them (a slot is listed once, whatever clears its flags before the end)."""
+
+    slots: NDArray[np.int32]
+    filled: I
+    listed: Bool
+
+
 class CaseStores(NamedTuple):
-    """One agent team's case stores: CB, the CB cases used this episode, TCB and TCB_others."""
+    """One agent team's case stores: CB, the CB cases used this episode, TCB and TCB_others,
+    and the list of the slots touched (None: the end of the episode scans every slot)."""
 
     cb: CaseBase
     used: Bool
     tcb: NewCases
     others: Received
+    touched: Touched | None = None
 
 
 def empty_stores(shape: tuple[int, ...]) -> CaseStores:
@@ -62,7 +80,34 @@ def empty_stores(shape: tuple[int, ...]) -> CaseStores:
         tcb=NewCases(np.zeros(shape, np.bool_), np.zeros(shape, np.int64)),
         others=Received(np.zeros(shape, np.bool_), np.zeros(shape, np.int64),
                         np.full(shape, np.nan)),
+        touched=Touched(np.zeros(shape, np.int32), np.zeros(shape[:-1], np.int64),
+                        np.zeros(shape, np.bool_)),
     )
+
+
+@jit_inline
+def touch(touched: Touched | None, n: int, o: int) -> None:
+    """List agent n's slot o as touched this episode (once); nothing without a list."""
+    if touched is None:
+        return
+    if not touched.listed[n, o]:
+        touched.listed[n, o] = True
+        touched.slots[n, touched.filled[n]] = o
+        touched.filled[n] += 1
+
+
+@jit
+def touched_slots(touched: Touched | None, n: int, n_slots: int) -> NDArray[np.int64]:
+    """Agent n's touched slots in increasing order (the order a full scan visits them), and the
+    list emptied; without a list, every slot."""
+    if touched is None:
+        return np.arange(n_slots)
+    k = touched.filled[n]
+    out = np.sort(touched.slots[n, :k]).astype(np.int64)
+    for i in range(k):
+        touched.listed[n, out[i]] = False
+    touched.filled[n] = 0
+    return out
 
 
 def size(cb: CaseBase) -> I:

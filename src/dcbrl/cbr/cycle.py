@@ -5,7 +5,9 @@ or received): REVISE the used case (`revise`), RETAIN the TCB case on success (`
 the TCB_others case after a success (`retain.adopt_case`; after every episode with merge_shared
 "always"), remove the case if its tv fell below trust_min; then
 the episode's stores are emptied. A stored case elsewhere keeps its tv, which passed the removal
-test when it last changed, so visiting only the touched slots gives the same CB.
+test when it last changed, so visiting only the touched slots gives the same CB. The slots are
+the stores' `Touched` list, visited in increasing order as a full scan would (the sender
+reputation read by a merge depends on the REVISE credits of the slots before it).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from typing import NamedTuple
 
 from dcbrl._jit import jit
 from dcbrl.arrays import Bool, F
-from dcbrl.cbr.case_base import CaseBase, CaseStores
+from dcbrl.cbr.case_base import CaseBase, CaseStores, touched_slots
 from dcbrl.cbr.reputation import (  # sender trust (SPEC 6.4)
     SenderTrust,
     TrustGate,
@@ -50,7 +52,7 @@ def end_episode(stores: CaseStores, outcome: Bool, returns: F, rules: TrustRules
         merge = success or rules.merge_always
         cb = CaseBase(stores.cb.present[n], stores.cb.action[n], stores.cb.tv[n], stores.cb.er[n])
         used, tcb, others = stores.used[n], stores.tcb, stores.others
-        for o in range(cb.present.shape[0]):
+        for o in touched_slots(stores.touched, n, cb.present.shape[0]):
             if not (used[o] or tcb.present[n, o] or others.present[n, o]):
                 continue
             if used[o]:  # 5. REVISE

@@ -11,15 +11,17 @@ from numpy.typing import NDArray
 
 from dcbrl._jit import jit_inline
 from dcbrl.arrays import Bool, F
-from dcbrl.cbr.case_base import Received
+from dcbrl.cbr.case_base import Received, Touched, touch
 from dcbrl.cbr.retain import better
 
 
 @jit_inline
 def collect_world(others: Received, received: Bool, payload: F,
-                  sender: NDArray[np.int16] | None = None) -> None:
+                  sender: NDArray[np.int16] | None = None, touched: Touched | None = None
+                  ) -> None:
     """One world's delivery: received [N_sender, N_receiver], payload [N, 4] = <o, a, tv, er>,
-    into the receivers' TCB_others [N, O]; `sender` [N, O] records who sent each (SPEC 6.4)."""
+    into the receivers' TCB_others [N, O]; `sender` [N, O] records who sent each (SPEC 6.4);
+    `touched`, the stores' list of touched slots (`case_base.touch`)."""
     present, action, er = others.present, others.action, others.er
     n_agents = received.shape[0]
     for r in range(n_agents):
@@ -37,6 +39,7 @@ def collect_world(others: Received, received: Bool, payload: F,
                         best = -1  # a later sender with a strictly higher er wins
                         break
             if best >= 0 and better(present[r, o], er[r, o], payload[s, 3]):
+                touch(touched, r, o)
                 present[r, o] = True
                 action[r, o] = int(payload[s, 1])
                 er[r, o] = payload[s, 3]

@@ -148,6 +148,8 @@ T = TypeVar("T")
 def world(tree: T, b: int) -> T:
     """World b's slice of every array of a (nested) NamedTuple of [B, ...] arrays."""
     node: Any = tree
+    if node is None:
+        return None  # type: ignore[return-value]
     if isinstance(node, np.ndarray):
         return node[b]  # type: ignore[no-any-return]
     return type(node)(*(world(x, b) for x in node))  # type: ignore[no-any-return]

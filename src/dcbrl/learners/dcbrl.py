@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dcbrl._jit import jit_inline
 from dcbrl.arrays import Bool, F, I
-from dcbrl.cbr.case_base import CaseBase
+from dcbrl.cbr.case_base import CaseBase, touch
 from dcbrl.cbr.retrieve import retrieve_case
 from dcbrl.cbr.reuse import reuse_case
 from dcbrl.learners.base import LearnParams, StepBuffers, TeamState
@@ -32,6 +32,7 @@ def act_cases(p: LearnParams, team: TeamState, obs: I, acting: Bool, u: F, epsil
     the mask changed."""
     # the arrays as locals: reading a NamedTuple's array field in a loop costs a reference count
     (present, action, tv, er), used, tcb = team.cases.cb, team.cases.used, team.cases.tcb
+    touched = team.cases.touched
     q, actions, reused, message = team.q, buf.actions, buf.reused, buf.message
     allowed, safe = buf.allowed, p.safety != 0
     for n in range(obs.shape[0]):
@@ -41,6 +42,7 @@ def act_cases(p: LearnParams, team: TeamState, obs: I, acting: Bool, u: F, epsil
             reused[n] = False  # the case's move is masked: the solver acts
             buf.interventions[0] += 1
         if reused[n]:
+            touch(touched, n, o)
             cb = CaseBase(present[n], action[n], tv[n], er[n])
             actions[n] = reuse_case(cb, used[n], o, message[n])
             continue
@@ -51,5 +53,6 @@ def act_cases(p: LearnParams, team: TeamState, obs: I, acting: Bool, u: F, epsil
         else:
             actions[n] = choose(q, n, o, epsilon, u[n, 0], u[n, 1])
         if acting[n]:  # the TCB holds this episode's latest case for o
+            touch(touched, n, o)
             tcb.present[n, o] = True
             tcb.action[n, o] = actions[n]

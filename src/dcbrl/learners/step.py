@@ -113,7 +113,8 @@ def receive_world(p: LearnParams, team: TeamState, received: Bool, payload: F) -
     """Take in the delivered messages: cases into TCB_others (DCBRL), else the Q blend."""
     if p.algorithm == Algorithm.DCBRL:
         gate_world(team.trust, p.gate, received)  # SPEC 6.4: drop distrusted senders
-        collect_world(team.cases.others, received, payload, team.trust.others_from)
+        collect_world(team.cases.others, received, payload, team.trust.others_from,
+                      team.cases.touched)
     else:
         blend_world(team.q, received, payload, p.w_self, p.alpha2)
 
