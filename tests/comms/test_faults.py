@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from dcbrl.comms.channel import ChannelConfig
-from dcbrl.comms.faults import INFLATE, KINDS, corrupt_world, fault_table, opposite
+from dcbrl.comms.faults import (
+    INFLATE,
+    KINDS,
+    corrupt_world,
+    fault_table,
+    opposite,
+    silence_hazards,
+)
 from dcbrl.envs.scenario import load_scenario
 from dcbrl.experiments.loop import train
 from dcbrl.experiments.records import EvalSchedule
@@ -19,6 +26,15 @@ def _messages() -> tuple[np.ndarray, np.ndarray]:
     message = np.array([[5.0, 0, 0.5, 80.0], [6.0, 2, 0.5, 90.0], [7.0, 4, 0.5, 70.0],
                         [8.0, 1, 0.5, 60.0]])
     return send, message
+
+
+def test_a_silent_agent_sends_no_hazard_and_the_others_do() -> None:
+    """SPEC 6.3 "learned": silent from its start episode; the other kinds report hazards."""
+    table = fault_table(4, [((0,), "silent", 0), ((1,), "inverted", 0), ((2,), "silent", 10)])
+    for episode, expect in ((0, [False, True, True, True]), (10, [False, True, False, True])):
+        hazard_send = np.ones(4, np.bool_)
+        silence_hazards(table, episode, hazard_send)
+        assert hazard_send.tolist() == expect
 
 
 def test_opposite_moves() -> None:
@@ -129,3 +145,24 @@ def test_greedy_evaluation_leaves_a_faulty_run_unchanged(paper, algorithm: str) 
         np.testing.assert_array_equal(_state(on)[name], arr)
     for on_arr, off_arr in zip(on.learner.team.trust, off.learner.team.trust, strict=True):
         np.testing.assert_array_equal(on_arr, off_arr)  # the reputations too
+
+
+def test_silent_agents_send_no_hazards_in_training(paper) -> None:
+    """Safety "learned" (SPEC 6.3): hazards are messages too, so a silent team sends none."""
+    params = make_params("ma-ql", {"safety": "learned", "share": False})
+    honest = train(paper, "ma-ql", params, [0], 200)
+    silent = train(paper, "ma-ql", params, [0], 200, faults=[((0, 1), "silent", 0)])
+    assert honest.records.messages.sum() > 0 and silent.records.hits.sum() > 0
+    assert silent.records.messages.sum() == 0
+    # each agent still masks the hazards it hit itself
+    assert (silent.learner.team.hazard >= 0).any()
+
+
+def test_beta_bound_runs_are_deterministic(paper) -> None:
+    params = make_params("dcbrl", {"sender_trust": "beta-bound"})
+    faults = [((0,), "inverted", 0)]
+    a = train(paper, "dcbrl", params, [1, 2], 300, faults=faults)
+    b = train(paper, "dcbrl", params, [1, 2], 300, faults=faults)
+    np.testing.assert_array_equal(a.records.success, b.records.success)
+    for x, y in zip(a.learner.team.trust, b.learner.team.trust, strict=True):
+        np.testing.assert_array_equal(x, y)

@@ -87,7 +87,10 @@ def learn_params(algorithm: Algorithm, p: LearnerParams) -> LearnParams:
                       p.epsilon_min, int(SAFETY[p.safety]), p.hazard_ttl)
     if isinstance(p, QParams):
         out = out._replace(share=p.share, w_self=self_weight(p.alpha1, p.consensus),
-                           alpha2=p.alpha2)
+                           alpha2=p.alpha2,
+                           gate=TrustGate(p.sender_trust != "none", p.sender_trust_min,
+                                          p.sender_trust == "beta-bound", 0.0,
+                                          p.sender_trust_tolerance))
     if isinstance(p, HystereticParams):
         out = out._replace(beta=p.beta)
     if isinstance(p, LenientParams):
@@ -97,7 +100,10 @@ def learn_params(algorithm: Algorithm, p: LearnerParams) -> LearnParams:
                            share_cases=p.share_cases,
                            trust=TrustRules(p.trust_up, p.trust_down, p.trust_min, p.tv0,
                                             p.merge_shared == "always", p.outcome == "own"),
-                           gate=TrustGate(p.sender_trust == "beta", p.sender_trust_min))
+                           gate=TrustGate(p.sender_trust != "none", p.sender_trust_min,
+                                          p.sender_trust in ("beta-bound", "beta-agree"),
+                                          p.trust_min, p.sender_trust_tolerance,
+                                          p.sender_trust == "beta-agree"))
     return out
 
 
@@ -148,6 +154,8 @@ T = TypeVar("T")
 def world(tree: T, b: int) -> T:
     """World b's slice of every array of a (nested) NamedTuple of [B, ...] arrays."""
     node: Any = tree
+    if node is None:
+        return None  # type: ignore[return-value]
     if isinstance(node, np.ndarray):
         return node[b]  # type: ignore[no-any-return]
     return type(node)(*(world(x, b) for x in node))  # type: ignore[no-any-return]
