@@ -7,6 +7,7 @@ import sqlite3
 from pathlib import Path
 
 import pytest
+from store_queries import episodes_table
 
 from dcbrl.envs.rover.scenario import RoverScenario
 from dcbrl.envs.scenario import Scenario
@@ -62,7 +63,7 @@ def test_runner_stores_a_rover_experiment(tmp_path: Path) -> None:
     assert (summary.stored, summary.skipped) == (4, 0)
     with sqlite3.connect(tmp_path / "results.sqlite") as db:
         meta = dict(db.execute("select key, value from meta").fetchall())
-        n_episodes = db.execute("select count(*) from episodes").fetchone()[0]
+    n_episodes = len(episodes_table(tmp_path))
     assert json.loads(meta["scenario"])["name"] == "rover-crater"
     assert "rovers" in json.loads(meta["scenario"])
     assert n_episodes == 4 * 4

@@ -25,10 +25,10 @@ def team_saver(plan: Plan, out_dir: Path) -> Callable[[Job, int, JobResult], Non
     from dcbrl.streams import world_generators
 
     sc = plan.scenario
-    assert isinstance(sc, Scenario), "config.plan refuses save_teams on rover scenarios"
 
     def save(job: Job, seed: int, result: JobResult) -> None:
         """Rebuild a one-world team from the job's arrays and write it."""
+        assert isinstance(sc, Scenario), "config.plan refuses save_teams on rover scenarios"
         params = make_params(job.algorithm, job.params)
         team = make_learner(job.algorithm, params, sc.n_agents, sc.n_observations, sc.n_actions,
                             world_generators([seed], "learner"))
