@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -27,6 +28,16 @@ from dcbrl.experiments.store import ResultsStore, RunRow  # noqa: E402
 
 t_import = time.perf_counter() - t_import
 ALGORITHMS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
+
+
+class Clock:
+    """Wall and CPU seconds since it was made (CPU: `time.process_time`, this process)."""
+
+    def __init__(self) -> None:
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+
+    def stop(self) -> tuple[float, float]:
+        return time.perf_counter() - self.wall, time.process_time() - self.cpu
 
 
 def synthetic(seeds: int, episodes: int, seed: int) -> EpisodeRecords:
@@ -77,38 +88,41 @@ def main() -> None:
                 jobs.append([RunRow(f"{algorithm}-{s}", algorithm, s, "{}", "{}", "{}", 1.0,
                                     "bench", "bench", rec.world(s), ev.world(s))
                              for s in range(start, min(start + args.chunk, args.seeds))])
-        t0 = time.perf_counter()
+        clock = Clock()
         for job in jobs:
             store.write_runs(job)
-        t_write = time.perf_counter() - t0
+        t_write, c_write = clock.stop()
         store.close()
         rows = len(ALGORITHMS) * args.seeds * args.episodes
-        t0 = time.perf_counter()
+        clock = Clock()
         res = report.load_results(out / "results.sqlite")
-        t_load = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        t_load, c_load = clock.stop()
+        clock = Clock()
         rows_ = report.summary_rows(res)
-        t_summary = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        t_summary, c_summary = clock.stop()
+        clock = Clock()
         plots.figure2(res.groups, out, shortest_paths=res.shortest_paths,
                       paper_rates=report.PAPER_RATES)
-        t_figure = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        t_figure, c_figure = clock.stop()
+        clock = Clock()
         report.build_report(out)
-        t_report = time.perf_counter() - t0
+        t_report, c_report = clock.stop()
         svg = (out / "figure2.svg").stat().st_size
         png = (out / "figure2.png").stat().st_size
         assert len(rows_) == len(ALGORITHMS)
-    print("| step | seconds | rate |\n| --- | ---: | ---: |")
+    print(f"# load (1/5/15 min): {' / '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print("| step | wall s | CPU s | rate (wall; CPU) |\n| --- | ---: | ---: | ---: |")
     print(f"| write {rows:,} episode rows ({len(jobs)} transactions) | {t_write:.3f} | "
-          f"{rows / t_write:,.0f} rows/s |")
-    print(f"| import numpy, matplotlib, the report (once per process) | {t_import:.3f} | |")
+          f"{c_write:.3f} | {rows / t_write:,.0f}; {rows / c_write:,.0f} rows/s |")
+    print(f"| import numpy, matplotlib, the report (once per process) | {t_import:.3f} | | |")
     print(f"| read the store (load_results, {len(res.runs)} runs) | {t_load:.3f} | "
-          f"{rows / t_load:,.0f} rows/s |")
-    print(f"| the summary (summary_rows: every metric's bootstrap interval) | {t_summary:.3f} | |")
-    print(f"| figure2.png and figure2.svg (bands, drawing, saving) | {t_figure:.3f} | |")
+          f"{c_load:.3f} | {rows / t_load:,.0f}; {rows / c_load:,.0f} rows/s |")
+    print(f"| the summary (summary_rows: every metric's bootstrap interval) | {t_summary:.3f} | "
+          f"{c_summary:.3f} | |")
+    print(f"| figure2.png and figure2.svg (bands, drawing, saving) | {t_figure:.3f} | "
+          f"{c_figure:.3f} | |")
     print(f"| build_report (read, summary, figure2.png/svg, report.md) | {t_report:.3f} | "
-          f"PNG {png / 1e6:.2f} MB, SVG {svg / 1e6:.2f} MB |")
+          f"{c_report:.3f} | PNG {png / 1e6:.2f} MB, SVG {svg / 1e6:.2f} MB |")
 
 
 if __name__ == "__main__":
