@@ -114,7 +114,8 @@ def receive_world(p: LearnParams, team: TeamState, received: Bool, payload: F) -
     if p.algorithm == Algorithm.DCBRL:
         judge_cases(team.trust, p.gate, team.q, received, payload)  # beta-agree's evidence
         gate_world(team.trust, p.gate, received)  # SPEC 6.4: drop distrusted senders
-        collect_world(team.cases.others, received, payload, team.trust.others_from)
+        collect_world(team.cases.others, received, payload, team.trust.others_from,
+                      team.cases.touched)
     else:  # SPEC 6.4 for the baselines: judge each Q-entry's sender, drop the distrusted
         judge_entries(team.trust, p.gate, team.q, received, payload, int(team.episodes[0]))
         blend_world(team.q, received, payload, p.w_self, p.alpha2)
