@@ -78,6 +78,11 @@ def key(sc: str, ch: str, alg: str, params: dict[str, Any]) -> str:
     return f"{sc}|{ch}|{alg}|{tag}"
 
 
+#: The state arrays the digest covers: the tables and the case bases (the sender reputation,
+#: saved since team-file version 3, is not pinned here: the records pin its effect).
+PINNED_STATE = ("q", "temperature", "cb_present", "cb_action", "cb_tv", "cb_er")
+
+
 def compute(sc: str, ch: str, alg: str, params: dict[str, Any]) -> dict[str, np.ndarray]:
     scenario = scenarios()[sc]
     res = train(scenario, alg, make_params(alg, params), SEEDS, EPISODES, CHANNELS[ch])
@@ -85,6 +90,8 @@ def compute(sc: str, ch: str, alg: str, params: dict[str, Any]) -> dict[str, np.
            ("phase", "success", "team_return", "steps", "messages", "bytes", "cb_size")}
     digest = hashlib.sha256()
     for name, arr in sorted(res.learner.state().items()):
+        if name not in PINNED_STATE:
+            continue
         digest.update(name.encode())
         digest.update(np.ascontiguousarray(arr).tobytes())
     out["state_sha256"] = np.frombuffer(digest.digest(), dtype=np.uint8)

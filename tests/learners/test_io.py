@@ -239,19 +239,94 @@ def test_parameters_doc_is_generated() -> None:
 # ---- format version 2: the observation kind and the feature layout -------------------------------
 def test_meta_records_the_observation(saved: dict[str, Any], paper: Scenario) -> None:
     meta = load_team(saved["dcbrl"][0]).meta
-    assert meta["format_version"] == 2
+    assert meta["format_version"] == FORMAT_VERSION == 3
     assert meta["observation"] == {"kind": "cell", "n_observations": 25, "features": None}
 
 
-def test_version_1_file_still_loads(tmp_path: Path, saved: dict[str, Any]) -> None:
+#: A DCBRL team (paper preset, seed 21, 300 episodes) written by the version-2 writer at 0422223
+#: (`tests/data/make_team_v2.py`).
+V2_FILE = Path(__file__).parents[1] / "data" / "team_v2_dcbrl.npz"
+
+
+def test_version_2_file_still_loads() -> None:
+    """The version-2 file loads with its arrays (int64 case actions), and the team's sender
+    reputation, which version 2 did not save, is fresh."""
+    written = entries(V2_FILE)
+    assert json.loads(written["meta"].tobytes())["format_version"] == 2
+    assert written["cb_action"].dtype == np.int64 and "trust_up" not in written
+    team = load_team(V2_FILE)
+    state = team.learner.state()
+    for name in ("q", "cb_present", "cb_action", "cb_tv", "cb_er"):
+        np.testing.assert_array_equal(state[name][0], written[name])
+    assert written["cb_present"].sum() > 0
+    assert not state["trust_up"].any() and not state["trust_down"].any()
+    assert (state["trust_origin"] == -1).all()
+
+
+def test_version_1_file_still_loads(tmp_path: Path) -> None:
     """A file as version 1 wrote it (no `observation` in meta) loads with the same arrays."""
-    src = saved["dcbrl"][0]
-    old = rewrite(src, tmp_path / "v1.npz", meta_format_version=1, meta_observation=None)
+    old = rewrite(V2_FILE, tmp_path / "v1.npz", meta_format_version=1, meta_observation=None)
     assert "observation" not in json.loads(entries(old)["meta"].tobytes())
     team = load_team(old)
     assert team.meta["format_version"] == 1
-    for name, array in load_team(src).learner.state().items():
+    for name, array in load_team(V2_FILE).learner.state().items():
         np.testing.assert_array_equal(team.learner.state()[name], array)
+
+
+def test_version_3_saves_int8_case_actions_and_the_reputation(
+    tmp_path: Path, saved: dict[str, Any]
+) -> None:
+    path, learner, _ = saved["dcbrl"]
+    written = entries(path)
+    assert written["cb_action"].dtype == np.int8
+    assert {"trust_up", "trust_down", "trust_origin"} <= set(written)
+    assert load_team(path).learner.state()["cb_action"].dtype == np.int64
+    up = learner.state()["trust_up"]
+    up[1, 0, 1] = 3.0  # a reputation as training leaves it: carried by the file
+    again = save_team(tmp_path / "t.npz", learner, "dcbrl", saved["dcbrl"][2], load_scenario(
+        "paper"), world=1, seed=SEEDS[1])
+    assert load_team(again).learner.state()["trust_up"][0, 0, 1] == 3.0
+    with pytest.raises(TeamFileError, match="'cb_action' has dtype int64, expected int8"):
+        load_team(rewrite(path, tmp_path / "i64.npz",
+                          cb_action=written["cb_action"].astype(np.int64)))
+    origin = written["trust_origin"].copy()
+    origin[0, 0] = 7
+    with pytest.raises(TeamFileError, match="'trust_origin' names senders outside -1..1"):
+        load_team(rewrite(path, tmp_path / "origin.npz", trust_origin=origin))
+
+
+def test_vector_case_base_round_trip(tmp_path: Path, paper: Scenario) -> None:
+    """A DCBRL team with similarity retrieval on features (theta > 0): the vector CB and its
+    exact-code index survive the file; a key whose code is wrong, or twice, is refused."""
+    data = paper.model_dump(mode="json")
+    data["options"] |= {"observation": "features"}
+    sc = parse_scenario(data)
+    params = make_params("dcbrl", {"theta": 0.2, "cb_capacity": 64})
+    result = train(sc, "dcbrl", params, [5], episodes=150)
+    assert result.learner.kernel_params.similar
+    path = save_team(tmp_path / "v.npz", result.learner, "dcbrl", params, sc, seed=5)
+    written = entries(path)
+    assert "vcb_keys" in written and "cb_present" not in written
+    assert written["vcb_action"].dtype == np.int8
+    team = load_team(path)
+    original, loaded = result.learner.state(), team.learner.state()
+    for name, array in original.items():
+        np.testing.assert_array_equal(loaded[name], array, err_msg=name)
+    assert written["vcb_present"].sum() > 0
+    np.testing.assert_array_equal(team.learner.team.vectors.slot_of,
+                                  result.learner.team.vectors.slot_of)
+    present = np.argwhere(written["vcb_present"])
+    codes = written["vcb_code"].copy()
+    n, c = present[0]
+    codes[n, c] += 1
+    with pytest.raises(TeamFileError, match="is not the exact code of its key"):
+        load_team(rewrite(path, tmp_path / "code.npz", vcb_code=codes))
+    if written["vcb_present"][n].sum() > 1:
+        other = np.flatnonzero(written["vcb_present"][n])[1]
+        twice = written["vcb_code"].copy()
+        twice[n, other] = twice[n, c]
+        with pytest.raises(TeamFileError, match="holds one key twice"):
+            load_team(rewrite(path, tmp_path / "twice.npz", vcb_code=twice))
 
 
 def test_version_2_needs_the_observation(tmp_path: Path, saved: dict[str, Any]) -> None:

@@ -187,8 +187,9 @@ class Spy:
         self.learned: list[tuple[np.ndarray, ...]] = []
         self.ended: list[tuple[np.ndarray, ...]] = []
 
-    def act(self, obs: np.ndarray, acting: np.ndarray, allowed: Any = None) -> np.ndarray:
-        self.inner.act(obs, acting, allowed)
+    def act(self, obs: np.ndarray, acting: np.ndarray, allowed: Any = None, keys: Any = None
+            ) -> np.ndarray:
+        self.inner.act(obs, acting, allowed, keys)
         return np.full_like(obs, 2)
 
     def learn(self, *args: np.ndarray) -> Any:
@@ -262,7 +263,7 @@ def test_max_steps_cuts_an_episode_as_truncated() -> None:
 
 
 def test_non_discrete_spaces_are_refused() -> None:
-    with pytest.raises(ValueError, match="observation space Box.*not gymnasium.spaces.Discrete"):
+    with pytest.raises(ValueError, match="Box observations .* need DCBRL"):
         train_parallel_env(BoxObs(), "ma-ql", episodes=1)
     with pytest.raises(ValueError, match="action spaces differ in size"):
         train_parallel_env(TwoSizes(), "dcbrl", episodes=1)

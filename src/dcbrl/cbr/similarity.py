@@ -56,6 +56,7 @@ from numpy.typing import NDArray
 
 from dcbrl._jit import jit, jit_inline
 from dcbrl.cbr.case_base import INITIAL_TRUST
+from dcbrl.comms.messages import vector_case
 
 KeyArray = NDArray[np.float32]
 IntArray = NDArray[np.int64]
@@ -75,10 +76,10 @@ KEPT, INSERTED, REPLACED, EVICTED = 0, 1, 2, 3
 
 
 def case_message_bytes(n_features: int, exact_code: bool) -> int:
-    """Size on the link of a vector case message <o, a, tv, er> [ours, as `comms.messages`]: o as
-    its exact code (uint32, 4 bytes; it determines the feature vector) or as D float32 values,
-    then a (uint8), tv and er (float32 each)."""
-    return (4 if exact_code else 4 * n_features) + 1 + 4 + 4
+    """Size on the link of a vector case message <o, a, tv, er> (`comms.messages.vector_case`):
+    o as its exact code (uint32, 4 bytes; it determines the feature vector) or as D float32
+    values, then a (uint8), tv and er (float32 each)."""
+    return vector_case(n_features, exact_code).size_bytes
 
 
 def range_weights(low: NDArray[np.floating] | NDArray[np.integer],
@@ -364,6 +365,26 @@ def insert_case(
 
 
 @jit
+def adopt_at(
+    keys: KeyArray, action: IntArray, tv: FloatArray, er: FloatArray, uses: IntArray,
+    present: BoolArray, code: IntArray, slot_of: SlotArray, lattice: IntArray, ball: int,
+    weights: KeyArray, theta: float, key: KeyArray, key_code: int, a: int, reward: float,
+    tv0: float,
+) -> tuple[int, int]:
+    """`adopt_vector`, and the slot the candidate went to (-1 when KEPT)."""
+    slot, _ = nearest(keys, present, weights, key, theta, key_code, slot_of, lattice, ball)
+    if slot >= 0:
+        if not reward > er[slot]:
+            return KEPT, -1
+        write_case(keys, action, tv, er, uses, present, code, slot_of, slot, key, key_code, a,
+                   tv0, reward)
+        return REPLACED, slot
+    slot, evicted = insert_case(keys, action, tv, er, uses, present, code, slot_of, key,
+                                key_code, a, tv0, reward)
+    return (EVICTED if evicted else INSERTED), slot
+
+
+@jit
 def adopt_vector(
     keys: KeyArray, action: IntArray, tv: FloatArray, er: FloatArray, uses: IntArray,
     present: BoolArray, code: IntArray, slot_of: SlotArray, lattice: IntArray, ball: int,
@@ -376,16 +397,8 @@ def adopt_vector(
     CB is unchanged); with none within theta it is a new case. Returns KEPT, REPLACED, INSERTED
     or EVICTED (inserted over a forgotten case).
     """
-    slot, _ = nearest(keys, present, weights, key, theta, key_code, slot_of, lattice, ball)
-    if slot >= 0:
-        if not reward > er[slot]:
-            return KEPT
-        write_case(keys, action, tv, er, uses, present, code, slot_of, slot, key, key_code, a,
-                   tv0, reward)
-        return REPLACED
-    _, evicted = insert_case(keys, action, tv, er, uses, present, code, slot_of, key, key_code,
-                             a, tv0, reward)
-    return EVICTED if evicted else INSERTED
+    return adopt_at(keys, action, tv, er, uses, present, code, slot_of, lattice, ball, weights,
+                    theta, key, key_code, a, reward, tv0)[0]
 
 
 @jit_inline

@@ -26,3 +26,12 @@ Q_VALUE = MessageKind("q-value", ("observation", "action", "q"), 9)
 #: A learned hazard (SPEC 6.3, safety "learned"): the (o, a) whose execution hit an obstacle:
 #: 4 + 1 bytes. Sent to every agent (a hazard is about the map, not a target).
 HAZARD = MessageKind("hazard", ("observation", "action"), 5)
+
+
+def vector_case(n_features: int, exact_code: bool) -> MessageKind:
+    """a^c with a vector o (SPEC 6.5, similarity retrieval): the fields <o, a, tv, er> then the
+    key's D values; on the link o is its exact code (uint32: a discrete key's code determines
+    its vector) or the D values as float32 (a continuous key): 4 or 4 D, + 1 + 4 + 4 bytes."""
+    keys = tuple(f"key_{j}" for j in range(n_features))
+    size = (4 if exact_code else 4 * n_features) + 1 + 4 + 4
+    return MessageKind("case", CASE.fields + keys, size)

@@ -54,6 +54,7 @@ from dcbrl.learners import Learner, make_learner
 from dcbrl.learners.base import (
     N_UNIFORMS,
     Algorithm,
+    KeySpace,
     LearnParams,
     Safety,
     StepBuffers,
@@ -69,6 +70,7 @@ from dcbrl.learners.step import (
     learn_world,
     receive_hazards_world,
     receive_world,
+    stored_cases,
 )
 from dcbrl.streams import world_generators
 
@@ -205,7 +207,7 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
     hazard_received = np.zeros((n_agents, n_agents), np.bool_)
     hazard_payload = np.zeros((n_agents, 2))
     learned = p.safety == Safety.LEARNED
-    episode, t, messages, cb_size = 0, 0, 0, int(team.cases.cb.present.sum())
+    episode, t, messages, cb_size = 0, 0, 0, stored_cases(team)
     message_bytes, hits, k_eval = 0, 0, 0
     phase = phase_of(env, episode)
     at_target = s.at_target
@@ -310,8 +312,10 @@ def train(
     n_episodes = episodes if episodes is not None else scenario.total_episodes
     cfg = channel or ChannelConfig()
     env = GridWorlds(scenario, 1).spec  # the scenario's lookup tables
+    layout = scenario.feature_layout  # features: DCBRL's similarity retrieval (SPEC 6.5)
     learner = make_learner(algorithm, params, n_agents, scenario.n_observations,
-                           scenario.n_actions, world_generators(seeds, "learner"))
+                           scenario.n_actions, world_generators(seeds, "learner"),
+                           None if layout is None else KeySpace.of_space(layout.space()))
     if init is not None:
         carry_state(init, learner)
     rec = EpisodeRecords.empty(n_worlds, n_episodes)
@@ -322,7 +326,7 @@ def train(
     learner_rngs = learner.uniforms.generators  # the "learner" streams
     # the channel's streams are drawn only with drop > 0 (the kernel's argument otherwise idle)
     channel_rngs = world_generators(seeds, "channel") if cfg.drop > 0 else learner_rngs
-    peers = scope_peers(share_targets(env, params.share_scope), n_agents)
+    peers = scope_peers(share_targets(env, learner.params.share_scope), n_agents)  # SPEC 6.5
     table = fault_table(n_agents, faults)
     fault_rngs = world_generators(seeds, "faults")
 

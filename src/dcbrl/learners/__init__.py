@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from dcbrl.learners.base import Learner, Outgoing
+from dcbrl.learners.base import KeySpace, Learner, Outgoing
 from dcbrl.learners.params import ALGORITHMS, LABELS, LearnerParams
 from dcbrl.learners.team import DCBRL, HystereticQ, IndependentQ, LenientQ
 
@@ -23,7 +23,8 @@ CLASSES: dict[str, type[Any]] = {
     "ma-hql": HystereticQ,
 }
 
-__all__ = ["ALGORITHMS", "CLASSES", "LABELS", "Learner", "Outgoing", "make_learner", "make_params"]
+__all__ = ["ALGORITHMS", "CLASSES", "LABELS", "KeySpace", "Learner", "Outgoing", "make_learner",
+           "make_params"]
 
 
 def make_params(algorithm: str, values: dict[str, Any] | None = None) -> LearnerParams:
@@ -40,7 +41,9 @@ def make_learner(
     n_obs: int,
     n_actions: int,
     generators: list[np.random.Generator],
+    keys: KeySpace | None = None,
 ) -> Learner:
-    """A learner team of `algorithm` for len(generators) worlds."""
-    learner: Learner = CLASSES[algorithm](params, n_agents, n_obs, n_actions, generators)
+    """A learner team of `algorithm` for len(generators) worlds; `keys`, the vector form of the
+    observations (SPEC 6.5: DCBRL's similarity retrieval), None for cell indices."""
+    learner: Learner = CLASSES[algorithm](params, n_agents, n_obs, n_actions, generators, keys)
     return learner

@@ -17,12 +17,14 @@ from typing import Any, NamedTuple, Protocol, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl.arrays import Bool, F, I, Table
+from dcbrl.arrays import F32, Bool, F, I, Table
 from dcbrl.cbr.case_base import CaseStores
 from dcbrl.cbr.cycle import TrustRules
 from dcbrl.cbr.reputation import SenderTrust, TrustGate
+from dcbrl.cbr.vectors import VectorStores
 from dcbrl.comms.channel import Delivery
 from dcbrl.comms.messages import MessageKind
+from dcbrl.errors import InputError
 from dcbrl.learners.consensus import self_weight
 from dcbrl.learners.params import (
     DCBRLParams,
@@ -71,6 +73,10 @@ class LearnParams(NamedTuple):
     trust: TrustRules = TrustRules(0.0, 0.0, 0.0, 0.0)
     #: the sender-trust defence [SPEC 6.4] (DCBRLParams.sender_trust, sender_trust_min)
     gate: TrustGate = TrustGate(False, 0.3)
+    #: DCBRL retrieves by similarity over vector cases (`TeamState.vectors`) [SPEC 6.5]
+    similar: bool = False
+    #: RETRIEVE's distance bound; 0 is the exact match [SPEC 6.5] (DCBRLParams.theta)
+    theta: float = 0.0
 
 
 class Safety(IntEnum):
@@ -81,8 +87,72 @@ class Safety(IntEnum):
     LEARNED = 2  #: (o, a) pairs that hit an obstacle, here or at a teammate, are masked
 
 
-def learn_params(algorithm: Algorithm, p: LearnerParams) -> LearnParams:
-    """The kernel's parameters of `algorithm` from its validated `LearnerParams`."""
+@dataclass(frozen=True)
+class KeySpace:
+    """The vector form of o^p a world gives (SPEC 6.5), read by DCBRL's similarity retrieval: D
+    features with bounds low, high [D]; discrete features (the grid's, a ``MultiDiscrete``)
+    also have nvec [D], the count of integer values from low, whose mixed-radix code (feature 0
+    least significant, `envs.features.FeatureLayout.index`) is the table row o^p."""
+
+    low: NDArray[np.float64]
+    high: NDArray[np.float64]
+    nvec: NDArray[np.int64] | None = None
+
+    @classmethod
+    def of_space(cls, space: Any) -> KeySpace:
+        """From a Gymnasium ``MultiDiscrete`` (discrete features) or ``Box`` (continuous)."""
+        from gymnasium.spaces import Box, MultiDiscrete
+
+        if isinstance(space, MultiDiscrete):
+            nvec = np.asarray(space.nvec, np.int64).reshape(-1)
+            start = np.asarray(getattr(space, "start", np.zeros_like(nvec)), np.int64).reshape(-1)
+            return cls(start.astype(np.float64), (start + nvec - 1).astype(np.float64), nvec)
+        if isinstance(space, Box):
+            return cls(np.asarray(space.low, np.float64).reshape(-1),
+                       np.asarray(space.high, np.float64).reshape(-1))
+        raise ValueError(f"vector observations must be a MultiDiscrete or a Box, got {space}")
+
+    @property
+    def n_features(self) -> int:
+        return int(self.low.shape[0])
+
+    @property
+    def discrete(self) -> bool:
+        return self.nvec is not None
+
+    @property
+    def size(self) -> int:
+        """Distinct discrete vectors (the exact codes' range); 0 for continuous ones."""
+        return 0 if self.nvec is None else int(np.prod(self.nvec))
+
+
+def uses_vectors(p: LearnerParams, keys: KeySpace | None, n_obs: int) -> bool:
+    """Whether DCBRL runs on vector cases with similarity retrieval (SPEC 6.5): with vector
+    observations that are continuous, or with theta > 0 or a cb_capacity below O; else (cells,
+    or features with theta = 0 and no capacity) one slot per observation, the exact match.
+    Raises InputError for theta or cb_capacity without vector observations."""
+    if not isinstance(p, DCBRLParams):
+        return False
+    wanted = p.theta > 0 or (p.cb_capacity is not None and p.cb_capacity < n_obs)
+    if keys is None:
+        if p.theta > 0 or p.cb_capacity is not None or p.feature_weights is not None:
+            raise InputError(
+                f"dcbrl: theta = {p.theta}, cb_capacity = {p.cb_capacity} and feature_weights "
+                "apply to vector observations only (observation = \"features\" or a "
+                "continuous-state world; SPEC 6.5); these observations are cell indices"
+            )
+        return False
+    if p.feature_weights is not None and len(p.feature_weights) != keys.n_features:
+        raise InputError(
+            f"dcbrl: feature_weights has {len(p.feature_weights)} values, but the observation "
+            f"has {keys.n_features} features"
+        )
+    return wanted or not keys.discrete
+
+
+def learn_params(algorithm: Algorithm, p: LearnerParams, similar: bool = False) -> LearnParams:
+    """The kernel's parameters of `algorithm` from its validated `LearnerParams`; `similar`:
+    DCBRL retrieves by similarity over vector cases (`uses_vectors`)."""
     out = LearnParams(int(algorithm), p.epsilon, p.alpha, p.gamma, p.epsilon_decay,
                       p.epsilon_min, int(SAFETY[p.safety]), p.hazard_ttl)
     if isinstance(p, QParams):
@@ -97,7 +167,8 @@ def learn_params(algorithm: Algorithm, p: LearnerParams) -> LearnParams:
                            share_cases=p.share_cases,
                            trust=TrustRules(p.trust_up, p.trust_down, p.trust_min, p.tv0,
                                             p.merge_shared == "always", p.outcome == "own"),
-                           gate=TrustGate(p.sender_trust == "beta", p.sender_trust_min))
+                           gate=TrustGate(p.sender_trust == "beta", p.sender_trust_min),
+                           similar=similar, theta=p.theta)
     return out
 
 
@@ -111,6 +182,7 @@ class TeamState(NamedTuple):
     hazard: I  #: [N, O, A] episode a hit at (o, a) was last confirmed, -1: none (O = 0 unless
     #: safety = "learned")
     trust: SenderTrust  #: per-sender reputation and case origins [SPEC 6.4] (DCBRL)
+    vectors: VectorStores  #: vector cases, with similarity retrieval [SPEC 6.5] (else C = 0)
 
 
 class Transition(NamedTuple):
@@ -177,9 +249,11 @@ class Learner(Protocol):
     team: TeamState
     uniforms: UniformStream
 
-    def act(self, obs: I, acting: Bool, allowed: Bool | None = None) -> I:
+    def act(self, obs: I, acting: Bool, allowed: Bool | None = None, keys: F32 | None = None
+            ) -> I:
         """Actions a^p [B, N] for observations o^p [B, N]; only `acting` agents' actions count;
-        `allowed` [B, N, A] the sensed safety mask (SPEC 6.3)."""
+        `allowed` [B, N, A] the sensed safety mask (SPEC 6.3); `keys` [B, N, D] the same o^p as
+        vectors (SPEC 6.5: DCBRL's similarity retrieval; none: decoded from discrete codes)."""
         ...
 
     def learn(self, obs: I, actions: I, rewards: F, next_obs: I, absorbing: Bool, acting: Bool,

@@ -13,10 +13,11 @@ Received cases go into TCB_others (`cbr.share`); the episode's end is `cbr.cycle
 from __future__ import annotations
 
 from dcbrl._jit import jit_inline
-from dcbrl.arrays import Bool, F, I
+from dcbrl.arrays import F32, Bool, F, I
 from dcbrl.cbr.case_base import CaseBase, touch
 from dcbrl.cbr.retrieve import retrieve_case
 from dcbrl.cbr.reuse import reuse_case
+from dcbrl.cbr.vectors import case_message, retrieve_vector, set_query
 from dcbrl.learners.base import LearnParams, StepBuffers, TeamState
 from dcbrl.learners.tabular import choose, choose_allowed
 
@@ -56,3 +57,40 @@ def act_cases(p: LearnParams, team: TeamState, obs: I, acting: Bool, u: F, epsil
             touch(touched, n, o)
             tcb.present[n, o] = True
             tcb.action[n, o] = actions[n]
+
+
+@jit_inline
+def act_vectors(p: LearnParams, team: TeamState, obs: I, keys: F32, acting: Bool, u: F,
+                epsilon: float, buf: StepBuffers) -> None:
+    """Steps 1-2 with similarity retrieval (SPEC 6.5): RETRIEVE the nearest case within theta of
+    o^p as a vector (keys [N, D], or decoded from the exact feature code obs), REUSE its action
+    and send it as a^c with its key, else the solver's epsilon-greedy a^p over the Q row obs.
+
+    Only the step's scratch is written (the query and the reused slot): `learn_world` marks the
+    case used or records the TCB case, so greedy evaluation leaves the stores as they were.
+    Safety as in `act_cases`."""
+    vs, q = team.vectors, team.q
+    actions, reused, message, allowed, safe = buf.actions, buf.reused, buf.message, buf.allowed, (
+        p.safety != 0)
+    slots, action = vs.slot, vs.action
+    for n in range(obs.shape[0]):
+        o = obs[n]
+        code = set_query(vs, n, o, keys)
+        slot = -1
+        if acting[n] and u[n, 2] < p.p_cb:
+            slot = retrieve_vector(vs, n, code, p.theta)
+        if slot >= 0 and safe and not allowed[n, action[n, slot]]:
+            slot = -1  # the case's move is masked: the solver acts
+            buf.interventions[0] += 1
+        slots[n] = slot
+        reused[n] = slot >= 0
+        if reused[n]:
+            actions[n] = action[n, slot]
+            case_message(vs, n, slot, message[n])
+            continue
+        if safe:
+            actions[n] = choose_allowed(q, n, o, epsilon, u[n, 0], u[n, 1], allowed[n])
+            if acting[n] and actions[n] != choose(q, n, o, epsilon, u[n, 0], u[n, 1]):
+                buf.interventions[0] += 1
+        else:
+            actions[n] = choose(q, n, o, epsilon, u[n, 0], u[n, 1])

@@ -6,8 +6,12 @@ one world (``learner.state()[name][k]``, shape [N, ...]) under their state names
 uint8 array of UTF-8 JSON with the format name and version, the algorithm, its parameters, the
 scenario, the seed, the episodes trained and the package version, and (version 2) what o^p is:
 the observation kind and, for features, the layout of the exact feature index (the rows of the
-tables). Version 1 files still load. Everything read is checked; a file that is not a valid team
-file raises `TeamFileError` naming the problem.
+tables). Version 3 adds DCBRL's sender reputation (``trust_up``, ``trust_down``,
+``trust_origin``: SPEC 6.4), the vector case bases of similarity retrieval (``vcb_*``: SPEC 6.5)
+and stores case actions as int8 (the smallest lossless integer for the actions, widened to the
+learner's int64 on load). Version 1 and 2 files still load (a DCBRL team then starts with a
+fresh reputation). Everything read is checked; a file that is not a valid team file raises
+`TeamFileError` naming the problem.
 """
 
 from __future__ import annotations
@@ -26,16 +30,21 @@ from pydantic import ValidationError
 
 from dcbrl.envs.scenario import Scenario, format_validation_error
 from dcbrl.errors import InputError
-from dcbrl.learners import Learner, make_learner, make_params
+from dcbrl.learners import KeySpace, Learner, make_learner, make_params
 from dcbrl.learners.params import ALGORITHMS, LearnerParams
 from dcbrl.limits import MAX_META_BYTES, MAX_SEED, check_input_file, describe
 from dcbrl.streams import world_generators
 
 FORMAT = "dcbrl-team"
-#: Version 2 added `meta["observation"]` (observation kind and feature layout).
-FORMAT_VERSION = 2
-#: Versions this reader loads: 1 (before feature observations; o^p a cell code) and 2.
-READABLE_VERSIONS = (1, 2)
+#: Version 2 added `meta["observation"]` (observation kind and feature layout); version 3 the
+#: sender reputation, vector case bases and int8 case actions.
+FORMAT_VERSION = 3
+#: Versions this reader loads: 1 (before feature observations; o^p a cell code), 2 and 3.
+READABLE_VERSIONS = (1, 2, 3)
+#: State arrays a version added (absent from older files: the learner keeps its fresh ones).
+STATE_SINCE = {3: ("trust_up", "trust_down", "trust_origin")}
+#: Case actions, stored (version 3) as int8 when every action fits.
+ACTION_ARRAYS = ("cb_action", "vcb_action")
 META_KEY = "meta"
 META_FIELDS = (
     "format", "format_version", "algorithm", "params", "scenario", "seed", "episodes_trained",
@@ -82,6 +91,20 @@ def observation_meta(scenario: Scenario) -> dict[str, Any]:
     }
     return {"kind": scenario.options.observation, "n_observations": scenario.n_observations,
             "features": features}
+
+
+def key_space(scenario: Scenario) -> KeySpace | None:
+    """The vector form of the scenario's o^p (features, SPEC 6.5), None for cells."""
+    layout = scenario.feature_layout
+    return None if layout is None else KeySpace.of_space(layout.space())
+
+
+def file_dtype(name: str, dtype: np.dtype[Any], n_actions: int, version: int) -> np.dtype[Any]:
+    """The dtype of a state array in a file of `version`: case actions int8 from version 3
+    (when the actions fit), else the learner's."""
+    if version >= 3 and name in ACTION_ARRAYS and n_actions <= np.iinfo(np.int8).max:
+        return np.dtype(np.int8)
+    return dtype
 
 
 def team_arrays(learner: Learner, world: int) -> dict[str, NDArray[Any]]:
@@ -134,6 +157,8 @@ def save_team(
     if algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r} (known: {', '.join(ALGORITHMS)})")
     arrays = team_arrays(learner, world)
+    arrays = {name: a.astype(file_dtype(name, a.dtype, scenario.n_actions, FORMAT_VERSION))
+              for name, a in arrays.items()}
     if META_KEY in arrays:
         raise ValueError(f"the learner has a state array named {META_KEY!r}, which is reserved")
     meta = {
@@ -283,37 +308,59 @@ def _read_state(
     archive: np.lib.npyio.NpzFile,
     expected: dict[str, NDArray[Any]],
     n_actions: int,
+    version: int,
 ) -> dict[str, NDArray[Any]]:
-    """The file's arrays: exactly the learner's state names, shapes [N, ...] and dtypes; each is
-    refused unread when it is larger than the array it must fill."""
+    """The file's arrays: exactly the learner's state names (less those a later version added),
+    shapes [N, ...] and dtypes (`file_dtype`), widened to the learner's dtypes; each is refused
+    unread when it is larger than the array it must fill."""
+    later = {name for since, added in STATE_SINCE.items() if version < since for name in added}
+    wanted = {name: want for name, want in expected.items() if name not in later}
     names = set(archive.files) - {META_KEY}
-    if names != set(expected):
+    if names != set(wanted):
         raise TeamFileError(
-            f"{path}: state arrays {sorted(names)} do not match the {sorted(expected)} of this "
-            "algorithm"
+            f"{path}: state arrays {sorted(names)} do not match the {sorted(wanted)} of this "
+            f"algorithm (format version {version})"
         )
     entries: dict[str, NDArray[Any]] = {}
-    for name, want in expected.items():
-        got = entries[name] = _read_entry(path, archive, name, want[0].nbytes)
+    for name, want in wanted.items():
+        got = _read_entry(path, archive, name, want[0].nbytes)
         if got.shape != want.shape[1:]:
             raise TeamFileError(
                 f"{path}: array {name!r} has shape {got.shape}, but the scenario and parameters "
                 f"give {want.shape[1:]} ({_AXES.get(want.ndim, 'agents, ...')})"
             )
-        if got.dtype != want.dtype:
-            raise TeamFileError(
-                f"{path}: array {name!r} has dtype {got.dtype}, expected {want.dtype}"
-            )
-    if "q" in entries and not np.isfinite(entries["q"]).all():
-        raise TeamFileError(f"{path}: array 'q' holds non-finite values")
-    if "cb_action" in entries:
-        present = entries["cb_present"]
-        acts = entries["cb_action"][present]
-        if acts.size and (acts.min() < 0 or acts.max() >= n_actions):
-            raise TeamFileError(
-                f"{path}: array 'cb_action' holds actions outside 0..{n_actions - 1}"
-            )
+        dtype = file_dtype(name, want.dtype, n_actions, version)
+        if got.dtype != dtype:
+            raise TeamFileError(f"{path}: array {name!r} has dtype {got.dtype}, expected {dtype}")
+        entries[name] = got.astype(want.dtype)
+    _check_values(path, entries, n_actions)
     return entries
+
+
+def _check_values(path: Path, entries: dict[str, NDArray[Any]], n_actions: int) -> None:
+    """What the kernels rely on: finite tables, case actions in range, each vector case's key
+    finite and its exact code valid and unique, senders in range."""
+    for name in ("q", "vcb_keys", "trust_up", "trust_down"):
+        if name in entries and not np.isfinite(entries[name]).all():
+            raise TeamFileError(f"{path}: array {name!r} holds non-finite values")
+    for name, present_name in (("cb_action", "cb_present"), ("vcb_action", "vcb_present")):
+        if name in entries:
+            acts = entries[name][entries[present_name]]
+            if acts.size and (acts.min() < 0 or acts.max() >= n_actions):
+                raise TeamFileError(
+                    f"{path}: array {name!r} holds actions outside 0..{n_actions - 1}"
+                )
+    if "trust_origin" in entries:
+        origin, n_agents = entries["trust_origin"], entries["trust_up"].shape[0]
+        if origin.size and (origin.min() < -1 or origin.max() >= n_agents):
+            raise TeamFileError(f"{path}: array 'trust_origin' names senders outside "
+                                f"-1..{n_agents - 1}")
+    if "vcb_code" in entries:
+        codes = entries["vcb_code"]
+        for n in range(codes.shape[0]):
+            held = codes[n][entries["vcb_present"][n] & (codes[n] >= 0)]
+            if np.unique(held).size != held.size:
+                raise TeamFileError(f"{path}: array 'vcb_code' holds one key twice (agent {n})")
 
 
 def load_team(path: str | Path) -> LoadedTeam:
@@ -335,9 +382,33 @@ def load_team(path: str | Path) -> LoadedTeam:
             )
         learner = _fresh_learner(algorithm, params, scenario, meta["seed"])
         expected = learner.state()
-        entries = _read_state(p, archive, expected, scenario.n_actions)
-    learner.load_state({name: entries[name][None] for name in expected})
+        entries = _read_state(p, archive, expected, scenario.n_actions, meta["format_version"])
+        _check_codes(p, learner, entries)
+    learner.load_state({name: entries[name][None] if name in entries else array
+                        for name, array in expected.items()})
     return LoadedTeam(algorithm, params, scenario, learner, meta)
+
+
+def _check_codes(p: Path, learner: Learner, entries: dict[str, NDArray[Any]]) -> None:
+    """A discrete vector case's exact code must be its key's (the index and the key agree)."""
+    space = getattr(learner, "key_space", None)
+    if "vcb_code" not in entries or space is None:
+        return
+    present, codes, keys = entries["vcb_present"], entries["vcb_code"], entries["vcb_keys"]
+    if space.nvec is None:
+        if (codes[present] != -1).any():
+            raise TeamFileError(f"{p}: array 'vcb_code' gives continuous keys a code (not -1)")
+        return
+    radix = np.ones(space.n_features, np.int64)
+    radix[1:] = np.cumprod(space.nvec[:-1])
+    values = np.rint(keys).astype(np.int64) - space.low.astype(np.int64)[None, :, None]
+    in_range = ((values >= 0) & (values < space.nvec[None, :, None])).all(axis=1)
+    expect = (values * radix[None, :, None]).sum(axis=1)
+    bad = present & ~(in_range & (expect == codes) & (np.rint(keys) == keys).all(axis=1))
+    if bad.any():
+        n, c = np.argwhere(bad)[0]
+        raise TeamFileError(f"{p}: vector case {c} of agent {n}: its code {codes[n, c]} is not "
+                            "the exact code of its key")
 
 
 def _meta_models(p: Path, algorithm: str, meta: dict[str, Any]) -> tuple[LearnerParams, Scenario]:
@@ -370,4 +441,5 @@ def _fresh_learner(
         scenario.n_observations,
         scenario.n_actions,
         generators,
+        key_space(scenario),
     )

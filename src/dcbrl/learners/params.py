@@ -6,9 +6,9 @@ is generated from them by `dcbrl params --markdown`).
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from dcbrl.cbr.case_base import INITIAL_TRUST
 from dcbrl.limits import MAX_PARAMETER
@@ -35,7 +35,8 @@ class LearnerParams(BaseModel):
     )
     share_scope: Literal["same-target", "all"] = Field(
         "same-target", description="share knowledge (Q entries, cases) only with the agents "
-        "pursuing the same target, or with every agent; team targets: all [ours, SPEC 2]"
+        "pursuing the same target, or with every agent; team targets: all [ours, SPEC 2]; on "
+        "vector observations (features, continuous) the default is all [SPEC 6.5]"
     )
     safety: Literal["none", "sensed", "learned"] = Field(
         "none", description="mask moves into obstacles: sensed now (the 4 neighbours), or "
@@ -120,6 +121,39 @@ class DCBRLParams(LearnerParams):
     sender_trust_min: float = Field(
         0.3, ge=0, le=1, description="with beta: no case adopted from a sender below [SPEC 6.4]"
     )
+    theta: float = Field(
+        0.0, ge=0, le=MAX_PARAMETER, description="vector observations: RETRIEVE the most "
+        "similar case if its weighted distance is at most theta, and make a new case only where "
+        "no case is within theta; 0 is the paper's exact match [SPEC 6.5; lit: PI-SRL, Garcia "
+        "and Fernandez 2012, known-state threshold]"
+    )
+    cb_capacity: int | None = Field(
+        None, ge=1, le=MAX_PARAMETER, description="vector observations: cases per agent; when "
+        "full, the case of lowest tv (then least used) is forgotten; none: the number of "
+        "observations O (the Q-table's rows) for discrete features, 4096 for continuous ones "
+        "[SPEC 6.5; lit: Romdhane and Lamontagne, forgetting by usage; 4096 ours]"
+    )
+    feature_weights: tuple[Annotated[float, Field(gt=0, le=MAX_PARAMETER)], ...] | None = Field(
+        None, description="vector observations: the weight w_i > 0 of each feature in the "
+        "distance sum_i w_i abs(x_i - y_i); none: 1 / (high_i - low_i) over each feature's range "
+        "(`cbr.similarity.range_weights`: a grid obstacle bit 1, a direction sign step 0.5, a "
+        "cell of distance 1 / feature_max_distance) [ours, SPEC 6.5]"
+    )
+
+    @field_validator("feature_weights", mode="before")
+    @classmethod
+    def _weights_from_a_list(cls, value: Any) -> Any:
+        """TOML and JSON give a list: taken as the tuple (the model is frozen)."""
+        return tuple(value) if isinstance(value, list) else value
+
+
+def for_vectors(params: LearnerParams) -> LearnerParams:
+    """The parameters on vector observations (features, continuous): share_scope defaults to
+    "all" there, since a feature case or Q row names no cell and holds for any target [SPEC
+    6.5]; a share_scope the user set is kept."""
+    if "share_scope" in params.model_fields_set:
+        return params
+    return params.model_copy(update={"share_scope": "all"})
 
 
 ALGORITHMS: dict[str, type[LearnerParams]] = {

@@ -1,13 +1,20 @@
-"""Drive the four learners through the PettingZoo API on any `ParallelEnv` with Discrete spaces.
+"""Drive the four learners through the PettingZoo API on a `ParallelEnv` (Discrete, MultiDiscrete
+or, for DCBRL, Box observations; Discrete actions).
 
 The learners are batched over B worlds of N agents (`dcbrl.learners.base.Learner`); a foreign
 environment is one world, so B = 1. The mapping from the PettingZoo side to the learner's arrays:
 
 - **agents**: ``env.possible_agents`` in its order; agent ``possible_agents[i]`` is index i.
-- **observations**: each agent's observation space must be ``gymnasium.spaces.Discrete``; the
-  observation ``x`` becomes ``x - space.start`` in ``obs[0, i]`` (an int array [1, N]). The
-  learner's tables have ``max(space.n)`` rows, so agents may have observation spaces of different
-  sizes.
+- **observations**: ``Discrete``: the observation ``x`` becomes ``x - space.start`` in
+  ``obs[0, i]`` (an int array [1, N]); the learner's tables have ``max(space.n)`` rows, so agents
+  may have observation spaces of different sizes. ``MultiDiscrete`` (a feature vector, SPEC
+  6.5; every agent the same space): the table row is the vector's exact mixed-radix index
+  (`dcbrl.envs.features.FeatureLayout.index`: feature 0 least significant, from ``start``), and
+  DCBRL's similarity retrieval reads the vector itself (`learners.base.KeySpace`). ``Box``
+  (continuous; every agent the same shape): DCBRL only, retrieving by similarity over the vector,
+  its Q-learning solver on one table row (no state) [ours]; the baselines need a
+  `dcbrl.envs.wrappers.TileCodingWrapper` (the tile index as the row). With vector observations
+  the default share_scope is "all" (SPEC 6.5, `params.for_vectors`).
 - **actions**: every action space must be ``Discrete`` with the same ``n`` (the learners share one
   action count); learner action k is sent as ``k + space.start`` of that agent's space.
 - **acting**: an agent acts while it is in ``env.agents``. When it leaves (terminated or truncated)
@@ -47,13 +54,15 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
-from dcbrl.arrays import Bool, F, I
+from dcbrl.arrays import F32, Bool, F, I
+from dcbrl.cbr.similarity import nearest
 from dcbrl.comms.channel import Channel, ChannelConfig, scope_peers
 from dcbrl.comms.messages import HAZARD
 from dcbrl.envs.grid import GridWorlds, share_targets
-from dcbrl.learners import Learner, make_learner, make_params
+from dcbrl.learners import KeySpace, Learner, make_learner, make_params
 from dcbrl.learners.params import DCBRLParams, LearnerParams
 from dcbrl.learners.tabular import epsilon_greedy
+from dcbrl.limits import MAX_AGENT_OBSERVATIONS
 from dcbrl.streams import UniformStream, world_generators
 
 #: The info keys read as the env's own success verdict, in order of preference.
@@ -64,13 +73,15 @@ Episode = dict[str, Any]
 
 @dataclass(frozen=True)
 class SpaceMap:
-    """How one `ParallelEnv`'s agents and Discrete spaces map to learner indices and ints."""
+    """How one `ParallelEnv`'s agents and spaces map to learner indices, rows and vectors."""
 
     agents: tuple[str, ...]
     obs_start: tuple[int, ...]
     action_start: tuple[int, ...]
     n_obs: int
     n_actions: int
+    #: the vector observations (MultiDiscrete or Box), None for Discrete ones
+    keys: KeySpace | None = None
 
     @property
     def n_agents(self) -> int:
@@ -80,12 +91,32 @@ class SpaceMap:
         return self.agents.index(agent)
 
     def observations(self, obs: dict[str, Any], previous: I | None = None) -> I:
-        """[1, N] learner observations; agents absent from `obs` keep `previous` (or 0)."""
+        """[1, N] learner observations (table rows); agents absent from `obs` keep `previous`
+        (or 0)."""
+        return self.read(obs, previous)[0]
+
+    def read(self, obs: dict[str, Any], previous: I | None = None,
+             previous_keys: F32 | None = None) -> tuple[I, F32 | None]:
+        """The table rows [1, N] and, for vector observations, the vectors [1, N, D] (float32);
+        agents absent from `obs` keep their previous ones."""
         out = np.zeros((1, self.n_agents), dtype=np.int64) if previous is None else previous.copy()
+        space = self.keys
+        if space is None:
+            for i, agent in enumerate(self.agents):
+                if agent in obs:
+                    out[0, i] = int(obs[agent]) - self.obs_start[i]
+            return out, None
+        keys = (np.zeros((1, self.n_agents, space.n_features), np.float32)
+                if previous_keys is None else previous_keys.copy())
+        radix = None if space.nvec is None else _radix(space.nvec)
         for i, agent in enumerate(self.agents):
-            if agent in obs:
-                out[0, i] = int(obs[agent]) - self.obs_start[i]
-        return out
+            if agent not in obs:
+                continue
+            x = np.asarray(obs[agent]).reshape(-1)
+            keys[0, i] = x
+            if radix is not None:
+                out[0, i] = int(((x.astype(np.int64) - space.low.astype(np.int64)) * radix).sum())
+        return out, keys
 
     def env_actions(self, actions: I, acting: Bool) -> dict[str, int]:
         """The env's action dict for the acting agents, from learner actions [1, N]."""
@@ -96,28 +127,79 @@ class SpaceMap:
         }
 
 
-def space_map(env: ParallelEnv) -> SpaceMap:
-    """Check that every agent has Discrete spaces (one action count) and build the mapping."""
+def _radix(nvec: I) -> I:
+    """Mixed-radix weights of a MultiDiscrete's exact index (feature 0 least significant)."""
+    radix = np.ones(len(nvec), dtype=np.int64)
+    radix[1:] = np.cumprod(nvec[:-1])
+    return radix
+
+
+#: The most table rows a MultiDiscrete observation may give (the product of its nvec).
+MAX_ROWS = MAX_AGENT_OBSERVATIONS
+
+
+def _vector_space(agents: tuple[str, ...], obs_spaces: list[Any], algorithm: str | None
+                  ) -> tuple[KeySpace, int]:
+    """The agents' common vector space and the table rows it gives (MultiDiscrete: its exact
+    indices; Box: one row, DCBRL only)."""
+    first = obs_spaces[0]
+    for agent, o in zip(agents, obs_spaces, strict=True):
+        if type(o) is not type(first) or o.shape != first.shape:
+            raise ValueError(f"agent {agent!r}: observation space {o} differs from "
+                             f"{agents[0]!r}'s {first}; vector observations must share one space")
+    if isinstance(first, spaces.MultiDiscrete):
+        for agent, o in zip(agents, obs_spaces, strict=True):
+            if not (np.array_equal(o.nvec, first.nvec)
+                    and np.array_equal(getattr(o, "start", 0), getattr(first, "start", 0))):
+                raise ValueError(f"agent {agent!r}: MultiDiscrete {o} differs from {first}")
+        keys = KeySpace.of_space(first)
+        if keys.size > MAX_ROWS:
+            raise ValueError(f"the MultiDiscrete observation {first} has {keys.size} distinct "
+                             f"vectors, more than the {MAX_ROWS} table rows allowed")
+        return keys, keys.size
+    if algorithm != "dcbrl":
+        raise ValueError(
+            f"Box observations {first} need DCBRL (similarity retrieval); the tabular baselines "
+            "need a TileCodingWrapper (dcbrl.envs.wrappers) to make them Discrete"
+        )
+    low = np.min([np.asarray(o.low, np.float64).reshape(-1) for o in obs_spaces], axis=0)
+    high = np.max([np.asarray(o.high, np.float64).reshape(-1) for o in obs_spaces], axis=0)
+    return KeySpace(low, high), 1
+
+
+def space_map(env: ParallelEnv, algorithm: str | None = None) -> SpaceMap:
+    """Check the spaces (Discrete actions with one count; Discrete, MultiDiscrete or, for
+    `algorithm` "dcbrl", Box observations) and build the mapping."""
     agents = tuple(env.possible_agents)
     if not agents:
         raise ValueError("the env has no possible_agents")
     obs_spaces = [env.observation_space(a) for a in agents]
     act_spaces = [env.action_space(a) for a in agents]
+    vector = any(isinstance(o, (spaces.MultiDiscrete, spaces.Box)) for o in obs_spaces)
     for agent, o, a in zip(agents, obs_spaces, act_spaces, strict=True):
-        for what, space in (("observation", o), ("action", a)):
-            if not isinstance(space, spaces.Discrete):
-                raise ValueError(
-                    f"agent {agent!r}: {what} space {space} is not gymnasium.spaces.Discrete; "
-                    "the tabular learners need Discrete observation and action spaces"
-                )
+        if not isinstance(a, spaces.Discrete):
+            raise ValueError(
+                f"agent {agent!r}: action space {a} is not gymnasium.spaces.Discrete; "
+                "the learners need Discrete action spaces"
+            )
+        if not isinstance(o, (spaces.Discrete, spaces.MultiDiscrete, spaces.Box)) or (
+                vector and isinstance(o, spaces.Discrete)):
+            raise ValueError(
+                f"agent {agent!r}: observation space {o} is not gymnasium.spaces.Discrete, "
+                "MultiDiscrete or Box (all agents of one kind)"
+            )
     counts = {int(a.n) for a in act_spaces}
     if len(counts) != 1:
         detail = ", ".join(f"{ag}: {int(a.n)}" for ag, a in zip(agents, act_spaces, strict=True))
         raise ValueError(f"the agents' action spaces differ in size ({detail}); they must match")
+    action_start = tuple(int(a.start) for a in act_spaces)
+    if vector:
+        keys, rows = _vector_space(agents, obs_spaces, algorithm)
+        return SpaceMap(agents, (0,) * len(agents), action_start, rows, counts.pop(), keys)
     return SpaceMap(
         agents=agents,
         obs_start=tuple(int(o.start) for o in obs_spaces),
-        action_start=tuple(int(a.start) for a in act_spaces),
+        action_start=action_start,
         n_obs=max(int(o.n) for o in obs_spaces),
         n_actions=counts.pop(),
     )
@@ -150,13 +232,15 @@ def train_parallel_env(
     ``returns`` (per agent), ``steps`` (sum over agents of the steps each took), ``cycles`` (env
     steps), ``success``, ``messages`` and ``bytes`` sent over the channel.
     """
-    m = space_map(env)
+    m = space_map(env, algorithm)
     p = params if isinstance(params, LearnerParams) else make_params(algorithm, params)
     learner = make_learner(
-        algorithm, p, m.n_agents, m.n_obs, m.n_actions, world_generators([seed], "learner")
+        algorithm, p, m.n_agents, m.n_obs, m.n_actions, world_generators([seed], "learner"),
+        m.keys,
     )
     core = _grid(env)
-    targets = share_targets(core.spec, p.share_scope) if core is not None else None
+    scope = learner.params.share_scope  # "all" by default on vector observations (SPEC 6.5)
+    targets = share_targets(core.spec, scope) if core is not None else None
     cfg = channel or ChannelConfig()
     link = Channel(learner.message, m.n_agents, cfg, world_generators([seed], "channel"),
                    peers=scope_peers(targets, m.n_agents))
@@ -189,10 +273,10 @@ def evaluate_parallel_env(
     player = copy.deepcopy(learner)
     player.kernel_params = player.kernel_params._replace(epsilon=0.0, epsilon_min=0.0, p_cb=1.0)
     player.uniforms = UniformStream(world_generators([seed], "evaluation"), player.uniforms.shape)
-    m, core = space_map(env), _grid(env)
+    m, core = space_map(env, "dcbrl"), _grid(env)
 
-    def choose(obs: I, acting: Bool) -> I:
-        return player.act(obs, acting, core.sensed_mask() if core is not None else None)
+    def choose(obs: I, keys: F32 | None, acting: Bool) -> I:
+        return player.act(obs, acting, core.sensed_mask() if core is not None else None, keys)
 
     return [_play(env, m, choose, seed if e == 0 else None, success_fn, max_steps)
             for e in range(episodes)]
@@ -227,15 +311,15 @@ def _episode(
     core = _grid(env)
     learned = learner.params.safety == "learned"
     raw_obs, infos = env.reset(seed=seed)
-    obs = m.observations(raw_obs)
+    obs, keys = m.read(raw_obs)
     tracker = _Tracker(m, infos)
     hits = interventions = 0
     while env.agents:
         acting = _acting(m, env)
         allowed = core.sensed_mask() if core is not None else None
-        actions = learner.act(obs, acting, allowed)
+        actions = learner.act(obs, acting, allowed, keys)
         raw_next, rewards, terms, truncs, infos = env.step(m.env_actions(actions, acting))
-        next_obs = m.observations(raw_next, obs)
+        next_obs, next_keys = m.read(raw_next, obs, keys)
         r, absorbing = tracker.step(acting, rewards, terms, truncs, infos)
         hit = _info_flags(m, infos, "hit_obstacle") & acting
         hits += int(hit.sum())
@@ -247,7 +331,7 @@ def _episode(
             hazards.send(new.mask & acting, new.payload)
             learner.receive_hazards(hazards.deliver())
         learner.receive(delivery)
-        obs = next_obs
+        obs, keys = next_obs, next_keys
         if max_steps is not None and tracker.cycles >= max_steps:
             tracker.truncated |= _acting(m, env)[0]
             break
@@ -350,33 +434,61 @@ def _rows(arr: NDArray[Any], obs: I) -> NDArray[Any]:
     return np.asarray(arr)[b, n, obs]
 
 
-def greedy_actions(learner: Learner, obs: I, u_pick: F | None = None) -> I:
-    """The greedy policy [B, N]: the CB case's action where one exists (DCBRL), else an action of
-    maximal Q, chosen among tied maxima by the training rule (`tabular.choose`, epsilon 0) with
-    the draws `u_pick` [B, N]. Without draws the draw is 0, which picks the first maximum, so the
-    policy is deterministic (replay; SPEC 6.1's evaluation passes draws of its own stream).
-    Reads `learner.state()`; the learner is not changed."""
+def _case_actions(learner: Learner, obs: I, keys: F32 | None, use: Bool) -> tuple[Bool, I]:
+    """Where `use` [B, N]: whether a CB case is retrieved for the observation, and its action
+    (the slot CB by the row; vector cases by similarity within theta, SPEC 6.5)."""
+    arrays = learner.state()
+    if "cb_present" in arrays:
+        found = _rows(arrays["cb_present"], obs) & use
+        return found, _rows(arrays["cb_action"], obs)
+    vectors = getattr(getattr(learner, "team", None), "vectors", None)
+    if "vcb_present" not in arrays or vectors is None:
+        return np.zeros(obs.shape, bool), np.zeros(obs.shape, np.int64)
+    space = getattr(learner, "key_space", None)
+    if keys is None:
+        if space is None or space.nvec is None:
+            raise ValueError("vector cases need the observations as vectors (keys)")
+        keys = (space.low[None, None, :] + (obs[..., None] // _radix(space.nvec)) % space.nvec)
+    query = np.ascontiguousarray(keys, np.float32)
+    theta = float(learner.kernel_params.theta)
+    found = np.zeros(obs.shape, bool)
+    action = np.zeros(obs.shape, np.int64)
+    for b, n in zip(*np.nonzero(use), strict=True):
+        code = int(obs[b, n]) if vectors.lattice.shape[2] > 0 else -1
+        slot = nearest(vectors.keys[b, n], vectors.present[b, n], vectors.weights[b],
+                       query[b, n], theta, code, vectors.slot_of[b, n], vectors.lattice[b],
+                       int(vectors.ball[b, 0]))[0]
+        if slot >= 0:
+            found[b, n], action[b, n] = True, vectors.action[b, n, slot]
+    return found, action
+
+
+def greedy_actions(learner: Learner, obs: I, u_pick: F | None = None, keys: F32 | None = None
+                   ) -> I:
+    """The greedy policy [B, N]: the CB case's action where one exists (DCBRL; vector cases by
+    similarity over `keys` [B, N, D]), else an action of maximal Q, chosen among tied maxima by
+    the training rule (`tabular.choose`, epsilon 0) with the draws `u_pick` [B, N]. Without
+    draws the draw is 0, which picks the first maximum, so the policy is deterministic (replay;
+    SPEC 6.1's evaluation passes draws of its own stream). The learner is not changed."""
     arrays = learner.state()
     zero = np.zeros(obs.shape)
     pick = zero if u_pick is None else u_pick
     actions = epsilon_greedy(_rows(arrays["q"], obs).astype(np.float64), 0.0, zero, pick)
-    if "cb_present" in arrays:
-        found = _rows(arrays["cb_present"], obs)
-        actions = np.where(found, _rows(arrays["cb_action"], obs), actions)
-    return actions
+    found, case = _case_actions(learner, obs, keys, np.ones(obs.shape, bool))
+    return np.where(found, case, actions)
 
 
-def behaviour_actions(learner: Learner, obs: I, rng: np.random.Generator) -> I:
+def behaviour_actions(learner: Learner, obs: I, rng: np.random.Generator,
+                      keys: F32 | None = None) -> I:
     """The learner's exploring policy [B, N] drawn from `rng`, without changing the learner:
     with probability p_cb the CB action where a case exists (DCBRL), else epsilon-greedy on Q."""
     params: LearnerParams = learner.params
     arrays = learner.state()
     q = _rows(arrays["q"], obs).astype(np.float64)
     actions = epsilon_greedy(q, params.epsilon, rng.random(obs.shape), rng.random(obs.shape))
-    if "cb_present" in arrays:
-        p_cb = params.p_cb if isinstance(params, DCBRLParams) else 0.0
-        use_cb = _rows(arrays["cb_present"], obs) & (rng.random(obs.shape) < p_cb)
-        actions = np.where(use_cb, _rows(arrays["cb_action"], obs), actions)
+    if isinstance(params, DCBRLParams):
+        found, case = _case_actions(learner, obs, keys, rng.random(obs.shape) < params.p_cb)
+        actions = np.where(found, case, actions)
     return actions
 
 
@@ -394,28 +506,30 @@ def play_episode(
 
     Returns the same per-episode dict as `train_parallel_env` (no messages: nothing is sent).
     """
-    m = space_map(env)
+    m = space_map(env, "dcbrl")
     gen = rng if rng is not None else np.random.default_rng(seed)
 
-    def choose(obs: I, acting: Bool) -> I:
-        return greedy_actions(learner, obs) if greedy else behaviour_actions(learner, obs, gen)
+    def choose(obs: I, keys: F32 | None, acting: Bool) -> I:
+        if greedy:
+            return greedy_actions(learner, obs, keys=keys)
+        return behaviour_actions(learner, obs, gen, keys)
 
     return _play(env, m, choose, seed, success_fn, max_steps)
 
 
-def _play(env: ParallelEnv, m: SpaceMap, choose: Callable[[I, Bool], I], seed: int | None,
-          success_fn: SuccessFn | None, max_steps: int | None) -> Episode:
-    """One episode in which `choose(obs, acting)` picks the actions and nothing is learned or
-    sent (greedy evaluation, `play_episode`); the per-episode dict of training, no messages."""
+def _play(env: ParallelEnv, m: SpaceMap, choose: Callable[[I, F32 | None, Bool], I],
+          seed: int | None, success_fn: SuccessFn | None, max_steps: int | None) -> Episode:
+    """One episode in which `choose(obs, keys, acting)` picks the actions and nothing is learned
+    or sent (greedy evaluation, `play_episode`); the per-episode dict of training, no messages."""
     raw_obs, infos = env.reset(seed=seed)
-    obs = m.observations(raw_obs)
+    obs, keys = m.read(raw_obs)
     tracker = _Tracker(m, infos)
     while env.agents:
         acting = _acting(m, env)
-        raw_next, rewards, terms, truncs, infos = env.step(m.env_actions(choose(obs, acting),
-                                                                         acting))
+        raw_next, rewards, terms, truncs, infos = env.step(
+            m.env_actions(choose(obs, keys, acting), acting))
         tracker.step(acting, rewards, terms, truncs, infos)
-        obs = m.observations(raw_next, obs)
+        obs, keys = m.read(raw_next, obs, keys)
         if max_steps is not None and tracker.cycles >= max_steps:
             tracker.truncated |= _acting(m, env)[0]
             break

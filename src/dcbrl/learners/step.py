@@ -15,6 +15,7 @@ from dcbrl.arrays import F32, Bool, F, I
 from dcbrl.cbr.cycle import end_episode
 from dcbrl.cbr.reputation import gate_world
 from dcbrl.cbr.share import collect_world
+from dcbrl.cbr.vectors import collect_vectors, end_vectors, learn_vectors
 from dcbrl.learners.base import (
     Algorithm,
     LearnParams,
@@ -23,7 +24,7 @@ from dcbrl.learners.base import (
     TeamState,
     Transition,
 )
-from dcbrl.learners.dcbrl import act_cases
+from dcbrl.learners.dcbrl import act_cases, act_vectors
 from dcbrl.learners.independent import act_greedy, act_masked, td_update_world
 from dcbrl.learners.tabular import blend_world
 
@@ -67,7 +68,9 @@ def act_world(p: LearnParams, team: TeamState, obs: I, keys: F32, acting: Bool, 
     epsilon = exploration(p, team.episodes[0])
     if p.safety == Safety.LEARNED:
         mask_hazards(p, team, obs, buf.allowed)
-    if p.algorithm == Algorithm.DCBRL:
+    if p.algorithm == Algorithm.DCBRL and p.similar:
+        act_vectors(p, team, obs, keys, acting, u, epsilon, buf)
+    elif p.algorithm == Algorithm.DCBRL:
         act_cases(p, team, obs, acting, u, epsilon, buf)
     elif p.safety != Safety.NONE:
         act_masked(team.q, obs, acting, u, epsilon, buf.allowed, buf.actions, buf.interventions)
@@ -92,6 +95,8 @@ def learn_world(p: LearnParams, team: TeamState, tr: Transition, acting: Bool, u
     rule = SOLVER_RULE if dcbrl else p.algorithm
     td_update_world(rule, p, team.q, team.temperature, tr, update, u, new_q)
     obs, actions = tr.obs, tr.actions
+    if dcbrl and p.similar:  # the reused case is marked used, the solver's case into the TCB
+        learn_vectors(team.vectors, acting, reused, actions, obs)
     for n in range(acting.shape[0]):
         if dcbrl:
             send[n] = acting[n] and reused[n] and p.share_cases
@@ -113,6 +118,9 @@ def receive_world(p: LearnParams, team: TeamState, received: Bool, payload: F) -
     """Take in the delivered messages: cases into TCB_others (DCBRL), else the Q blend."""
     if p.algorithm == Algorithm.DCBRL:
         gate_world(team.trust, p.gate, received)  # SPEC 6.4: drop distrusted senders
+        if p.similar:
+            collect_vectors(team.vectors, received, payload)
+            return
         collect_world(team.cases.others, received, payload, team.trust.others_from,
                       team.cases.touched)
     else:
@@ -131,6 +139,12 @@ def receive_hazards_world(team: TeamState, received: Bool, payload: F) -> None:
 
 
 @jit
+def stored_cases(team: TeamState) -> int:
+    """Cases held over one world's team (CB slots, or vector cases with similarity)."""
+    return int(team.cases.cb.present.sum()) + int(team.vectors.present.sum())
+
+
+@jit
 def end_world(p: LearnParams, team: TeamState, success: bool, reached: Bool, failure: bool,
               returns: F) -> int:
     """The episode's end (DCBRL: SPEC 4 steps 5-8); returns the change in stored cases.
@@ -144,5 +158,8 @@ def end_world(p: LearnParams, team: TeamState, success: bool, reached: Bool, fai
         outcome = np.empty(reached.shape[0], np.bool_)
         for n in range(reached.shape[0]):
             outcome[n] = (reached[n] and not failure) if p.trust.own_outcome else success
+        if p.similar:
+            return end_vectors(team.vectors, outcome, returns, p.trust, p.theta, team.trust,
+                               p.gate)
         return end_episode(team.cases, outcome, returns, p.trust, team.trust, p.gate)
     return 0

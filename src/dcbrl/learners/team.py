@@ -13,19 +13,30 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl.arrays import Bool, F, I, Table
+from dcbrl.arrays import F32, Bool, F, I, Table
 from dcbrl.cbr.case_base import CaseBase, NewCases, Received, empty_stores, size
 from dcbrl.cbr.reputation import empty_trust
+from dcbrl.cbr.similarity import (
+    BALL_COST,
+    NO_LATTICE,
+    ball_size,
+    check_weights,
+    lattice_of,
+    range_weights,
+)
+from dcbrl.cbr.vectors import VectorStores, empty_vectors
 from dcbrl.comms.channel import Delivery
-from dcbrl.comms.messages import CASE, Q_VALUE, MessageKind
+from dcbrl.comms.messages import CASE, Q_VALUE, MessageKind, vector_case
 from dcbrl.learners.base import (
     N_UNIFORMS,
     Algorithm,
+    KeySpace,
     Outgoing,
     StepBuffers,
     TeamState,
     Transition,
     learn_params,
+    uses_vectors,
     world,
 )
 from dcbrl.learners.params import (
@@ -34,6 +45,7 @@ from dcbrl.learners.params import (
     LearnerParams,
     LenientParams,
     QParams,
+    for_vectors,
 )
 from dcbrl.learners.step import (
     act_world,
@@ -44,12 +56,41 @@ from dcbrl.learners.step import (
 )
 from dcbrl.streams import UniformStream
 
+#: Entries of an episode's TCB and TCB_others per agent with vector cases: its distinct keys
+#: beyond are not recorded [ours; a grid episode's agent visits far fewer distinct states].
+TCB_SIZE = 1024
+#: Default cb_capacity with continuous keys, which have no count of observations [ours].
+CONTINUOUS_CAPACITY = 4096
+
+
+def no_vectors(n_worlds: int, n_agents: int) -> VectorStores:
+    """The zero-sized vector stores of a team without similarity retrieval."""
+    return empty_vectors(n_worlds, n_agents, 0, 0, 0, np.zeros(0, np.float32), NO_LATTICE, 0, 0)
+
+
+def vector_stores(p: DCBRLParams, keys: KeySpace, n_worlds: int, n_agents: int, n_obs: int
+                  ) -> VectorStores:
+    """Empty vector case bases (SPEC 6.5): C = cb_capacity (default O, or `CONTINUOUS_CAPACITY`
+    for continuous keys) cases per agent, the
+    feature weights (default `range_weights`), and for discrete keys the exact-code index."""
+    default = n_obs if keys.discrete else CONTINUOUS_CAPACITY
+    capacity = p.cb_capacity if p.cb_capacity is not None else default
+    weights = (range_weights(keys.low, keys.high) if p.feature_weights is None
+               else check_weights(np.array(p.feature_weights), keys.n_features))
+    lattice, size, ball = NO_LATTICE, 0, 0
+    if keys.nvec is not None:
+        lattice, size = lattice_of(keys.low.astype(np.int64), keys.nvec), keys.size
+        if p.theta > 0:
+            ball = ball_size(lattice, weights, p.theta, capacity // BALL_COST)
+    return empty_vectors(n_worlds, n_agents, capacity, keys.n_features,
+                         min(TCB_SIZE, capacity), weights, lattice, size, ball)
+
 
 class Team:
     """A team of N agents in each of B worlds, learning by `algorithm`."""
 
     algorithm: ClassVar[Algorithm]
-    message: ClassVar[MessageKind]
+    message: MessageKind  #: the kind of message sent (vector cases set their own)
     #: the arrays `state` saves, by name (`_arrays` maps each name to its TeamState array)
     saved: ClassVar[tuple[str, ...]] = ("q",)
 
@@ -60,22 +101,36 @@ class Team:
         n_obs: int,
         n_actions: int,
         generators: list[np.random.Generator],
+        keys: KeySpace | None = None,
     ) -> None:
+        """`keys`: the vector form of the observations (SPEC 6.5; DCBRL's similarity retrieval
+        reads it, the baselines' tables use the row o^p only); with it, share_scope defaults
+        to "all" (`params.for_vectors`, SPEC 6.5): `self.params` are the parameters in force."""
+        if keys is not None:
+            params = for_vectors(params)
         self.params = params
-        self.kernel_params = learn_params(self.algorithm, params)
+        self.key_space = keys
+        similar = uses_vectors(params, keys, n_obs)
+        self.kernel_params = learn_params(self.algorithm, params, similar)
         b = self.n_worlds = len(generators)
         shape = (b, n_agents, n_obs, n_actions)
         temperature = (np.full(shape, params.t0) if isinstance(params, LenientParams)
                        else np.ones((b, 1, 1, 1)))
-        slots = n_obs if self.algorithm == Algorithm.DCBRL else 0
+        slots = n_obs if self.algorithm == Algorithm.DCBRL and not similar else 0
+        vectors = (vector_stores(params, keys, b, n_agents, n_obs)
+                   if similar and isinstance(params, DCBRLParams) and keys is not None
+                   else no_vectors(b, n_agents))
         hazard_obs = n_obs if params.safety == "learned" else 0
         self.team = TeamState(np.zeros(shape, dtype=params.dtype), temperature,
                               empty_stores((b, n_agents, slots)), np.zeros((b, 1), np.int64),
                               np.full((b, n_agents, hazard_obs, n_actions), -1, np.int64),
-                              empty_trust((b,), n_agents, slots))
+                              empty_trust((b,), n_agents, max(slots, vectors.present.shape[2])),
+                              vectors)
+        if similar and keys is not None:
+            self.message = vector_case(keys.n_features, keys.discrete)
         self.uniforms = UniformStream(generators, (n_agents, N_UNIFORMS))
         self._u = np.zeros((b, n_agents, N_UNIFORMS))
-        self._keys = np.zeros((n_agents, 0), np.float32)  # vector observations: none yet
+        self._no_keys = np.zeros((n_agents, 0), np.float32)  # observations without a vector
         self._buf = StepBuffers(np.zeros((b, n_agents), np.int64), np.zeros((b, n_agents), bool),
                                 np.zeros((b, n_agents), bool), np.zeros((b, n_agents)),
                                 np.zeros((b, n_agents), bool),
@@ -89,15 +144,23 @@ class Team:
         """Q[b, n, o, a]."""
         return self.team.q
 
-    def act(self, obs: I, acting: Bool, allowed: Bool | None = None) -> I:
+    def act(self, obs: I, acting: Bool, allowed: Bool | None = None, keys: F32 | None = None
+            ) -> I:
         """`allowed` [B, N, A]: the sensed safety mask (`GridWorlds.sensed_mask`), read when
-        safety is "sensed"; learned hazards are masked by the step itself (SPEC 6.3)."""
+        safety is "sensed"; learned hazards are masked by the step itself (SPEC 6.3). `keys`
+        [B, N, D]: the observations as vectors (SPEC 6.5), needed by similarity retrieval on a
+        continuous world (discrete features are decoded from obs)."""
         self._u = self.uniforms.next()
         self._buf.allowed[...] = (True if allowed is None or self.params.safety != "sensed"
                                   else allowed)
+        vectors = self.kernel_params.similar
+        if vectors and keys is None and not (self.key_space and self.key_space.discrete):
+            raise ValueError("act: similarity retrieval on continuous observations needs keys")
+        k = None if keys is None or not vectors else np.ascontiguousarray(keys, np.float32)
         for b in range(self.n_worlds):
-            act_world(self.kernel_params, world(self.team, b), obs[b], self._keys, acting[b],
-                      self._u[b], world(self._buf, b))
+            act_world(self.kernel_params, world(self.team, b), obs[b],
+                      self._no_keys if k is None else k[b], acting[b], self._u[b],
+                      world(self._buf, b))
         return self._buf.actions.copy()
 
     def learn(self, obs: I, actions: I, rewards: F, next_obs: I, absorbing: Bool, acting: Bool,
@@ -146,20 +209,28 @@ class Team:
         self._buf.interventions[worlds] = 0
 
     def case_base_size(self) -> I:
-        return size(self.team.cases.cb)
+        vector: I = self.team.vectors.present.sum(axis=(1, 2)).astype(np.int64)
+        return size(self.team.cases.cb) + vector
 
     def _arrays(self) -> dict[str, NDArray[Any]]:
-        cb = self.team.cases.cb
+        cb, vs, trust = self.team.cases.cb, self.team.vectors, self.team.trust
         return {"q": self.team.q, "temperature": self.team.temperature,
-                "cb_present": cb.present, "cb_action": cb.action, "cb_tv": cb.tv, "cb_er": cb.er}
+                "cb_present": cb.present, "cb_action": cb.action, "cb_tv": cb.tv, "cb_er": cb.er,
+                "vcb_keys": vs.keys, "vcb_action": vs.action, "vcb_tv": vs.tv, "vcb_er": vs.er,
+                "vcb_uses": vs.uses, "vcb_present": vs.present, "vcb_code": vs.code,
+                "trust_up": trust.up, "trust_down": trust.down, "trust_origin": trust.origin}
+
+    def saved_names(self) -> tuple[str, ...]:
+        """The names `state` saves."""
+        return self.saved
 
     def state(self) -> dict[str, NDArray[Any]]:
         arrays = self._arrays()
-        return {name: arrays[name] for name in self.saved}
+        return {name: arrays[name] for name in self.saved_names()}
 
     def load_state(self, arrays: dict[str, NDArray[Any]]) -> None:
         mine = self._arrays()
-        for name in self.saved:
+        for name in self.saved_names():
             mine[name][...] = arrays[name]
 
 
@@ -198,6 +269,29 @@ class DCBRL(Team):
     message = CASE
     params: DCBRLParams
     saved = ("q", "cb_present", "cb_action", "cb_tv", "cb_er")
+    #: with similarity retrieval (SPEC 6.5): the vector CB instead of the slots
+    saved_vectors = ("q", "vcb_keys", "vcb_action", "vcb_tv", "vcb_er", "vcb_uses", "vcb_present",
+                     "vcb_code")
+    #: the sender reputation (SPEC 6.4) and each case's sender, saved with either
+    saved_trust = ("trust_up", "trust_down", "trust_origin")
+
+    def saved_names(self) -> tuple[str, ...]:
+        cases = self.saved_vectors if self.kernel_params.similar else self.saved
+        return cases + self.saved_trust
+
+    def load_state(self, arrays: dict[str, NDArray[Any]]) -> None:
+        """Restore the state, then rebuild the vector CB's exact-code index from its codes."""
+        super().load_state(arrays)
+        vs = self.team.vectors
+        vs.slot_of[...] = -1
+        if vs.slot_of.shape[2] > 0:
+            b, n, c = np.nonzero(vs.present & (vs.code >= 0))
+            vs.slot_of[b, n, vs.code[b, n, c]] = c.astype(np.int32)
+
+    @property
+    def vectors(self) -> VectorStores:
+        """The vector case stores (similarity retrieval, SPEC 6.5; C = 0 without)."""
+        return self.team.vectors
 
     @property
     def cb(self) -> CaseBase:
