@@ -37,10 +37,13 @@ def _positive(text: str) -> int:
 
 def _add_backend(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("execution")
-    g.add_argument("--backend", choices=["local", "ray"], default="local",
-                   help="local process pool (default) or Ray (needs dcbrl[ray])")
+    g.add_argument("--backend", choices=["local", "processes", "ray"], default="local",
+                   help="local: threads of this process (default; the compiled kernel runs "
+                   "without the GIL); processes: a local process pool; ray: Ray (needs "
+                   "dcbrl[ray])")
     g.add_argument("--workers", type=_positive, default=None,
-                   help="worker processes (default: the number of cores; 1 runs in-process)")
+                   help="parallel jobs: threads or processes (default: the number of cores; "
+                   "1 runs the jobs one after another in this thread)")
     g.add_argument("--address", default=None,
                    help="Ray cluster address (default: $RAY_ADDRESS, else a local instance)")
     g.add_argument("--chunk", type=_positive, default=None,
@@ -175,7 +178,8 @@ def cmd_study_safety(args: argparse.Namespace) -> int:
 def cmd_study_faults(args: argparse.Namespace) -> int:
     from dcbrl.experiments.studies import faults
 
-    study = faults.FaultsStudy(**_given(args, ["seeds", "episodes", "fractions", "kinds"]))
+    study = faults.FaultsStudy(**_given(args, ["seeds", "episodes", "fractions", "kinds",
+                                               "defences", "outcome"]))
     for path in faults.run(study).written:
         print(path)
     return 0
@@ -187,6 +191,16 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     for path in build_report(check_path_text(args.folder, "results folder")):
         print(path)
+    return 0
+
+
+def cmd_migrate(args: argparse.Namespace) -> int:
+    from dcbrl.experiments.store import migrate
+    from dcbrl.limits import check_path_text
+
+    folder = check_path_text(args.folder, "results folder")
+    runs = migrate(folder)
+    print(f"{folder}: {runs} runs converted to store schema 3", file=sys.stderr)
     return 0
 
 
@@ -235,6 +249,14 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Rebuild figure2.png/svg and report.md from results.sqlite.")
     p.add_argument("folder", help="results folder holding results.sqlite")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("migrate", help="convert a results folder's store to the current schema",
+                       description="Convert results.sqlite of schema 2 (one row per episode) to "
+                       "schema 3 (one array per run and field), in place and in one "
+                       "transaction, so that runs can be added to it again; dcbrl report reads "
+                       "both without converting (docs/results-store.md).")
+    p.add_argument("folder", help="results folder holding results.sqlite")
+    p.set_defaults(func=cmd_migrate)
 
     p = sub.add_parser("replay", help="watch a trained team play an episode",
                        description="Play one episode with a saved team (a .npz from a results "
@@ -398,8 +420,8 @@ def _add_studies(sub: Any) -> None:
     # ---- study faults (the faults engineer's block; studies/faults.py) ----
     q = ssub.add_parser("faults", help="success with faulty and lying teammates (SPEC 6.4)",
                         description="The four algorithms on an 8-agent map with the first k "
-                        "agents faulty, every fault kind, DCBRL with and without sender_trust "
-                        "= beta; see docs/faults.md.")
+                        "agents faulty, every fault kind, DCBRL under each sender_trust defence; "
+                        "see docs/faults.md.")
     q.add_argument("--seeds", type=_positive, help="seeds per cell (default 20)")
     q.add_argument("--episodes", type=_positive, help="episodes per run (default 1000)")
     q.add_argument("--fractions", type=_numbers(float, "fraction"),
@@ -407,6 +429,11 @@ def _add_studies(sub: Any) -> None:
     q.add_argument("--kinds", type=lambda t: [k.strip() for k in t.split(",")],
                    help="comma-separated fault kinds (default silent,random-cases,inverted,"
                    "inflated)")
+    q.add_argument("--defences", type=lambda t: [k.strip() for k in t.split(",")],
+                   help="comma-separated sender_trust defences (default none,beta,beta-bound,"
+                   "beta-agree; beta-agree is DCBRL's only)")
+    q.add_argument("--outcome", choices=("team", "own"),
+                   help="whose outcome DCBRL learns from, SPEC 6.6 (default team)")
     q.add_argument("--out", help="output folder (default results/study-faults)")
     q.set_defaults(func=cmd_study_faults)
 

@@ -8,29 +8,63 @@ received case is collected and merged only while its sender's reputation is at l
 ``sender_trust_min``, and it enters the CB with tv0 = that reputation. The counts, the origin of
 every CB case and the first episode each sender fell below the threshold are kept whatever the
 defence (they change no decision under "none"), for the study's metrics.
+
+Two rules decide "below the threshold" (`distrusted`):
+
+- ``beta`` (SPEC 6.4): the posterior mean (r + 1) / (r + s + 2) < sender_trust_min. Two failures
+  and no success already make 1/4 < 0.3, so an honest sender whose first adopted cases happen to
+  be used in failed episodes is judged on two observations.
+- ``beta-bound`` [ours, after Teacy et al. 2006, TRAVOS, which weighs a Beta reputation by the
+  confidence its evidence gives]: distrust only when the evidence makes it probable, i.e. the
+  posterior Beta(r + 1, s + 1) puts at least `CONFIDENCE` of its mass below sender_trust_min
+  (its upper 95 % credible bound is below the threshold). With no success that takes 8 failures
+  at 0.3 (1 - 0.7^9 >= 0.95). tv0 is the posterior mean, raised to the case removal threshold
+  `trust_min` of SPEC 4 step 8 (`TrustGate.case_min`): a sender the rule still trusts may have a
+  mean below sender_trust_min, and its case would otherwise be removed in the step that merged
+  it (after replacing the receiver's own).
+- ``beta-agree`` [ours]: the rule of "beta-bound", with more evidence: besides the outcomes,
+  every received case <o, a> counts r when a is the receiver's own clear greedy action at o (its
+  problem solver's Q[o, :], best by more than `TrustGate.tolerance`), s when it is another, and
+  nothing where the receiver has no clear preference (no experience of o, or Q still small). A
+  receiver does not need to adopt a case to judge it, so a distrusted honest sender keeps being
+  heard and can be trusted again.
 """
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from dcbrl._jit import jit_inline
-from dcbrl.arrays import Bool, F, I
+from dcbrl.arrays import Bool, F, I, Table
 from dcbrl.cbr.case_base import CaseBase
 from dcbrl.cbr.retain import adopt_case, better
 
 #: `origin` of a case the agent made itself (RETAIN), or of an empty slot.
 OWN = -1
+#: ``beta-bound``: the posterior probability of a rate below sender_trust_min that distrusts [ours:
+#: the usual 95 %, not tuned]
+CONFIDENCE = 0.95
 
 
 class TrustGate(NamedTuple):
     """The defence's parameters (`DCBRLParams.sender_trust`, `sender_trust_min`)."""
 
-    beta: bool  #: sender_trust == "beta": gate adoption and set tv0 by reputation
+    beta: bool  #: sender_trust is "beta" or "beta-bound": gate adoption, tv0 = reputation
     trust_min: float  #: a sender below this reputation is not adopted from [SPEC 6.4: 0.3]
+    bound: bool = False  #: "beta-bound": below means P(rate < trust_min) >= CONFIDENCE [ours]
+    #: "beta-bound": a merged case's tv0 is at least this (DCBRLParams.trust_min, the case removal
+    #: threshold), so a case from a suspect but not distrusted sender is not removed at birth
+    case_min: float = 0.0
+    #: a shared Q (baselines), or the Q of a received case's action (beta-agree), within this
+    #: of the receiver's own agrees [ours: one step's reward on the presets, r_step = -1]
+    tolerance: float = 1.0
+    #: "beta-agree": each received case is also evidence, by its action's agreement with the
+    #: receiver's own Q (`judge_cases`) [ours]
+    agree: bool = False
 
 
 class SenderTrust(NamedTuple):
@@ -60,13 +94,97 @@ def reputation(trust: SenderTrust, r: int, s: int) -> float:
 
 
 @jit_inline
+def below_probability(up: float, down: float, x: float) -> float:
+    """P(rate < x) under the posterior Beta(up + 1, down + 1) of whole counts up, down.
+
+    For whole a = up + 1, b = down + 1 the Beta CDF is a binomial tail: P(Bin(n, x) >= a), n =
+    a + b - 1, = 1 - sum_{k < a} C(n, k) x^k (1 - x)^(n - k). The terms are summed in logs from
+    k = a - 1 down (pmf(k - 1) = pmf(k) k (1 - x) / ((n - k + 1) x)), stopping once they fall
+    below 1e-17 of the sum while decreasing: O(sqrt(n)) terms, as the Q-entry evidence counts of
+    the baselines reach the tens of thousands.
+    """
+    if x <= 0.0:
+        return 0.0
+    if x >= 1.0:
+        return 1.0
+    a, n = int(up) + 1, int(up) + int(down) + 1
+    odds = math.log1p(-x) - math.log(x)
+    k = a - 1
+    lt = (math.lgamma(n + 1.0) - math.lgamma(k + 1.0) - math.lgamma(n - k + 1.0)
+          + k * math.log(x) + (n - k) * math.log1p(-x))
+    head, top = 0.0, lt  # top: the largest log term so far
+    while k >= 0:
+        top = max(top, lt)
+        head += math.exp(lt)
+        step = math.log(k) - math.log(n - k + 1.0) + odds if k > 0 else 0.0
+        if k == 0 or (step < 0.0 and lt < top - 40.0):
+            break
+        lt += step
+        k -= 1
+    return max(0.0, 1.0 - head)
+
+
+@jit_inline
+def distrusted(trust: SenderTrust, gate: TrustGate, r: int, s: int) -> bool:
+    """Whether receiver r holds sender s below gate.trust_min, by the gate's rule (module doc).
+
+    "beta-bound" sums the posterior only where it must: a mean at or above the threshold never
+    reaches CONFIDENCE (for a Beta with both parameters >= 1, P(rate < mean) < 0.7, tested); a
+    threshold at least sqrt(C / (1 - C)) posterior deviations above the mean always does
+    (Cantelli's inequality: P(rate >= mean + l) <= var / (var + l^2) <= 1 - C), which settles the
+    large evidence counts of the baselines' Q-entries without the sum.
+    """
+    mean = reputation(trust, r, s)
+    if mean >= gate.trust_min:
+        return False
+    if not gate.bound:
+        return True
+    a, b = trust.up[r, s] + 1.0, trust.down[r, s] + 1.0
+    var = a * b / ((a + b) * (a + b) * (a + b + 1.0))
+    if (gate.trust_min - mean) ** 2 >= var * CONFIDENCE / (1.0 - CONFIDENCE):
+        return True
+    return below_probability(trust.up[r, s], trust.down[r, s], gate.trust_min) >= CONFIDENCE
+
+
+@jit_inline
+def judge_cases(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, payload: F
+                ) -> None:
+    """"beta-agree": each delivered case <o, a, ...> (payload [N_sender, 4]) is evidence about its
+    sender where the receiver's own Q[o, :] (q [N, O, A]) has a clear greedy action, its best
+    more than gate.tolerance above every other: r if a is that action, else s. A row without
+    a clear preference (flat before any experience of o, or close values while Q is still
+    small) is no evidence."""
+    if not gate.agree:
+        return
+    for s in range(received.shape[0]):
+        for r in range(received.shape[1]):
+            if not received[s, r]:
+                continue
+            o, a = int(payload[s, 0]), int(payload[s, 1])
+            best = 0
+            for b in range(1, q.shape[2]):
+                if q[r, o, b] > q[r, o, best]:
+                    best = b
+            clear = True
+            for b in range(q.shape[2]):
+                if b != best and q[r, o, b] >= q[r, o, best] - gate.tolerance:
+                    clear = False
+            if not clear:
+                continue
+            if a == best:
+                trust.up[r, s] += 1.0
+            else:
+                trust.down[r, s] += 1.0
+
+
+@jit_inline
 def gate_world(trust: SenderTrust, gate: TrustGate, received: Bool) -> None:
     """With the beta defence, drop the deliveries received[s, r] from senders r distrusts."""
     if not gate.beta:
         return
     for s in range(received.shape[0]):
         for r in range(received.shape[1]):
-            if received[s, r] and reputation(trust, r, s) < gate.trust_min:
+            if received[s, r] and distrusted(trust, gate, r, s):
                 received[s, r] = False
 
 
@@ -104,9 +222,11 @@ def merge_received(trust: SenderTrust | None, gate: TrustGate | None, cb: CaseBa
     s = int(trust.others_from[n, o])
     tv = tv0
     if gate.beta and s >= 0:
-        tv = reputation(trust, n, s)
-        if tv < gate.trust_min:
+        if distrusted(trust, gate, n, s):
             return 0
+        tv = reputation(trust, n, s)
+        if gate.bound:
+            tv = max(tv, gate.case_min)
     if better(cb.present[o], cb.er[o], er):
         trust.origin[n, o] = s
     return adopt_case(cb, o, action, er, tv)
@@ -114,12 +234,13 @@ def merge_received(trust: SenderTrust | None, gate: TrustGate | None, cb: CaseBa
 
 @jit_inline
 def end_trust(trust: SenderTrust | None, gate: TrustGate | None) -> None:
-    """After an episode's REVISE: count it, and note who first fell below the threshold."""
+    """After an episode's REVISE: count it, and note who first fell below the threshold (by the
+    gate's rule; under "none" by the mean, as "beta" would)."""
     if trust is None or gate is None:
         return
     trust.episodes[0] += 1
     n = trust.up.shape[0]
     for r in range(n):
         for s in range(n):
-            if trust.distrusted_at[r, s] < 0 and reputation(trust, r, s) < gate.trust_min:
+            if trust.distrusted_at[r, s] < 0 and distrusted(trust, gate, r, s):
                 trust.distrusted_at[r, s] = trust.episodes[0]

@@ -39,7 +39,15 @@ from dcbrl._jit import jit, jit_inline
 from dcbrl.arrays import F32, Bool, F, I
 from dcbrl.cbr.case_base import INITIAL_TRUST
 from dcbrl.cbr.cycle import TrustRules
-from dcbrl.cbr.reputation import OWN, SenderTrust, TrustGate, credit_sender, end_trust, reputation
+from dcbrl.cbr.reputation import (
+    OWN,
+    SenderTrust,
+    TrustGate,
+    credit_sender,
+    distrusted,
+    end_trust,
+    reputation,
+)
 from dcbrl.cbr.revise import revised_trust
 from dcbrl.cbr.similarity import (
     EVICTED,
@@ -286,10 +294,12 @@ def end_vectors(vs: VectorStores, outcome: Bool, returns: F, rules: TrustRules, 
             for i in range(vs.others_n[n]):
                 s = int(vs.others_from[n, i])
                 tv = rules.tv0
-                if gate.beta and s >= 0:
-                    tv = reputation(trust, n, s)
-                    if tv < gate.trust_min:
+                if gate.beta and s >= 0:  # as `reputation.merge_received`
+                    if distrusted(trust, gate, n, s):
                         continue
+                    tv = reputation(trust, n, s)
+                    if gate.bound:
+                        tv = max(tv, gate.case_min)
                 result, slot = _adopt(vs, n, vs.others_keys[n, i], vs.others_code[n, i],
                                       vs.others_action[n, i], vs.others_er[n, i], tv, theta)
                 if result != KEPT:

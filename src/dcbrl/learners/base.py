@@ -157,7 +157,10 @@ def learn_params(algorithm: Algorithm, p: LearnerParams, similar: bool = False) 
                       p.epsilon_min, int(SAFETY[p.safety]), p.hazard_ttl)
     if isinstance(p, QParams):
         out = out._replace(share=p.share, w_self=self_weight(p.alpha1, p.consensus),
-                           alpha2=p.alpha2)
+                           alpha2=p.alpha2,
+                           gate=TrustGate(p.sender_trust != "none", p.sender_trust_min,
+                                          p.sender_trust == "beta-bound", 0.0,
+                                          p.sender_trust_tolerance))
     if isinstance(p, HystereticParams):
         out = out._replace(beta=p.beta)
     if isinstance(p, LenientParams):
@@ -167,7 +170,10 @@ def learn_params(algorithm: Algorithm, p: LearnerParams, similar: bool = False) 
                            share_cases=p.share_cases,
                            trust=TrustRules(p.trust_up, p.trust_down, p.trust_min, p.tv0,
                                             p.merge_shared == "always", p.outcome == "own"),
-                           gate=TrustGate(p.sender_trust == "beta", p.sender_trust_min),
+                           gate=TrustGate(p.sender_trust != "none", p.sender_trust_min,
+                                          p.sender_trust in ("beta-bound", "beta-agree"),
+                                          p.trust_min, p.sender_trust_tolerance,
+                                          p.sender_trust == "beta-agree"),
                            similar=similar, theta=p.theta)
     return out
 
