@@ -306,5 +306,5 @@ def figure(rows: Sequence[dict[str, Any]], out: Path) -> list[Path]:
         ax.set_title(kind)
         ax.set_xlabel("faulty fraction")
     axes[0][0].set_ylabel("success %")
-    axes[0][-1].legend(fontsize=7)
+    axes[0][-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     return save_figure(fig, out, "faults")
