@@ -87,4 +87,8 @@ def test_the_study_refuses_a_foreign_study_json(tmp_path: Path, capsys) -> None:
     assert main(["study", "faults", "--out", str(tmp_path), "--seeds", "1"]) == 2
     assert "not a faults study" in capsys.readouterr().err
     assert main(["study", "faults", "--out", str(tmp_path / "x"), "--kinds", "lying"]) == 2
+    assert main(["study", "faults", "--out", str(tmp_path / "x"), "--defences", "beta"]) == 2
+    assert "must include none" in capsys.readouterr().err
+    assert main(["study", "faults", "--out", str(tmp_path / "x"), "--defences", "none,trust"]) == 2
+    assert "unknown defence 'trust'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()

@@ -89,8 +89,9 @@ class FaultsStudy:
         for d in self.defences:
             if d not in DEFENCES:
                 raise ConfigError(f"unknown defence {d!r} (known: {', '.join(DEFENCES)})")
-        if not self.defences:
-            raise ConfigError("give at least one defence")
+        if "none" not in self.defences:
+            raise ConfigError("defences must include none: every loss is measured against the "
+                              "honest team without a defence")
         if self.outcome not in ("team", "own"):
             raise ConfigError(f"outcome {self.outcome!r}: must be team or own")
         if not 0 <= self.sender_trust_min <= 1:
