@@ -89,8 +89,9 @@ class FaultsStudy:
         for d in self.defences:
             if d not in DEFENCES:
                 raise ConfigError(f"unknown defence {d!r} (known: {', '.join(DEFENCES)})")
-        if not self.defences:
-            raise ConfigError("give at least one defence")
+        if "none" not in self.defences:
+            raise ConfigError("defences must include none: every loss is measured against the "
+                              "honest team without a defence")
         if self.outcome not in ("team", "own"):
             raise ConfigError(f"outcome {self.outcome!r}: must be team or own")
         if not 0 <= self.sender_trust_min <= 1:
@@ -306,5 +307,5 @@ def figure(rows: Sequence[dict[str, Any]], out: Path) -> list[Path]:
         ax.set_title(kind)
         ax.set_xlabel("faulty fraction")
     axes[0][0].set_ylabel("success %")
-    axes[0][-1].legend(fontsize=7)
+    axes[0][-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     return save_figure(fig, out, "faults")
