@@ -12,6 +12,10 @@ observation), so the stores are not one slot per observation: `VectorStores` hol
   listed, the episode's further new keys are not) [ours];
 - TCB_others: the cases received this episode <o, a, er> with their sender, the higher er kept
   per exact key [ours, as `cbr.share`], up to T;
+- for discrete keys, each list's position of an exact code (`tcb_at`, `others_at` [size],
+  -1: not listed), so that finding a key in a list is one lookup, not a scan of up to T
+  entries per step and per received case (measured: the scans made the vector path about 3x
+  slower than the slot path on mars-crater); emptied at the episode's end entry by entry;
 - the step's scratch: each agent's query (its o^p as a vector) and the slot it reused;
 - the retrieval's configuration: the feature weights, the exact-code lattice and its ball size.
 
@@ -90,6 +94,8 @@ class VectorStores(NamedTuple):
     others_er: F  #: [N, T]
     others_from: I16  #: [N, T] the sender (SPEC 6.4)
     others_n: I  #: [N]
+    tcb_at: I32  #: [N, size] the TCB's entry of each exact code, -1: none (size 0: none kept)
+    others_at: I32  #: [N, size] TCB_others' entry of each exact code, -1: none
     query: F32  #: [N, D] this step's o^p of each agent as a vector
     slot: I  #: [N] the CB slot reused this step, -1: the solver acted
     weights: F32  #: [D] the distance's per-feature weights
@@ -117,6 +123,8 @@ def empty_vectors(n_worlds: int, n_agents: int, capacity: int, n_features: int,
         others_code=np.full((b, n, t), -1, np.int64), others_action=np.zeros((b, n, t), np.int64),
         others_er=np.full((b, n, t), np.nan), others_from=np.full((b, n, t), OWN, np.int16),
         others_n=np.zeros((b, n), np.int64),
+        tcb_at=np.full((b, n, index_size), -1, np.int32),
+        others_at=np.full((b, n, index_size), -1, np.int32),
         query=np.zeros((b, n, d), np.float32), slot=np.full((b, n), -1, np.int64),
         weights=np.broadcast_to(np.asarray(weights, np.float32), (b, d)).copy(),
         lattice=np.broadcast_to(np.asarray(lattice, np.int64), (b, 3, lattice.shape[1])).copy(),
@@ -176,6 +184,20 @@ def _same_key(keys: F32, codes: I, i: int, key: F32, code: int) -> bool:
 
 
 @jit_inline
+def _find(keys: F32, codes: I, count: int, at: I32, key: F32, code: int) -> int:
+    """The entry of an episode list (keys [T, D], codes [T], `count` entries) holding this
+    exact key, -1 if none: one lookup in the list's exact-code index `at` [size] for a code,
+    else a scan (continuous keys). A list holds each exact key at most once, so both give the
+    same entry."""
+    if code >= 0 and at.shape[0] > 0:
+        return int(at[code])
+    for i in range(count):
+        if _same_key(keys, codes, i, key, code):
+            return i
+    return -1
+
+
+@jit_inline
 def _mark(vs: VectorStores, n: int, slot: int) -> None:
     """List agent n's CB slot for the episode's end (once)."""
     if not vs.is_marked[n, slot]:
@@ -200,17 +222,15 @@ def learn_vectors(vs: VectorStores, acting: Bool, reused: Bool, actions: I, obs:
             _mark(vs, n, slot)
             continue
         code = obs[n] if lattice.shape[1] > 0 else -1
-        at = -1
-        for i in range(tcb_n[n]):
-            if _same_key(tcb_keys[n], tcb_code[n], i, query[n], code):
-                at = i
-                break
+        at = _find(tcb_keys[n], tcb_code[n], tcb_n[n], vs.tcb_at[n], query[n], code)
         if at < 0:
             if tcb_n[n] >= tcb_code.shape[1]:
                 continue  # the TCB is full: the episode's later new keys are not recorded
             at = tcb_n[n]
             tcb_n[n] += 1
             tcb_code[n, at] = code
+            if code >= 0 and vs.tcb_at.shape[1] > 0:
+                vs.tcb_at[n, code] = at
             for j in range(query.shape[1]):
                 tcb_keys[n, at, j] = query[n, j]
         tcb_action[n, at] = actions[n]
@@ -232,11 +252,7 @@ def collect_vectors(vs: VectorStores, received: Bool, payload: F) -> None:
             code = int(payload[s, 0])
             for j in range(n_features):
                 key[j] = payload[s, KEY_FIELD + j]
-            at = -1
-            for i in range(count[r]):
-                if _same_key(keys[r], codes[r], i, key, code):
-                    at = i
-                    break
+            at = _find(keys[r], codes[r], count[r], vs.others_at[r], key, code)
             if at >= 0 and not payload[s, 3] > er[r, at]:
                 continue
             if at < 0:
@@ -245,6 +261,8 @@ def collect_vectors(vs: VectorStores, received: Bool, payload: F) -> None:
                 at = count[r]
                 count[r] += 1
                 codes[r, at] = code
+                if code >= 0 and vs.others_at.shape[1] > 0:
+                    vs.others_at[r, code] = at
                 for j in range(n_features):
                     keys[r, at, j] = key[j]
             action[r, at] = int(payload[s, 1])
@@ -312,6 +330,13 @@ def end_vectors(vs: VectorStores, outcome: Bool, returns: F, rules: TrustRules, 
                 remove_case(vs.present[n], vs.code[n], vs.slot_of[n], slot)
                 change -= 1
             vs.used[n, slot] = vs.is_marked[n, slot] = False
+        if vs.tcb_at.shape[1] > 0:  # the lists' exact-code indexes emptied, entry by entry
+            for i in range(vs.tcb_n[n]):
+                if vs.tcb_code[n, i] >= 0:
+                    vs.tcb_at[n, vs.tcb_code[n, i]] = -1
+            for i in range(vs.others_n[n]):
+                if vs.others_code[n, i] >= 0:
+                    vs.others_at[n, vs.others_code[n, i]] = -1
         vs.n_marked[n] = vs.tcb_n[n] = vs.others_n[n] = 0
     end_trust(trust, gate)
     return change
