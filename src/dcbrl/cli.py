@@ -176,13 +176,17 @@ def cmd_study_safety(args: argparse.Namespace) -> int:
 
 
 def cmd_study_faults(args: argparse.Namespace) -> int:
+    import dataclasses
+
     from dcbrl.experiments.studies import faults
 
-    study = faults.FaultsStudy(**_given(args, ["seeds", "episodes", "fractions", "kinds",
-                                               "defences", "outcome"]))
-    for path in faults.run(study).written:
-        print(path)
-    return 0
+    given = _given(args, ["seeds", "episodes", "fractions", "kinds", "defences", "outcome"])
+    if args.quick:  # the quick preset, then what was given
+        base = faults.FaultsStudy.quick(given.get("out", faults.FaultsStudy.out))
+        study = dataclasses.replace(base, **given)
+    else:
+        study = faults.FaultsStudy(**given)
+    return _print_study(faults.run(study, _execution(args)))
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -434,7 +438,11 @@ def _add_studies(sub: Any) -> None:
                    "beta-agree; beta-agree is DCBRL's only)")
     q.add_argument("--outcome", choices=("team", "own"),
                    help="whose outcome DCBRL learns from, SPEC 6.6 (default team)")
+    q.add_argument("--quick", action="store_true",
+                   help="a small study: 2 seeds x 60 episodes, faulty fractions 0 and 0.25, "
+                   "inverted, DCBRL and MA-QL (the options given still apply)")
     q.add_argument("--out", help="output folder (default results/study-faults)")
+    _add_backend(q)
     q.set_defaults(func=cmd_study_faults)
 
 

@@ -11,8 +11,21 @@ import pytest
 from dcbrl.cli import main
 from dcbrl.experiments.config import ConfigError, load_config, plan
 from dcbrl.experiments.faults import describe_faults, fault_lines
-from dcbrl.experiments.runner import make_jobs
-from dcbrl.experiments.studies.faults import FaultsStudy, run
+import numpy as np
+
+from dcbrl.experiments.faults import sender_table
+from dcbrl.experiments.loop import train
+from dcbrl.experiments.runner import Execution, make_jobs
+from dcbrl.experiments.studies.faults import (
+    FaultsStudy,
+    experiments,
+    paper_8,
+    read_senders,
+    run,
+    trust_metrics,
+)
+from dcbrl.experiments.store import FILENAME
+from dcbrl.learners import make_params
 
 
 def _config(tmp_path: Path, faults: str):
@@ -56,9 +69,9 @@ def test_describe_faults() -> None:
 
 
 def test_a_small_study_writes_its_rows(tmp_path: Path) -> None:
-    study = FaultsStudy(seeds=2, episodes=60, fractions=(0.0, 0.25), kinds=("inverted",),
-                        algorithms=("dcbrl", "ma-ql"), out=tmp_path / "s")
+    study = FaultsStudy.quick(tmp_path / "s")
     out = run(study)
+    assert sum(o.summary.stored for o in out.experiments) == 2 * (1 + 8) + 2 * (1 + 6)
     data = json.loads((tmp_path / "s" / "study.json").read_text())
     assert data["study"] == "faults"
     rows = data["rows"]
@@ -80,6 +93,66 @@ def test_a_small_study_writes_its_rows(tmp_path: Path) -> None:
         assert r["outcome"] == "team"
     assert all(p.exists() for p in out.written)
     assert (tmp_path / "s" / "faults.png").exists()
+    # every cell is an ordinary experiment with its store and report
+    assert (tmp_path / "s" / "beta" / "2of8-inverted" / FILENAME).is_file()
+    assert (tmp_path / "s" / "beta" / "2of8-inverted" / "report.md").is_file()
+    # run again: nothing is trained, the same rows come out of the stores
+    again = run(study)
+    assert sum(o.summary.stored for o in again.experiments) == 0
+    assert sum(o.summary.skipped for o in again.experiments) == len(rows)
+    assert json.loads((tmp_path / "s" / "study.json").read_text())["rows"] == rows
+
+
+def test_stored_reputation_gives_the_metrics_of_the_trained_team(tmp_path: Path) -> None:
+    """The store's senders table holds what the final team state says: the study's metrics from
+    the store equal those computed from `train`'s own team (same config and seeds)."""
+    study = FaultsStudy(seeds=2, episodes=40, fractions=(0.25,), kinds=("inverted",),
+                        algorithms=("dcbrl",), defences=("none", "beta-agree"),
+                        out=tmp_path / "s")
+    run(study, Execution(chunk=1, show_progress=False))  # one seed per job: batch-independent
+    cell = next(e for e in experiments(study) if e.defence == "beta-agree" and e.liars)
+    params = make_params("dcbrl", cell.config.algorithms["dcbrl"])
+    result = train(paper_8(40), "dcbrl", params, [0, 1], 40,
+                   faults=[((0, 1), "inverted", 0)])
+    team = result.learner.team
+    from dcbrl.experiments.report import load_results
+
+    res = load_results(cell.folder / FILENAME)
+    by_seed = {r.seed: r.run_id for r in res.runs}
+    stored = read_senders(cell.folder / FILENAME, list(by_seed.values()))
+    at = np.stack([stored[by_seed[s]]["distrusted_at"] for s in (0, 1)])
+    cases = np.stack([stored[by_seed[s]]["cases"] for s in (0, 1)])
+    assert np.array_equal(at, team.trust.distrusted_at)
+    # the cases per receiver add up to its CB size; from the liars as their origin says
+    assert np.array_equal(cases.sum(axis=2), team.cases.cb.present.sum(axis=2))
+    origin, present = team.trust.origin, team.cases.cb.present
+    assert cases[:, :, :2].sum() == int((np.isin(origin, [0, 1]) & present).sum())
+    row = next(r for r in json.loads((tmp_path / "s" / "study.json").read_text())["rows"]
+               if r["defence"] == "beta-agree" and r["faulty_fraction"] == 0.25)
+    expect = trust_metrics(team.trust.distrusted_at, cases, [0, 1])
+    assert {k: row[k] for k in expect} == expect
+
+
+def test_sender_table_hand_checked() -> None:
+    """2 agents, 3 CB slots: agent 0 holds its own case and one from 1, agent 1 one from 0."""
+    result = train(paper_8(1).model_copy(update={"agents": paper_8(1).agents[:2]}), "dcbrl",
+                   make_params("dcbrl", {}), [0], 1)
+    team = result.learner.team
+    team.trust.up[0] = [[0, 2], [3, 0]]
+    team.trust.down[0] = [[0, 1], [0, 0]]
+    team.trust.distrusted_at[0] = [[-1, 7], [-1, -1]]
+    present, origin = team.cases.cb.present[0], team.trust.origin[0]
+    present[...] = False
+    origin[...] = -1
+    present[0, :2] = True
+    origin[0, 1] = 1
+    present[1, 4] = True
+    origin[1, 4] = 0
+    t = sender_table(team, 0)
+    assert t["receiver"].tolist() == [0, 0, 1, 1] and t["sender"].tolist() == [0, 1, 0, 1]
+    assert t["trust_up"].tolist() == [0, 2, 3, 0] and t["trust_down"].tolist() == [0, 1, 0, 0]
+    assert t["distrusted_at"].tolist() == [-1, 7, -1, -1]
+    assert t["cases"].tolist() == [1, 1, 1, 0]  # diagonal: own cases
 
 
 def test_the_study_refuses_a_foreign_study_json(tmp_path: Path, capsys) -> None:

@@ -15,8 +15,11 @@ import json
 from collections.abc import Sequence
 from typing import Annotated, Literal
 
+import numpy as np
+from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
+from dcbrl.learners.base import TeamState
 from dcbrl.limits import MAX_EPISODES
 
 FaultKind = Literal["silent", "random-cases", "inverted", "inflated"]
@@ -75,3 +78,35 @@ def fault_lines(config_json: str | None) -> list[str]:
     except (TypeError, ValueError):
         return []
     return ["", "### Faults (SPEC 6.4)", "", f"- {describe_faults(triples)}"]
+
+
+#: The columns of a run's sender table (`sender_table`, the store's `senders` table), in order.
+SENDER_COLUMNS = ("receiver", "sender", "trust_up", "trust_down", "distrusted_at", "cases")
+
+
+def sender_table(team: TeamState, world: int) -> dict[str, NDArray[np.generic]]:
+    """World `world`'s final per-(receiver, sender) reputation (SPEC 6.4), one entry per pair.
+
+    trust_up / trust_down: the beta counts r_s, s_s; distrusted_at: the first episode at whose
+    end the receiver held the sender below ``sender_trust_min`` (by the run's rule, by the mean
+    under "none"), -1 never; cases: the receiver's final CB cases merged from the sender, and on
+    the diagonal (sender = receiver) its own (RETAIN). Kept under every defence, so a stored run
+    answers "who distrusted whom, and when" without its team (the study's metrics).
+    """
+    t = team.trust
+    n = int(t.up.shape[1])
+    receiver, sender = (a.ravel() for a in np.meshgrid(np.arange(n), np.arange(n),
+                                                       indexing="ij"))
+    present = team.cases.cb.present[world]  # [N, O]; O = 0 for the baselines
+    origin = t.origin[world].astype(np.int64)
+    own = np.where(origin < 0, np.arange(n)[:, None], origin)  # OWN -> the receiver itself
+    cases = np.zeros((n, n), np.int64)
+    if present.shape != own.shape:  # no slot case base (similarity retrieval): no CB count
+        present = np.zeros(own.shape, bool)
+    r_idx = np.broadcast_to(np.arange(n)[:, None], own.shape)
+    np.add.at(cases, (r_idx[present], own[present]), 1)
+    return {"receiver": receiver.astype(np.int64), "sender": sender.astype(np.int64),
+            "trust_up": t.up[world].ravel().astype(np.float64),
+            "trust_down": t.down[world].ravel().astype(np.float64),
+            "distrusted_at": t.distrusted_at[world].ravel().astype(np.int64),
+            "cases": cases.ravel()}

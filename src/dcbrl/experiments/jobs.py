@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from dcbrl.comms.channel import ChannelConfig
 from dcbrl.envs.scenario import Scenario
+from dcbrl.experiments.faults import sender_table
 from dcbrl.experiments.loop import train
 from dcbrl.experiments.records import EvalSchedule
 from dcbrl.learners import make_params
@@ -51,6 +52,8 @@ class JobResult:
     #: per seed, its greedy evaluation episodes (`EvalRecords.world`); empty without evaluation
     evaluations: list[dict[str, NDArray[np.generic]]] = field(default_factory=list)
     teams: dict[int, dict[str, NDArray[np.generic]]] = field(default_factory=dict)
+    #: per seed, its final sender reputation (`dcbrl.experiments.faults.sender_table`, SPEC 6.4)
+    senders: list[dict[str, NDArray[np.generic]]] = field(default_factory=list)
     wall_seconds: float = 0.0
     error: str | None = None
 
@@ -92,4 +95,5 @@ def run_job(job: Job, progress: Callable[[int], None] | None = None) -> JobResul
     records = [result.records.world(b) for b in range(len(job.seeds))]
     evals = result.evaluations
     evaluations = [] if evals is None else [evals.world(b) for b in range(len(job.seeds))]
-    return JobResult(job, records, evaluations, teams, time.perf_counter() - start)
+    senders = [sender_table(result.learner.team, b) for b in range(len(job.seeds))]
+    return JobResult(job, records, evaluations, teams, senders, time.perf_counter() - start)

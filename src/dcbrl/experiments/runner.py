@@ -175,11 +175,12 @@ def run_plan(
             per_run = result.wall_seconds / len(job.seeds)
             params, channel = dump_json(job.params), dump_json(job.channel)
             evals: list[dict[str, Any] | None] = [*result.evaluations] or [None] * len(job.seeds)
+            senders: list[dict[str, Any] | None] = [*result.senders] or [None] * len(job.seeds)
             store.write_runs([
                 RunRow(run_id, job.algorithm, seed, params, job.variant, channel, per_run,
-                       version, git_revision(), rec, ev)
-                for seed, run_id, rec, ev in zip(job.seeds, job.run_ids, result.records, evals,
-                                                 strict=True)
+                       version, git_revision(), rec, ev, snd)
+                for seed, run_id, rec, ev, snd in zip(job.seeds, job.run_ids, result.records,
+                                                      evals, senders, strict=True)
             ])
             summary.stored += len(job.seeds)
             if on_team is not None:

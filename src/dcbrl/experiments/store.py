@@ -53,6 +53,12 @@ BUSY_TIMEOUT = 1.0
 #: The range of an SQLite INTEGER (every stored integer must fit).
 INT64 = np.iinfo(np.int64)
 
+
+def _cols(spec: Mapping[str, str]) -> str:
+    """The column list of a CREATE TABLE statement."""
+    return ", ".join(f"{name} {kind}" for name, kind in spec.items())
+
+
 RUN_COLUMNS: dict[str, str] = {
     "run_id": "TEXT PRIMARY KEY", "algorithm": "TEXT NOT NULL", "seed": "INTEGER NOT NULL",
     "params": "TEXT NOT NULL", "variant": "TEXT NOT NULL", "channel": "TEXT NOT NULL",
@@ -86,6 +92,16 @@ EVALUATION_COLUMNS: dict[str, str] = {
     **{name: ("REAL" if dt.kind == "f" else "INTEGER") + " NOT NULL"
        for name, dt in EVAL_COLUMNS.items()},
 }
+#: The optional `senders` table (SPEC 6.4): each run's final reputation per (receiver, sender)
+#: (`dcbrl.experiments.faults.sender_table`). Not part of `SCHEMAS`: made by the first write
+#: that carries it, so stores without it stay valid and readable.
+SENDERS_COLUMNS: dict[str, str] = {
+    "run_id": "TEXT NOT NULL", "receiver": "INTEGER NOT NULL", "sender": "INTEGER NOT NULL",
+    "trust_up": "REAL NOT NULL", "trust_down": "REAL NOT NULL",
+    "distrusted_at": "INTEGER NOT NULL", "cases": "INTEGER NOT NULL",
+}
+SENDERS_SQL = (f"CREATE TABLE IF NOT EXISTS senders ({_cols(SENDERS_COLUMNS)}, "
+               "PRIMARY KEY (run_id, receiver, sender)) WITHOUT ROWID")
 #: Every table of each schema this dcbrl reads, and its columns, in order (docs/results-store.md).
 SCHEMAS: dict[int, dict[str, tuple[str, ...]]] = {
     3: {"meta": ("key", "value"), "runs": tuple(RUN_COLUMNS),
@@ -95,10 +111,6 @@ SCHEMAS: dict[int, dict[str, tuple[str, ...]]] = {
 }
 #: The tables of the schema this dcbrl writes.
 TABLES = SCHEMAS[USER_VERSION]
-
-
-def _cols(spec: Mapping[str, str]) -> str:
-    return ", ".join(f"{name} {kind}" for name, kind in spec.items())
 
 
 #: Schema 2's `episodes` table (what `episodes_sql` makes, as a TEMP table, for schema 3).
@@ -219,6 +231,8 @@ class RunRow:
     revision: str
     episodes: Mapping[str, NDArray[np.generic]]
     evaluations: Mapping[str, NDArray[np.generic]] | None = None
+    #: its final sender reputation (`faults.sender_table`: columns of `SENDERS_COLUMNS`), or None
+    senders: Mapping[str, NDArray[np.generic]] | None = None
 
 
 class ResultsStore:
@@ -341,6 +355,7 @@ class ResultsStore:
         finished = datetime.now(UTC).isoformat(timespec="seconds")
         marks = ", ".join("?" for _ in ARRAY_COLUMNS)
         eval_marks = ", ".join("?" for _ in EVALUATION_COLUMNS)
+        sender_marks = ", ".join("?" for _ in SENDERS_COLUMNS)
         blobs = [encode(run.episodes, run.run_id) for run in runs]
         try:
             with self.transaction() as db:
@@ -357,6 +372,11 @@ class ResultsStore:
                         ev = [run.evaluations[name].tolist() for name in EVAL_COLUMNS]
                         db.executemany(f"INSERT INTO evaluations VALUES ({eval_marks})",
                                        zip(repeat(run.run_id), *ev, strict=False))
+                    if run.senders is not None:
+                        db.execute(SENDERS_SQL)
+                        cols = [run.senders[name].tolist() for name in list(SENDERS_COLUMNS)[1:]]
+                        db.executemany(f"INSERT INTO senders VALUES ({sender_marks})",
+                                       zip(repeat(run.run_id), *cols, strict=False))
         except sqlite3.Error as err:
             raise self._error(err, "store the finished runs") from None
 

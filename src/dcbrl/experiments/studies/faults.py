@@ -7,35 +7,56 @@ under each of the `defences` (``sender_trust`` "none", "beta", "beta-bound", and
 "beta-agree": on cases for DCBRL, on Q-entries for the baselines,
 `dcbrl.learners.tabular.judge_entries`); plus each algorithm
 without sharing, to show what honest sharing is worth there. DCBRL learns from `outcome` (SPEC
-6.6: "team", the default, or "own"). Runs call `train` directly (no results store: the study
-is cheap).
+6.6: "team", the default, or "own").
+
+Each (defence, faulty fraction, kind) is an ordinary experiment (its ``[[faults]]`` table and
+``sender_trust`` parameters) in ``out/<defence>/<k>of8-<kind>/`` (``honest`` without liars,
+``out/no-sharing/`` for the sharing-off team), with its own store and report, run through
+`runner.run_experiment`, so an interrupted study resumes where it stopped; ``study.json``,
+``study.md`` and the figure are made from the stores.
 
 Beside success (the mean over seeds of each run's success rate over all episodes, with its 95 %
-bootstrap interval), DCBRL's rows carry SPEC 6.4's metrics, read from the final reputation state
-(`dcbrl.cbr.reputation.SenderTrust`) over the honest receivers: when each receiver first held a
-liar below ``sender_trust_min`` (by the row's rule; under "none" by the mean, gating nothing),
-when every honest receiver did, the share of honest (receiver, sender) pairs ever distrusted, and
-the share of the honest agents' case bases that came from faulty senders.
+bootstrap interval), the rows carry SPEC 6.4's metrics, read from each run's final reputation in
+the store's ``senders`` table (`dcbrl.experiments.faults.sender_table`) over the honest
+receivers: when each receiver first held a liar below ``sender_trust_min`` (by the row's rule;
+under "none" by the mean, gating nothing), when every honest receiver did, the share of honest
+(receiver, sender) pairs ever distrusted, and the share of the honest agents' case bases that
+came from faulty senders.
 """
 
 from __future__ import annotations
 
 import json
+import sqlite3
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 import numpy as np
+from numpy.typing import NDArray
+from pydantic import ValidationError
 
 from dcbrl.comms.faults import KINDS
+from dcbrl.envs.generate import scenario_toml
 from dcbrl.envs.scenario import Scenario
-from dcbrl.experiments import stats
-from dcbrl.experiments.config import ConfigError
-from dcbrl.experiments.loop import TrainResult, train
-from dcbrl.experiments.studies.common import algorithm_order, colors, markdown_table, save_figure
+from dcbrl.experiments.config import ConfigError, ExperimentConfig, parse_config
+from dcbrl.experiments.faults import SENDER_COLUMNS
+from dcbrl.experiments.report import ReportError, load_results
+from dcbrl.experiments.runner import Execution, run_experiment
+from dcbrl.experiments.store import FILENAME
+from dcbrl.experiments.studies.common import (
+    StudyOutcome,
+    algorithm_order,
+    colors,
+    markdown_table,
+    save_figure,
+    study_row,
+)
 from dcbrl.learners import make_params
 from dcbrl.learners.params import LABELS
+from dcbrl.limits import describe
 
 #: The four algorithms, in the paper's order.
 ALGORITHMS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
@@ -47,15 +68,20 @@ CASE_ONLY = ("beta-agree",)
 STARTS = ((0, 0), (0, 4), (0, 1), (0, 3), (0, 2), (1, 0), (1, 4), (1, 2))
 
 
-def paper_8(episodes: int) -> Scenario:
-    """The study's map: the paper's grid and first wall, 8 agents, every target (4, 2)."""
-    return Scenario.model_validate({
+def paper_8_data(episodes: int) -> dict[str, Any]:
+    """The study's map as a scenario mapping (written as the study's ``paper-8.toml``)."""
+    return {
         "name": "paper-8",
         "description": "the paper's 5 x 5 grid and phase-1 wall, 8 agents, one shared target",
         "width": 5, "height": 5, "max_steps": 100,
         "agents": [{"start": list(s), "target": [4, 2]} for s in STARTS],
         "phases": [{"episodes": episodes, "obstacles": [[2, 1], [2, 2], [2, 3]]}],
-    })
+    }
+
+
+def paper_8(episodes: int) -> Scenario:
+    """The study's map: the paper's grid and first wall, 8 agents, every target (4, 2)."""
+    return Scenario.model_validate(paper_8_data(episodes))
 
 
 @dataclass(frozen=True)
@@ -98,40 +124,147 @@ class FaultsStudy:
             raise ConfigError(f"sender_trust_min {self.sender_trust_min} must be in [0, 1]")
 
 
-@dataclass
-class FaultsOutcome:
-    rows: list[dict[str, Any]] = field(default_factory=list)
-    written: list[Path] = field(default_factory=list)
+    @classmethod
+    def quick(cls, out: Path) -> FaultsStudy:
+        """A small study for tests and a first look: 2 seeds x 60 episodes, no liar or a
+        quarter inverted, DCBRL and MA-QL (every defence)."""
+        return cls(seeds=2, episodes=60, fractions=(0.0, 0.25), kinds=("inverted",),
+                   algorithms=("dcbrl", "ma-ql"), out=out)
 
 
-def _sharing_off(algorithm: str) -> dict[str, Any]:
-    return {"share_cases": False} if algorithm == "dcbrl" else {"share": False}
+@dataclass(frozen=True)
+class _Experiment:
+    """One (defence, faulty fraction, kind), or the no-sharing team: its folder and config."""
+
+    folder: Path
+    defence: str
+    fraction: float
+    kind: str
+    sharing: bool
+    liars: tuple[int, ...]
+    config: ExperimentConfig
 
 
-def trust_metrics(result: TrainResult, liars: Sequence[int], threshold: int = 100
-                  ) -> dict[str, Any]:
-    """SPEC 6.4's metrics from DCBRL's final reputation state, over the honest receivers.
+def _params(study: FaultsStudy, algorithm: str, defence: str, sharing: bool) -> dict[str, Any]:
+    """The learner parameters of a cell: the defence, DCBRL's outcome, sharing off if not."""
+    values: dict[str, Any] = {"sender_trust": defence, "sender_trust_min": study.sender_trust_min}
+    if algorithm == "dcbrl":
+        values["outcome"] = study.outcome
+    if not sharing:
+        values["share_cases" if algorithm == "dcbrl" else "share"] = False
+    return values
 
-    Per (honest receiver, liar) pair: ever distrusted, within `threshold` episodes, the median
-    and last episode it happened. Per (liar, seed): the episode by which every honest receiver
-    distrusted it (`liars_distrusted_by_all*`). Honest senders: the share of (receiver, sender)
-    pairs ever distrusted, and of senders distrusted by anyone. The share of the honest agents'
-    case bases that came from liars, and from any teammate.
+
+def _scenario_path(study: FaultsStudy) -> Path:
+    return (study.out / "paper-8.toml").resolve()
+
+
+def experiments(study: FaultsStudy) -> list[_Experiment]:
+    """Every experiment of the study, validated, in the order they are run: the no-sharing
+    team, then per defence the honest team and each (faulty fraction, kind)."""
+    cells: list[tuple[str, str, float, str, bool]] = [("no-sharing", "none", 0.0, "none", False)]
+    for defence in study.defences:
+        for fraction in study.fractions:
+            for kind in (study.kinds if fraction > 0 else ("none",)):
+                k = round(fraction * len(STARTS))
+                name = "honest" if k == 0 else f"{k}of{len(STARTS)}-{kind}"
+                cells.append((f"{defence}/{name}", defence, fraction, kind, True))
+    plans = []
+    for name, defence, fraction, kind, sharing in cells:
+        liars = tuple(range(round(fraction * len(STARTS))))
+        algorithms = {a: _params(study, a, defence, sharing) for a in study.algorithms
+                      if a == "dcbrl" or defence not in CASE_ONLY}
+        folder = study.out / name
+        config = parse_config({
+            "name": f"study-faults {name}", "scenario": str(_scenario_path(study)),
+            "seeds": study.seeds, "episodes": study.episodes, "out": str(folder),
+            "save_teams": 0, "eval_episodes": 0, "chunk": study.seeds,
+            "algorithms": algorithms,
+            "faults": [{"agents": list(liars), "kind": kind, "start": 0}] if liars else [],
+        }, f"study faults ({name})")
+        plans.append(_Experiment(folder, defence, fraction, kind if liars else "none", sharing,
+                                 liars, config))
+    return plans
+
+
+def run(study: FaultsStudy, execution: Execution | None = None) -> StudyOutcome:
+    """Run (or resume) every experiment of the study, then write study.json, study.md and the
+    figure from their stores."""
+    _check_out(study.out)
+    todo = experiments(study)
+    for e in todo:  # every cell's parameters checked before anything is written or trained
+        for algorithm, values in e.config.algorithms.items():
+            try:
+                make_params(algorithm, values)
+            except ValidationError as err:
+                raise ConfigError(describe(err, f"{e.folder.name}, {algorithm}: ",
+                                           "unknown parameter")) from None
+    path = _scenario_path(study)
+    text = scenario_toml(paper_8_data(study.episodes))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not path.is_file() or path.read_text(encoding="utf-8") != text:
+        path.write_text(text, encoding="utf-8")
+    outcome = StudyOutcome()
+    for e in todo:
+        outcome.experiments.append(run_experiment(e.config, e.folder,
+                                                  execution or Execution(show_progress=False)))
+    outcome.written = outputs(study)
+    return outcome
+
+
+def read_senders(store: Path, run_ids: Sequence[str]) -> dict[str, dict[str, NDArray[np.int64]]]:
+    """Each run's final reputation from the store's ``senders`` table, as [N, N] arrays
+    (``distrusted_at``, ``cases``; receiver by sender). ReportError if a run has none."""
+    con = sqlite3.connect(f"file:{quote(str(store.resolve()))}?mode=ro", uri=True)
+    try:
+        rows = con.execute(f"SELECT run_id, {', '.join(SENDER_COLUMNS)} FROM senders "
+                           "ORDER BY run_id, receiver, sender").fetchall()
+    except sqlite3.Error as err:
+        raise ReportError(f"{store}: no sender reputation stored ({err}); run the study into "
+                          "a new folder") from None
+    finally:
+        con.close()
+    by_run: dict[str, list[tuple[Any, ...]]] = {}
+    for row in rows:
+        by_run.setdefault(str(row[0]), []).append(row[1:])
+    out = {}
+    for run_id in run_ids:
+        mine = by_run.get(run_id, [])
+        n = int(round(len(mine) ** 0.5))
+        if not mine or n * n != len(mine):
+            raise ReportError(f"{store}: run {run_id}: its sender reputation is missing or "
+                              "incomplete in the senders table")
+        table = np.asarray(mine, np.float64)
+        out[run_id] = {"distrusted_at": table[:, 4].astype(np.int64).reshape(n, n),
+                       "cases": table[:, 5].astype(np.int64).reshape(n, n)}
+    return out
+
+
+def trust_metrics(at: NDArray[np.int64], cases: NDArray[np.int64] | None,
+                  liars: Sequence[int], threshold: int = 100) -> dict[str, Any]:
+    """SPEC 6.4's metrics from the runs' final reputations, over the honest receivers.
+
+    `at` [B, receiver, sender]: the first episode each receiver held each sender distrusted (-1
+    never); `cases` [B, receiver, sender]: the receiver's final CB cases from each sender (its
+    own on the diagonal), None for the baselines (no case base). Per (honest receiver, liar)
+    pair: ever distrusted, within `threshold` episodes, the median and last episode it happened.
+    Per (liar, seed): the episode by which every honest receiver distrusted it
+    (`liars_distrusted_by_all*`). Honest senders: the share of (receiver, sender) pairs ever
+    distrusted, and of senders distrusted by anyone. The share of the honest agents' case bases
+    that came from liars, and from any teammate.
     """
-    t = result.learner.team.trust
-    n = t.up.shape[1]
+    n = at.shape[1]
     honest = [a for a in range(n) if a not in liars]
-    at = t.distrusted_at  # [B, receiver, sender], -1 never
     out: dict[str, Any] = {}
     if liars:
-        pairs = at[:, honest][:, :, list(liars)].ravel()
+        block = at[:, honest][:, :, list(liars)]  # [B, honest receivers, liars]
+        pairs = block.ravel()
         caught = pairs[pairs >= 0]
         out["liar_pairs_distrusted"] = float(np.mean(pairs >= 0))
         within = (pairs >= 0) & (pairs <= threshold)
         out["liar_pairs_distrusted_within_100"] = float(np.mean(within))
         out["episodes_to_distrust_median"] = float(np.median(caught)) if caught.size else None
         out["episodes_to_distrust_max"] = int(caught.max()) if caught.size else None
-        block = at[:, honest][:, :, list(liars)]  # [B, honest receivers, liars]
         by_all = np.where((block >= 0).all(axis=1), block.max(axis=1), -1).ravel()
         out["liars_distrusted_by_all"] = float(np.mean(by_all >= 0))
         out["liars_distrusted_by_all_within_100"] = float(np.mean((by_all >= 0)
@@ -146,63 +279,55 @@ def trust_metrics(result: TrainResult, liars: Sequence[int], threshold: int = 10
         by_any = np.array([[np.any(at[b, honest, s] >= 0) for s in honest]
                            for b in range(at.shape[0])])  # [B, honest senders]
         out["honest_senders_distrusted"] = float(by_any.mean())
-    if result.learner.team.cases.cb.present.shape[-1] == 0:  # the baselines: no case base
+    if cases is None:
         return out
-    present = result.learner.team.cases.cb.present[:, honest]
-    origin = t.origin[:, honest]
-    faulty = np.isin(origin, np.asarray(list(liars), np.int16)) & present
-    out["faulty_case_share"] = float(faulty.sum() / max(int(present.sum()), 1))
-    out["received_case_share"] = float(((origin >= 0) & present).sum()
-                                       / max(int(present.sum()), 1))
+    mine = cases[:, honest]  # [B, honest receivers, senders]
+    total = max(int(mine.sum()), 1)
+    out["faulty_case_share"] = float(mine[:, :, list(liars)].sum() / total)
+    received = mine.sum() - sum(int(cases[:, r, r].sum()) for r in honest)
+    out["received_case_share"] = float(received / total)
     return out
 
 
-def _row(study: FaultsStudy, algorithm: str, fraction: float, kind: str, defence: str,
-         sharing: bool) -> dict[str, Any]:
-    k = round(fraction * len(STARTS))
-    liars = list(range(k))
-    extra: dict[str, Any] = {} if sharing else _sharing_off(algorithm)
-    extra |= {"sender_trust": defence, "sender_trust_min": study.sender_trust_min}
-    if algorithm == "dcbrl":
-        extra |= {"outcome": study.outcome}
-    faults = [(tuple(liars), kind, 0)] if liars else []
-    result = train(paper_8(study.episodes), algorithm, make_params(algorithm, extra),
-                   list(range(study.seeds)), study.episodes, faults=faults)
-    per_seed = result.records.success.mean(axis=1)
-    iv = stats.bootstrap_mean(per_seed)
-    row: dict[str, Any] = {
-        "algorithm": algorithm, "faulty_fraction": fraction, "kind": kind if liars else "none",
-        "defence": defence, "sharing": sharing, "faulty_agents": liars,
-        "outcome": study.outcome if algorithm == "dcbrl" else None,
-        "success": iv.mean, "success_ci": [iv.low, iv.high], "greedy_success": None,
-        "seeds": study.seeds, "episodes": study.episodes,
-        "messages_per_agent_episode": float(result.records.messages.mean()) / len(STARTS),
-    }
-    row |= trust_metrics(result, liars)
-    return row
-
-
-def run(study: FaultsStudy) -> FaultsOutcome:
-    """Train every cell of the grid, then write study.json, study.md and the figure."""
-    _check_out(study.out)
-    out = FaultsOutcome()
+def rows(study: FaultsStudy) -> list[dict[str, Any]]:
+    """One row per (algorithm, cell) from the stores, in the study's order (by algorithm: the
+    no-sharing team, then per defence each faulty fraction and kind), with the losses."""
+    loaded = [(e, load_results(e.folder / FILENAME)) for e in experiments(study)]
+    out: list[dict[str, Any]] = []
     for algorithm in algorithm_order(list(study.algorithms)):
-        defences = tuple(d for d in study.defences
-                         if algorithm == "dcbrl" or d not in CASE_ONLY)
-        out.rows.append(_row(study, algorithm, 0.0, "none", "none", False))
-        for defence in defences:
-            for fraction in study.fractions:
-                for kind in (study.kinds if fraction > 0 else ("none",)):
-                    out.rows.append(_row(study, algorithm, fraction, kind, defence, True))
-    _add_losses(out.rows)
-    study.out.mkdir(parents=True, exist_ok=True)
+        for e, res in loaded:
+            for g in res.groups:
+                if g.algorithm != algorithm:
+                    continue
+                r = study_row(res, g, {}, len(STARTS))
+                runs = res.group_runs(g)
+                senders = read_senders(e.folder / FILENAME, [info.run_id for info in runs])
+                at = np.stack([senders[info.run_id]["distrusted_at"] for info in runs])
+                cases = np.stack([senders[info.run_id]["cases"] for info in runs])
+                row: dict[str, Any] = {
+                    "algorithm": algorithm, "faulty_fraction": e.fraction, "kind": e.kind,
+                    "defence": e.defence, "sharing": e.sharing, "faulty_agents": list(e.liars),
+                    "outcome": study.outcome if algorithm == "dcbrl" else None,
+                    "success": r.success, "success_ci": list(r.success_ci),
+                    "greedy_success": r.greedy_success, "seeds": r.seeds,
+                    "episodes": study.episodes,
+                    "messages_per_agent_episode": r.messages_per_agent_episode,
+                }
+                row |= trust_metrics(at, cases if algorithm == "dcbrl" else None, e.liars)
+                out.append(row)
+    _add_losses(out)
+    return out
+
+
+def outputs(study: FaultsStudy) -> list[Path]:
+    """``study.json``, ``study.md`` and ``faults.png``/``.svg`` from the study's stores."""
+    table = rows(study)
     path = study.out / "study.json"
-    path.write_text(json.dumps({"study": "faults", "rows": out.rows}, indent=1,
+    path.write_text(json.dumps({"study": "faults", "rows": table}, indent=1,
                                allow_nan=False) + "\n", encoding="utf-8")
     md = study.out / "study.md"
-    md.write_text(markdown(study, out.rows), encoding="utf-8")
-    out.written += [path, md, *figure(out.rows, study.out)]
-    return out
+    md.write_text(markdown(study, table), encoding="utf-8")
+    return [path, md, *figure(table, study.out)]
 
 
 def _check_out(folder: Path) -> None:
