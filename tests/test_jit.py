@@ -83,9 +83,11 @@ def test_no_kernel_module_imports_a_module_left_out_of_the_cache_key() -> None:
             f"for m in {kernels!r}: importlib.import_module(m)\n"
             "print(' '.join(sorted(m for m in sys.modules if m.startswith('dcbrl.'))))")
     loaded = set(_python(code, PACKAGE.parent).split())
-    left_out = {"dcbrl." + name.removesuffix(".py").replace("/", ".") for name in NOT_IN_KERNELS}
+    left_out = ["dcbrl." + name.removesuffix(".py").removesuffix("/").replace("/", ".")
+                for name in NOT_IN_KERNELS]
     assert "dcbrl.experiments.loop" in loaded
-    assert not loaded & left_out
+    assert "dcbrl.experiments.studies" in left_out
+    assert not [m for m in loaded for out in left_out if m == out or m.startswith(out + ".")]
 
 
 def test_the_cache_folder_depends_on_the_kernel_sources_not_on_where_they_are(

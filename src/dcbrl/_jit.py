@@ -47,12 +47,19 @@ Fn = TypeVar("Fn", bound=Callable[..., Any])
 PACKAGE = Path(__file__).resolve().parent
 #: Modules no kernel module imports (`tests/test_jit.py` checks it): the command line and the
 #: experiment plumbing (store, report, figures, backends). Left out of the cache's key, so that
-#: editing them does not recompile the kernels; every other source is in the key.
+#: editing them does not recompile the kernels; every other source is in the key. A name
+#: ending in "/" is a folder: every module in it.
 NOT_IN_KERNELS = (
     "cli.py", "experiments/backends.py", "experiments/jobs.py", "experiments/plots.py",
     "experiments/report.py", "experiments/runner.py", "experiments/stats.py",
-    "experiments/store.py",
+    "experiments/store.py", "experiments/studies/",
 )
+
+
+def _in_key(name: str) -> bool:
+    """Whether the package source `name` (a path inside the package) is in the cache's key."""
+    return not any(name == left or (left.endswith("/") and name.startswith(left))
+                   for left in NOT_IN_KERNELS)
 
 
 def _cache_dir() -> str:
@@ -60,7 +67,7 @@ def _cache_dir() -> str:
     digest = hashlib.sha256()
     for path in sorted(PACKAGE.rglob("*.py")):
         name = path.relative_to(PACKAGE).as_posix()
-        if name not in NOT_IN_KERNELS:
+        if _in_key(name):
             digest.update(name.encode() + b"\0" + path.read_bytes())
     home = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     base = os.environ.get("DCBRL_CACHE_DIR") or str(Path(home) / "dcbrl")

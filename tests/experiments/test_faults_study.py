@@ -6,16 +6,15 @@ import json
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from dcbrl.cli import main
 from dcbrl.experiments.config import ConfigError, load_config, plan
-from dcbrl.experiments.faults import describe_faults, fault_lines
-import numpy as np
-
-from dcbrl.experiments.faults import sender_table
+from dcbrl.experiments.faults import describe_faults, fault_lines, sender_table
 from dcbrl.experiments.loop import train
 from dcbrl.experiments.runner import Execution, make_jobs
+from dcbrl.experiments.store import FILENAME
 from dcbrl.experiments.studies.faults import (
     FaultsStudy,
     experiments,
@@ -24,7 +23,6 @@ from dcbrl.experiments.studies.faults import (
     run,
     trust_metrics,
 )
-from dcbrl.experiments.store import FILENAME
 from dcbrl.learners import make_params
 
 
@@ -99,14 +97,14 @@ def test_a_small_study_writes_its_rows(tmp_path: Path) -> None:
     # run again: nothing is trained, the same rows come out of the stores
     again = run(study)
     assert sum(o.summary.stored for o in again.experiments) == 0
-    assert sum(o.summary.skipped for o in again.experiments) == len(rows)
+    assert sum(o.summary.skipped for o in again.experiments) == study.seeds * len(rows)
     assert json.loads((tmp_path / "s" / "study.json").read_text())["rows"] == rows
 
 
 def test_stored_reputation_gives_the_metrics_of_the_trained_team(tmp_path: Path) -> None:
     """The store's senders table holds what the final team state says: the study's metrics from
     the store equal those computed from `train`'s own team (same config and seeds)."""
-    study = FaultsStudy(seeds=2, episodes=40, fractions=(0.25,), kinds=("inverted",),
+    study = FaultsStudy(seeds=2, episodes=40, fractions=(0.0, 0.25), kinds=("inverted",),
                         algorithms=("dcbrl",), defences=("none", "beta-agree"),
                         out=tmp_path / "s")
     run(study, Execution(chunk=1, show_progress=False))  # one seed per job: batch-independent
@@ -162,6 +160,8 @@ def test_the_study_refuses_a_foreign_study_json(tmp_path: Path, capsys) -> None:
     assert main(["study", "faults", "--out", str(tmp_path / "x"), "--kinds", "lying"]) == 2
     assert main(["study", "faults", "--out", str(tmp_path / "x"), "--defences", "beta"]) == 2
     assert "must include none" in capsys.readouterr().err
+    assert main(["study", "faults", "--out", str(tmp_path / "x"), "--fractions", "0.25"]) == 2
+    assert "fractions must include 0" in capsys.readouterr().err
     assert main(["study", "faults", "--out", str(tmp_path / "x"), "--defences", "none,trust"]) == 2
     assert "unknown defence 'trust'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()

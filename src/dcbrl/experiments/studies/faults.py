@@ -118,6 +118,9 @@ class FaultsStudy:
         if "none" not in self.defences:
             raise ConfigError("defences must include none: every loss is measured against the "
                               "honest team without a defence")
+        if 0 not in self.fractions:
+            raise ConfigError("fractions must include 0: every loss is measured against the "
+                              "honest team (no faulty agent)")
         if self.outcome not in ("team", "own"):
             raise ConfigError(f"outcome {self.outcome!r}: must be team or own")
         if not 0 <= self.sender_trust_min <= 1:
