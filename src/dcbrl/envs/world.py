@@ -44,6 +44,7 @@ from dcbrl.envs.rover import kernels as rover
 from dcbrl.envs.rover.dynamics import N_HEADINGS, OBS_DIM, OBS_HIGH, OBS_LOW
 from dcbrl.envs.rover.kernels import RoverSpec, RoverState
 from dcbrl.envs.rover.scenario import RoverScenario
+from dcbrl.learners.base import KeySpace
 
 #: numba's SSA pass warns that variables of the overload bodies it inlines are "not in scope",
 #: an internal pedantic check (it asks for a bug report), not a fault in the compiled code.
@@ -271,6 +272,17 @@ def key_bounds(scenario: AnyScenario) -> tuple[F, F]:
         return np.zeros(0), np.zeros(0)
     start = layout.start.astype(np.float64)
     return start, start + layout.nvec - 1
+
+
+def key_space(scenario: AnyScenario) -> KeySpace | None:
+    """The vector form of o^p DCBRL's similarity retrieval reads (SPEC 6.5): the grid's feature
+    ``MultiDiscrete`` with ``observation = "features"`` (discrete: the row is its code), the
+    rover's continuous ``Box`` (`key_bounds`); None for the grid's cells (exact slots only)."""
+    if isinstance(scenario, RoverScenario):
+        low, high = key_bounds(scenario)
+        return KeySpace(low, high)
+    layout = scenario.feature_layout
+    return None if layout is None else KeySpace.of_space(layout.space())
 
 
 def share_targets(env: Spec, share_scope: str) -> I | None:

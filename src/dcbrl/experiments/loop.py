@@ -44,6 +44,7 @@ from dcbrl.envs.world import (
     channel_width,
     draws,
     key_dim,
+    key_space,
     n_actions,
     n_observations,
     new_state,
@@ -76,6 +77,7 @@ from dcbrl.learners.step import (
     learn_world,
     receive_hazards_world,
     receive_world,
+    stored_cases,
 )
 from dcbrl.streams import world_generators
 
@@ -209,7 +211,7 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
     hazard_received = np.zeros((n_agents, n_agents), np.bool_)
     hazard_payload = np.zeros((n_agents, 2))
     learned = p.safety == Safety.LEARNED
-    episode, t, messages, cb_size = 0, 0, 0, int(team.cases.cb.present.sum())
+    episode, t, messages, cb_size = 0, 0, 0, stored_cases(team)
     message_bytes, hits, k_eval = 0, 0, 0
     phase = phase_of(env, episode)
     at_target = s.at_target
@@ -324,7 +326,8 @@ def train(
     cfg = channel or ChannelConfig()
     env = world_spec(scenario)  # the scenario's lookup tables
     learner = make_learner(algorithm, params, n_agents, n_observations(scenario),
-                           scenario.n_actions, world_generators(seeds, "learner"))
+                           scenario.n_actions, world_generators(seeds, "learner"),
+                           key_space(scenario))
     if init is not None:
         carry_state(init, learner)
     rec = EpisodeRecords.empty(n_worlds, n_episodes)
@@ -335,7 +338,7 @@ def train(
     learner_rngs = learner.uniforms.generators  # the "learner" streams
     # the channel's streams are drawn only with drop > 0 (the kernel's argument otherwise idle)
     channel_rngs = world_generators(seeds, "channel") if cfg.drop > 0 else learner_rngs
-    peers = scope_peers(share_targets(env, params.share_scope), n_agents)
+    peers = scope_peers(share_targets(env, learner.params.share_scope), n_agents)  # SPEC 6.5
     table = fault_table(n_agents, faults)
     fault_rngs = world_generators(seeds, "faults")
     # the world's own draws (rover slip); the grid draws none, so its argument stays idle
