@@ -12,10 +12,13 @@ observation), so the stores are not one slot per observation: `VectorStores` hol
   listed, the episode's further new keys are not) [ours];
 - TCB_others: the cases received this episode <o, a, er> with their sender, the higher er kept
   per exact key [ours, as `cbr.share`], up to T;
-- for discrete keys, each list's position of an exact code (`tcb_at`, `others_at` [size],
-  -1: not listed), so that finding a key in a list is one lookup, not a scan of up to T
-  entries per step and per received case (measured: the scans made the vector path about 3x
-  slower than the slot path on mars-crater); emptied at the episode's end entry by entry;
+- each list's index (`tcb_at`, `others_at`, -1: not listed): for discrete keys the entry of
+  each exact code [size]; for continuous keys an open-addressing hash table [H] (H the power
+  of two >= 2T, linear probing on a hash of the key's values), so that finding a key in a
+  list is one lookup, not a scan of up to T entries per step and per received case
+  (measured: the scans made the vector path about 3x slower than the slot path on
+  mars-crater, and 15x slower than MA-QL on the rover); emptied at the episode's end entry
+  by entry;
 - the step's scratch: each agent's query (its o^p as a vector) and the slot it reused;
 - the retrieval's configuration: the feature weights, the exact-code lattice and its ball size.
 
@@ -34,6 +37,7 @@ cases below trust_min.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -94,13 +98,19 @@ class VectorStores(NamedTuple):
     others_er: F  #: [N, T]
     others_from: I16  #: [N, T] the sender (SPEC 6.4)
     others_n: I  #: [N]
-    tcb_at: I32  #: [N, size] the TCB's entry of each exact code, -1: none (size 0: none kept)
-    others_at: I32  #: [N, size] TCB_others' entry of each exact code, -1: none
+    tcb_at: I32  #: [N, size or H] the TCB's index (`_find`), -1: empty (0 wide: none kept)
+    others_at: I32  #: [N, size or H] TCB_others' index, -1: empty
     query: F32  #: [N, D] this step's o^p of each agent as a vector
     slot: I  #: [N] the CB slot reused this step, -1: the solver acted
     weights: F32  #: [D] the distance's per-feature weights
     lattice: I  #: [3, D] start, nvec, radix of the exact code (discrete keys), else [3, 0]
     ball: I  #: [1] lattice points within theta (`similarity.ball_size`), 0: not known
+
+
+def hash_size(tcb_size: int) -> int:
+    """H, the hash table width of a list of up to T continuous keys: the power of two >= 2T
+    (at most half full, so a probe ends within a few slots); 0 for T = 0."""
+    return 0 if tcb_size <= 0 else 1 << (2 * tcb_size - 1).bit_length()
 
 
 def empty_vectors(n_worlds: int, n_agents: int, capacity: int, n_features: int,
@@ -109,6 +119,7 @@ def empty_vectors(n_worlds: int, n_agents: int, capacity: int, n_features: int,
     """Empty stores for B worlds: C = capacity, D = n_features, T = tcb_size; the weights [D],
     the lattice [3, D] (or [3, 0]) and the ball are the same in every world."""
     b, n, c, d, t = n_worlds, n_agents, capacity, n_features, tcb_size
+    lists = index_size if lattice.shape[1] > 0 else hash_size(t)  # the lists' index width
     return VectorStores(
         keys=np.zeros((b, n, d, c), np.float32), action=np.zeros((b, n, c), np.int64),
         tv=np.full((b, n, c), INITIAL_TRUST), er=np.full((b, n, c), np.nan),
@@ -123,8 +134,8 @@ def empty_vectors(n_worlds: int, n_agents: int, capacity: int, n_features: int,
         others_code=np.full((b, n, t), -1, np.int64), others_action=np.zeros((b, n, t), np.int64),
         others_er=np.full((b, n, t), np.nan), others_from=np.full((b, n, t), OWN, np.int16),
         others_n=np.zeros((b, n), np.int64),
-        tcb_at=np.full((b, n, index_size), -1, np.int32),
-        others_at=np.full((b, n, index_size), -1, np.int32),
+        tcb_at=np.full((b, n, lists), -1, np.int32),
+        others_at=np.full((b, n, lists), -1, np.int32),
         query=np.zeros((b, n, d), np.float32), slot=np.full((b, n), -1, np.int64),
         weights=np.broadcast_to(np.asarray(weights, np.float32), (b, d)).copy(),
         lattice=np.broadcast_to(np.asarray(lattice, np.int64), (b, 3, lattice.shape[1])).copy(),
@@ -184,17 +195,72 @@ def _same_key(keys: F32, codes: I, i: int, key: F32, code: int) -> bool:
 
 
 @jit_inline
+def _hash(key: F32) -> int:
+    """A hash of a continuous key's values (equal keys, equal hashes; -0.0 as 0.0): each value's
+    float32 mantissa and exponent (`math.frexp`), mixed FNV-style, then folded."""
+    h = np.int64(1469598103934665603)
+    for j in range(key.shape[0]):
+        v = float(key[j])
+        part = np.int64(0)
+        if v != 0.0 and math.isfinite(v):
+            m, e = math.frexp(v)
+            part = np.int64(int(m * 16777216.0)) + np.int64(e) * np.int64(16777259)
+        h = (h ^ part) * np.int64(1099511628211)
+    return int(h ^ (h >> np.int64(29)))
+
+
+@jit_inline
 def _find(keys: F32, codes: I, count: int, at: I32, key: F32, code: int) -> int:
     """The entry of an episode list (keys [T, D], codes [T], `count` entries) holding this
-    exact key, -1 if none: one lookup in the list's exact-code index `at` [size] for a code,
-    else a scan (continuous keys). A list holds each exact key at most once, so both give the
-    same entry."""
-    if code >= 0 and at.shape[0] > 0:
+    exact key, -1 if none: for an exact code one lookup in the list's index `at` [size], for
+    a continuous key a probe of its hash table `at` [H] (a scan only if the list keeps no
+    index). A list holds each exact key at most once, so each gives the same entry."""
+    if at.shape[0] == 0:
+        for i in range(count):
+            if _same_key(keys, codes, i, key, code):
+                return i
+        return -1
+    if code >= 0:
         return int(at[code])
-    for i in range(count):
-        if _same_key(keys, codes, i, key, code):
-            return i
+    mask = at.shape[0] - 1
+    h = _hash(key) & mask
+    while at[h] >= 0:
+        if _same_key(keys, codes, int(at[h]), key, code):
+            return int(at[h])
+        h = (h + 1) & mask
     return -1
+
+
+@jit_inline
+def _index(at: I32, key: F32, code: int, entry: int) -> None:
+    """List `entry` (holding this key, not yet listed) in the list's index `at`."""
+    if at.shape[0] == 0:
+        return
+    if code >= 0:
+        at[code] = entry
+        return
+    mask = at.shape[0] - 1
+    h = _hash(key) & mask
+    while at[h] >= 0:
+        h = (h + 1) & mask
+    at[h] = entry
+
+
+@jit_inline
+def _unindex(at: I32, keys: F32, codes: I, count: int) -> None:
+    """Empty a list's index of its `count` entries, entry by entry (O(count), not O(width)):
+    an entry's slot is found by probing from its hash past any slot, emptied or not."""
+    if at.shape[0] == 0:
+        return
+    mask = at.shape[0] - 1
+    for i in range(count):
+        if codes[i] >= 0:
+            at[codes[i]] = -1
+            continue
+        h = _hash(keys[i]) & mask
+        while at[h] != i:
+            h = (h + 1) & mask
+        at[h] = -1
 
 
 @jit_inline
@@ -229,10 +295,9 @@ def learn_vectors(vs: VectorStores, acting: Bool, reused: Bool, actions: I, obs:
             at = tcb_n[n]
             tcb_n[n] += 1
             tcb_code[n, at] = code
-            if code >= 0 and vs.tcb_at.shape[1] > 0:
-                vs.tcb_at[n, code] = at
             for j in range(query.shape[1]):
                 tcb_keys[n, at, j] = query[n, j]
+            _index(vs.tcb_at[n], query[n], code, at)
         tcb_action[n, at] = actions[n]
 
 
@@ -261,10 +326,9 @@ def collect_vectors(vs: VectorStores, received: Bool, payload: F) -> None:
                 at = count[r]
                 count[r] += 1
                 codes[r, at] = code
-                if code >= 0 and vs.others_at.shape[1] > 0:
-                    vs.others_at[r, code] = at
                 for j in range(n_features):
                     keys[r, at, j] = key[j]
+                _index(vs.others_at[r], key, code, at)
             action[r, at] = int(payload[s, 1])
             er[r, at] = payload[s, 3]
             sender[r, at] = s
@@ -330,13 +394,9 @@ def end_vectors(vs: VectorStores, outcome: Bool, returns: F, rules: TrustRules, 
                 remove_case(vs.present[n], vs.code[n], vs.slot_of[n], slot)
                 change -= 1
             vs.used[n, slot] = vs.is_marked[n, slot] = False
-        if vs.tcb_at.shape[1] > 0:  # the lists' exact-code indexes emptied, entry by entry
-            for i in range(vs.tcb_n[n]):
-                if vs.tcb_code[n, i] >= 0:
-                    vs.tcb_at[n, vs.tcb_code[n, i]] = -1
-            for i in range(vs.others_n[n]):
-                if vs.others_code[n, i] >= 0:
-                    vs.others_at[n, vs.others_code[n, i]] = -1
+        # the lists' indexes emptied, entry by entry
+        _unindex(vs.tcb_at[n], vs.tcb_keys[n], vs.tcb_code[n], vs.tcb_n[n])
+        _unindex(vs.others_at[n], vs.others_keys[n], vs.others_code[n], vs.others_n[n])
         vs.n_marked[n] = vs.tcb_n[n] = vs.others_n[n] = 0
     end_trust(trust, gate)
     return change
