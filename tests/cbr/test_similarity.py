@@ -62,6 +62,8 @@ def case_bases(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     keys = np.array(draw(st.lists(values, min_size=c * d, max_size=c * d)),
                     dtype=np.float32).reshape(d, c)
     present = np.array(draw(st.lists(st.booleans(), min_size=c, max_size=c)))
+    spread = draw(st.sampled_from([1, 9, 40]))  # dense, or sparse: `nearest_brute`'s two paths
+    present &= np.arange(c) % spread == 0
     weights = np.array(draw(st.lists(st.sampled_from([0.25, 0.5, 1.0, 1 / 3, 2.0]),
                                      min_size=d, max_size=d)), dtype=np.float32)
     query = np.array(draw(st.lists(values, min_size=d, max_size=d)), dtype=np.float32)

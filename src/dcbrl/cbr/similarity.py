@@ -127,6 +127,10 @@ def _min_value(dist: KeyArray) -> float:
     return float(m)
 
 
+#: `nearest_brute` sums only the present slots when fewer than 1/SPARSE of them hold a case [ours].
+SPARSE = 8
+
+
 @jit
 def nearest_brute(keys: KeyArray, present: BoolArray, weights: KeyArray, query: KeyArray,
                   theta: float) -> tuple[int, float]:
@@ -135,9 +139,26 @@ def nearest_brute(keys: KeyArray, present: BoolArray, weights: KeyArray, query: 
     Feature-major: the distances of all C slots are summed one feature at a time (a loop over
     slots that the compiler vectorises), the same float32 sums in the same order as
     `weighted_distance`; an empty slot's distance is inf. Then the minimum, and the lowest slot
-    holding it. Keys and queries must be finite (no NaN).
+    holding it. A case base less than 1/`SPARSE` full instead sums only its present slots'
+    distances (`weighted_distance`, the same values), so a large, mostly empty capacity costs
+    O(C) booleans, not O(C D) sums. Keys and queries must be finite (no NaN).
     """
     n_features, n_slots = keys.shape
+    count = 0
+    for c in range(n_slots):
+        count += present[c]
+    if count == 0:
+        return -1, np.inf
+    if count * SPARSE < n_slots:
+        near, near_slot = np.inf, -1
+        for c in range(n_slots):
+            if present[c]:
+                d = weighted_distance(keys, c, query, weights)
+                if d < near:
+                    near, near_slot = d, c
+        if not np.float32(near) <= np.float32(theta_bound(theta)):
+            return -1, np.inf
+        return near_slot, near
     dist = np.empty(n_slots, dtype=np.float32)
     for c in range(n_slots):
         dist[c] = 0.0 if present[c] else np.inf
