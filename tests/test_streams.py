@@ -41,7 +41,8 @@ def test_a_worlds_draws_do_not_depend_on_the_block_size(block: int) -> None:
 
 def test_streams_differ_across_seeds_and_purposes() -> None:
     """Different seeds, and the learner and channel streams of one seed, are not the same."""
-    assert PURPOSES == ("learner", "channel", "evaluation", "faults")  # appended: earlier unchanged
+    # appended: earlier unchanged
+    assert PURPOSES == ("learner", "channel", "evaluation", "faults", "env")
     a = draws([3, 7], 5)
     assert not np.array_equal(a[:, 0], a[:, 1])
     assert not np.array_equal(draws([3], 5), draws([3], 5, purpose="channel"))

@@ -21,6 +21,8 @@ from dcbrl.experiments.records import EpisodeRecords, EvalRecords, EvalSchedule
 from dcbrl.experiments.report import build_report, load_results
 from dcbrl.experiments.runner import Execution, run_experiment
 from dcbrl.experiments.store import EVALUATION_COLUMNS
+from dcbrl.learners import make_learner
+from dcbrl.streams import world_generators
 
 CALLS: list[EvalSchedule | None] = []
 
@@ -45,7 +47,10 @@ def fake_train(scenario: Any, algorithm: str, params: Any, seeds: list[int],
         evals.steps[:] = 7
     if progress is not None:
         progress(n * len(seeds))
-    return SimpleNamespace(records=rec, evaluations=evals, learner=SimpleNamespace(state=dict))
+    # an untrained team of the right shape: what the job reads of it (the sender table)
+    learner = make_learner(algorithm, params, scenario.n_agents, scenario.n_observations,
+                           scenario.n_actions, world_generators(seeds, "learner"))
+    return SimpleNamespace(records=rec, evaluations=evals, learner=learner)
 
 
 @pytest.fixture

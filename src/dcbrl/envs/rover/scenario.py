@@ -170,14 +170,6 @@ class RoverScenario(_Model):
     def total_episodes(self) -> int:
         return sum(p.episodes for p in self.phases)
 
-    @property
-    def n_observations(self) -> int:
-        """Rows of a Q-table over o^p in the compiled loop: the tiles of the default coder
-        (`tiles.position_coder`, one tile per stride over the position)."""
-        from dcbrl.envs.rover.tiles import position_coder
-
-        return position_coder(self).n_rows
-
     def shortest_paths(self) -> list[list[int | None]]:
         """Each rover's validation path to its own target in strides, per phase [P][N]
         (`reachability`, rounded up): the counterpart of the grid's BFS moves, an estimate of
