@@ -4,6 +4,7 @@ o^p as a tile row and as a vector (keys), the sensed mask, determinism, batch in
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -86,10 +87,28 @@ class _Fixed:
         return self.noise
 
 
-def test_sensed_mask_is_safe_headings_of_the_observation(crater: RoverScenario) -> None:
+def _near(end: np.ndarray, margin: float, spec: Any) -> bool:
+    """A plain reference: is `end` within margin of a crater's disc or a phase-0 storm box?"""
+    for cx, cy, r in spec.craters:
+        if np.hypot(end[0] - cx, end[1] - cy) < r + margin:
+            return True
+    for x0, y0, x1, y1 in spec.storm[0, :spec.storm_count[0]]:
+        gap = np.hypot(max(x0 - end[0], 0.0, end[0] - x1), max(y0 - end[1], 0.0, end[1] - y1))
+        if gap < margin:
+            return True
+    return False
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.3])
+def test_sensed_mask_is_safe_headings_of_the_observation(crater: RoverScenario,
+                                                         margin: float) -> None:
     """Heading k allowed iff its range reading exceeds one stride (safe_headings) and its
     slip-free stride, clipped to the plane, ends clear (the edge slides some strides off their
-    ray); when none is, the longest readings stay allowed. Positions uniform on the plane."""
+    ray), by `sense_margin` if one is set; when none is, the longest readings stay allowed.
+    Positions uniform on the plane."""
+    if margin > 0:
+        dyn = crater.dynamics.model_copy(update={"sense_margin": margin})
+        crater = crater.model_copy(update={"dynamics": dyn})
     spec = world_spec(crater)
     n = crater.n_agents
     s = new_state(spec)
@@ -107,7 +126,8 @@ def test_sensed_mask_is_safe_headings_of_the_observation(crater: RoverScenario) 
             expected = safe[i].copy()
             for k in np.flatnonzero(safe[i]):
                 end = np.clip(s.pos[i] + HEADINGS[k], 0.0, 32.0)
-                if in_hazard(end[0], end[1], 0, spec.craters, spec.storm, spec.storm_count):
+                if (in_hazard(end[0], end[1], 0, spec.craters, spec.storm, spec.storm_count)
+                        or (margin > 0 and _near(end, margin, spec))):
                     expected[k] = False
                     edges += 1
             if not expected.any():

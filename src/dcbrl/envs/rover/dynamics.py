@@ -208,6 +208,25 @@ def in_hazard(x: float, y: float, phase: int, craters: FloatArray, storm: FloatA
 
 
 @jit
+def near_hazard(x: float, y: float, margin: float, phase: int, craters: FloatArray,
+                storm: FloatArray, storm_count: IntArray) -> bool:
+    """Whether (x, y) lies within `margin` of a hazard (nearer than margin to a crater's disc or
+    to a storm rectangle of `phase`); with margin 0 exactly `in_hazard`."""
+    if margin <= 0.0:
+        return bool(in_hazard(x, y, phase, craters, storm, storm_count))
+    for c in range(craters.shape[0]):
+        dx, dy, reach = x - craters[c, 0], y - craters[c, 1], craters[c, 2] + margin
+        if dx * dx + dy * dy < reach * reach:
+            return True
+    for r in range(storm_count[phase]):
+        dx = max(storm[phase, r, 0] - x, 0.0, x - storm[phase, r, 2])
+        dy = max(storm[phase, r, 1] - y, 0.0, y - storm[phase, r, 3])
+        if dx * dx + dy * dy < margin * margin:
+            return True
+    return False
+
+
+@jit
 def step_world(
     pos: FloatArray, at_target: BoolArray, t: IntArray, returns: FloatArray, steps: IntArray,
     actions: IntArray, noise: FloatArray, phase: int, headings: FloatArray, targets: FloatArray,

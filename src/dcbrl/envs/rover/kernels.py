@@ -13,7 +13,8 @@ with the scenario's arrays gathered in a `RoverSpec` and one world's episode sta
 - safety "sensed": heading k is masked when the range finder along it reads no more than one
   stride (`dynamics.safe_headings`), or when its slip-free stride, clipped to the plane, ends
   in a hazard all the same (the plane's edge slides a stride off its ray; a ray grazes a
-  corner); when every heading is masked so, those with the longest reading stay allowed
+  corner) or within ``dynamics.sense_margin`` of one (default 0: room left for the slip); when
+  every heading is masked so, those with the longest reading stay allowed
   [ours], so an allowed action always exists. Without slip no allowed move enters a hazard;
   with slip it is a filter, not a guarantee;
 - the channel's ``range``: rovers are placed on the unit cells of the plane (cell
@@ -39,7 +40,7 @@ from dcbrl.envs.rover.dynamics import (
     N_HEADINGS,
     N_RAYS,
     OBS_DIM,
-    in_hazard,
+    near_hazard,
     observe_world,
     step_world,
 )
@@ -63,6 +64,7 @@ class RoverSpec(NamedTuple):
     stride: float
     slip: float
     sensor_range: float
+    sense_margin: float  #: safety "sensed": the clearance a heading's slip-free end must keep
     r_crater: float
     r_target: float
     r_step: float
@@ -108,7 +110,8 @@ def rover_spec(scenario: RoverScenario, coder: TileCoder | None = None) -> Rover
         craters=sc.crater_array, storm=storm, storm_count=storm_count,
         phase_starts=np.array(sc.phase_starts, dtype=np.int64), headings=HEADINGS,
         width=float(sc.width), height=float(sc.height), stride=float(d.stride),
-        slip=float(d.slip), sensor_range=float(d.sensor_range), r_crater=float(r.crater),
+        slip=float(d.slip), sensor_range=float(d.sensor_range),
+        sense_margin=float(d.sense_margin), r_crater=float(r.crater),
         r_target=float(r.target), r_step=float(r.step), max_steps=sc.max_steps,
         cell_width=math.ceil(sc.width), tile_dims=coder.dims, tile_low=coder.low,
         tile_high=coder.high, tile_width=coder.width, tile_per_dim=coder.per_dim,
@@ -177,8 +180,9 @@ def sensed_mask_state(env: RoverSpec, s: RoverState, phase: int, allowed: Bool) 
     """Safety "sensed" (issue 16): allowed [N, 8] is False for each heading whose range finder
     in o^p (s.vec) reads at most one stride, and for one whose slip-free stride, clipped to the
     plane, ends in a hazard all the same [ours]: a stride the plane's edge slides off its ray, or
-    a ray that grazes a hazard's corner or closed edge (a tie in float arithmetic). If that masks
-    every heading, the headings with the longest reading stay allowed."""
+    a ray that grazes a hazard's corner or closed edge (a tie in float arithmetic), or ends within
+    env.sense_margin of a hazard (`dynamics.near_hazard`). If that masks every heading, the
+    headings with the longest reading stay allowed."""
     vec, pos, headings, limit = s.vec, s.pos, env.headings, env.stride / env.sensor_range
     for n in range(vec.shape[0]):
         longest = 0.0
@@ -190,7 +194,8 @@ def sensed_mask_state(env: RoverSpec, s: RoverState, phase: int, allowed: Bool) 
             if ok:  # the slip-free stride's end (clipped to the plane) must be clear too
                 x = min(max(pos[n, 0] + env.stride * headings[k, 0], 0.0), env.width)
                 y = min(max(pos[n, 1] + env.stride * headings[k, 1], 0.0), env.height)
-                ok = not in_hazard(x, y, phase, env.craters, env.storm, env.storm_count)
+                ok = not near_hazard(x, y, env.sense_margin, phase, env.craters, env.storm,
+                                     env.storm_count)
             allowed[n, k] = ok or (longest <= limit and r == longest)
 
 

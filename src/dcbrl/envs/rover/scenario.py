@@ -108,6 +108,9 @@ class Dynamics(_Model):
     slip: NonNegative = 0.1
     #: Range-finder readings are clipped to this distance.
     sensor_range: Positive = 8.0
+    #: Safety "sensed" also masks a heading whose slip-free end lies within this distance of a
+    #: hazard (0: only one that ends in a hazard), room for the slip.
+    sense_margin: NonNegative = 0.0
     #: Validation only: the margin starts, targets and paths keep from every hazard (None: stride).
     clearance: NonNegative | None = None
     #: Validation only: side of the BFS grid's cells (None: stride / 4).
