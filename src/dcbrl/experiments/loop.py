@@ -264,7 +264,8 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         receive_world(p, team, received, payload)
         if not (success or failure or truncated):
             obs[:] = next_obs
-            keys[:] = next_keys
+            if keys.shape[1] > 0:  # (a zero-width copy still costs a slice per step)
+                keys[:] = next_keys
             continue
         # the episode's end: what is still in flight arrives first (SPEC 2)
         for k in range(link.delay):
