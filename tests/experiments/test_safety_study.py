@@ -21,7 +21,7 @@ from dcbrl.experiments import config as config_module
 from dcbrl.experiments import jobs
 from dcbrl.experiments.config import ConfigError
 from dcbrl.experiments.store import episodes_sql
-from dcbrl.experiments.studies import safety
+from dcbrl.experiments.studies import common, safety
 from dcbrl.learners import make_params
 
 REAL = make_params
@@ -37,7 +37,7 @@ def fake_kernel(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(jobs, "train", fake_train)
     monkeypatch.setattr(jobs, "make_params", _known)
     monkeypatch.setattr(config_module, "make_params", _known)
-    monkeypatch.setattr(safety, "make_params", _known)
+    monkeypatch.setattr(common, "make_params", _known)  # the studies' parameter check
 
 
 def test_each_variant_is_the_paper_s_rules_plus_its_extension() -> None:

@@ -10,23 +10,47 @@ from __future__ import annotations
 import json
 import math
 import sqlite3
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote
 
 import numpy as np
+from pydantic import ValidationError
 
 from dcbrl.experiments import stats
+from dcbrl.experiments.config import ConfigError, ExperimentConfig
 from dcbrl.experiments.plots import GroupData, Scalar, colors, save_figure
 from dcbrl.experiments.report import Results, format_interval, markdown_table
 from dcbrl.experiments.runner import Outcome
+from dcbrl.learners import make_params
 from dcbrl.learners.params import LABELS
+from dcbrl.limits import describe
 
-__all__ = ["StudyOutcome", "StudyRow", "algorithm_order", "colors", "errorbar",
+__all__ = ["StudyOutcome", "StudyRow", "algorithm_order", "check_params", "colors", "errorbar",
            "format_interval", "greedy_success", "markdown_table", "save_figure", "study_row",
-           "write_study_json"]
+           "write_if_changed", "write_study_json"]
+
+
+def check_params(cells: Iterable[tuple[str, ExperimentConfig]]) -> None:
+    """Every (label, config) cell's learner parameters checked before anything is written or
+    trained: ConfigError naming the cell and the algorithm."""
+    for label, config in cells:
+        for algorithm, values in config.algorithms.items():
+            try:
+                make_params(algorithm, values)
+            except ValidationError as err:
+                raise ConfigError(describe(err, f"{label}, {algorithm}: ",
+                                           "unknown parameter")) from None
+
+
+def write_if_changed(path: Path, text: str) -> None:
+    """Write a study's own generated file (a scenario TOML) unless it already holds `text`, so
+    that a resumed study leaves it untouched."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not path.is_file() or path.read_text(encoding="utf-8") != text:
+        path.write_text(text, encoding="utf-8")
 
 
 @dataclass

@@ -36,7 +36,6 @@ from urllib.parse import quote
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import ValidationError
 
 from dcbrl.comms.faults import KINDS
 from dcbrl.envs.generate import scenario_toml
@@ -49,14 +48,14 @@ from dcbrl.experiments.store import FILENAME
 from dcbrl.experiments.studies.common import (
     StudyOutcome,
     algorithm_order,
+    check_params,
     colors,
     markdown_table,
     save_figure,
     study_row,
+    write_if_changed,
 )
-from dcbrl.learners import make_params
 from dcbrl.learners.params import LABELS
-from dcbrl.limits import describe
 
 #: The four algorithms, in the paper's order.
 ALGORITHMS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
@@ -195,18 +194,8 @@ def run(study: FaultsStudy, execution: Execution | None = None) -> StudyOutcome:
     figure from their stores."""
     _check_out(study.out)
     todo = experiments(study)
-    for e in todo:  # every cell's parameters checked before anything is written or trained
-        for algorithm, values in e.config.algorithms.items():
-            try:
-                make_params(algorithm, values)
-            except ValidationError as err:
-                raise ConfigError(describe(err, f"{e.folder.name}, {algorithm}: ",
-                                           "unknown parameter")) from None
-    path = _scenario_path(study)
-    text = scenario_toml(paper_8_data(study.episodes))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not path.is_file() or path.read_text(encoding="utf-8") != text:
-        path.write_text(text, encoding="utf-8")
+    check_params((e.folder.name, e.config) for e in todo)
+    write_if_changed(_scenario_path(study), scenario_toml(paper_8_data(study.episodes)))
     outcome = StudyOutcome()
     for e in todo:
         outcome.experiments.append(run_experiment(e.config, e.folder,

@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any
 
 from matplotlib import pyplot as plt
-from pydantic import ValidationError
 
 from dcbrl.envs.generate import scenario_toml, with_team_size
 from dcbrl.envs.scenario import ScenarioError, load_scenario, parse_scenario
@@ -31,16 +30,17 @@ from dcbrl.experiments.studies.common import (
     StudyOutcome,
     StudyRow,
     algorithm_order,
+    check_params,
     colors,
     markdown_table,
     save_figure,
     study_row,
+    write_if_changed,
     write_study_json,
 )
 from dcbrl.experiments.studies.team_size import LANDER, LANDER_EPISODES, lander_map
-from dcbrl.learners import ALGORITHMS, make_params
+from dcbrl.learners import ALGORITHMS
 from dcbrl.learners.params import LABELS
-from dcbrl.limits import describe
 
 NAME = "safety"
 #: The maps: two presets and the team-size maps (one per N of `SafetyStudy.sizes`).
@@ -183,20 +183,11 @@ def experiments(study: SafetyStudy) -> list[_Experiment]:
 def run(study: SafetyStudy, execution: Execution) -> StudyOutcome:
     """Run (or resume) every (map, variant) experiment, then write the study's outputs."""
     todo = experiments(study)
-    for e in todo:  # every variant's parameters checked before anything is written or trained
-        for algorithm, values in e.config.algorithms.items():
-            try:
-                make_params(algorithm, values)
-            except ValidationError as err:
-                raise ConfigError(describe(err, f"variant {e.variant}, {algorithm}: ",
-                                           "unknown parameter")) from None
+    check_params((f"variant {e.variant}", e.config) for e in todo)
     outcome = StudyOutcome()
     for e in todo:
         if e.toml is not None:
-            path, text = e.toml
-            path.parent.mkdir(parents=True, exist_ok=True)
-            if not path.is_file() or path.read_text(encoding="utf-8") != text:
-                path.write_text(text, encoding="utf-8")
+            write_if_changed(*e.toml)
         outcome.experiments.append(run_experiment(e.config, e.folder, execution))
     outcome.written = outputs(study)
     return outcome

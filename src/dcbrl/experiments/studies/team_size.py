@@ -33,6 +33,7 @@ from dcbrl.experiments.studies.common import (
     markdown_table,
     save_figure,
     study_row,
+    write_if_changed,
     write_study_json,
 )
 from dcbrl.learners import ALGORITHMS
@@ -126,10 +127,7 @@ def run(study: TeamSizeStudy, execution: Execution) -> StudyOutcome:
     outcome = StudyOutcome()
     for folder, data, config in plans:
         folder.mkdir(parents=True, exist_ok=True)
-        text = scenario_toml(data)
-        path = folder / "scenario.toml"
-        if not path.is_file() or path.read_text(encoding="utf-8") != text:
-            path.write_text(text, encoding="utf-8")
+        write_if_changed(folder / "scenario.toml", scenario_toml(data))
         outcome.experiments.append(run_experiment(config, folder, execution))
     outcome.written = outputs(study.out, study.sizes)
     return outcome
