@@ -8,13 +8,14 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, NamedTuple
 
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import NOT_IN_KERNELS, PACKAGE, PackageCacheLocator, _Compiler
+from dcbrl._jit import NOT_IN_KERNELS, PACKAGE, PackageCacheLocator, _Compiler, borrowed_names
 
 
 class Three(NamedTuple):
@@ -112,3 +113,95 @@ def test_kernels_are_cached_by_their_path_in_the_package() -> None:
     kernel: Any = tabular.row_max
     path = PackageCacheLocator.from_function(kernel.py_func, tabular.__file__).get_cache_path()
     assert Path(path) == Path(numba.config.CACHE_DIR) / "dcbrl-learners"
+
+
+class Pair(NamedTuple):
+    x: NDArray[np.float64]
+    y: NDArray[np.float64]
+
+
+def _reads(t: Pair, n: int) -> float:
+    """Fields, views by integers and slices, a view of a view, in a loop with branches."""
+    total = 0.0
+    for i in range(n):
+        row = t.x[i % t.x.shape[0]]
+        if i % 2:
+            total += row[1:].sum()
+        else:
+            total += t.y[i % t.y.shape[0]]
+    return total
+
+
+def _escapes(t: Pair) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Borrowed views that escape: returned, in a tuple."""
+    v = t.x[0]
+    return v, t.y[1:]
+
+
+def _fancy(t: Pair, idx: NDArray[np.int64]) -> float:
+    """A copy by fancy indexing: a new array, not a borrowed view."""
+    picked = t.x[idx]
+    return float(picked.sum())
+
+
+def _pair() -> Pair:
+    return Pair(np.arange(12.0).reshape(4, 3), np.arange(5.0))
+
+
+def test_borrowed_values_give_the_same_results_and_lose_no_count() -> None:
+    """BorrowingLower: field reads and views of arguments are not counted, with the same results,
+    nothing leaked (numba's allocation statistics balance) and none released early: escaping
+    views stay valid after their source is gone."""
+    from numba.core.runtime import _nrt_python as _nrt
+    from numba.core.runtime import rtsys
+
+    reads = numba.njit(pipeline_class=_Compiler)(_reads)
+    escapes = numba.njit(pipeline_class=_Compiler)(_escapes)
+    fancy = numba.njit(pipeline_class=_Compiler)(_fancy)
+    idx = np.array([0, 2, 2])
+    assert reads(_pair(), 9) == _reads(_pair(), 9)
+    assert fancy(_pair(), idx) == _fancy(_pair(), idx)
+    escapes(_pair())
+    was_on = _nrt.memsys_stats_enabled()
+    _nrt.memsys_enable_stats()
+    try:
+        before = rtsys.get_allocation_stats()
+        for _ in range(50):
+            reads(_pair(), 9)
+            fancy(_pair(), idx)
+            v, w = escapes(_pair())
+            del v, w
+        after = rtsys.get_allocation_stats()
+    finally:
+        if not was_on:
+            _nrt.memsys_disable_stats()
+    assert after.alloc - before.alloc == after.free - before.free
+    assert after.mi_alloc - before.mi_alloc == after.mi_free - before.mi_free
+    v, w = escapes(_pair())  # their source is gone: the views hold their own counts
+    junk = [np.full(64, -1.0) for _ in range(100)]
+    assert v.tolist() == [0.0, 1.0, 2.0] and w.tolist() == [1.0, 2.0, 3.0, 4.0]
+    del junk
+    ir = next(iter(reads.inspect_llvm().values()))
+    plain = numba.njit(_reads)
+    plain(_pair(), 9)
+    plain_ir = next(iter(plain.inspect_llvm().values()))
+    assert len(re.findall(r"call void @NRT_incref", ir)) < len(
+        re.findall(r"call void @NRT_incref", plain_ir))
+
+
+def test_borrowed_names_are_the_arguments_and_what_they_hold() -> None:
+    """Only once-bound names reading an argument (fields, basic-index views, aliases) borrow;
+    a fancy-indexed copy and a new array do not."""
+    def f(t: Pair, idx: NDArray[np.int64]) -> float:
+        row = t.x[1]
+        copy = t.x[idx]
+        fresh = np.zeros(3)
+        return float(row[0] + copy[0, 0] + fresh[0])
+
+    compiled = numba.njit(pipeline_class=_Compiler)(f)
+    compiled(_pair(), np.array([0]))
+    cres = next(iter(compiled.overloads.values()))
+    typed = cres.type_annotation  # the typed IR's blocks and types
+    names = borrowed_names(SimpleNamespace(blocks=typed.blocks), typed.typemap)
+    assert {"t", "idx", "row"} <= names
+    assert not {"copy", "fresh"} & names

@@ -27,17 +27,18 @@ import hashlib
 import inspect
 import os
 import tempfile
+import textwrap
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar, cast
 
 import numba
-from numba.core import ir, sigutils, types
+from numba.core import ir, lowering, sigutils, types
 from numba.core.caching import CacheImpl, UserProvidedCacheLocator
 from numba.core.compiler import CompilerBase, DefaultPassBuilder
 from numba.core.compiler_machinery import FunctionPass, PassManager, register_pass
 from numba.core.ir_utils import build_definitions, replace_var_names
-from numba.core.typed_passes import InlineOverloads, NopythonTypeInference
+from numba.core.typed_passes import InlineOverloads, NativeLowering, NopythonTypeInference
 from numba.extending import overload
 
 Fn = TypeVar("Fn", bound=Callable[..., Any])
@@ -237,6 +238,168 @@ class HoistFieldReadsAgain(HoistFieldReads):
     _name = "dcbrl_hoist_field_reads_again"
 
 
+def _share_inline_memo() -> bool:
+    """Make numba's IR inliner copy a callee once, not once per block (compile time only).
+
+    `InlineWorker.inline_ir` deep-copies the callee's IR block by block, each with a memo of
+    its own, so every block copies the callee's whole scope (all its variables) again: for the
+    loop's nested inlined kernels most of the compile time. One memo for all the blocks copies
+    the scope once; the blocks' copies are the same (the inliner then renames every variable
+    into the caller's scope). Applied only where numba's source is the one this was written
+    against (checked by text); elsewhere numba is left as it is. Returns whether it applied."""
+    from numba.core import inline_closurecall
+
+    worker = inline_closurecall.InlineWorker
+    if getattr(worker.inline_ir, "_dcbrl_shared_memo", False):
+        return True
+    old = ("            for block_label, block in the_ir.blocks.items():\n"
+           "                new_block = copy.deepcopy(the_ir.blocks[block_label])\n")
+    new = ("            memo = {}\n"
+           "            for block_label, block in the_ir.blocks.items():\n"
+           "                new_block = copy.deepcopy(the_ir.blocks[block_label], memo)\n")
+    source = inspect.getsource(worker.inline_ir)
+    if source.count(old) != 1:
+        return False
+    namespace: dict[str, Any] = {}
+    code = compile(textwrap.dedent(source.replace(old, new)), inline_closurecall.__file__, "exec")
+    exec(code, vars(inline_closurecall), namespace)  # numba's own function, one line changed
+    namespace["inline_ir"]._dcbrl_shared_memo = True
+    worker.inline_ir = namespace["inline_ir"]
+    return True
+
+
+SHARED_INLINE_MEMO = _share_inline_memo()
+
+
+def _basic_index(ty: types.Type) -> bool:
+    """Whether an index type selects a view (integers and slices), not a copy (fancy indexing)."""
+    if isinstance(ty, types.BaseTuple):
+        return all(_basic_index(t) for t in cast(Any, ty).types)
+    return isinstance(ty, (types.Integer, types.SliceType))
+
+
+def _basic_constant(index: Any) -> bool:
+    """`_basic_index` for a constant index (``static_getitem``)."""
+    if isinstance(index, tuple):
+        return all(_basic_constant(i) for i in index)
+    return isinstance(index, (int, slice)) and not isinstance(index, bool)
+
+
+def borrowed_names(func_ir: Any, typemap: dict[str, types.Type]) -> set[str]:
+    """The variables whose value lives at least as long as the call, so need no reference of
+    their own: each is bound once, to an argument or to what a borrowed value holds (a tuple's
+    field, an array's view by integers and slices, the same value under another name, a tuple
+    or NamedTuple packed from borrowed values and scalars)."""
+    bound: dict[str, int] = {}
+    assigns = []
+    for block in func_ir.blocks.values():
+        for stmt in block.find_insts(ir.Assign):
+            bound[stmt.target.name] = bound.get(stmt.target.name, 0) + 1
+            assigns.append(stmt)
+    out: set[str] = set()
+
+    def _held(name: str) -> bool:
+        """A tuple item that needs no count of its own: borrowed, or not counted at all."""
+        return name in out or isinstance(typemap.get(name), (types.Number, types.Boolean))
+
+    changed = True
+    while changed:  # to a fixed point: a field of a field of an argument, in any block order
+        changed = False
+        for stmt in assigns:
+            name, value = stmt.target.name, stmt.value
+            if name in out or bound[name] != 1:
+                continue
+            if isinstance(value, ir.Arg):
+                ok = True
+            elif isinstance(value, ir.Var):
+                ok = value.name in out
+            elif isinstance(value, ir.Expr) and value.op == "build_tuple":
+                ok = all(_held(item.name) for item in value.items)
+            elif (isinstance(value, ir.Expr) and value.op == "call" and not value.kws
+                  and value.vararg is None
+                  and isinstance(typemap.get(value.func.name), types.NamedTupleClass)):
+                ok = all(_held(arg.name) for arg in value.args)  # a NamedTuple of them
+            elif isinstance(value, ir.Expr) and value.op in ("getattr", "exhaust_iter"):
+                ok = (value.value.name in out
+                      and isinstance(typemap.get(value.value.name), types.BaseTuple))
+            elif isinstance(value, ir.Expr) and value.op in ("getitem", "static_getitem"):
+                base = typemap.get(value.value.name)
+                if isinstance(base, types.BaseTuple) and value.op == "static_getitem":
+                    ok = value.value.name in out and isinstance(value.index, int)
+                elif isinstance(base, types.Array) and isinstance(typemap.get(name), types.Array):
+                    ok = value.value.name in out and (
+                        _basic_index(typemap[value.index.name]) if value.op == "getitem"
+                        else _basic_constant(value.index))
+                else:
+                    ok = False
+            else:
+                ok = False
+            if ok:
+                out.add(name)
+                changed = True
+    return out
+
+
+class BorrowingLower(lowering.Lower):
+    """numba's lowering, where values that live as long as the call are borrowed, not counted.
+
+    numba counts a reference (two atomic operations, a call each) for every array a variable
+    binds: each argument's arrays on entry (116 for a call with a `TeamState`), each field read
+    of a tuple, each view ``a[n]``; LLVM's pruning removes the pairs only within simple control
+    flow. The caller holds a call's arguments until it returns, so a variable bound once to an
+    argument, or to a field or a view of a borrowed value (`borrowed_names`), cannot outlive
+    what it reads: it is bound without a count and released without one. A borrowed value that
+    escapes is counted where it escapes, as numba always does: returned (the return's cast),
+    packed into a tuple, stored in a container, bound again under a rebound name."""
+
+    def pre_lower(self) -> None:
+        super().pre_lower()
+        self._borrowed = borrowed_names(self.func_ir, self.fndesc.typemap)
+        self._uncounted = False
+
+    def incref(self, typ: Any, val: Any) -> None:
+        if not self._uncounted:
+            super().incref(typ, val)
+
+    def decref(self, typ: Any, val: Any) -> None:
+        if not self._uncounted:
+            super().decref(typ, val)
+
+    def lower_assign(self, ty: Any, inst: Any) -> Any:
+        if inst.target.name not in self._borrowed:
+            return super().lower_assign(ty, inst)
+        nrt = self.context.nrt  # the field read's or the view's own count happens in there
+        self._uncounted = True
+        nrt.incref = lambda *args: None
+        try:
+            return super().lower_assign(ty, inst)
+        finally:
+            del nrt.incref
+            self._uncounted = False
+
+    def storevar(self, value: Any, name: str, argidx: int | None = None) -> None:
+        self._uncounted = name in self._borrowed  # no release of a borrowed old value
+        try:
+            super().storevar(value, name, argidx)
+        finally:
+            self._uncounted = False
+
+    def delvar(self, name: str) -> None:
+        if name not in self._borrowed:
+            super().delvar(name)
+
+
+@register_pass(mutates_CFG=True, analysis_only=False)  # type: ignore[no-untyped-call]
+class BorrowingLowering(NativeLowering):
+    """numba's native lowering with `BorrowingLower`."""
+
+    _name = "dcbrl_borrowing_lowering"
+
+    @property
+    def lowering_class(self) -> type:
+        return BorrowingLower
+
+
 class _Compiler(CompilerBase):
     """numba's nopython pipeline with `ShareStructures` and `HoistFieldReads` after typing,
     and again after the inlining of overloads."""
@@ -248,6 +411,8 @@ class _Compiler(CompilerBase):
         pm.add_pass_after(ShareStructures, NopythonTypeInference)  # type: ignore[no-untyped-call]
         pm.add_pass_after(HoistFieldReadsAgain, InlineOverloads)  # type: ignore[no-untyped-call]
         pm.add_pass_after(ShareStructuresAgain, InlineOverloads)  # type: ignore[no-untyped-call]
+        pm.passes = [(BorrowingLowering, "native lowering, borrowed values")
+                     if cls is NativeLowering else (cls, what) for cls, what in pm.passes]
         pm.finalize()  # type: ignore[no-untyped-call]
         return [pm]
 

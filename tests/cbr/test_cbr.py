@@ -40,19 +40,20 @@ def agent(cb: CaseBase, k: int) -> CaseBase:
 def test_retrieve_is_an_exact_match_on_the_observation() -> None:
     """RETRIEVE finds the agent's own case for exactly o, nothing for other o or other agents."""
     s = stores(2, 5, ((0, 3, 2, 0.5, 10.0),))
-    assert retrieve_case(s.cb.present[0], 3)
-    assert not retrieve_case(s.cb.present[1], 3)
-    assert not retrieve_case(s.cb.present[0], 2)
+    assert retrieve_case(s.cb.present, 0, 3)
+    assert not retrieve_case(s.cb.present, 1, 3)
+    assert not retrieve_case(s.cb.present, 0, 2)
 
 
 def test_reuse_marks_used_and_builds_the_case_message() -> None:
     """REUSE marks the case used, returns its action and writes <o, a, tv, er> in CASE's order."""
     s = stores(2, 5, ((0, 3, 2, 0.7, 42.0),))
-    message = np.zeros(len(CASE.fields))
-    assert reuse_case(agent(s.cb, 0), s.used[0], 3, message) == 2
+    message = np.zeros((2, len(CASE.fields)))
+    assert reuse_case(s.cb, s.used, 0, 3, message) == 2
     assert np.argwhere(s.used).tolist() == [[0, 3]]
     assert CASE.fields == ("observation", "action", "tv", "er")
-    assert message.tolist() == pytest.approx([3, 2, 0.7, 42.0])
+    assert message[0].tolist() == pytest.approx([3, 2, 0.7, 42.0])
+    assert message[1].tolist() == [0, 0, 0, 0]
 
 
 @pytest.mark.parametrize(("er", "replaced"), [(49.0, False), (50.0, False), (51.0, True)])

@@ -10,6 +10,7 @@ from dcbrl.arrays import Bool
 
 
 @jit_inline
-def retrieve_case(present: Bool, o: int) -> bool:
-    """Whether one agent's CB [O] holds a case for o^p."""
-    return bool(present[o])
+def retrieve_case(present: Bool, n: int, o: int) -> bool:
+    """Whether agent n's CB holds a case for o^p (present [N, O]: the world's agents, indexed
+    in place, since a per-agent view costs a reference count at every step)."""
+    return bool(present[n, o])

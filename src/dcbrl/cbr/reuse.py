@@ -8,11 +8,14 @@ from dcbrl.cbr.case_base import CaseBase
 
 
 @jit_inline
-def reuse_case(cb: CaseBase, used: Bool, o: int, message: F) -> int:
-    """Mark one agent's case for o^p used; write a^c = <o, a, tv, er> into message [4]; return a.
+def reuse_case(cb: CaseBase, used: Bool, n: int, o: int, message: F) -> int:
+    """Mark agent n's case for o^p used; write a^c = <o, a, tv, er> into message[n] ([N, 4]);
+    return a.
 
-    cb and used are that agent's [O]; the message follows `dcbrl.comms.messages.CASE`.
+    cb and used are the world's agents' [N, O] (indexed in place: no per-agent views, each a
+    reference count per step); the message follows `dcbrl.comms.messages.CASE`.
     """
-    used[o] = True
-    message[0], message[1], message[2], message[3] = o, cb.action[o], cb.tv[o], cb.er[o]
-    return int(cb.action[o])
+    used[n, o] = True
+    a = cb.action[n, o]
+    message[n, 0], message[n, 1], message[n, 2], message[n, 3] = o, a, cb.tv[n, o], cb.er[n, o]
+    return int(a)

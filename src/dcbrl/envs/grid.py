@@ -72,13 +72,15 @@ class StepOut(NamedTuple):
     absorbing: Bool  #: no further action after this transition (arrived, hit, episode over)
     hit: Bool  #: moved into an obstacle
     arrived: Bool  #: reached its target this step
+    proposed: I  #: work array: the cell each move proposes, before collisions
 
 
 @jit_inline
 def step_out(n_agents: int) -> StepOut:
     """Zeroed `StepOut` arrays for N agents."""
     return StepOut(np.zeros(n_agents), np.zeros(n_agents, np.bool_), np.zeros(n_agents, np.bool_),
-                   np.zeros(n_agents, np.bool_), np.zeros(n_agents, np.bool_))
+                   np.zeros(n_agents, np.bool_), np.zeros(n_agents, np.bool_),
+                   np.zeros(n_agents, np.int64))
 
 
 @jit_inline
@@ -299,11 +301,12 @@ class GridWorlds:
             truncated=np.zeros(b, dtype=bool),
         )
         spec = self.spec
-        arrived = np.zeros(n, dtype=bool)
+        arrived, proposed = np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
         for w in range(b):
             if not live_w[w]:
                 continue
-            moved = StepOut(out.rewards[w], out.acting[w], out.absorbing[w], out.hit[w], arrived)
+            moved = StepOut(out.rewards[w], out.acting[w], out.absorbing[w], out.hit[w], arrived,
+                            proposed)
             out.success[w], out.failure[w], out.truncated[w] = step_world(
                 spec, self.world(w), actions[w], phase_of(spec, int(self.episode[w])), moved)
         return replace(out, next_obs=self.observe())
@@ -323,9 +326,10 @@ def step_world(env: EnvSpec, s: WorldState, actions: I, phase: int, out: StepOut
     rewards, absorbing, returns, steps = out.rewards, out.absorbing, s.returns, s.steps
     next_cell, obstacles, targets = env.next_cell, env.obstacles, env.targets
     n_agents = pos.shape[0]
-    # collisions compare the proposed moves with the cells held now: only they need a copy
-    proposed = pos.copy() if env.collisions else pos
+    # the proposed moves, beside the cells held now (collisions compare the two)
+    proposed = out.proposed
     for n in range(n_agents):
+        proposed[n] = pos[n]
         acting[n] = not at_target[n]
         if acting[n]:
             proposed[n] = next_cell[pos[n], actions[n]]
@@ -349,7 +353,13 @@ def step_world(env: EnvSpec, s: WorldState, actions: I, phase: int, out: StepOut
         steps[n] += acting[n]
         failure |= hit[n]
     s.t[0] += 1
-    done = bool(s.claimed.all()) if env.team else bool(at_target.all())
+    done = True  # every target claimed ("team") or every agent at its own (loops: no counts)
+    if env.team:
+        for k in range(s.claimed.shape[0]):
+            done &= s.claimed[k]
+    else:
+        for n in range(n_agents):
+            done &= at_target[n]
     success = done and not failure
     truncated = bool(s.t[0] >= env.max_steps) and not success and not failure
     for n in range(n_agents):

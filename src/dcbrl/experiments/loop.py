@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import jit, jit_nogil
+from dcbrl._jit import jit, jit_inline, jit_nogil
 from dcbrl.arrays import Bool, F, I
 from dcbrl.comms.channel import (
     ChannelConfig,
@@ -137,6 +137,14 @@ def new_buffers(n_agents: int, n_actions: int, fields: int) -> StepBuffers:
                        np.zeros((n_agents, 2)), np.zeros(1, np.int64))
 
 
+@jit_inline
+def copy_row(block: F, row: int, out: F) -> None:
+    """out [N, K] = block[row] ([R, N, K]), element by element (no view: no reference count)."""
+    for n in range(out.shape[0]):
+        for k in range(out.shape[1]):
+            out[n, k] = block[row, n, k]
+
+
 @jit
 def evaluate_world(ev: Evaluation, env: Spec, team: TeamState, phase: int, trained: int,
                    k: int) -> int:
@@ -203,9 +211,11 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
     next_keys = keys.copy()
     tr = Transition(obs, buf.actions, moved.rewards, next_obs, moved.absorbing, moved.hit)
     acting = np.zeros(n_agents, np.bool_)
-    u_block, u_drop = np.empty((BLOCK, n_agents, N_UNIFORMS)), np.ones((n_agents, n_agents))
-    drop_block = np.ones((BLOCK, n_agents, n_agents))
-    hazard_drop, hazard_drop_block = u_drop, drop_block
+    # the blocks of draws, and this step's rows of them: copied into arrays of their own, since
+    # a view per step (u_block[t % BLOCK]) costs a reference count, two atomic operations
+    u_block, u = np.empty((BLOCK, n_agents, N_UNIFORMS)), np.empty((n_agents, N_UNIFORMS))
+    drop_block, u_drop = np.ones((BLOCK, n_agents, n_agents)), np.ones((n_agents, n_agents))
+    hazard_drop_block, hazard_drop = drop_block.copy(), u_drop.copy()
     received = np.zeros((n_agents, n_agents), np.bool_)
     payload = np.zeros((n_agents, link.ring_payload.shape[2]))
     hazard_received = np.zeros((n_agents, n_agents), np.bool_)
@@ -216,17 +226,23 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
     phase = phase_of(env, episode)
     at_target = s.at_target
     noise_block = draws(env, env_rng, BLOCK, n_agents)
+    noise = np.empty(noise_block.shape[1:])
+    where = positions(env, s)  # the cells the channel's range reads (updated in place)
     observe(env, s, phase, obs, keys)
     while True:
+        # every block is refilled in place: an array variable bound again in the loop costs a
+        # reference count at every step, not only at the steps that bind it
         if t % BLOCK == 0:  # the world's uniforms, 4 per agent and step, used or not
-            u_block = learner_rng.random((BLOCK, n_agents, N_UNIFORMS))
+            u_block[:] = learner_rng.random((BLOCK, n_agents, N_UNIFORMS))
             if t > 0:  # the world's own draws (none on the grid)
-                noise_block = draws(env, env_rng, BLOCK, n_agents)
+                noise_block[:] = draws(env, env_rng, BLOCK, n_agents)
             if link.drop > 0:
-                drop_block = channel_rng.random((BLOCK, n_agents, n_agents))
+                drop_block[:] = channel_rng.random((BLOCK, n_agents, n_agents))
                 if learned:  # the hazards' own drops, after the knowledge messages' block
-                    hazard_drop_block = channel_rng.random((BLOCK, n_agents, n_agents))
-        u = u_block[t % BLOCK]
+                    hazard_drop_block[:] = channel_rng.random((BLOCK, n_agents, n_agents))
+        row = t % BLOCK
+        copy_row(u_block, row, u)
+        copy_row(noise_block, row, noise)
         # act: the safety mask, then the one choice of every agent
         for n in range(n_agents):
             acting[n] = not at_target[n]
@@ -236,8 +252,7 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
             buf.allowed[:] = True
         act_world(p, team, obs, keys, acting, u, buf)
         # env step
-        success, failure, truncated = step(env, s, buf.actions, phase, moved,
-                                           noise_block[t % BLOCK])
+        success, failure, truncated = step(env, s, buf.actions, phase, moved, noise)
         observe(env, s, phase, next_obs, next_keys)
         # learn, and who sends
         learn_world(p, team, tr, moved.acting, u, buf)
@@ -245,9 +260,8 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
                       team.q.shape[2], fault_rng)  # SPEC 6.4: what faulty senders send
         # communicate: send, deliver what is due, receive
         if link.drop > 0:
-            u_drop = drop_block[t % BLOCK]
-            hazard_drop = hazard_drop_block[t % BLOCK]
-        where = positions(env, s)
+            copy_row(drop_block, row, u_drop)
+            copy_row(hazard_drop_block, row, hazard_drop)
         sent, _ = send_world(link, t + link.delay, buf.send, buf.message, where, u_drop)
         messages += sent
         message_bytes += sent * link.message_bytes
@@ -279,8 +293,12 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         cb_size += end_world(p, team, success, at_target, failure, s.returns)
         records.phase[episode] = phase
         records.success[episode] = success
-        records.team_return[episode] = s.returns.sum()
-        records.steps[episode] = s.steps.sum()
+        team_return, agent_steps = 0.0, 0  # (a loop: a method call on s.returns counts it)
+        for n in range(n_agents):
+            team_return += s.returns[n]
+            agent_steps += s.steps[n]
+        records.team_return[episode] = team_return
+        records.steps[episode] = agent_steps
         records.messages[episode] = messages
         records.bytes[episode] = message_bytes
         records.cb_size[episode] = cb_size

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dcbrl._jit import jit_inline
 from dcbrl.arrays import F32, Bool, F, I
-from dcbrl.cbr.case_base import CaseBase, touch
+from dcbrl.cbr.case_base import touch
 from dcbrl.cbr.retrieve import retrieve_case
 from dcbrl.cbr.reuse import reuse_case
 from dcbrl.cbr.vectors import case_message, retrieve_vector, set_query
@@ -32,23 +32,22 @@ def act_cases(p: LearnParams, team: TeamState, obs: I, acting: Bool, u: F, epsil
     acts), and the solver chooses among the allowed moves; buf.interventions counts the choices
     the mask changed."""
     # the arrays as locals: reading a NamedTuple's array field in a loop costs a reference count
-    (present, action, tv, er), used, tcb = team.cases.cb, team.cases.used, team.cases.tcb
-    touched = team.cases.touched
+    cb, used, tcb, touched = team.cases.cb, team.cases.used, team.cases.tcb, team.cases.touched
+    action = cb.action
     q, actions, reused, message = team.q, buf.actions, buf.reused, buf.message
     allowed, safe = buf.allowed, p.safety != 0
     for n in range(obs.shape[0]):
         o = obs[n]
-        reused[n] = acting[n] and u[n, 2] < p.p_cb and retrieve_case(present[n], o)
+        reused[n] = acting[n] and u[n, 2] < p.p_cb and retrieve_case(cb.present, n, o)
         if reused[n] and safe and not allowed[n, action[n, o]]:
             reused[n] = False  # the case's move is masked: the solver acts
             buf.interventions[0] += 1
         if reused[n]:
             touch(touched, n, o)
-            cb = CaseBase(present[n], action[n], tv[n], er[n])
-            actions[n] = reuse_case(cb, used[n], o, message[n])
+            actions[n] = reuse_case(cb, used, n, o, message)
             continue
         if safe:
-            actions[n] = choose_allowed(q, n, o, epsilon, u[n, 0], u[n, 1], allowed[n])
+            actions[n] = choose_allowed(q, n, o, epsilon, u[n, 0], u[n, 1], allowed)
             if acting[n] and actions[n] != choose(q, n, o, epsilon, u[n, 0], u[n, 1]):
                 buf.interventions[0] += 1
         else:
@@ -89,7 +88,7 @@ def act_vectors(p: LearnParams, team: TeamState, obs: I, keys: F32, acting: Bool
             case_message(vs, n, slot, message[n])
             continue
         if safe:
-            actions[n] = choose_allowed(q, n, o, epsilon, u[n, 0], u[n, 1], allowed[n])
+            actions[n] = choose_allowed(q, n, o, epsilon, u[n, 0], u[n, 1], allowed)
             if acting[n] and actions[n] != choose(q, n, o, epsilon, u[n, 0], u[n, 1]):
                 buf.interventions[0] += 1
         else:

@@ -31,7 +31,7 @@ def act_masked(q: Table, obs: I, acting: Bool, u: F, epsilon: float, allowed: Bo
     the acting agents' choices the mask changed."""
     for n in range(obs.shape[0]):
         o = obs[n]
-        actions[n] = choose_allowed(q, n, o, epsilon, u[n, 0], u[n, 1], allowed[n])
+        actions[n] = choose_allowed(q, n, o, epsilon, u[n, 0], u[n, 1], allowed)
         if acting[n] and actions[n] != choose(q, n, o, epsilon, u[n, 0], u[n, 1]):
             interventions[0] += 1
 

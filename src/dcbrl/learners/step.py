@@ -147,7 +147,7 @@ def stored_cases(team: TeamState) -> int:
     return int(team.cases.cb.present.sum()) + int(team.vectors.present.sum())
 
 
-@jit
+@jit_inline
 def end_world(p: LearnParams, team: TeamState, success: bool, reached: Bool, failure: bool,
               returns: F) -> int:
     """The episode's end (DCBRL: SPEC 4 steps 5-8); returns the change in stored cases.

@@ -55,27 +55,28 @@ BLEND_PAIRWISE_MAX = 8
 @jit_inline
 def choose_allowed(q: Table, n: int, o: int, epsilon: float, u_explore: float, u_pick: float,
                    allowed: Bool) -> int:
-    """`choose` among the actions `allowed` [A] leaves (SPEC 6.3): a uniform allowed action with
-    probability epsilon, else a greedy one among them, ties broken by `u_pick`. With every
-    action allowed (or none: nothing to mask) it is `choose`, draw for draw."""
+    """`choose` among the actions allowed[n] leaves (allowed [N, A], SPEC 6.3): a uniform
+    allowed action with probability epsilon, else a greedy one among them, ties broken by
+    `u_pick`. With every action allowed (or none: nothing to mask) it is `choose`, draw for
+    draw. (allowed is indexed in place: a row view would cost a reference count per step.)"""
     n_actions, n_allowed = q.shape[2], 0
     for a in range(n_actions):
-        n_allowed += allowed[a]
+        n_allowed += allowed[n, a]
     if n_allowed == 0 or n_allowed == n_actions:
         return choose(q, n, o, epsilon, u_explore, u_pick)
     best = -np.inf
     for a in range(n_actions):
-        if allowed[a]:
+        if allowed[n, a]:
             best = max(best, float(q[n, o, a]))
     if u_explore < epsilon:
         kth = min(int(u_pick * n_allowed), n_allowed - 1)
     else:
         n_max = 0
         for a in range(n_actions):
-            n_max += allowed[a] and q[n, o, a] == best
+            n_max += allowed[n, a] and q[n, o, a] == best
         kth = int(u_pick * n_max)
     for a in range(n_actions):
-        if allowed[a] and (u_explore < epsilon or q[n, o, a] == best):
+        if allowed[n, a] and (u_explore < epsilon or q[n, o, a] == best):
             if kth == 0:
                 return a
             kth -= 1
@@ -152,7 +153,10 @@ def _blend_sorted(q: Table, received: Bool, payload: F, w_self: float, alpha2: f
     order = np.empty(n_agents, np.int64)
     m = 0
     for s in range(n_agents):
-        if not received[s].any():
+        heard = False  # by anyone (a loop: received[s].any() makes a view, a reference count)
+        for r in range(n_agents):
+            heard |= received[s, r]
+        if not heard:
             continue
         key = (int(payload[s, 0]), int(payload[s, 1]))
         j = m  # insertion sort, stable: equal entries stay in sender order

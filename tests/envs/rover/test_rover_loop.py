@@ -58,7 +58,7 @@ def test_rows_and_keys_are_the_tile_index_and_the_observation(crater: RoverScena
     coder = position_coder(crater)
     assert n_observations(crater) == coder.n_rows == 1024
     moved = StepOut(np.zeros(n), np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool),
-                    np.zeros(n, bool))
+                    np.zeros(n, bool), np.zeros(n, np.int64))
     for _ in range(5):
         observe(spec, s, 0, obs, keys)
         vec = ref.observe()[0]
