@@ -264,7 +264,7 @@ def _share_inline_memo() -> bool:
     code = compile(textwrap.dedent(source.replace(old, new)), inline_closurecall.__file__, "exec")
     exec(code, vars(inline_closurecall), namespace)  # numba's own function, one line changed
     namespace["inline_ir"]._dcbrl_shared_memo = True
-    worker.inline_ir = namespace["inline_ir"]
+    worker.inline_ir = namespace["inline_ir"]  # type: ignore[method-assign]
     return True
 
 
@@ -353,26 +353,26 @@ class BorrowingLower(lowering.Lower):
     packed into a tuple, stored in a container, bound again under a rebound name."""
 
     def pre_lower(self) -> None:
-        super().pre_lower()
+        super().pre_lower()  # type: ignore[no-untyped-call]
         self._borrowed = borrowed_names(self.func_ir, self.fndesc.typemap)
         self._uncounted = False
 
     def incref(self, typ: Any, val: Any) -> None:
         if not self._uncounted:
-            super().incref(typ, val)
+            super().incref(typ, val)  # type: ignore[no-untyped-call]
 
     def decref(self, typ: Any, val: Any) -> None:
         if not self._uncounted:
-            super().decref(typ, val)
+            super().decref(typ, val)  # type: ignore[no-untyped-call]
 
     def lower_assign(self, ty: Any, inst: Any) -> Any:
         if inst.target.name not in self._borrowed:
-            return super().lower_assign(ty, inst)
+            return super().lower_assign(ty, inst)  # type: ignore[no-untyped-call]
         nrt = self.context.nrt  # the field read's or the view's own count happens in there
         self._uncounted = True
         nrt.incref = lambda *args: None
         try:
-            return super().lower_assign(ty, inst)
+            return super().lower_assign(ty, inst)  # type: ignore[no-untyped-call]
         finally:
             del nrt.incref
             self._uncounted = False
@@ -380,13 +380,13 @@ class BorrowingLower(lowering.Lower):
     def storevar(self, value: Any, name: str, argidx: int | None = None) -> None:
         self._uncounted = name in self._borrowed  # no release of a borrowed old value
         try:
-            super().storevar(value, name, argidx)
+            super().storevar(value, name, argidx)  # type: ignore[no-untyped-call]
         finally:
             self._uncounted = False
 
     def delvar(self, name: str) -> None:
         if name not in self._borrowed:
-            super().delvar(name)
+            super().delvar(name)  # type: ignore[no-untyped-call]
 
 
 @register_pass(mutates_CFG=True, analysis_only=False)  # type: ignore[no-untyped-call]
