@@ -131,3 +131,22 @@ def test_report_of_a_store_with_wrongly_typed_json_exits_2(
     assert main(["report", str(out)]) == 2
     err = capsys.readouterr().err
     assert "meta scenario is not a JSON object" in err and "Traceback" not in err
+
+
+def test_the_console_script_returns_mains_exit_status(tmp_path: Path) -> None:
+    """``dcbrl`` (pyproject's script, `entry`) exits with `main`'s status and message, then
+    leaves the objects it made out of the last collection (gc.freeze)."""
+    import subprocess
+    import sys
+    import tomllib
+
+    scripts = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
+    assert scripts["project"]["scripts"]["dcbrl"] == "dcbrl.cli:entry"
+    code = ("import gc, sys; from dcbrl.cli import entry; "
+            f"sys.argv = ['dcbrl', 'run', {str(tmp_path / 'missing.toml')!r}]; "
+            "status = entry(); print(status, gc.get_freeze_count() > 0); sys.exit(status)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 2
+    assert done.stdout.split() == ["2", "True"]
+    assert "dcbrl: error:" in done.stderr and "missing.toml" in done.stderr
+    assert "Traceback" not in done.stderr

@@ -83,3 +83,13 @@ def test_channel_faults_change_the_run(algorithm: str) -> None:
     """A faulty channel is not a no-op: drop and delay change what the team learns."""
     perfect, faulty = run(algorithm, "perfect", (3, 7)), run(algorithm, "faulty", (3, 7))
     assert not all(same_records(perfect.world(b), faulty.world(b)) for b in range(2))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 7, 2**40 + 3, 2**63 - 1])
+def test_each_purpose_is_the_seeds_spawned_child(seed: int) -> None:
+    """world_generators(seed, purpose) draws what the k-th of ``SeedSequence(seed).spawn(5)``
+    draws (DESIGN.md, "Randomness"): the streams of stored runs stay as they were."""
+    for k, purpose in enumerate(PURPOSES):
+        child = np.random.SeedSequence(seed).spawn(len(PURPOSES))[k]
+        expected = np.random.default_rng(child).random(64)
+        assert (world_generators([seed], purpose)[0].random(64) == expected).all()

@@ -8,6 +8,7 @@ status 2, without a traceback and without touching what is stored.
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -463,5 +464,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         os._exit(0)
 
 
+def entry() -> int:
+    """The ``dcbrl`` console script: `main` on the process's arguments, then a quick exit.
+
+    The interpreter's last garbage collection at exit walks every object numba's compiler and
+    the kernels' cache made (about half a second after a run); `gc.freeze` moves them out of
+    its reach. Everything dcbrl writes is closed before `main` returns, and objects freed by
+    their reference counts still are; only the walk for cycles is skipped."""
+    code = main()
+    gc.freeze()
+    return code
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())

@@ -19,9 +19,12 @@ PURPOSES = ("learner", "channel", "evaluation", "faults", "env")
 
 
 def world_generators(seeds: Sequence[int], purpose: str) -> list[np.random.Generator]:
-    """One Generator per seed for `purpose`, independent across purposes [ours]."""
+    """One Generator per seed for `purpose`, independent across purposes [ours]: the k-th child
+    of ``SeedSequence(seed)`` (k = the purpose's index), made directly as the sequence with
+    spawn key (k,), which is what ``SeedSequence(seed).spawn(len(PURPOSES))[k]`` returns,
+    without making its siblings (a third of the time)."""
     k = PURPOSES.index(purpose)
-    return [np.random.default_rng(np.random.SeedSequence(s).spawn(len(PURPOSES))[k]) for s in seeds]
+    return [np.random.default_rng(np.random.SeedSequence(s, spawn_key=(k,))) for s in seeds]
 
 
 class UniformStream:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import sqlite3
 from collections.abc import Callable
 from pathlib import Path
@@ -72,6 +73,17 @@ def test_report_writes_the_figures_and_markdown(store_factory: StoreFactory) -> 
         assert w > 1000 and h > 400  # three panels side by side at ~150 dpi
     assert (out / "figure2.svg").read_text().lstrip().startswith(("<?xml", "<svg"))
     assert not (out / "sweep.png").exists()
+
+
+def test_figure2_svg_keeps_its_text_as_text(paper_dir: Path) -> None:
+    """In the SVG only the dense curves are pixels: every tick label, axis label and title is
+    an SVG text element (the rasterised part once swallowed the axes' ticks and labels)."""
+    svg = (paper_dir / "figure2.svg").read_text()
+    texts = {m.group(1).strip() for m in re.finditer(r"<text[^>]*>([^<]*)</text>", svg)}
+    assert {"episode", "success rate (%)", "team return (sum over agents)"} <= texts
+    assert any(t.startswith("(a) Average team reward") for t in texts)
+    assert {"0", "20", "40", "60", "80", "100"} <= texts  # (c)'s and (d)'s y tick labels
+    assert svg.count("<image") == 4  # one image per curve panel: (a), (b), (d), (e)
 
 
 def test_report_shows_the_success_rates_computed_from_the_store(paper_dir: Path) -> None:

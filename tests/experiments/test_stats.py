@@ -67,6 +67,28 @@ def test_bootstrap_band_is_the_pointwise_mean_with_a_band_around_it() -> None:
     assert (low[0], high[0]) == pytest.approx((col.low, col.high), abs=0.15)
 
 
+def test_bootstrap_band_is_numpys_quantile_of_the_resample_means_at_each_episode() -> None:
+    """Against the definition, episode by episode: the resample means of the finite seeds
+    (counts from `stats._draws`) and numpy's linear quantiles of them."""
+    rng = np.random.default_rng(5)
+    curves = rng.normal(size=(9, 30))
+    curves[rng.random(curves.shape) < 0.2] = np.nan
+    curves[:, 4] = np.nan
+    curves[:8, 6] = np.nan  # one seed left: resamples that miss it are ignored
+    counts = stats._draws(9, 300, 11)
+    _, low, high = stats.bootstrap_band(curves, resamples=300, seed=11)
+    for e in range(30):
+        col = curves[:, e]
+        ok = np.isfinite(col)
+        if not ok.any():
+            assert math.isnan(low[e]) and math.isnan(high[e])
+            continue
+        den = counts @ ok.astype(float)
+        means = (counts @ np.where(ok, col, 0.0))[den > 0] / den[den > 0]
+        expected = np.quantile(means, [0.025, 0.975])
+        assert (low[e], high[e]) == pytest.approx(tuple(expected), rel=1e-12, abs=1e-12)
+
+
 # ---- smoothing -------------------------------------------------------------------------------
 
 

@@ -352,14 +352,15 @@ def train(
     rec = EpisodeRecords.empty(n_worlds, n_episodes)
     schedule = evaluation or EvalSchedule(every=0)
     evals = EvalRecords.empty(n_worlds, schedule.count(n_episodes))
-    eval_rngs = world_generators(seeds, "evaluation")
     p_eval = learner.kernel_params._replace(epsilon=0.0, epsilon_min=0.0, p_cb=1.0)
     learner_rngs = learner.uniforms.generators  # the "learner" streams
-    # the channel's streams are drawn only with drop > 0 (the kernel's argument otherwise idle)
+    # a stream that is never drawn is not made (the kernel's argument then idle): the channel's
+    # only with drop > 0, the evaluation's only with evaluations, the faults' only with faults
     channel_rngs = world_generators(seeds, "channel") if cfg.drop > 0 else learner_rngs
+    eval_rngs = world_generators(seeds, "evaluation") if schedule.every > 0 else learner_rngs
     peers = scope_peers(share_targets(env, learner.params.share_scope), n_agents)  # SPEC 6.5
     table = fault_table(n_agents, faults)
-    fault_rngs = world_generators(seeds, "faults")
+    fault_rngs = world_generators(seeds, "faults") if faults else learner_rngs
     # the world's own draws (rover slip); the grid draws none, so its argument stays idle
     env_rngs = world_generators(seeds, "env") if isinstance(env, RoverSpec) else learner_rngs
     width = channel_width(scenario)

@@ -17,7 +17,10 @@ from typing import Any
 import matplotlib
 import numpy as np
 from matplotlib import pyplot as plt
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from numpy.typing import NDArray
+from PIL import Image
+from PIL.PngImagePlugin import PngInfo
 
 from dcbrl.experiments import stats
 from dcbrl.learners.params import LABELS
@@ -119,22 +122,54 @@ def _fmt_value(v: Scalar) -> str:
     return json.dumps(v) if isinstance(v, str | bool) or v is None else f"{v:g}"
 
 
+#: Settings of every figure's drawing: glyphs rasterised from their outlines, not hinted to the
+#: pixel grid (a quarter of the PNG's drawing time, which is mostly text; at DPI the difference
+#: is a fraction of a pixel).
+DRAW: Any = {"text.hinting": "no_hinting"}
+
+
 def save_figure(fig: Any, out_dir: Path, stem: str) -> list[Path]:
     """Write `fig` as ``stem.png`` (DPI) and ``stem.svg`` into `out_dir`, then close it.
 
-    The layout (constrained, which keeps every label inside the figure) is computed once, for
-    the PNG, and kept for the SVG: laying out the text again costs as much as drawing. The
-    SVG's text is SVG text (``svg.fonttype = "none"``: the viewer's sans-serif font), not one
-    path per glyph, which took most of the SVG's time and size."""
+    The layout is computed once, by the PNG's draw (with `DRAW`), and kept for the SVG: the
+    layout engine (constrained, which keeps every label inside the figure) is switched off and
+    the axis labels pinned where that draw put them (`_freeze_labels`), since placing them
+    measures every tick label again. The PNG is RGB (the figure is opaque), zlib level 1 (a
+    third of the time of the default 6 for a somewhat larger file). The SVG's text is SVG
+    text (``svg.fonttype = "none"``: the viewer's sans-serif font), not one path per glyph,
+    which took most of the SVG's time and size."""
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [out_dir / f"{stem}.png", out_dir / f"{stem}.svg"]
-    # zlib level 1: a third of the time of the default 6 for a somewhat larger file
-    fig.savefig(paths[0], dpi=DPI, pil_kwargs={"compress_level": 1})
+    dpi = fig.get_dpi()
+    fig.set_dpi(DPI)
+    canvas: Any = FigureCanvasAgg(fig)
+    with matplotlib.rc_context(DRAW):
+        canvas.draw()
+    _freeze_labels(fig)  # while the transforms are the draw's (DPI)
+    info = PngInfo()
+    info.add_text("Software", f"Matplotlib version{matplotlib.__version__}, https://matplotlib.org/")
+    rgb = np.asarray(canvas.buffer_rgba())[..., :3]
+    Image.fromarray(rgb).save(paths[0], format="png", compress_level=1, dpi=(DPI, DPI),
+                              pnginfo=info)
+    fig.set_dpi(dpi)
     fig.set_layout_engine("none")
-    with matplotlib.rc_context({"svg.fonttype": "none"}):
+    with matplotlib.rc_context({**DRAW, "svg.fonttype": "none"}):
         fig.savefig(paths[1])
     plt.close(fig)
     return paths
+
+
+def _freeze_labels(fig: Any) -> None:
+    """Pin each axis label where the last draw put it (in axes coordinates, which do not
+    depend on the dpi), so that the next draw does not measure every tick label again to place
+    it beside them."""
+    for ax in fig.axes:
+        to_axes = ax.transAxes.inverted()
+        for axis in (ax.xaxis, ax.yaxis):
+            label = axis.label
+            if label.get_text():
+                x, y = to_axes.transform(label.get_transform().transform(label.get_position()))
+                axis.set_label_coords(x, y)
 
 
 def colors(n: int) -> list[Any]:
@@ -187,8 +222,11 @@ def band_episodes(n: int, breaks: Sequence[int] = (),
 
 
 #: Artists below this z-order are drawn as one image per axes in the SVG (`_raster`): the dense
-#: curves and bands, beneath the vector grid, phase lines, markers and text.
-RASTER_Z = 1.5
+#: curves and bands, beneath the vector grid, phase lines, markers and text. Matplotlib
+#: rasterises the artists at or below the threshold, and the axes' ticks, tick labels and grid
+#: lines sit at 1.5 (``axes.axisbelow = "line"``): at 1.5 they were pixels in the SVG too, drawn
+#: by Agg glyph by glyph (a third of the SVG's time).
+RASTER_Z = 1.4
 
 
 def _raster(ax: Any) -> None:
@@ -209,6 +247,12 @@ def _banded(ax: Any, x: NDArray[np.int_], curves: NDArray[np.float64], color: An
     at = band_episodes(curves.shape[1], breaks)
     _, lo, hi = stats.bootstrap_band(curves[:, at])
     ax.fill_between(x[at], lo, hi, color=color, alpha=0.2, linewidth=0, zorder=RASTER_Z - 0.4)
+
+
+#: Figure 2's axes: titles at a fixed height above each panel (matplotlib otherwise measures
+#: every axis's tick labels at each draw to clear an offset text: a tenth of the drawing), and
+#: tick labels without an offset ("+1e3"), so there is none to clear.
+FIXED_TITLES: Any = {"axes.titley": 1.0, "axes.formatter.useoffset": False}
 
 
 def figure2(
@@ -241,8 +285,9 @@ def figure2(
     gs = fig.add_gridspec(2, 3, width_ratios=[2.2, 2.2, max(1.2, 0.35 * len(groups))],
                           left=0.045, right=0.99, top=0.9, bottom=0.075 + 0.022 * legend_rows,
                           wspace=0.2, hspace=0.32)
-    ax_r, ax_s, ax_b = (fig.add_subplot(gs[0, i]) for i in range(3))
-    ax_g, ax_h = fig.add_subplot(gs[1, 0]), fig.add_subplot(gs[1, 1])
+    with matplotlib.rc_context(FIXED_TITLES):
+        ax_r, ax_s, ax_b = (fig.add_subplot(gs[0, i]) for i in range(3))
+        ax_g, ax_h = fig.add_subplot(gs[1, 0]), fig.add_subplot(gs[1, 1])
     counts = [name for name in stats.EXTRA_COUNTS
               if any(name in r.arrays for g in groups for r in g.runs)]
 

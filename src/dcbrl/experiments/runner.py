@@ -9,11 +9,14 @@ Each finished job is written in one transaction by this process, then the report
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import importlib
 import json
 import subprocess
 import sys
 import tempfile
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,7 +28,6 @@ from dcbrl.experiments.backends import Backend, InProcessBackend, chunks, make_b
 from dcbrl.experiments.config import ConfigError, ExperimentConfig, Plan, Run, plan
 from dcbrl.experiments.faults import fault_triples
 from dcbrl.experiments.jobs import Job, JobResult
-from dcbrl.experiments.report import build_report
 from dcbrl.experiments.store import ResultsStore, RunRow, dump_json
 from dcbrl.experiments.teams import team_saver
 from dcbrl.learners.io import package_version
@@ -196,6 +198,17 @@ def run_plan(
         store.close()
 
 
+#: The report's module; imported when a run needs it (numpy's and matplotlib's plotting: about
+#: 1 s), on a thread of its own while the jobs train (`run_experiment`).
+REPORT = "dcbrl.experiments.report"
+
+
+def build_report(out_dir: Path) -> list[Path]:
+    """`dcbrl.experiments.report.build_report(out_dir)`: the report and figures of the folder."""
+    report: Any = importlib.import_module(REPORT)
+    return report.build_report(out_dir)  # type: ignore[no-any-return]
+
+
 def run_experiment(
     config: ExperimentConfig,
     out_dir: Path,
@@ -214,8 +227,18 @@ def run_experiment(
     backend = make_backend(execution.backend, execution.workers, execution.address)
     store = open_store(the_plan, out_dir)  # checks the folder and the store before training
     store.close()
+    # the report's imports overlap the training: the kernels release the GIL (a failed import
+    # is raised again, with its traceback, by build_report's own import)
+    threading.Thread(target=_import_quietly, args=(REPORT,), daemon=True,
+                     name="dcbrl-import-report").start()
     summary = run_plan(
         the_plan, out_dir, backend, chunk=execution.chunk,
         show_progress=execution.show_progress, on_team=team_saver(the_plan, out_dir),
     )
     return Outcome(out_dir, summary, build_report(out_dir))
+
+
+def _import_quietly(module: str) -> None:
+    """Import `module` ahead of its use; an error is left to the import that needs it."""
+    with contextlib.suppress(Exception):
+        importlib.import_module(module)

@@ -261,35 +261,35 @@ def bootstrap_mean(
     return Interval(mean, float(lo), float(hi), n)
 
 
-def _column_quantiles(a: FloatArray, q: Sequence[float]) -> list[FloatArray]:
-    """Linear-interpolation quantiles of each column of `a`, ignoring NaN (NaN if all are).
+def _row_quantiles(a: FloatArray, q: Sequence[float]) -> list[FloatArray]:
+    """Linear-interpolation quantiles of each row of `a`, ignoring NaN (NaN if all are).
 
     The same definition as ``numpy.quantile(method="linear")`` on the finite values of each
-    column, vectorised (``numpy.nanquantile`` loops over columns in Python). Columns without NaN
-    (most) need only the order statistics next to each quantile: a partition, not a sort.
+    row, vectorised (``numpy.nanquantile`` loops in Python). Rows without NaN (most) need only
+    the order statistics next to each quantile: a partition along contiguous memory, not a sort.
     """
-    at = np.ascontiguousarray(a.T)  # one column per row: partitions along contiguous memory
-    k = np.isfinite(at).sum(axis=1)
-    out = [np.full(a.shape[1], np.nan) for _ in q]
-    full = k == a.shape[0]
+    width = a.shape[1]
+    k = np.isfinite(a).sum(axis=1)
+    out = [np.full(a.shape[0], np.nan) for _ in q]
+    full = k == width
     if full.any():
-        top = a.shape[0] - 1
+        top = width - 1
         ranks = [(level * top, int(np.floor(level * top))) for level in q]
         kth = sorted({r for _, below in ranks for r in (below, min(below + 1, top))})
-        part = np.partition(at if full.all() else at[full], kth, axis=1)
+        part = np.partition(a if full.all() else a[full], kth, axis=1)
         for o, (pos, below) in zip(out, ranks, strict=True):
             lo, hi = part[:, below], part[:, min(below + 1, top)]
             o[full] = lo + (pos - below) * (hi - lo)
     rest = ~full
     if rest.any():
-        sub, ks = a[:, rest], k[rest]
-        srt = np.sort(sub, axis=0)  # NaN sort last
+        sub, ks = a[rest], k[rest]
+        srt = np.sort(sub, axis=1)  # NaN sort last
         for o, level in zip(out, q, strict=True):
             pos = level * np.maximum(ks - 1, 0)
             below = np.floor(pos).astype(int)
             above = np.minimum(below + 1, np.maximum(ks - 1, 0))
-            lo = np.take_along_axis(srt, below[None, :], axis=0)[0]
-            hi = np.take_along_axis(srt, above[None, :], axis=0)[0]
+            lo = np.take_along_axis(srt, below[:, None], axis=1)[:, 0]
+            hi = np.take_along_axis(srt, above[:, None], axis=1)[:, 0]
             o[rest] = np.where(ks > 0, lo + (pos - below) * (hi - lo), np.nan)
     return out
 
@@ -317,19 +317,21 @@ def bootstrap_band(
     low, high = mean.copy(), mean.copy()
     if n_seeds < 2:
         return mean, low, high
-    weights = _draws(n_seeds, resamples, seed)
+    # [seeds, resamples]: the draw counts, so that each episode's resample means come out as
+    # one contiguous row of (values [episodes, seeds] @ counts)
+    weights = _draws(n_seeds, resamples, seed).T
     q = [(1 - level) / 2, (1 + level) / 2]
     step = max(1, _BLOCK // resamples)
     for start in range(0, n_ep, step):
         sl = slice(start, start + step)
-        num = weights @ vals[:, sl]
+        num = vals[:, sl].T @ weights  # [episodes, resamples]
         if finite[:, sl].all():  # every resample draws n_seeds values: den == n_seeds
             boot = num / float(n_seeds)
         else:
-            den = weights @ finite[:, sl].astype(np.float64)
+            den = finite[:, sl].T.astype(np.float64) @ weights
             with np.errstate(invalid="ignore", divide="ignore"):
                 boot = np.where(den > 0, num / np.maximum(den, 1.0), np.nan)
-        lo, hi = _column_quantiles(boot, q)
+        lo, hi = _row_quantiles(boot, q)
         low[sl], high[sl] = lo, hi
     return mean, low, high
 
