@@ -37,6 +37,25 @@ def test_same_records_for_every_chunk_size_and_worker_count(tmp_path: Path) -> N
     assert a == episodes_table(tmp_path / "b") == episodes_table(tmp_path / "c")
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_on_running_is_called_once_when_episodes_come_in(tmp_path: Path, workers: int) -> None:
+    """run_plan's on_running hook (the report's imports start there) fires once, in the
+    calling thread, after the first episodes; never when nothing is left to train."""
+    import threading
+
+    calls: list[str] = []
+    p = small_plan()
+
+    def hook() -> None:
+        calls.append(threading.current_thread().name)
+
+    run_plan(p, tmp_path, make_backend("local", workers), chunk=1, show_progress=False,
+             on_running=hook)
+    assert calls == [threading.current_thread().name]
+    run_plan(p, tmp_path, make_backend("local", workers), show_progress=False, on_running=hook)
+    assert len(calls) == 1  # every run stored: no job, no call
+
+
 def test_resume_skips_finished_runs(tmp_path: Path) -> None:
     p = small_plan()
     s1 = run_plan(p, tmp_path, show_progress=False)

@@ -152,8 +152,12 @@ def run_plan(
     chunk: int | None = None,
     show_progress: bool = True,
     on_team: Callable[[Job, int, JobResult], None] | None = None,
+    on_running: Callable[[], None] | None = None,
 ) -> RunSummary:
-    """Run what the folder's store lacks of `plan`; returns what was skipped, stored, failed."""
+    """Run what the folder's store lacks of `plan`; returns what was skipped, stored, failed.
+
+    `on_running` is called once, in this thread, when the first episodes are reported: the
+    kernels are then loaded and running (the GIL free)."""
     store = open_store(plan, out_dir)
     try:
         done = store.finished()
@@ -189,8 +193,15 @@ def run_plan(
                 for seed in result.teams:
                     on_team(job, seed, result)
 
+        def progress(n: int) -> None:
+            nonlocal on_running
+            bar.update(n)
+            if on_running is not None and n > 0:
+                call, on_running = on_running, None
+                call()
+
         try:
-            (backend or InProcessBackend()).run(jobs, on_result, bar.update)
+            (backend or InProcessBackend()).run(jobs, on_result, progress)
         finally:
             bar.close()
         return summary
@@ -227,13 +238,15 @@ def run_experiment(
     backend = make_backend(execution.backend, execution.workers, execution.address)
     store = open_store(the_plan, out_dir)  # checks the folder and the store before training
     store.close()
-    # the report's imports overlap the training: the kernels release the GIL (a failed import
-    # is raised again, with its traceback, by build_report's own import)
-    threading.Thread(target=_import_quietly, args=(REPORT,), daemon=True,
-                     name="dcbrl-import-report").start()
+    # the report's imports overlap the training, once the kernels are loaded (loading them is
+    # Python's work too) and release the GIL; a failed import is raised again, with its
+    # traceback, by build_report's own import
+    importing = threading.Thread(target=_import_quietly, args=(REPORT,), daemon=True,
+                                 name="dcbrl-import-report")
     summary = run_plan(
         the_plan, out_dir, backend, chunk=execution.chunk,
         show_progress=execution.show_progress, on_team=team_saver(the_plan, out_dir),
+        on_running=importing.start,
     )
     return Outcome(out_dir, summary, build_report(out_dir))
 
