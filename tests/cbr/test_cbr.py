@@ -9,7 +9,16 @@ from collections.abc import Sequence
 import numpy as np
 import pytest
 
-from dcbrl.cbr.case_base import CaseBase, CaseStores, empty_stores, size
+from dcbrl.cbr.case_base import (
+    INSERTION_MAX,
+    CaseBase,
+    CaseStores,
+    Touched,
+    empty_stores,
+    size,
+    touch,
+    touched_slots,
+)
 from dcbrl.cbr.cycle import TrustRules, end_episode
 from dcbrl.cbr.retain import adopt_case, forget_case
 from dcbrl.cbr.retrieve import retrieve_case
@@ -227,3 +236,23 @@ def test_touched_list_gives_the_full_scans_result() -> None:
         assert listed.touched is not None
         assert listed.touched.filled.sum() == 0 and not listed.touched.listed.any()
     assert scanned.cb.present.sum() > 5  # the episodes did build a CB
+
+
+@pytest.mark.parametrize("k", [0, 1, 2, 7, INSERTION_MAX, INSERTION_MAX + 1, 150])
+def test_touched_slots_come_sorted_and_the_list_emptied(k: int) -> None:
+    """Whatever order the episode touched them in, agent n's slots come back in increasing
+    order (by insertion up to INSERTION_MAX, then by quicksort), the list empty, the other
+    agent's list untouched."""
+    rng = np.random.default_rng(k)
+    n_slots = 200
+    touched = Touched(np.zeros((2, n_slots), np.int32), np.zeros(2, np.int64),
+                      np.zeros((2, n_slots), np.bool_))
+    order = rng.permutation(n_slots)[:k]
+    for o in [*order, *order[: k // 2]]:  # touched again: listed once
+        touch(touched, 1, int(o))
+    touch(touched, 0, 5)
+    out = touched_slots(touched, 1, n_slots)
+    assert out.dtype == np.int64 and list(out) == sorted(int(o) for o in order)
+    assert touched.filled[1] == 0 and not touched.listed[1].any()
+    assert touched.filled[0] == 1 and touched.listed[0, 5]
+    assert list(touched_slots(None, 0, 4)) == [0, 1, 2, 3]

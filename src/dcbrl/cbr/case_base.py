@@ -96,6 +96,12 @@ def touch(touched: Touched | None, n: int, o: int) -> None:
         touched.filled[n] += 1
 
 
+#: Up to this many touched slots an episode's list is sorted by insertion, above by numba's
+#: quicksort, which costs about 0.9 us even for 7 slots (measured: most of DCBRL's end of episode
+#: on the paper preset, where an agent touches 5-15 slots).
+INSERTION_MAX = 32
+
+
 @jit
 def touched_slots(touched: Touched | None, n: int, n_slots: int) -> NDArray[np.int64]:
     """Agent n's touched slots in increasing order (the order a full scan visits them), and the
@@ -103,7 +109,16 @@ def touched_slots(touched: Touched | None, n: int, n_slots: int) -> NDArray[np.i
     if touched is None:
         return np.arange(n_slots)
     k = touched.filled[n]
-    out = np.sort(touched.slots[n, :k]).astype(np.int64)
+    out = touched.slots[n, :k].astype(np.int64)
+    if k > INSERTION_MAX:
+        out.sort()
+    else:
+        for i in range(1, k):  # insertion sort (the slots are distinct)
+            v, j = out[i], i - 1
+            while j >= 0 and out[j] > v:
+                out[j + 1] = out[j]
+                j -= 1
+            out[j + 1] = v
     for i in range(k):
         touched.listed[n, out[i]] = False
     touched.filled[n] = 0

@@ -31,7 +31,8 @@ def act_cases(p: LearnParams, team: TeamState, obs: I, acting: Bool, u: F, epsil
     With safety on (SPEC 6.3) a case whose action buf.allowed masks is not reused (the solver
     acts), and the solver chooses among the allowed moves; buf.interventions counts the choices
     the mask changed."""
-    # the arrays as locals: reading a NamedTuple's array field in a loop costs a reference count
+    # short names for the loop (fields of the borrowed arguments: no reference count is taken,
+    # `dcbrl._jit.BorrowingLower`)
     cb, used, tcb, touched = team.cases.cb, team.cases.used, team.cases.tcb, team.cases.touched
     action = cb.action
     q, actions, reused, message = team.q, buf.actions, buf.reused, buf.message
