@@ -3,13 +3,16 @@
 The figures take `GroupData` (the runs of one algorithm and variant, one per seed, as arrays read
 from the results store) and compute every plotted number with `dcbrl.experiments.stats`, so a
 figure shows exactly what the report tabulates. Matplotlib runs with the Agg backend (no
-display needed); each figure is saved as PNG (150 dpi) and SVG.
+display needed); each figure is saved as PNG (150 dpi) and SVG, drawn side by side.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping, Sequence
+import multiprocessing as mp
+import sys
+import warnings
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -126,50 +129,98 @@ def _fmt_value(v: Scalar) -> str:
 #: pixel grid (a quarter of the PNG's drawing time, which is mostly text; at DPI the difference
 #: is a fraction of a pixel).
 DRAW: Any = {"text.hinting": "no_hinting"}
+#: The SVG's own settings: its text as SVG text (the viewer's sans-serif font), not one path per
+#: glyph (which took most of its time and size), and ids hashed with a fixed salt so that the
+#: same figure gives the same file (matplotlib's default salt is random per process).
+SVG: Any = {"svg.fonttype": "none", "svg.hashsalt": "dcbrl"}
+#: Draw the SVG in a forked child while this process draws the PNG (Linux: fork is cheap and
+#: copies the finished figure; elsewhere, under Ray, or if the child cannot be started or fails,
+#: the SVG is drawn here after the PNG). The files are the same bytes either way
+#: (tests/experiments/test_plots.py). Figure 2 of the paper run: 2.37 -> 1.80 s (medians of 8
+#: alternated calls on two cores).
+FORK_SVG = sys.platform.startswith("linux")
+#: How long the PNG's process waits for the SVG's child before drawing the SVG itself.
+FORK_TIMEOUT_S = 60.0
 
 
 def save_figure(fig: Any, out_dir: Path, stem: str) -> list[Path]:
     """Write `fig` as ``stem.png`` (DPI) and ``stem.svg`` into `out_dir`, then close it.
 
-    The layout is computed once, by the PNG's draw (with `DRAW`), and kept for the SVG: the
-    layout engine (constrained, which keeps every label inside the figure) is switched off and
-    the axis labels pinned where that draw put them (`_freeze_labels`), since placing them
-    measures every tick label again. The PNG is RGB (the figure is opaque), zlib level 1 (a
-    third of the time of the default 6 for a somewhat larger file). The SVG's text is SVG
-    text (``svg.fonttype = "none"``: the viewer's sans-serif font), not one path per glyph,
-    which took most of the SVG's time and size."""
+    The two drawings are independent, so on two cores they run side by side (`FORK_SVG`): the
+    SVG in a forked child, the PNG here, then this process waits for the child. The PNG is RGB
+    (the figure is opaque), zlib level 1 (a third of the time of the default 6 for a somewhat
+    larger file), from the canvas's own buffer. Neither file has a date in it (`SVG`, the PNG
+    has none), so the same figure writes the same bytes."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = [out_dir / f"{stem}.png", out_dir / f"{stem}.svg"]
+    png, svg = out_dir / f"{stem}.png", out_dir / f"{stem}.svg"
+    child = _start_child(_write_svg, fig, svg) if FORK_SVG and _may_fork() else None
+    _write_png(fig, png)
+    if not _joined(child):
+        _write_svg(fig, svg)
+    plt.close(fig)
+    return [png, svg]
+
+
+def _write_png(fig: Any, path: Path) -> None:
+    """Draw `fig` at DPI with `DRAW` and write it as an RGB PNG (PIL, zlib level 1)."""
     dpi = fig.get_dpi()
     fig.set_dpi(DPI)
     canvas: Any = FigureCanvasAgg(fig)
     with matplotlib.rc_context(DRAW):
         canvas.draw()
-    _freeze_labels(fig)  # while the transforms are the draw's (DPI)
     info = PngInfo()
     info.add_text("Software", f"Matplotlib version{matplotlib.__version__}, https://matplotlib.org/")
     rgb = np.asarray(canvas.buffer_rgba())[..., :3]
-    Image.fromarray(rgb).save(paths[0], format="png", compress_level=1, dpi=(DPI, DPI),
+    Image.fromarray(rgb).save(path, format="png", compress_level=1, dpi=(DPI, DPI),
                               pnginfo=info)
     fig.set_dpi(dpi)
-    fig.set_layout_engine("none")
-    with matplotlib.rc_context({**DRAW, "svg.fonttype": "none"}):
-        fig.savefig(paths[1])
-    plt.close(fig)
-    return paths
 
 
-def _freeze_labels(fig: Any) -> None:
-    """Pin each axis label where the last draw put it (in axes coordinates, which do not
-    depend on the dpi), so that the next draw does not measure every tick label again to place
-    it beside them."""
-    for ax in fig.axes:
-        to_axes = ax.transAxes.inverted()
-        for axis in (ax.xaxis, ax.yaxis):
-            label = axis.label
-            if label.get_text():
-                x, y = to_axes.transform(label.get_transform().transform(label.get_position()))
-                axis.set_label_coords(x, y)
+def _write_svg(fig: Any, path: Path) -> None:
+    """Write `fig` as SVG (`DRAW`, `SVG`; no date in its metadata)."""
+    with matplotlib.rc_context({**DRAW, **SVG}):
+        fig.savefig(path, format="svg", metadata={"Date": None})
+
+
+def _may_fork() -> bool:
+    """False where a fork would copy threads that a child may trip over: a Ray driver or worker
+    (its gRPC threads); numba's and the thread pool's threads are idle when figures are drawn."""
+    ray: Any = sys.modules.get("ray")
+    return not (ray is not None and getattr(ray, "is_initialized", lambda: False)())
+
+
+def _start_child(target: Callable[..., None], *args: Any) -> Any:
+    """`target(*args)` in a forked child process, or None if one cannot be started here (no
+    fork, or this process may not have children, as in a daemonic pool worker)."""
+    try:
+        ctx = mp.get_context("fork")
+        child = ctx.Process(target=_child_main, args=(target, *args), daemon=True)
+        with warnings.catch_warnings():  # Python >= 3.12 warns of forking with threads; the
+            warnings.simplefilter("ignore", DeprecationWarning)  # child only draws and writes
+            child.start()
+    except (ValueError, AssertionError, OSError):
+        return None
+    return child
+
+
+def _child_main(target: Callable[..., None], *args: Any) -> None:
+    """A forked child's work: `target(*args)`; a failure is its exit status 1 (no traceback:
+    the parent then does the work itself)."""
+    try:
+        target(*args)
+    except Exception:
+        raise SystemExit(1) from None
+
+
+def _joined(child: Any) -> bool:
+    """Whether `child` (from `_start_child`, or None) finished its work within FORK_TIMEOUT_S."""
+    if child is None:
+        return False
+    child.join(FORK_TIMEOUT_S)
+    if child.is_alive():
+        child.kill()
+        child.join()
+    return bool(child.exitcode == 0)
 
 
 def colors(n: int) -> list[Any]:

@@ -1,0 +1,97 @@
+"""`dcbrl.experiments.plots.save_figure`: the PNG and SVG, drawn side by side or one after the
+other, are the same bytes; a failed child leaves the SVG to this process."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+
+from dcbrl.experiments import plots
+
+
+def _figure(layout: str | None) -> Any:
+    """A small figure with a rasterised dense curve, text and a constrained layout (or none)."""
+    fig, ax = plt.subplots(figsize=(4, 3), layout=layout)
+    x = np.linspace(0, 10, 2000)
+    ax.plot(x, np.sin(x), zorder=plots.RASTER_Z - 0.2)
+    ax.fill_between(x, np.sin(x) - 0.2, np.sin(x) + 0.2, alpha=0.2, zorder=plots.RASTER_Z - 0.4)
+    plots._raster(ax)
+    ax.set_xlabel("episode")
+    ax.set_title("a title")
+    return fig
+
+
+def _files(out: Path, stem: str) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(out.glob(f"{stem}.*"))}
+
+
+@pytest.mark.parametrize("layout", [None, "constrained"])
+def test_side_by_side_and_in_turn_write_the_same_bytes(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, layout: str | None) -> None:
+    written: dict[str, dict[str, bytes]] = {}
+    for fork in (True, False, True):
+        monkeypatch.setattr(plots, "FORK_SVG", fork)
+        out = tmp_path / f"fork-{fork}-{len(written)}"
+        paths = plots.save_figure(_figure(layout), out, "fig")
+        assert [p.name for p in paths] == ["fig.png", "fig.svg"]
+        written[out.name] = _files(out, "fig")
+    first, *rest = written.values()
+    assert set(first) == {"fig.png", "fig.svg"}
+    assert first["fig.png"].startswith(b"\x89PNG")
+    svg = first["fig.svg"].decode()
+    assert "<dc:date>" not in svg and "<text" in svg and svg.count("<image") == 1
+    assert all(r == first for r in rest)
+
+
+def test_a_failed_child_leaves_the_svg_to_this_process(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    if not plots.FORK_SVG:
+        pytest.skip("the SVG is not drawn in a child on this platform")
+    parent = os.getpid()
+    drawn_here: list[Path] = []
+    write_svg = plots._write_svg
+
+    def failing_in_child(fig: Any, path: Path) -> None:
+        if os.getpid() != parent:
+            path.write_text("half an SVG")
+            raise RuntimeError("the child fails")
+        drawn_here.append(path)
+        write_svg(fig, path)
+
+    monkeypatch.setattr(plots, "_write_svg", failing_in_child)
+    plots.save_figure(_figure(None), tmp_path / "failed", "fig")
+    assert drawn_here == [tmp_path / "failed" / "fig.svg"]
+    monkeypatch.setattr(plots, "_write_svg", write_svg)
+    monkeypatch.setattr(plots, "FORK_SVG", False)
+    plots.save_figure(_figure(None), tmp_path / "in-turn", "fig")
+    assert _files(tmp_path / "failed", "fig") == _files(tmp_path / "in-turn", "fig")
+
+
+def test_no_child_where_one_cannot_be_started(monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse(*_: Any, **__: Any) -> Any:
+        raise ValueError("cannot find context for 'fork'")
+
+    monkeypatch.setattr(multiprocessing, "get_context", refuse)
+    assert plots._start_child(print) is None
+    assert plots._joined(None) is False
+
+
+def test_no_fork_under_ray(monkeypatch: pytest.MonkeyPatch) -> None:
+    class FakeRay:
+        initialized = False
+
+        def is_initialized(self) -> bool:
+            return self.initialized
+
+    ray = FakeRay()
+    monkeypatch.setitem(sys.modules, "ray", ray)
+    assert plots._may_fork()
+    ray.initialized = True
+    assert not plots._may_fork()
