@@ -150,3 +150,74 @@ def test_the_console_script_returns_mains_exit_status(tmp_path: Path) -> None:
     assert done.stdout.split() == ["2", "True"]
     assert "dcbrl: error:" in done.stderr and "missing.toml" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+def _run_python(code: str) -> list[str]:
+    """stdout of `code` in a fresh interpreter (one thread: where `ReportHelper` can start)."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    return done.stdout.split("\n")
+
+
+def _stored_run(tmp_path: Path) -> Path:
+    exp = tmp_path / "e.toml"
+    exp.write_text("seeds = 2\nepisodes = 30\nsave_teams = 0\n[algorithms.ma-ql]\n"
+                   "[algorithms.dcbrl]\n")
+    out = tmp_path / "out"
+    assert main(["run", str(exp), "--out", str(out), "--workers", "1", "--no-progress"]) == 0
+    return out
+
+
+HELPER = ("import sys; from pathlib import Path; from dcbrl.cli import ReportHelper; "
+          "h = ReportHelper.start(); assert h is not None; ")
+
+
+@pytest.mark.parametrize("helper_dies", [False, True])
+def test_the_report_helper_writes_what_this_process_would(
+        tmp_path: Path, helper_dies: bool) -> None:
+    """`ReportHelper` builds the report in its own process (this one never imports matplotlib)
+    with the same bytes as `build_report` here; if it dies, this process builds it."""
+    import shutil
+
+    from dcbrl.experiments.runner import build_report
+
+    out = _stored_run(tmp_path)
+    here = tmp_path / "here"
+    shutil.copytree(out, here)
+    build_report(here)
+    kill = "h.process.kill(); h.process.join(); " if helper_dies else ""
+    lines = _run_python(HELPER + kill + f"paths = h(Path({str(out)!r})); h.close(); "
+                        "print('matplotlib' in sys.modules); print(*[p.name for p in paths])")
+    assert lines[0] == str(helper_dies)
+    assert lines[1].split() == ["figure2.png", "figure2.svg", "report.md"]
+    for name in lines[1].split():
+        assert (out / name).read_bytes() == (here / name).read_bytes(), name
+
+
+def test_a_bad_folder_gives_the_report_helpers_caller_its_own_error(tmp_path: Path) -> None:
+    from dcbrl.experiments.runner import build_report
+
+    with pytest.raises(Exception) as here:
+        build_report(tmp_path)
+    lines = _run_python(HELPER + f"\ntry:\n    h(Path({str(tmp_path)!r}))\n"
+                        "except Exception as e:\n    print(type(e).__name__, e)\nh.close()")
+    assert lines[0] == f"{type(here.value).__name__} {here.value}"
+
+
+def test_no_report_helper_beside_other_threads() -> None:
+    """A fork copies only the calling thread, so with another thread running none is made."""
+    import threading
+
+    from dcbrl.cli import ReportHelper
+
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        assert ReportHelper.start() is None
+    finally:
+        stop.set()
+        other.join()

@@ -8,10 +8,11 @@ status 2, without a traceback and without touching what is stored.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
 import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -102,6 +103,87 @@ def _execution(args: argparse.Namespace) -> Any:
                      chunk=args.chunk, show_progress=not args.no_progress)
 
 
+class ReportHelper:
+    """`build_report` in a helper process forked before this one imports the kernels.
+
+    The helper imports the report's modules (matplotlib, the figures', the learners' labels:
+    1-2 s) on the second core while this process imports, loads the kernels (one core) and
+    trains; then it reads the store and draws. Only on Linux and only from a process without
+    other threads (a fork copies the calling thread alone): `start` returns None otherwise and
+    the report is built in this process, as it is whenever the helper fails (so that a bad
+    store's error is this process's own, with its traceback)."""
+
+    def __init__(self, process: Any, conn: Any) -> None:
+        self.process, self.conn = process, conn
+
+    @classmethod
+    def start(cls) -> ReportHelper | None:
+        import threading
+
+        if not sys.platform.startswith("linux") or threading.active_count() > 1:
+            return None
+        import multiprocessing as mp
+
+        try:
+            ctx = mp.get_context("fork")
+            conn, child_conn = ctx.Pipe()
+            # not a daemon: the helper forks a child of its own for the SVG (plots.save_figure)
+            process = ctx.Process(target=_report_helper_main, args=(child_conn,),
+                                  name="dcbrl-report")
+            process.start()
+        except (ValueError, AssertionError, OSError):
+            return None
+        child_conn.close()
+        return cls(process, conn)
+
+    def __call__(self, out_dir: Path) -> list[Path]:
+        """The report of `out_dir`, built by the helper (here if the helper fails)."""
+        try:
+            self.conn.send(str(out_dir))
+            status, paths = self.conn.recv()
+        except (EOFError, OSError):
+            status, paths = "failed", []
+        if status == "done":
+            return [Path(p) for p in paths]
+        return _build_report(out_dir)
+
+    def close(self) -> None:
+        """Stop the helper (it holds nothing open but its end of the pipe)."""
+        self.conn.close()
+        self.process.kill()
+        self.process.join()
+
+
+def _report_helper_main(conn: Any) -> None:
+    """The helper's work: import the report's modules, then build each folder's report that
+    `ReportHelper` sends, replying ("done", paths) or ("failed", []). SIGINT is the parent's."""
+    import importlib
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        build_report = importlib.import_module("dcbrl.experiments.report").build_report
+    except Exception:
+        build_report = None
+    while True:
+        try:
+            out_dir = conn.recv()
+        except EOFError:
+            return
+        reply: tuple[str, list[str]] = ("failed", [])
+        if build_report is not None:
+            with contextlib.suppress(Exception):
+                reply = ("done", [str(p) for p in build_report(Path(out_dir))])
+        conn.send(reply)
+
+
+def _build_report(out_dir: Path) -> list[Path]:
+    """`dcbrl.experiments.report.build_report(out_dir)` in this process."""
+    from dcbrl.experiments.runner import build_report
+
+    return build_report(out_dir)
+
+
 def _print_outcome(outcome: Any) -> int:
     """Print what `run_experiment` did (stderr) and the files it wrote (stdout)."""
     for line in outcome.describe():
@@ -112,25 +194,39 @@ def _print_outcome(outcome: Any) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from dcbrl.experiments.config import parse_config
-    from dcbrl.experiments.runner import run_experiment
+    with _report_helper() as report:
+        from dcbrl.experiments.config import parse_config
+        from dcbrl.experiments.runner import run_experiment
 
-    config = parse_config(
-        {"name": "paper", "scenario": "paper", "seeds": args.seeds, "episodes": args.episodes,
-         "out": str(args.out), "eval_every": args.eval_every,
-         "eval_episodes": args.eval_episodes}, "reproduce",
-    )
-    return _print_outcome(run_experiment(config, Path(args.out), _execution(args)))
+        config = parse_config(
+            {"name": "paper", "scenario": "paper", "seeds": args.seeds, "episodes": args.episodes,
+             "out": str(args.out), "eval_every": args.eval_every,
+             "eval_episodes": args.eval_episodes}, "reproduce",
+        )
+        return _print_outcome(run_experiment(config, Path(args.out), _execution(args),
+                                             report=report))
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from dcbrl.experiments.config import load_config
-    from dcbrl.experiments.runner import run_experiment
+    with _report_helper() as report:
+        from dcbrl.experiments.config import load_config
+        from dcbrl.experiments.runner import run_experiment
 
-    config = load_config(args.experiment)
-    out = Path(args.out) if args.out else Path(config.out)
-    return _print_outcome(
-        run_experiment(config, out, _execution(args), Path(args.experiment).parent))
+        config = load_config(args.experiment)
+        out = Path(args.out) if args.out else Path(config.out)
+        return _print_outcome(run_experiment(config, out, _execution(args),
+                                             Path(args.experiment).parent, report=report))
+
+
+@contextlib.contextmanager
+def _report_helper() -> Iterator[ReportHelper | None]:
+    """A `ReportHelper` for the command's run (None where none can start), closed after it."""
+    helper = ReportHelper.start()
+    try:
+        yield helper
+    finally:
+        if helper is not None:
+            helper.close()
 
 
 def _given(args: argparse.Namespace, names: Sequence[str]) -> dict[str, Any]:

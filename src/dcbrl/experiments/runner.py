@@ -225,11 +225,14 @@ def run_experiment(
     out_dir: Path,
     execution: Execution | None = None,
     base_dir: Path | None = None,
+    report: Callable[[Path], list[Path]] | None = None,
 ) -> Outcome:
     """Plan `config`, run what `out_dir`'s store lacks on the chosen backend, store it, report.
 
     The one path of the CLI's `run` and `reproduce` and of every study. Bad input raises
     ConfigError, StoreError or ReportError before anything is trained where it can be known.
+    `report` builds the report from the folder (default `build_report`, in this process, its
+    imports on a thread while the jobs train; the CLI passes its `ReportHelper`).
     """
     check_path_text(out_dir, "output folder")
     the_plan = plan(config, base_dir)
@@ -246,9 +249,9 @@ def run_experiment(
     summary = run_plan(
         the_plan, out_dir, backend, chunk=execution.chunk,
         show_progress=execution.show_progress, on_team=team_saver(the_plan, out_dir),
-        on_running=importing.start,
+        on_running=importing.start if report is None else None,
     )
-    return Outcome(out_dir, summary, build_report(out_dir))
+    return Outcome(out_dir, summary, (report or build_report)(out_dir))
 
 
 def _import_quietly(module: str) -> None:
