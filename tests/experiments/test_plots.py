@@ -95,3 +95,39 @@ def test_no_fork_under_ray(monkeypatch: pytest.MonkeyPatch) -> None:
     assert plots._may_fork()
     ray.initialized = True
     assert not plots._may_fork()
+
+
+def test_figure2_curves_on_threads_are_the_curves_one_after_another(tmp_path: Path) -> None:
+    """`_all_curves` (groups on threads) gives every number `figure2_curves` gives alone."""
+    from dcbrl.experiments.stats import WINDOW
+
+    rng = np.random.default_rng(3)
+    groups = []
+    for k, algorithm in enumerate(("dcbrl", "ma-ql", "ma-lql")):
+        runs = []
+        for seed in range(4):
+            success = (rng.random(300) < 0.3 + 0.2 * k).astype(np.float64)
+            arrays = {"phase": np.repeat([0.0, 1.0, 2.0], 100), "success": success,
+                      "team_return": rng.normal(size=300), "steps": rng.integers(2, 40, 300)
+                      .astype(np.float64), "hits": rng.integers(0, 3, 300).astype(np.float64)}
+            evals = {"episode": np.repeat([100.0, 200.0, 300.0], 2),
+                     "success": (rng.random(6) < 0.5).astype(np.float64)}
+            runs.append(plots.RunData(seed, arrays, evals))
+        groups.append(plots.GroupData(algorithm, {}, runs))
+    breaks = plots._breaks(groups)
+    assert breaks == [100, 200]
+    together = plots._all_curves(groups, WINDOW, breaks)
+    for g, c in zip(groups, together, strict=True):
+        alone = plots.figure2_curves(g, WINDOW, breaks)
+        for a, b in ((c.team_return, alone.team_return), (c.steps, alone.steps)):
+            for name in ("mean", "episodes", "low", "high"):
+                np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+        np.testing.assert_array_equal(c.training, alone.training)
+        assert c.greedy is not None and alone.greedy is not None
+        for x, y in zip(c.greedy, alone.greedy, strict=True):
+            np.testing.assert_array_equal(x, y)
+        assert list(c.counts) == ["hits"]
+        np.testing.assert_array_equal(c.counts["hits"], alone.counts["hits"])
+        assert c.success == alone.success
+    # and the curves are the groups' own: different groups, different numbers
+    assert not np.array_equal(together[0].training, together[2].training)

@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import os
 import sys
 import warnings
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -285,19 +287,81 @@ def _raster(ax: Any) -> None:
     ax.set_rasterization_zorder(RASTER_Z)
 
 
-def _banded(ax: Any, x: NDArray[np.int_], curves: NDArray[np.float64], color: Any,
-            label: str | None = None, breaks: Sequence[int] = ()) -> None:
-    """The mean over seeds of `curves` [seeds, episodes] at every episode, and its 95 %
-    pointwise bootstrap band at `band_episodes` (rasterised: dense, in the SVG too)."""
+@dataclass(frozen=True)
+class Band:
+    """A curve over episodes: the mean over seeds at every episode, and its 95 % pointwise
+    bootstrap band at `episodes` (`band_episodes`)."""
+
+    mean: NDArray[np.float64]
+    episodes: NDArray[np.intp]
+    low: NDArray[np.float64]
+    high: NDArray[np.float64]
+
+
+def band(curves: NDArray[np.float64], breaks: Sequence[int] = ()) -> Band:
+    """The `Band` of `curves` [seeds, episodes]: NaN entries left out of each episode's mean."""
     finite = np.isfinite(curves)
     count = finite.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = np.where(count > 0, np.where(finite, curves, 0.0).sum(axis=0)
                         / np.maximum(count, 1), np.nan)
-    ax.plot(x, mean, color=color, linewidth=1.2, label=label, zorder=RASTER_Z - 0.2)
     at = band_episodes(curves.shape[1], breaks)
     _, lo, hi = stats.bootstrap_band(curves[:, at])
-    ax.fill_between(x[at], lo, hi, color=color, alpha=0.2, linewidth=0, zorder=RASTER_Z - 0.4)
+    return Band(mean, at, lo, hi)
+
+
+def _banded(ax: Any, b: Band, color: Any, label: str | None = None) -> None:
+    """Draw `b`: its mean as a line, its band shaded (both rasterised: dense, in the SVG too)."""
+    x = np.arange(b.mean.size)
+    ax.plot(x, b.mean, color=color, linewidth=1.2, label=label, zorder=RASTER_Z - 0.2)
+    ax.fill_between(x[b.episodes], b.low, b.high, color=color, alpha=0.2, linewidth=0,
+                    zorder=RASTER_Z - 0.4)
+
+
+@dataclass(frozen=True)
+class Figure2Curves:
+    """The numbers Figure 2 draws for one group (`figure2_curves`)."""
+
+    team_return: Band
+    steps: Band
+    #: training success, moving average, mean over seeds [episodes] (a fraction)
+    training: NDArray[np.float64]
+    #: (evaluation points, mean, low, high) of greedy success (fractions), or None
+    greedy: tuple[NDArray[np.float64], ...] | None
+    #: per `stats.EXTRA_COUNTS` name the records hold for every run: moving average, mean
+    counts: Mapping[str, NDArray[np.float64]]
+    success: stats.Interval
+
+
+def figure2_curves(g: GroupData, window: int, breaks: Sequence[int]) -> Figure2Curves:
+    """Every number Figure 2 draws for `g`: the smoothed curves (moving averages of `window`
+    episodes, not crossing `breaks`), their bootstrap bands, and the success interval."""
+    def smooth(m: NDArray[np.float64]) -> NDArray[np.float64]:
+        return stats.moving_average(m, window, breaks=breaks)
+
+    steps = stats.steps_of_successes(g.matrix("steps"), g.matrix("success") == 1)
+    greedy = g.greedy_curve()
+    return Figure2Curves(
+        team_return=band(smooth(g.matrix("team_return")), breaks),
+        steps=band(smooth(steps), breaks),
+        training=np.nanmean(smooth(g.matrix("success")), axis=0),
+        greedy=None if greedy is None else (greedy[0], *stats.bootstrap_band(greedy[1])),
+        counts={name: np.nanmean(smooth(g.matrix(name)), axis=0) for name in stats.EXTRA_COUNTS
+                if g.runs and all(name in r.arrays for r in g.runs)},
+        success=g.success_interval(),
+    )
+
+
+def _all_curves(groups: Sequence[GroupData], window: int,
+                breaks: Sequence[int]) -> list[Figure2Curves]:
+    """`figure2_curves` of every group, groups on threads of their own (the work is NumPy's,
+    which releases the GIL: on two cores, the second one's share); the same numbers as one
+    after another."""
+    workers = min(len(groups), os.cpu_count() or 1)
+    if workers < 2:
+        return [figure2_curves(g, window, breaks) for g in groups]
+    with ThreadPoolExecutor(workers, thread_name_prefix="dcbrl-figure") as pool:
+        return list(pool.map(lambda g: figure2_curves(g, window, breaks), groups))
 
 
 #: Figure 2's axes: titles at a fixed height above each panel (matplotlib otherwise measures
@@ -342,28 +406,21 @@ def figure2(
     counts = [name for name in stats.EXTRA_COUNTS
               if any(name in r.arrays for g in groups for r in g.runs)]
 
-    for g, color in zip(groups, palette, strict=True):
-        ret = stats.moving_average(g.matrix("team_return"), window, breaks=breaks)
-        x = np.arange(ret.shape[1])
-        _banded(ax_r, x, ret, color, label=g.label, breaks=breaks)
-        st = stats.steps_of_successes(g.matrix("steps"), g.matrix("success") == 1)
-        _banded(ax_s, x, stats.moving_average(st, window, breaks=breaks), color, breaks=breaks)
-
-        train = stats.moving_average(g.matrix("success"), window, breaks=breaks)
-        ax_g.plot(x, 100 * np.nanmean(train, axis=0), color=color, linewidth=1.0, alpha=0.6,
-                  zorder=RASTER_Z - 0.2)
-        greedy = g.greedy_curve()
-        if greedy is not None:
-            gx, curves = greedy
-            m, lo, hi = stats.bootstrap_band(curves)
+    curves = _all_curves(groups, window, breaks)
+    for g, c, color in zip(groups, curves, palette, strict=True):
+        _banded(ax_r, c.team_return, color, label=g.label)
+        _banded(ax_s, c.steps, color)
+        ax_g.plot(np.arange(c.training.size), 100 * c.training, color=color, linewidth=1.0,
+                  alpha=0.6, zorder=RASTER_Z - 0.2)
+        if c.greedy is not None:
+            gx, m, lo, hi = c.greedy
             ax_g.plot(gx, 100 * m, color=color, linewidth=1.4, linestyle="--", marker=".",
                       markersize=3)
             ax_g.fill_between(gx, 100 * lo, 100 * hi, color=color, alpha=0.15, linewidth=0)
         for name, style in zip(counts, ("-", ":"), strict=False):
-            if all(name in r.arrays for r in g.runs):
-                c = stats.moving_average(g.matrix(name), window, breaks=breaks)
-                ax_h.plot(x, np.nanmean(c, axis=0), color=color, linewidth=1.1,
-                          linestyle=style, zorder=RASTER_Z - 0.2)
+            if name in c.counts:
+                ax_h.plot(np.arange(c.counts[name].size), c.counts[name], color=color,
+                          linewidth=1.1, linestyle=style, zorder=RASTER_Z - 0.2)
 
     if shortest_paths and groups:
         longest = max((r for g in groups for r in g.runs), key=lambda r: r.n_episodes)
@@ -394,8 +451,8 @@ def figure2(
 
     xs = np.arange(len(groups))
     paper_drawn = False
-    for i, (g, color) in enumerate(zip(groups, palette, strict=True)):
-        iv = g.success_interval()
+    for i, (g, c, color) in enumerate(zip(groups, curves, palette, strict=True)):
+        iv = c.success
         ax_b.bar(i, 100 * iv.mean, color=color, alpha=0.85)
         yerr = [[100 * (iv.mean - iv.low)], [100 * (iv.high - iv.mean)]]
         ax_b.errorbar(i, 100 * iv.mean, yerr=yerr, color="black", capsize=4, linewidth=1)
