@@ -131,3 +131,17 @@ def test_figure2_curves_on_threads_are_the_curves_one_after_another(tmp_path: Pa
         assert c.success == alone.success
     # and the curves are the groups' own: different groups, different numbers
     assert not np.array_equal(together[0].training, together[2].training)
+
+
+@pytest.mark.parametrize("blocked", ["fig.png", "fig.svg"])
+def test_a_file_that_cannot_be_written_is_raised_by_wait(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, blocked: str) -> None:
+    """The PNG's encoding (on a thread) and the SVG (in a child, then here) raise their
+    OSError from `PendingFigure.wait`, in the caller's thread, and the other file is written."""
+    (tmp_path / blocked).mkdir()  # a folder where the file should go
+    pending = plots.start_saving(_figure(None), tmp_path, "fig")
+    assert pending.paths == [tmp_path / "fig.png", tmp_path / "fig.svg"]
+    with pytest.raises(IsADirectoryError):
+        pending.wait()
+    other = ({"fig.png", "fig.svg"} - {blocked}).pop()
+    assert (tmp_path / other).stat().st_size > 0

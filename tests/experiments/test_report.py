@@ -294,3 +294,17 @@ def test_corrupt_values_are_refused_with_their_column(
     with pytest.raises(ReportError, match=message):
         build_report(out)
     assert not (out / "report.md").exists()
+
+
+@pytest.mark.parametrize("blocked", ["figure2.png", "figure2.svg", "report.md"])
+def test_a_report_file_that_cannot_be_written_is_a_report_error(
+        store_factory: StoreFactory, blocked: str) -> None:
+    """Whichever file cannot be written (the PNG's encoding runs on a thread, the SVG in a
+    child), `build_report` raises ReportError naming it, and the store is left as it was."""
+    out = store_factory(seeds=2, episodes=30)
+    store = out / "results.sqlite"
+    before = store.read_bytes()
+    (out / blocked).mkdir()
+    with pytest.raises(ReportError, match=f"{blocked}: cannot write the report"):
+        build_report(out, window=10)
+    assert store.read_bytes() == before

@@ -12,6 +12,7 @@ import json
 import multiprocessing as mp
 import os
 import sys
+import threading
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -146,36 +147,90 @@ FORK_TIMEOUT_S = 60.0
 
 
 def save_figure(fig: Any, out_dir: Path, stem: str) -> list[Path]:
-    """Write `fig` as ``stem.png`` (DPI) and ``stem.svg`` into `out_dir`, then close it.
+    """Write `fig` as ``stem.png`` (DPI) and ``stem.svg`` into `out_dir`, then close it
+    (`start_saving`, then `PendingFigure.wait`)."""
+    return start_saving(fig, out_dir, stem).wait()
 
-    The two drawings are independent, so on two cores they run side by side (`FORK_SVG`): the
-    SVG in a forked child, the PNG here, then this process waits for the child. The PNG is RGB
-    (the figure is opaque), zlib level 1 (a third of the time of the default 6 for a somewhat
-    larger file), from the canvas's own buffer. Neither file has a date in it (`SVG`, the PNG
-    has none), so the same figure writes the same bytes."""
+
+def start_saving(fig: Any, out_dir: Path, stem: str) -> PendingFigure:
+    """Start writing `fig` as ``stem.png`` (DPI) and ``stem.svg`` into `out_dir`; the caller
+    may do other work before `PendingFigure.wait`.
+
+    The drawings are independent, so on two cores they run side by side (`FORK_SVG`): the SVG
+    in a forked child, the PNG here; this returns once the PNG is drawn, with its encoding
+    (zlib, which releases the GIL) running on a thread. The PNG is RGB (the figure is opaque),
+    zlib level 1 (a third of the time of the default 6 for a somewhat larger file). Neither
+    file has a date in it (`SVG`; the PNG has none), so the same figure writes the same bytes.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
     png, svg = out_dir / f"{stem}.png", out_dir / f"{stem}.svg"
     child = _start_child(_write_svg, fig, svg) if FORK_SVG and _may_fork() else None
-    _write_png(fig, png)
-    if not _joined(child):
-        _write_svg(fig, svg)
-    plt.close(fig)
-    return [png, svg]
+    encoding = _Background(_encode_png, _draw_png(fig), png)
+    return PendingFigure(fig, png, svg, encoding, child)
 
 
-def _write_png(fig: Any, path: Path) -> None:
-    """Draw `fig` at DPI with `DRAW` and write it as an RGB PNG (PIL, zlib level 1)."""
+class PendingFigure:
+    """A figure being written by `start_saving`."""
+
+    def __init__(self, fig: Any, png: Path, svg: Path, encoding: _Background, child: Any) -> None:
+        self.fig, self.png, self.svg = fig, png, svg
+        self._encoding, self._child = encoding, child
+
+    @property
+    def paths(self) -> list[Path]:
+        """The files it writes: the PNG, then the SVG."""
+        return [self.png, self.svg]
+
+    def wait(self) -> list[Path]:
+        """Both files written (the SVG here if its child could not start or failed, while the
+        PNG's encoding runs), the figure closed; raises what writing either raised."""
+        try:
+            if not _joined(self._child):
+                _write_svg(self.fig, self.svg)
+        finally:
+            self._encoding.result()
+            plt.close(self.fig)
+        return self.paths
+
+
+class _Background:
+    """`target(*args)` on a thread of its own; `result` waits and raises what it raised."""
+
+    def __init__(self, target: Callable[..., None], *args: Any) -> None:
+        self._error: BaseException | None = None
+
+        def run() -> None:
+            try:
+                target(*args)
+            except BaseException as err:  # re-raised by result(), in the waiting thread
+                self._error = err
+
+        self._thread = threading.Thread(target=run, name="dcbrl-save", daemon=True)
+        self._thread.start()
+
+    def result(self) -> None:
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+
+
+def _draw_png(fig: Any) -> Image.Image:
+    """`fig` drawn at DPI with `DRAW`, as an RGB image of its own (not the canvas's buffer)."""
     dpi = fig.get_dpi()
     fig.set_dpi(DPI)
     canvas: Any = FigureCanvasAgg(fig)
     with matplotlib.rc_context(DRAW):
         canvas.draw()
+    rgb = np.ascontiguousarray(np.asarray(canvas.buffer_rgba())[..., :3])
+    fig.set_dpi(dpi)
+    return Image.fromarray(rgb)
+
+
+def _encode_png(image: Image.Image, path: Path) -> None:
+    """Write `image` as a PNG (zlib level 1, DPI, matplotlib's Software text)."""
     info = PngInfo()
     info.add_text("Software", f"Matplotlib version{matplotlib.__version__}, https://matplotlib.org/")
-    rgb = np.asarray(canvas.buffer_rgba())[..., :3]
-    Image.fromarray(rgb).save(path, format="png", compress_level=1, dpi=(DPI, DPI),
-                              pnginfo=info)
-    fig.set_dpi(dpi)
+    image.save(path, format="png", compress_level=1, dpi=(DPI, DPI), pnginfo=info)
 
 
 def _write_svg(fig: Any, path: Path) -> None:
@@ -379,7 +434,22 @@ def figure2(
     window: int = stats.WINDOW,
     title: str | None = None,
 ) -> list[Path]:
-    """The paper's Figure 2 from the stored runs; writes ``figure2.png`` and ``figure2.svg``.
+    """`draw_figure2` written as ``figure2.png`` and ``figure2.svg`` into `out_dir`."""
+    fig = draw_figure2(groups, shortest_paths=shortest_paths, paper_rates=paper_rates,
+                       window=window, title=title)
+    return save_figure(fig, out_dir, "figure2")
+
+
+def draw_figure2(
+    groups: Sequence[GroupData],
+    *,
+    shortest_paths: Sequence[Sequence[int | None]] | None = None,
+    paper_rates: Mapping[str, float] | None = None,
+    window: int = stats.WINDOW,
+    title: str | None = None,
+) -> Any:
+    """The paper's Figure 2 from the stored runs, as a matplotlib figure (`save_figure` or
+    `start_saving` writes it).
 
     (a) team return per episode, smoothed per seed by a trailing moving average of `window`
     episodes (not crossing phase changes), mean over seeds with a 95 % pointwise bootstrap band;
@@ -481,7 +551,7 @@ def figure2(
         f"bars {stats.RESAMPLES} resamples). Smoothing restarts at each phase change."
     )
     fig.suptitle((title + "\n" if title else "") + caption, fontsize=9)
-    return save_figure(fig, out_dir, "figure2")
+    return fig
 
 
 def _sortable(v: Scalar) -> tuple[int, float, str]:

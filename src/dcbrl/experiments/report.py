@@ -28,7 +28,8 @@ from dcbrl.experiments.plots import (
     GroupData,
     RunData,
     Scalar,
-    figure2,
+    draw_figure2,
+    start_saving,
     sweep_figure,
 )
 from dcbrl.experiments.records import COLUMNS, EVAL_COLUMNS
@@ -575,13 +576,18 @@ def build_report(out_dir: Path, *, window: int = stats.WINDOW) -> list[Path]:
     """
     out_dir = Path(out_dir)
     res = load_results(out_dir / STORE)
-    rows = summary_rows(res)
     title = f"Scenario: {res.scenario_name}"
     try:
-        written = figure2(
-            res.groups, out_dir, shortest_paths=res.shortest_paths,
+        # Figure 2 is written while the summary is computed (its SVG in a child, its PNG's
+        # encoding on a thread: `plots.start_saving`)
+        figure = start_saving(draw_figure2(
+            res.groups, shortest_paths=res.shortest_paths,
             paper_rates=PAPER_RATES if res.is_paper else None, window=window, title=title,
-        )
+        ), out_dir, "figure2")
+        try:
+            rows = summary_rows(res)
+        finally:
+            written = figure.wait()
         if res.is_sweep:
             written += sweep_figure(res.groups, out_dir)
         md = out_dir / "report.md"
