@@ -98,3 +98,27 @@ def test_building_the_parser_imports_no_kernel_or_study() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == "[]"
+
+
+def test_the_training_loop_imports_neither_pettingzoo_nor_gymnasium() -> None:
+    """The batched core and the loop do without the façades (0.2 s of imports); a façade's
+    name still reaches them, and PettingZoo's registry still holds dcbrl's environments."""
+    code = (
+        "import sys\n"
+        "import dcbrl.experiments.loop, dcbrl.experiments.runner, dcbrl.envs.rover\n"
+        "print(sorted(m for m in ('pettingzoo', 'gymnasium') if m in sys.modules))\n"
+        "from dcbrl.envs import GridWorldParallelEnv\n"
+        "from dcbrl.envs.rover import RoverParallelEnv, register_rover\n"
+        "import pettingzoo\n"
+        "print(GridWorldParallelEnv.__module__, RoverParallelEnv.__module__, "
+        "'dcbrl/GridWorld-v0' in pettingzoo.parallel_registry, "
+        "'dcbrl/Rover-v0' in pettingzoo.parallel_registry)\n"
+        "import dcbrl.envs\n"
+        "try:\n    dcbrl.envs.NoSuchName\nexcept AttributeError as e:\n    print(e)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    assert out[0] == "[]"
+    assert out[1].split() == ["dcbrl.envs.pettingzoo_env", "dcbrl.envs.rover.pettingzoo_env",
+                              "True", "True"]
+    assert out[2] == "module 'dcbrl.envs' has no attribute 'NoSuchName'"

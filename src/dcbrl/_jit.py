@@ -16,8 +16,10 @@ Every kernel compiles with numba's nopython pipeline plus two passes after type 
 (two atomic operations), and without the passes every call of an inlined kernel copied its
 tuple arguments (every array counted) and every ``team.q`` in the step loop counted again.
 With them, a NamedTuple argument is the caller's tuple and its fields are read once, where it
-is bound. What still counts per step: array views made inside the loop (``q[n, o]``, ``x[n]``
-passed on): index in place (``q[n, o, a]``, pass the array and n) in per-step code.
+is bound; and with `BorrowingLower`, a variable bound once to an argument, a field or a view of
+one (``q[n]`` of an argument's ``q``) takes no count. What still counts per step: views of the
+loop's own arrays (its buffers, allocated in the kernel, as ``buf.message[n]``), so per-step
+code indexes those in place (``message[n, 0]``, or pass the array and n).
 """
 
 from __future__ import annotations

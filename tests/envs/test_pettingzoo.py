@@ -64,7 +64,7 @@ def test_import_dcbrl_alone_registers_without_numba() -> None:
 
 
 def test_registry_make() -> None:
-    assert ENV_ID in pettingzoo.parallel_registry  # importing dcbrl.envs registered it
+    assert ENV_ID in pettingzoo.parallel_registry  # registered on PettingZoo's import
     env = pettingzoo.make("parallel", ENV_ID, scenario="paper")
     assert isinstance(env, GridWorldParallelEnv) and env.scenario.name == "paper"
     aec = pettingzoo.make("aec", ENV_ID, scenario="paper")

@@ -21,13 +21,15 @@ bits of the index are the neighbour code of ``"cell+neighbors"``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
-from gymnasium.spaces import MultiDiscrete
 from numpy.typing import NDArray
 
 from dcbrl._jit import jit, jit_inline
+
+if TYPE_CHECKING:
+    from gymnasium.spaces import MultiDiscrete
 
 
 class _Grid(Protocol):
@@ -192,7 +194,10 @@ class FeatureLayout:
         return cls(worlds.scenario.height, worlds.scenario.width, max_distance)
 
     def space(self) -> MultiDiscrete:
-        """The Gymnasium space of one agent's feature vector (the PettingZoo façade's)."""
+        """The Gymnasium space of one agent's feature vector (the PettingZoo façade's; Gymnasium
+        imported here, not by the training loop)."""
+        from gymnasium.spaces import MultiDiscrete
+
         return MultiDiscrete(self.nvec, dtype=np.int64, start=self.start)
 
     def encode(self, pos: IntArray, targets: IntArray, obstacles: BoolArray, phase: int
