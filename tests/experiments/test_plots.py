@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -32,9 +32,29 @@ def _files(out: Path, stem: str) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in sorted(out.glob(f"{stem}.*"))}
 
 
+@pytest.fixture
+def children(monkeypatch: pytest.MonkeyPatch) -> list[Any]:
+    """The SVG children `save_figure` starts, forking allowed though the test process may run
+    other threads (pytest-xdist's): the child only draws and writes a file."""
+    if not plots.FORK_SVG:
+        pytest.skip("the SVG is not drawn in a child on this platform")
+    started: list[Any] = []
+    start_child = plots._start_child
+
+    def counted(*args: Any) -> Any:
+        child = start_child(*args)
+        started.append(child)
+        return child
+
+    monkeypatch.setattr(plots, "_may_fork", lambda: True)
+    monkeypatch.setattr(plots, "_start_child", counted)
+    return started
+
+
 @pytest.mark.parametrize("layout", [None, "constrained"])
 def test_side_by_side_and_in_turn_write_the_same_bytes(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, layout: str | None) -> None:
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, children: list[Any],
+        layout: str | None) -> None:
     written: dict[str, dict[str, bytes]] = {}
     for fork in (True, False, True):
         monkeypatch.setattr(plots, "FORK_SVG", fork)
@@ -42,6 +62,7 @@ def test_side_by_side_and_in_turn_write_the_same_bytes(
         paths = plots.save_figure(_figure(layout), out, "fig")
         assert [p.name for p in paths] == ["fig.png", "fig.svg"]
         written[out.name] = _files(out, "fig")
+    assert len(children) == 2 and all(c is not None and c.exitcode == 0 for c in children)
     first, *rest = written.values()
     assert set(first) == {"fig.png", "fig.svg"}
     assert first["fig.png"].startswith(b"\x89PNG")
@@ -51,9 +72,7 @@ def test_side_by_side_and_in_turn_write_the_same_bytes(
 
 
 def test_a_failed_child_leaves_the_svg_to_this_process(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    if not plots.FORK_SVG:
-        pytest.skip("the SVG is not drawn in a child on this platform")
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, children: list[Any]) -> None:
     parent = os.getpid()
     drawn_here: list[Path] = []
     write_svg = plots._write_svg
@@ -67,6 +86,7 @@ def test_a_failed_child_leaves_the_svg_to_this_process(
 
     monkeypatch.setattr(plots, "_write_svg", failing_in_child)
     plots.save_figure(_figure(None), tmp_path / "failed", "fig")
+    assert len(children) == 1 and children[0].exitcode == 1  # it started, and failed
     assert drawn_here == [tmp_path / "failed" / "fig.svg"]
     monkeypatch.setattr(plots, "_write_svg", write_svg)
     monkeypatch.setattr(plots, "FORK_SVG", False)
@@ -83,18 +103,19 @@ def test_no_child_where_one_cannot_be_started(monkeypatch: pytest.MonkeyPatch) -
     assert plots._joined(None) is False
 
 
-def test_no_fork_under_ray(monkeypatch: pytest.MonkeyPatch) -> None:
-    class FakeRay:
-        initialized = False
-
-        def is_initialized(self) -> bool:
-            return self.initialized
-
-    ray = FakeRay()
-    monkeypatch.setitem(sys.modules, "ray", ray)
+def test_no_fork_beside_another_thread(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A fork copies only the calling thread: with another one running, no child is made."""
+    monkeypatch.setattr(threading, "active_count", lambda: 1)
     assert plots._may_fork()
-    ray.initialized = True
-    assert not plots._may_fork()
+    monkeypatch.undo()
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        assert not plots._may_fork()
+    finally:
+        stop.set()
+        other.join()
 
 
 def test_figure2_curves_on_threads_are_the_curves_one_after_another(tmp_path: Path) -> None:
@@ -135,7 +156,7 @@ def test_figure2_curves_on_threads_are_the_curves_one_after_another(tmp_path: Pa
 
 @pytest.mark.parametrize("blocked", ["fig.png", "fig.svg"])
 def test_a_file_that_cannot_be_written_is_raised_by_wait(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, blocked: str) -> None:
+        tmp_path: Path, children: list[Any], blocked: str) -> None:
     """The PNG's encoding (on a thread) and the SVG (in a child, then here) raise their
     OSError from `PendingFigure.wait`, in the caller's thread, and the other file is written."""
     (tmp_path / blocked).mkdir()  # a folder where the file should go

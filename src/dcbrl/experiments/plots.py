@@ -13,7 +13,6 @@ import multiprocessing as mp
 import os
 import sys
 import threading
-import warnings
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -137,10 +136,10 @@ DRAW: Any = {"text.hinting": "no_hinting"}
 #: same figure gives the same file (matplotlib's default salt is random per process).
 SVG: Any = {"svg.fonttype": "none", "svg.hashsalt": "dcbrl"}
 #: Draw the SVG in a forked child while this process draws the PNG (Linux: fork is cheap and
-#: copies the finished figure; elsewhere, under Ray, or if the child cannot be started or fails,
-#: the SVG is drawn here after the PNG). The files are the same bytes either way
-#: (tests/experiments/test_plots.py). Figure 2 of the paper run: 2.37 -> 1.80 s (medians of 8
-#: alternated calls on two cores).
+#: copies the finished figure; elsewhere, beside other threads (`_may_fork`), or if the child
+#: cannot be started or fails, the SVG is drawn here while the PNG is encoded). The files are
+#: the same bytes either way (tests/experiments/test_plots.py). Figure 2 of the paper run:
+#: 2.37 -> 1.80 s (medians of 8 alternated calls on two cores).
 FORK_SVG = sys.platform.startswith("linux")
 #: How long the PNG's process waits for the SVG's child before drawing the SVG itself.
 FORK_TIMEOUT_S = 60.0
@@ -240,10 +239,11 @@ def _write_svg(fig: Any, path: Path) -> None:
 
 
 def _may_fork() -> bool:
-    """False where a fork would copy threads that a child may trip over: a Ray driver or worker
-    (its gRPC threads); numba's and the thread pool's threads are idle when figures are drawn."""
-    ray: Any = sys.modules.get("ray")
-    return not (ray is not None and getattr(ray, "is_initialized", lambda: False)())
+    """Whether this process may fork a child to draw: only while it runs no other thread (a
+    fork copies the calling thread alone, so a lock another thread held stays held in the
+    child: a progress bar's monitor, a Ray driver's gRPC threads), as in `dcbrl report` and
+    the report helper of `run` and `reproduce` (`cli.ReportHelper`)."""
+    return threading.active_count() == 1
 
 
 def _start_child(target: Callable[..., None], *args: Any) -> Any:
@@ -252,9 +252,7 @@ def _start_child(target: Callable[..., None], *args: Any) -> Any:
     try:
         ctx = mp.get_context("fork")
         child = ctx.Process(target=_child_main, args=(target, *args), daemon=True)
-        with warnings.catch_warnings():  # Python >= 3.12 warns of forking with threads; the
-            warnings.simplefilter("ignore", DeprecationWarning)  # child only draws and writes
-            child.start()
+        child.start()
     except (ValueError, AssertionError, OSError):
         return None
     return child
