@@ -175,11 +175,14 @@ HELPER = ("import sys; from pathlib import Path; from dcbrl.cli import ReportHel
           "h = ReportHelper.start(); assert h is not None; ")
 
 
-@pytest.mark.parametrize("helper_dies", [False, True])
+@pytest.mark.parametrize(("helper_dies", "prepare"), [(False, None), (False, 2), (False, 5),
+                                                    (True, 2)])
 def test_the_report_helper_writes_what_this_process_would(
-        tmp_path: Path, helper_dies: bool) -> None:
+        tmp_path: Path, helper_dies: bool, prepare: int | None) -> None:
     """`ReportHelper` builds the report in its own process (this one never imports matplotlib)
-    with the same bytes as `build_report` here; if it dies, this process builds it."""
+    with the same bytes as `build_report` here, told the number of groups ahead (`prepare`:
+    Figure 2's frame made early) or not, or told a wrong one; if it dies, this process builds
+    it."""
     import shutil
 
     from dcbrl.experiments.runner import build_report
@@ -189,7 +192,8 @@ def test_the_report_helper_writes_what_this_process_would(
     shutil.copytree(out, here)
     build_report(here)
     kill = "h.process.kill(); h.process.join(); " if helper_dies else ""
-    lines = _run_python(HELPER + kill + f"paths = h(Path({str(out)!r})); h.close(); "
+    told = f"h.prepare({prepare}); " if prepare is not None else ""
+    lines = _run_python(HELPER + told + kill + f"paths = h(Path({str(out)!r})); h.close(); "
                         "print('matplotlib' in sys.modules); print(*[p.name for p in paths])")
     assert lines[0] == str(helper_dies)
     assert lines[1].split() == ["figure2.png", "figure2.svg", "report.md"]

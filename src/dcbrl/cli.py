@@ -136,10 +136,16 @@ class ReportHelper:
         child_conn.close()
         return cls(process, conn)
 
+    def prepare(self, groups: int) -> None:
+        """Tell the helper the report will have `groups` groups: it makes Figure 2's frame
+        (axes, tick objects: `plots.figure2_frame`) while the runs train."""
+        with contextlib.suppress(OSError):
+            self.conn.send(("prepare", groups))
+
     def __call__(self, out_dir: Path) -> list[Path]:
         """The report of `out_dir`, built by the helper (here if the helper fails)."""
         try:
-            self.conn.send(str(out_dir))
+            self.conn.send(("build", str(out_dir)))
             status, paths = self.conn.recv()
         except (EOFError, OSError):
             status, paths = "failed", []
@@ -155,25 +161,34 @@ class ReportHelper:
 
 
 def _report_helper_main(conn: Any) -> None:
-    """The helper's work: import the report's modules, then build each folder's report that
-    `ReportHelper` sends, replying ("done", paths) or ("failed", []). SIGINT is the parent's."""
+    """The helper's work: import the report's modules, then do what `ReportHelper` sends:
+    ("prepare", groups) makes Figure 2's frame for the next report; ("build", folder) builds
+    its report, replying ("done", paths) or ("failed", []). SIGINT is the parent's."""
     import importlib
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        build_report = importlib.import_module("dcbrl.experiments.report").build_report
+        report: Any = importlib.import_module("dcbrl.experiments.report")
+        plots: Any = importlib.import_module("dcbrl.experiments.plots")
     except Exception:
-        build_report = None
+        report = plots = None
+    frame = None
     while True:
         try:
-            out_dir = conn.recv()
+            what, arg = conn.recv()
         except EOFError:
             return
-        reply: tuple[str, list[str]] = ("failed", [])
-        if build_report is not None:
+        if what == "prepare":
             with contextlib.suppress(Exception):
-                reply = ("done", [str(p) for p in build_report(Path(out_dir))])
+                if frame is not None:
+                    plots.plt.close(frame.fig)
+                frame = plots.figure2_frame(arg)
+            continue
+        reply: tuple[str, list[str]] = ("failed", [])
+        with contextlib.suppress(Exception):
+            reply = ("done", [str(p) for p in report.build_report(Path(arg), frame=frame)])
+        frame = None  # a frame is drawn once
         conn.send(reply)
 
 

@@ -118,13 +118,11 @@ def test_no_fork_beside_another_thread(monkeypatch: pytest.MonkeyPatch) -> None:
         other.join()
 
 
-def test_figure2_curves_on_threads_are_the_curves_one_after_another(tmp_path: Path) -> None:
-    """`_all_curves` (groups on threads) gives every number `figure2_curves` gives alone."""
-    from dcbrl.experiments.stats import WINDOW
-
+def _groups(n: int = 3) -> list[plots.GroupData]:
+    """n groups of 4 synthetic runs of 300 episodes in 3 phases, with evaluations and hits."""
     rng = np.random.default_rng(3)
     groups = []
-    for k, algorithm in enumerate(("dcbrl", "ma-ql", "ma-lql")):
+    for k, algorithm in enumerate(("dcbrl", "ma-ql", "ma-lql", "ma-hql")[:n]):
         runs = []
         for seed in range(4):
             success = (rng.random(300) < 0.3 + 0.2 * k).astype(np.float64)
@@ -135,6 +133,14 @@ def test_figure2_curves_on_threads_are_the_curves_one_after_another(tmp_path: Pa
                      "success": (rng.random(6) < 0.5).astype(np.float64)}
             runs.append(plots.RunData(seed, arrays, evals))
         groups.append(plots.GroupData(algorithm, {}, runs))
+    return groups
+
+
+def test_figure2_curves_on_threads_are_the_curves_one_after_another() -> None:
+    """`_all_curves` (groups on threads) gives every number `figure2_curves` gives alone."""
+    from dcbrl.experiments.stats import WINDOW
+
+    groups = _groups()
     breaks = plots._breaks(groups)
     assert breaks == [100, 200]
     together = plots._all_curves(groups, WINDOW, breaks)
@@ -166,3 +172,20 @@ def test_a_file_that_cannot_be_written_is_raised_by_wait(
         pending.wait()
     other = ({"fig.png", "fig.svg"} - {blocked}).pop()
     assert (tmp_path / other).stat().st_size > 0
+
+
+@pytest.mark.parametrize("frame_groups", [None, 3, 2])
+def test_figure2_drawn_into_a_frame_made_ahead_is_the_same_figure(
+        tmp_path: Path, frame_groups: int | None) -> None:
+    """A `figure2_frame` made before the data (the report helper's) gives the same PNG and
+    SVG bytes as none; one for another number of groups is closed and not used."""
+    groups = _groups(3)
+    plots.figure2(groups, tmp_path / "fresh")
+    frame = None if frame_groups is None else plots.figure2_frame(frame_groups)
+    fig = plots.draw_figure2(groups, frame=frame)
+    if frame is not None:
+        assert (fig is frame.fig) == (frame_groups == 3)
+    if frame is not None and frame_groups != 3:  # closed: no longer among pyplot's figures
+        assert all(plt.figure(n) is not frame.fig for n in plt.get_fignums())
+    plots.save_figure(fig, tmp_path / "framed", "figure2")
+    assert _files(tmp_path / "framed", "figure2") == _files(tmp_path / "fresh", "figure2")

@@ -56,6 +56,37 @@ def test_on_running_is_called_once_when_episodes_come_in(tmp_path: Path, workers
     assert len(calls) == 1  # every run stored: no job, no call
 
 
+@pytest.mark.parametrize(("algorithms", "sweep", "groups"), [
+    (SMALL, {}, 4),
+    ({"dcbrl": {"p_cb": [0.2, 0.5]}, "ma-ql": {}}, {}, 3),
+    ({"ma-ql": {}}, {"channel": {"delay": [0, 1]}}, 2),
+])
+def test_a_report_builder_is_told_the_reports_groups_before_training(
+        tmp_path: Path, algorithms: dict[str, object], sweep: dict[str, object],
+        groups: int) -> None:
+    """run_experiment tells a `report` with `prepare` how many groups (algorithm, swept
+    values) the report will draw, before any run trains; the count is the report's own."""
+    from dcbrl.experiments.report import load_results
+    from dcbrl.experiments.runner import Execution, run_experiment
+
+    calls: list[tuple[object, ...]] = []
+    out = tmp_path / "out"
+
+    class Builder:
+        def prepare(self, n: int) -> None:
+            calls.append(("prepare", n, (out / "results.sqlite").exists()))
+
+        def __call__(self, out_dir: Path) -> list[Path]:
+            calls.append(("build", out_dir))
+            return []
+
+    config = ExperimentConfig.model_validate(
+        {"seeds": 1, "episodes": 5, "save_teams": 0, "algorithms": algorithms} | sweep)
+    run_experiment(config, out, Execution(workers=1, show_progress=False), report=Builder())
+    assert calls == [("prepare", groups, False), ("build", out)]  # before the store was made
+    assert len(load_results(out / "results.sqlite").groups) == groups
+
+
 def test_resume_skips_finished_runs(tmp_path: Path) -> None:
     p = small_plan()
     s1 = run_plan(p, tmp_path, show_progress=False)

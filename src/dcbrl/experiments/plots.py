@@ -438,6 +438,40 @@ def figure2(
     return save_figure(fig, out_dir, "figure2")
 
 
+#: Tick objects made ahead for each axis of a `Figure2Frame` (matplotlib makes them during the
+#: first draw otherwise, about 3 ms each); Figure 2's axes use 5-9, extra ones are not drawn.
+FRAME_TICKS = 10
+
+
+@dataclass(frozen=True)
+class Figure2Frame:
+    """Figure 2 before its data: the figure and its five axes (a, b, c, d, e), laid out for
+    `groups` groups, with their tick objects made (`figure2_frame`)."""
+
+    groups: int
+    fig: Any
+    axes: tuple[Any, ...]
+
+
+def figure2_frame(groups: int) -> Figure2Frame:
+    """The empty Figure 2 for `groups` groups: what it costs to draw that does not depend on
+    the data (the report's helper process makes it while the runs train)."""
+    # a fixed layout: the constrained one cost more than drawing (0.9 of 2.7 s of CPU, measured
+    # with benchmarks/store_report.py); the bottom margin leaves room for the legend's rows
+    legend_rows = -(-(groups + 3) // 6)
+    fig = plt.figure(figsize=(16, 9.6))
+    gs = fig.add_gridspec(2, 3, width_ratios=[2.2, 2.2, max(1.2, 0.35 * groups)],
+                          left=0.045, right=0.99, top=0.9, bottom=0.075 + 0.022 * legend_rows,
+                          wspace=0.2, hspace=0.32)
+    with matplotlib.rc_context(FIXED_TITLES):
+        axes = (*(fig.add_subplot(gs[0, i]) for i in range(3)), fig.add_subplot(gs[1, 0]),
+                fig.add_subplot(gs[1, 1]))
+        for ax in axes:
+            ax.xaxis.get_major_ticks(FRAME_TICKS)
+            ax.yaxis.get_major_ticks(FRAME_TICKS)
+    return Figure2Frame(groups, fig, axes)
+
+
 def draw_figure2(
     groups: Sequence[GroupData],
     *,
@@ -445,9 +479,11 @@ def draw_figure2(
     paper_rates: Mapping[str, float] | None = None,
     window: int = stats.WINDOW,
     title: str | None = None,
+    frame: Figure2Frame | None = None,
 ) -> Any:
     """The paper's Figure 2 from the stored runs, as a matplotlib figure (`save_figure` or
-    `start_saving` writes it).
+    `start_saving` writes it), drawn into `frame` if it is one for as many groups (else into
+    a new one).
 
     (a) team return per episode, smoothed per seed by a trailing moving average of `window`
     episodes (not crossing phase changes), mean over seeds with a 95 % pointwise bootstrap band;
@@ -461,16 +497,12 @@ def draw_figure2(
     """
     breaks = _breaks(groups)
     palette = colors(len(groups))
-    # a fixed layout: the constrained one cost more than drawing (0.9 of 2.7 s of CPU, measured
-    # with benchmarks/store_report.py); the bottom margin leaves room for the legend's rows
-    legend_rows = -(-(len(groups) + 3) // 6)
-    fig = plt.figure(figsize=(16, 9.6))
-    gs = fig.add_gridspec(2, 3, width_ratios=[2.2, 2.2, max(1.2, 0.35 * len(groups))],
-                          left=0.045, right=0.99, top=0.9, bottom=0.075 + 0.022 * legend_rows,
-                          wspace=0.2, hspace=0.32)
-    with matplotlib.rc_context(FIXED_TITLES):
-        ax_r, ax_s, ax_b = (fig.add_subplot(gs[0, i]) for i in range(3))
-        ax_g, ax_h = fig.add_subplot(gs[1, 0]), fig.add_subplot(gs[1, 1])
+    if frame is not None and frame.groups != len(groups):
+        plt.close(frame.fig)  # made for another number of groups
+        frame = None
+    if frame is None:
+        frame = figure2_frame(len(groups))
+    fig, (ax_r, ax_s, ax_b, ax_g, ax_h) = frame.fig, frame.axes
     counts = [name for name in stats.EXTRA_COUNTS
               if any(name in r.arrays for g in groups for r in g.runs)]
 

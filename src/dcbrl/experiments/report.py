@@ -25,6 +25,7 @@ from dcbrl.experiments import stats
 from dcbrl.experiments.faults import fault_lines
 from dcbrl.experiments.plots import (
     BAND_POINTS,
+    Figure2Frame,
     GroupData,
     RunData,
     Scalar,
@@ -567,12 +568,14 @@ def _markdown(res: Results, rows: list[SummaryRow], window: int, figures: list[P
     return "\n".join(lines)
 
 
-def build_report(out_dir: Path, *, window: int = stats.WINDOW) -> list[Path]:
+def build_report(out_dir: Path, *, window: int = stats.WINDOW,
+                 frame: Figure2Frame | None = None) -> list[Path]:
     """Read ``out_dir/results.sqlite`` and write the figures and ``report.md`` into `out_dir`.
 
     Returns the written paths: ``figure2.png``, ``figure2.svg``, with a sweep also ``sweep.png``
     and ``sweep.svg``, and ``report.md``. Raises `ReportError` when the store is missing, not
-    SQLite, not of the documented schema, or has no finished runs.
+    SQLite, not of the documented schema, or has no finished runs. Figure 2 is drawn into
+    `frame` (`plots.figure2_frame`, made ahead) if it is one for as many groups.
     """
     out_dir = Path(out_dir)
     res = load_results(out_dir / STORE)
@@ -583,6 +586,7 @@ def build_report(out_dir: Path, *, window: int = stats.WINDOW) -> list[Path]:
         figure = start_saving(draw_figure2(
             res.groups, shortest_paths=res.shortest_paths,
             paper_rates=PAPER_RATES if res.is_paper else None, window=window, title=title,
+            frame=frame,
         ), out_dir, "figure2")
         try:
             rows = summary_rows(res)

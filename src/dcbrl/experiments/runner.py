@@ -232,10 +232,14 @@ def run_experiment(
     The one path of the CLI's `run` and `reproduce` and of every study. Bad input raises
     ConfigError, StoreError or ReportError before anything is trained where it can be known.
     `report` builds the report from the folder (default `build_report`, in this process, its
-    imports on a thread while the jobs train; the CLI passes its `ReportHelper`).
+    imports on a thread while the jobs train; the CLI passes its `ReportHelper`, which is told
+    the report's number of groups ahead, its `prepare`).
     """
     check_path_text(out_dir, "output folder")
     the_plan = plan(config, base_dir)
+    prepare = getattr(report, "prepare", None)
+    if callable(prepare):  # one group per (algorithm, swept values), as the report groups runs
+        prepare(len({(v.algorithm, v.label()) for v in the_plan.variants}))
     execution = execution or Execution()
     # the backend first: an unreachable cluster is refused before any folder or store is made
     backend = make_backend(execution.backend, execution.workers, execution.address)
