@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -76,6 +77,8 @@ def main() -> None:
                     help="let dcbrl's processes cache their bytecode (__pycache__) as an "
                     "installed package has, even when PYTHONDONTWRITEBYTECODE is set")
     args = ap.parse_args()
+    if args.rounds < 1:
+        ap.error("--rounds must be at least 1")
     plain_seeds = args.plain_seeds or args.seeds
     sc = load_scenario("paper")
     episodes = args.episodes or sc.total_episodes
@@ -111,9 +114,8 @@ def main() -> None:
                   f"({before:,.0f}, {after:,.0f}) | {repro_steps / r_plain:.1f} | "
                   f"{ratios[-1]:.2f}x | {load} |")
             before = after
-    ratios.sort()
-    print(f"\nratio (agent-steps/s, reproduce / plain): {ratios[len(ratios) // 2]:.2f}x median "
-          f"of {len(ratios)} (range {ratios[0]:.2f}-{ratios[-1]:.2f}x)")
+    print(f"\nratio (agent-steps/s, reproduce / plain): {statistics.median(ratios):.2f}x median "
+          f"of {len(ratios)} (range {min(ratios):.2f}-{max(ratios):.2f}x)")
 
 
 if __name__ == "__main__":

@@ -225,3 +225,56 @@ def test_no_report_helper_beside_other_threads() -> None:
     finally:
         stop.set()
         other.join()
+
+
+@pytest.mark.parametrize(("prepare", "frames"), [(2, ["2"]), (5, ["5", "2"]), (None, ["2"])])
+def test_the_report_helper_draws_into_the_frame_it_was_told_to_make(
+        tmp_path: Path, prepare: int | None, frames: list[str]) -> None:
+    """Told the right number of groups, the helper makes Figure 2's frame once and draws into
+    it (no second frame); told a wrong one, it makes another for the report's count."""
+    out = _stored_run(tmp_path)  # two groups
+    log = tmp_path / "frames.log"
+    patch = ("import dcbrl.experiments.plots as P; made = P.figure2_frame\n"
+             "def logged(n):\n"
+             f"    open({str(log)!r}, 'a').write(f'{{n}}\\n')\n"
+             "    return made(n)\n"
+             "P.figure2_frame = logged\n")
+    told = f"h.prepare({prepare}); " if prepare is not None else ""
+    _run_python(patch + HELPER + told + f"h(Path({str(out)!r})); h.close()")
+    assert log.read_text().split() == frames
+
+
+def _running(pid: int) -> bool:
+    """Whether process `pid` exists and is not a zombie."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, IndexError):
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+@pytest.mark.parametrize("child", ["helper", "svg"])
+def test_a_forked_child_ends_with_the_process_that_made_it(tmp_path: Path, child: str) -> None:
+    """The report helper and a figure's SVG child do not outlive a parent that ends without
+    stopping them (killed, or interrupted in the middle of a report)."""
+    import subprocess
+    import sys
+    import time
+
+    pid_file = tmp_path / "pid"
+    if child == "helper":
+        code = HELPER + f"import os; Path({str(pid_file)!r}).write_text(str(h.process.pid)); "
+    else:
+        code = ("import os, time; from pathlib import Path; from dcbrl.experiments import plots\n"
+                "c = plots._start_child(time.sleep, 60); assert c is not None\n"
+                f"Path({str(pid_file)!r}).write_text(str(c.pid))\n")
+    # no pipes: a child that outlived its parent would hold them open, and the test would hang
+    subprocess.run([sys.executable, "-c", code + "os._exit(0)"], check=True, timeout=120,
+                   stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    pid = int(pid_file.read_text())
+    deadline = time.monotonic() + 20
+    while _running(pid) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not _running(pid)

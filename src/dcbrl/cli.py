@@ -127,13 +127,18 @@ class ReportHelper:
         try:
             ctx = mp.get_context("fork")
             conn, child_conn = ctx.Pipe()
-            # not a daemon: the helper forks a child of its own for the SVG (plots.save_figure)
-            process = ctx.Process(target=_report_helper_main, args=(child_conn,),
-                                  name="dcbrl-report")
-            process.start()
-        except (ValueError, AssertionError, OSError):
+        except (ValueError, OSError):
             return None
-        child_conn.close()
+        try:
+            # not a daemon: the helper forks a child of its own for the SVG (plots.save_figure)
+            process = ctx.Process(target=_report_helper_main,
+                                  args=(child_conn, conn, os.getpid()), name="dcbrl-report")
+            process.start()
+        except (AssertionError, OSError):
+            conn.close()
+            return None
+        finally:
+            child_conn.close()
         return cls(process, conn)
 
     def prepare(self, groups: int) -> None:
@@ -144,11 +149,16 @@ class ReportHelper:
 
     def __call__(self, out_dir: Path) -> list[Path]:
         """The report of `out_dir`, built by the helper (here if the helper fails)."""
+        status, paths = "failed", []
         try:
             self.conn.send(("build", str(out_dir)))
-            status, paths = self.conn.recv()
+            while not self.conn.poll(1.0):  # (its SVG child holds the pipe too: no EOF alone)
+                if not self.process.is_alive():
+                    break
+            else:
+                status, paths = self.conn.recv()
         except (EOFError, OSError):
-            status, paths = "failed", []
+            pass
         if status == "done":
             return [Path(p) for p in paths]
         return _build_report(out_dir)
@@ -160,17 +170,21 @@ class ReportHelper:
         self.process.join()
 
 
-def _report_helper_main(conn: Any) -> None:
+def _report_helper_main(conn: Any, parents_end: Any, parent: int) -> None:
     """The helper's work: import the report's modules, then do what `ReportHelper` sends:
     ("prepare", groups) makes Figure 2's frame for the next report; ("build", folder) builds
-    its report, replying ("done", paths) or ("failed", []). SIGINT is the parent's."""
+    its report, replying ("done", paths) or ("failed", []). SIGINT is the parent's; the helper
+    ends when the parent does (its end of the pipe closed here, so that the parent's exit is
+    an end of file, and `plots.die_with_parent` once it is imported)."""
     import importlib
     import signal
 
+    parents_end.close()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         report: Any = importlib.import_module("dcbrl.experiments.report")
         plots: Any = importlib.import_module("dcbrl.experiments.plots")
+        plots.die_with_parent(parent)
     except Exception:
         report = plots = None
     frame = None

@@ -8,9 +8,12 @@ display needed); each figure is saved as PNG (150 dpi) and SVG, drawn side by si
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import json
 import multiprocessing as mp
 import os
+import signal
 import sys
 import threading
 from collections.abc import Callable, Mapping, Sequence
@@ -164,8 +167,13 @@ def start_saving(fig: Any, out_dir: Path, stem: str) -> PendingFigure:
     out_dir.mkdir(parents=True, exist_ok=True)
     png, svg = out_dir / f"{stem}.png", out_dir / f"{stem}.svg"
     child = _start_child(_write_svg, fig, svg) if FORK_SVG and _may_fork() else None
-    encoding = _Background(_encode_png, _draw_png(fig), png)
-    return PendingFigure(fig, png, svg, encoding, child)
+    try:
+        image = _draw_png(fig)
+    except BaseException:
+        _stop(child)  # it would write the SVG of a figure that failed to draw
+        plt.close(fig)
+        raise
+    return PendingFigure(fig, png, svg, _Background(_encode_png, image, png), child)
 
 
 class PendingFigure:
@@ -182,12 +190,19 @@ class PendingFigure:
 
     def wait(self) -> list[Path]:
         """Both files written (the SVG here if its child could not start or failed, while the
-        PNG's encoding runs), the figure closed; raises what writing either raised."""
+        PNG's encoding runs), the figure closed; raises what writing either raised (the SVG's
+        error, or an interruption, first: the PNG's is then only waited for)."""
         try:
             if not _joined(self._child):
                 _write_svg(self.fig, self.svg)
-        finally:
+        except BaseException:
+            _stop(self._child)
+            self._encoding.join()
+            plt.close(self.fig)
+            raise
+        try:
             self._encoding.result()
+        finally:
             plt.close(self.fig)
         return self.paths
 
@@ -206,6 +221,9 @@ class _Background:
 
         self._thread = threading.Thread(target=run, name="dcbrl-save", daemon=True)
         self._thread.start()
+
+    def join(self) -> None:
+        self._thread.join()
 
     def result(self) -> None:
         self._thread.join()
@@ -251,20 +269,39 @@ def _start_child(target: Callable[..., None], *args: Any) -> Any:
     fork, or this process may not have children, as in a daemonic pool worker)."""
     try:
         ctx = mp.get_context("fork")
-        child = ctx.Process(target=_child_main, args=(target, *args), daemon=True)
+        child = ctx.Process(target=_child_main, args=(os.getpid(), target, *args), daemon=True)
         child.start()
     except (ValueError, AssertionError, OSError):
         return None
     return child
 
 
-def _child_main(target: Callable[..., None], *args: Any) -> None:
+def _child_main(parent: int, target: Callable[..., None], *args: Any) -> None:
     """A forked child's work: `target(*args)`; a failure is its exit status 1 (no traceback:
-    the parent then does the work itself)."""
+    the parent then does the work itself). It dies with its parent (`die_with_parent`) and
+    leaves SIGINT to it, so an interrupted report leaves no process drawing behind it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent(parent)
     try:
         target(*args)
     except Exception:
         raise SystemExit(1) from None
+
+
+def die_with_parent(parent: int) -> None:
+    """Have Linux kill this forked process when its parent (pid `parent`) ends
+    (``prctl(PR_SET_PDEATHSIG, SIGKILL)``), and end now if it already has."""
+    with contextlib.suppress(Exception):
+        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+def _stop(child: Any) -> None:
+    """Kill `child` (from `_start_child`, or None) and wait for it."""
+    if child is not None:
+        child.kill()
+        child.join()
 
 
 def _joined(child: Any) -> bool:
@@ -273,8 +310,7 @@ def _joined(child: Any) -> bool:
         return False
     child.join(FORK_TIMEOUT_S)
     if child.is_alive():
-        child.kill()
-        child.join()
+        _stop(child)
     return bool(child.exitcode == 0)
 
 

@@ -8,6 +8,7 @@ scenario is the paper preset.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import sqlite3
@@ -590,8 +591,11 @@ def build_report(out_dir: Path, *, window: int = stats.WINDOW,
         ), out_dir, "figure2")
         try:
             rows = summary_rows(res)
-        finally:
-            written = figure.wait()
+        except BaseException:  # the summary's error is the one to report
+            with contextlib.suppress(Exception):
+                figure.wait()
+            raise
+        written = figure.wait()
         if res.is_sweep:
             written += sweep_figure(res.groups, out_dir)
         md = out_dir / "report.md"
