@@ -107,7 +107,7 @@ class ReportHelper:
     """`build_report` in a helper process forked before this one imports the kernels.
 
     The helper imports the report's modules (matplotlib, the figures', the learners' labels:
-    1-2 s) on the second core while this process imports, loads the kernels (one core) and
+    2-2.9 s here) on the second core while this process imports, loads the kernels (one core) and
     trains; then it reads the store and draws. Only on Linux and only from a process without
     other threads (a fork copies the calling thread alone): `start` returns None otherwise and
     the report is built in this process, as it is whenever the helper fails (so that a bad
@@ -161,7 +161,9 @@ class ReportHelper:
             pass
         if status == "done":
             return [Path(p) for p in paths]
-        return _build_report(out_dir)
+        from dcbrl.experiments.runner import build_report
+
+        return build_report(out_dir)
 
     def close(self) -> None:
         """Stop the helper (it holds nothing open but its end of the pipe)."""
@@ -204,13 +206,6 @@ def _report_helper_main(conn: Any, parents_end: Any, parent: int) -> None:
             reply = ("done", [str(p) for p in report.build_report(Path(arg), frame=frame)])
         frame = None  # a frame is drawn once
         conn.send(reply)
-
-
-def _build_report(out_dir: Path) -> list[Path]:
-    """`dcbrl.experiments.report.build_report(out_dir)` in this process."""
-    from dcbrl.experiments.runner import build_report
-
-    return build_report(out_dir)
 
 
 def _print_outcome(outcome: Any) -> int:

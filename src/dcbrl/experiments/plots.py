@@ -474,8 +474,9 @@ def figure2(
     return save_figure(fig, out_dir, "figure2")
 
 
-#: Tick objects made ahead for each axis of a `Figure2Frame` (matplotlib makes them during the
-#: first draw otherwise, about 3 ms each); Figure 2's axes use 5-9, extra ones are not drawn.
+#: Tick objects made ahead for each axis of a `Figure2Frame` made ahead (matplotlib makes them
+#: during the first draw otherwise, about 3 ms each); Figure 2's locators give 4-9 per axis on
+#: the paper run, extra ones are not drawn.
 FRAME_TICKS = 10
 
 
@@ -489,9 +490,10 @@ class Figure2Frame:
     axes: tuple[Any, ...]
 
 
-def figure2_frame(groups: int) -> Figure2Frame:
+def figure2_frame(groups: int, ticks: int = FRAME_TICKS) -> Figure2Frame:
     """The empty Figure 2 for `groups` groups: what it costs to draw that does not depend on
-    the data (the report's helper process makes it while the runs train)."""
+    the data (the report's helper process makes it while the runs train), with `ticks` tick
+    objects made on each axis (0: left to the draw, which makes as many as it needs)."""
     # a fixed layout: the constrained one cost more than drawing (0.9 of 2.7 s of CPU, measured
     # with benchmarks/store_report.py); the bottom margin leaves room for the legend's rows
     legend_rows = -(-(groups + 3) // 6)
@@ -503,8 +505,8 @@ def figure2_frame(groups: int) -> Figure2Frame:
         axes = (*(fig.add_subplot(gs[0, i]) for i in range(3)), fig.add_subplot(gs[1, 0]),
                 fig.add_subplot(gs[1, 1]))
         for ax in axes:
-            ax.xaxis.get_major_ticks(FRAME_TICKS)
-            ax.yaxis.get_major_ticks(FRAME_TICKS)
+            ax.xaxis.get_major_ticks(ticks)
+            ax.yaxis.get_major_ticks(ticks)
     return Figure2Frame(groups, fig, axes)
 
 
@@ -536,8 +538,8 @@ def draw_figure2(
     if frame is not None and frame.groups != len(groups):
         plt.close(frame.fig)  # made for another number of groups
         frame = None
-    if frame is None:
-        frame = figure2_frame(len(groups))
+    if frame is None:  # made now: its ticks are the draw's to make, as many as it needs
+        frame = figure2_frame(len(groups), ticks=0)
     fig, (ax_r, ax_s, ax_b, ax_g, ax_h) = frame.fig, frame.axes
     counts = [name for name in stats.EXTRA_COUNTS
               if any(name in r.arrays for g in groups for r in g.runs)]

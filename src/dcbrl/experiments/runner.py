@@ -245,15 +245,15 @@ def run_experiment(
     backend = make_backend(execution.backend, execution.workers, execution.address)
     store = open_store(the_plan, out_dir)  # checks the folder and the store before training
     store.close()
-    # the report's imports overlap the training, once the kernels are loaded (loading them is
-    # Python's work too) and release the GIL; a failed import is raised again, with its
-    # traceback, by build_report's own import
-    importing = threading.Thread(target=_import_quietly, args=(REPORT,), daemon=True,
-                                 name="dcbrl-import-report")
+    # built here, the report's imports overlap the training, once the kernels are loaded
+    # (loading them is Python's work too) and release the GIL; a failed import is raised again,
+    # with its traceback, by build_report's own import
+    importing = None if report is not None else threading.Thread(
+        target=_import_quietly, args=(REPORT,), daemon=True, name="dcbrl-import-report").start
     summary = run_plan(
         the_plan, out_dir, backend, chunk=execution.chunk,
         show_progress=execution.show_progress, on_team=team_saver(the_plan, out_dir),
-        on_running=importing.start if report is None else None,
+        on_running=importing,
     )
     return Outcome(out_dir, summary, (report or build_report)(out_dir))
 
