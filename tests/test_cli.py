@@ -235,9 +235,9 @@ def test_the_report_helper_draws_into_the_frame_it_was_told_to_make(
     out = _stored_run(tmp_path)  # two groups
     log = tmp_path / "frames.log"
     patch = ("import dcbrl.experiments.plots as P; made = P.figure2_frame\n"
-             "def logged(n):\n"
+             "def logged(n, **options):\n"
              f"    open({str(log)!r}, 'a').write(f'{{n}}\\n')\n"
-             "    return made(n)\n"
+             "    return made(n, **options)\n"
              "P.figure2_frame = logged\n")
     told = f"h.prepare({prepare}); " if prepare is not None else ""
     _run_python(patch + HELPER + told + f"h(Path({str(out)!r})); h.close()")

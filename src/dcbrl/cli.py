@@ -8,6 +8,7 @@ status 2, without a traceback and without touching what is stored.
 from __future__ import annotations
 
 import argparse
+import atexit
 import contextlib
 import gc
 import os
@@ -139,7 +140,11 @@ class ReportHelper:
             return None
         finally:
             child_conn.close()
-        return cls(process, conn)
+        helper = cls(process, conn)
+        # stopped at the latest when this process exits (before multiprocessing's own exit
+        # handler, which would otherwise wait for the helper while it waits for a message)
+        atexit.register(helper.close)
+        return helper
 
     def prepare(self, groups: int) -> None:
         """Tell the helper the report will have `groups` groups: it makes Figure 2's frame
