@@ -122,3 +122,24 @@ def test_the_training_loop_imports_neither_pettingzoo_nor_gymnasium() -> None:
     assert out[1].split() == ["dcbrl.envs.pettingzoo_env", "dcbrl.envs.rover.pettingzoo_env",
                               "True", "True"]
     assert out[2] == "module 'dcbrl.envs' has no attribute 'NoSuchName'"
+
+
+def test_the_report_imports_no_kernel() -> None:
+    """The report's modules (the command line's report helper imports them beside the training)
+    reach the learners' labels and the faults' tables, not numba or a kernel module; the
+    learners' package still gives its teams and base names on first use."""
+    code = (
+        "import sys\n"
+        "import dcbrl.experiments.report, dcbrl.experiments.plots, dcbrl.learners\n"
+        "print(sorted(m for m in sys.modules if m.startswith('numba') or m in "
+        "('dcbrl._jit', 'dcbrl.learners.base', 'dcbrl.learners.team', 'dcbrl.cbr.case_base')))\n"
+        "from dcbrl.learners import CLASSES, KeySpace, Learner, Outgoing, make_learner\n"
+        "print(sorted(CLASSES), KeySpace.__module__, Learner.__module__, Outgoing.__module__)\n"
+        "try:\n    dcbrl.learners.NoSuchName\nexcept AttributeError as e:\n    print(e)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    assert out[0] == "[]"
+    assert out[1].split() == ["['dcbrl',", "'ma-hql',", "'ma-lql',", "'ma-ql']",
+                              "dcbrl.learners.base", "dcbrl.learners.base", "dcbrl.learners.base"]
+    assert out[2] == "module 'dcbrl.learners' has no attribute 'NoSuchName'"

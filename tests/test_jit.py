@@ -15,7 +15,15 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import NOT_IN_KERNELS, PACKAGE, PackageCacheLocator, _Compiler, borrowed_names
+from dcbrl._jit import (
+    NOT_IN_KERNELS,
+    PACKAGE,
+    PackageCacheLocator,
+    _Compiler,
+    borrowed_names,
+    compiled_for,
+    jit,
+)
 
 
 class Three(NamedTuple):
@@ -205,3 +213,28 @@ def test_borrowed_names_are_the_arguments_and_what_they_hold() -> None:
     names = borrowed_names(SimpleNamespace(blocks=typed.blocks), typed.typemap)
     assert {"t", "idx", "row"} <= names
     assert not {"copy", "fresh"} & names
+
+
+def _scaled(t: Three, k: float) -> float:
+    return float(t.a.sum() * k + t.b[0])
+
+
+def test_compiled_for_calls_the_compiled_code_without_dispatch() -> None:
+    """`compiled_for` finds the overload of the arguments' types once it exists; before that,
+    for other types, and for what is not a dispatcher it gives back what it was given."""
+    kernel = jit(_scaled)
+    t = Three(np.arange(3.0), np.ones(3), np.ones(2))
+    assert compiled_for(kernel, t, 2.0) is kernel  # nothing compiled yet
+    expected = kernel(t, 2.0)
+    run = compiled_for(kernel, t, 2.0)
+    assert run is not kernel and not hasattr(run, "overloads")
+    other = Three(np.arange(4.0), np.full(3, 5.0), np.ones(1))  # the same types
+    assert run(t, 2.0) == expected == _scaled(t, 2.0)
+    assert run(other, 0.5) == kernel(other, 0.5) == _scaled(other, 0.5)
+    ints = Three(np.arange(3), np.ones(3, np.int64), np.ones(2, np.int64))
+    assert compiled_for(kernel, ints, 2.0) is kernel  # int64 arrays: not compiled for those
+
+    def plain(t: Three, k: float) -> float:
+        return k
+
+    assert compiled_for(plain, t, 2.0) is plain

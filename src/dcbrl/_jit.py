@@ -435,6 +435,23 @@ def jit_inline(fn: Fn) -> Fn:
     return cast(Fn, numba.njit(cache=True, inline="always", pipeline_class=_Compiler)(fn))
 
 
+def compiled_for(kernel: Fn, *args: Any) -> Fn:
+    """`kernel`'s compiled code for the types of `args`, to call without numba's dispatch; the
+    dispatcher itself if it has none yet (its call then compiles or loads it).
+
+    The dispatcher types every call's arguments, and a NamedTuple, which it has no fast
+    fingerprint for, is typed in Python: about 1 ms for `run_world`'s, which `train` calls once
+    per world. A caller whose calls all pass arguments of the same types (the same structures
+    of arrays of the same dtypes and dimensions) types them once with this. Anything but a
+    numba dispatcher (a test's or a benchmark's wrapper) is returned as it is.
+    """
+    dispatcher: Any = kernel
+    if not hasattr(dispatcher, "overloads"):
+        return kernel
+    found = dispatcher.overloads.get(tuple(dispatcher.typeof_pyval(a) for a in args))
+    return kernel if found is None else cast(Fn, found.entry_point)
+
+
 def ufunc(signature: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """Compile a scalar rule into a NumPy ufunc: it then takes scalars or arrays, in Python
     and in kernels alike, so one function states the rule for every caller.

@@ -22,9 +22,7 @@ from numpy.typing import NDArray
 
 from dcbrl._jit import jit, jit_inline
 from dcbrl.arrays import Bool, F, I
-
-#: tv of a new case, and of a received one when merged [paper: tv = 0.5]; the default of `tv0`.
-INITIAL_TRUST = 0.5
+from dcbrl.cbr import INITIAL_TRUST
 
 
 class CaseBase(NamedTuple):

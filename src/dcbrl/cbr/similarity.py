@@ -55,7 +55,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dcbrl._jit import jit, jit_inline
-from dcbrl.cbr.case_base import INITIAL_TRUST
+from dcbrl.cbr import INITIAL_TRUST
 from dcbrl.comms.messages import vector_case
 
 KeyArray = NDArray[np.float32]

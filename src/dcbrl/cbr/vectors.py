@@ -45,7 +45,7 @@ from numpy.typing import NDArray
 
 from dcbrl._jit import jit, jit_inline
 from dcbrl.arrays import F32, Bool, F, I
-from dcbrl.cbr.case_base import INITIAL_TRUST
+from dcbrl.cbr import INITIAL_TRUST
 from dcbrl.cbr.cycle import TrustRules
 from dcbrl.cbr.reputation import (
     OWN,

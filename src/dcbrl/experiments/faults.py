@@ -13,14 +13,16 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
-from dcbrl.learners.base import TeamState
 from dcbrl.limits import MAX_EPISODES
+
+if TYPE_CHECKING:  # (the kernels' types: not imported by the report, which reads this module)
+    from dcbrl.learners.base import TeamState
 
 FaultKind = Literal["silent", "random-cases", "inverted", "inflated"]
 

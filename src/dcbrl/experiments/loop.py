@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import jit, jit_inline, jit_nogil
+from dcbrl._jit import compiled_for, jit, jit_inline, jit_nogil
 from dcbrl.arrays import Bool, F, I
 from dcbrl.comms.channel import (
     ChannelConfig,
@@ -277,7 +277,8 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         t += 1
         receive_world(p, team, received, payload)
         if not (success or failure or truncated):
-            obs[:] = next_obs
+            for n in range(n_agents):  # (a loop: ``obs[:] =`` makes a view, a reference count)
+                obs[n] = next_obs[n]
             if keys.shape[1] > 0:  # (a zero-width copy still costs a slice per step)
                 keys[:] = next_keys
             continue
@@ -365,15 +366,23 @@ def train(
     env_rngs = world_generators(seeds, "env") if isinstance(env, RoverSpec) else learner_rngs
     width = channel_width(scenario)
 
+    kernel = run_world  # after the first world, its compiled code: every world's arguments
+    # have the same types (`compiled_for`), so they are typed once, not once per world
+
     def play(b: int) -> None:
+        nonlocal kernel
         link = make_link(cfg, learner.message, n_agents, width, peers)
         hazard_link = make_link(cfg, HAZARD, n_agents, width)
         records = Records(**{f.name: getattr(rec, f.name)[b] for f in fields(rec)})
         ev = Evaluation(schedule.every, schedule.episodes, p_eval, eval_rngs[b],
                         EvalRecs(**{f.name: getattr(evals, f.name)[b] for f in fields(evals)}))
-        run_world(learner.kernel_params, learner_rngs[b], channel_rngs[b], env,
-                  world(learner.team, b), link, hazard_link, records, ev, table, fault_rngs[b],
-                  env_rngs[b])
+        args = (learner.kernel_params, learner_rngs[b], channel_rngs[b], env,
+                world(learner.team, b), link, hazard_link, records, ev, table, fault_rngs[b],
+                env_rngs[b])
+        run = kernel
+        run(*args)
+        if run is run_world:
+            kernel = compiled_for(run_world, *args)
 
     # run_world releases the GIL, so worlds run on parallel threads; each writes only its own
     # slices and draws only from its own generators, so the results do not depend on `threads`

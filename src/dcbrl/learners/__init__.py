@@ -4,27 +4,43 @@
 per-world step every caller runs), `team` (the teams' step-by-step API), `dcbrl` and
 `independent` (each algorithm's part of the step), `tabular` (Q-table rules), the update rules
 `qlearning`, `hysteretic`, `lenient`, `consensus`, and `params`, `io`, `pettingzoo_driver`.
+
+The parameters (`params`: pydantic only) are imported with the package; the teams, and with
+them numba and the kernels, on first use of `make_learner`, `CLASSES` or a name of `base`, so
+that what reads only the parameters and labels (the report, the command line) stays light.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from dcbrl.learners.base import KeySpace, Learner, Outgoing
 from dcbrl.learners.params import ALGORITHMS, LABELS, LearnerParams
-from dcbrl.learners.team import DCBRL, HystereticQ, IndependentQ, LenientQ
 
-CLASSES: dict[str, type[Any]] = {
-    "dcbrl": DCBRL,
-    "ma-ql": IndependentQ,
-    "ma-lql": LenientQ,
-    "ma-hql": HystereticQ,
-}
+if TYPE_CHECKING:
+    from dcbrl.learners.base import KeySpace, Learner, Outgoing
 
 __all__ = ["ALGORITHMS", "CLASSES", "LABELS", "KeySpace", "Learner", "Outgoing", "make_learner",
            "make_params"]
+
+
+def classes() -> dict[str, type[Any]]:
+    """The team class of each algorithm name (imports the kernels)."""
+    from dcbrl.learners.team import DCBRL, HystereticQ, IndependentQ, LenientQ
+
+    return {"dcbrl": DCBRL, "ma-ql": IndependentQ, "ma-lql": LenientQ, "ma-hql": HystereticQ}
+
+
+def __getattr__(name: str) -> Any:
+    """`CLASSES` and `base`'s `KeySpace`, `Learner`, `Outgoing`, imported on first use."""
+    if name == "CLASSES":
+        return classes()
+    if name in ("KeySpace", "Learner", "Outgoing"):
+        from dcbrl.learners import base
+
+        return getattr(base, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def make_params(algorithm: str, values: dict[str, Any] | None = None) -> LearnerParams:
@@ -45,5 +61,5 @@ def make_learner(
 ) -> Learner:
     """A learner team of `algorithm` for len(generators) worlds; `keys`, the vector form of the
     observations (SPEC 6.5: DCBRL's similarity retrieval), None for cell indices."""
-    learner: Learner = CLASSES[algorithm](params, n_agents, n_obs, n_actions, generators, keys)
+    learner: Learner = classes()[algorithm](params, n_agents, n_obs, n_actions, generators, keys)
     return learner

@@ -10,7 +10,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from dcbrl.cbr.case_base import INITIAL_TRUST
+from dcbrl.cbr import INITIAL_TRUST
 from dcbrl.limits import MAX_PARAMETER
 
 
