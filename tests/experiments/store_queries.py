@@ -15,9 +15,10 @@ def episodes_table(folder: Path) -> list[tuple[object, ...]]:
 
 
 def stored_runs(folder: Path) -> int:
-    """How many runs the store holds (0 while it does not exist yet or is locked)."""
+    """How many runs the store holds (0 while it does not exist yet, or stays locked for a
+    second: a poller that gave up at once missed the runs of a loaded machine's short writes)."""
     try:
-        with sqlite3.connect(folder / "results.sqlite", timeout=0.1) as db:
+        with sqlite3.connect(folder / "results.sqlite", timeout=1.0) as db:
             return int(db.execute("SELECT COUNT(*) FROM runs").fetchone()[0])
     except sqlite3.Error:
         return 0

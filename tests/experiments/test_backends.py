@@ -95,7 +95,7 @@ def test_a_failing_job_is_reported_and_the_others_are_stored(
 EXPERIMENT = """
 name = "interrupt"
 seeds = 4
-episodes = 10000
+episodes = 20000
 chunk = 1
 save_teams = 0
 [algorithms.dcbrl]

@@ -123,14 +123,42 @@ def test_evaluation_off_stores_none_and_the_report_says_nothing_of_it(
     assert "greedy" not in (out / "report.md").read_text().lower()
 
 
-def test_a_corrupt_evaluation_is_refused(store_factory: Any) -> None:
+@pytest.mark.parametrize(("row", "value", "message"), [
+    ("MIN", "3", "evaluations.success holds 3, out of its range"),
+    ("MAX", "'yes'", "the evaluations table holds non-numeric values"),
+])
+def test_a_corrupt_evaluation_is_refused_naming_its_run(
+        store_factory: Any, row: str, value: str, message: str) -> None:
+    """Every run's evaluations are read at once; a bad value, in the first run's rows or the
+    last's, is still refused naming its run and column."""
     out = store_factory(seeds=2, episodes=30, algorithms=("dcbrl",), eval_every=10)
     build_report(out)
     with sqlite3.connect(out / "results.sqlite") as con:
-        con.execute("UPDATE evaluations SET success = 3 WHERE rowid = 2")
+        (rowid, run_id), = con.execute(
+            f"SELECT rowid, run_id FROM evaluations WHERE rowid = "
+            f"(SELECT {row}(rowid) FROM evaluations)").fetchall()
+        con.execute(f"UPDATE evaluations SET success = {value} WHERE rowid = {rowid}")
     from dcbrl.experiments.report import ReportError
-    with pytest.raises(ReportError, match="evaluations.success"):
+    with pytest.raises(ReportError, match=f"run {run_id}: {message}"):
         load_results(out / "results.sqlite")
+
+
+def test_evaluations_read_at_once_are_each_runs_own(store_factory: Any) -> None:
+    """The one query's rows, grouped by run, are what each run's own query reads."""
+    from dcbrl.experiments.report import _evaluations
+
+    out = store_factory(seeds=3, episodes=30, algorithms=("dcbrl", "ma-ql"), eval_every=10)
+    res = load_results(out / "results.sqlite")
+    with sqlite3.connect(out / "results.sqlite") as con:
+        for g in res.groups:
+            for r in g.runs:
+                run_id = next(i.run_id for i in res.runs
+                              if i.algorithm == g.algorithm and i.seed == r.seed)
+                own = _evaluations(con, out / "results.sqlite", run_id, res.n_phases)
+                assert own is not None and r.evaluations is not None
+                assert set(own) == set(r.evaluations)
+                for name, values in own.items():
+                    np.testing.assert_array_equal(values, r.evaluations[name])
 
 
 def test_bands_are_computed_at_few_episodes_but_every_phase_change() -> None:

@@ -238,9 +238,11 @@ def _draw_png(fig: Any) -> Image.Image:
     canvas: Any = FigureCanvasAgg(fig)
     with matplotlib.rc_context(DRAW):
         canvas.draw()
-    rgb = np.ascontiguousarray(np.asarray(canvas.buffer_rgba())[..., :3])
+    rgba = canvas.buffer_rgba()
+    # Pillow drops the alpha channel in C: a tenth of NumPy's strided copy of the RGB planes
+    image = Image.frombuffer("RGBA", (rgba.shape[1], rgba.shape[0]), rgba, "raw", "RGBA", 0, 1)
     fig.set_dpi(dpi)
-    return Image.fromarray(rgb)
+    return image.convert("RGB")
 
 
 def _encode_png(image: Image.Image, path: Path) -> None:

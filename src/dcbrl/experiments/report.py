@@ -145,9 +145,10 @@ def _episode_types(con: sqlite3.Connection, path: Path) -> NoReturn:
     raise ReportError(f"{path}: corrupt store: the episodes table holds non-numeric values")
 
 
-def _check_ranges(arrays: dict[str, NDArray[np.float64]], run_id: str, path: Path,
+def _check_ranges(arrays: dict[str, NDArray[Any]], run_id: str, path: Path,
                   n_phases: int) -> None:
-    """Refuse stored episode values outside their range (success 0/1, phase < n_phases, ...)."""
+    """Refuse stored episode values outside their range (success 0/1, phase < n_phases, ...);
+    the arrays as stored (schema 3's integer BLOBs hold whole numbers by their type)."""
     for name, dt in COLUMNS.items():
         a = arrays[name]
         if dt.kind == "f":
@@ -157,13 +158,48 @@ def _check_ranges(arrays: dict[str, NDArray[np.float64]], run_id: str, path: Pat
             continue
         high = 1 if dt.kind == "b" else (n_phases - 1 if name == "phase" else None)
         lo, hi = float(a.min()), float(a.max())
-        if lo < 0 or (high is not None and hi > high) or np.any(a != np.floor(a)):
+        fraction = a.dtype.kind == "f" and bool(np.any(a != np.floor(a)))  # (schema 2's REALs)
+        if lo < 0 or (high is not None and hi > high) or fraction:
             bound = f"whole numbers in [0, {high}]" if high is not None else "whole numbers >= 0"
             raise ReportError(f"{path}: corrupt store: run {run_id}: episodes.{name} ranges "
                               f"over [{lo:g}, {hi:g}], must be {bound}")
 
 
 _EVAL_SQL = f"SELECT {', '.join(EVAL_COLUMNS)} FROM evaluations WHERE run_id = ? ORDER BY rowid"
+_ALL_EVAL_SQL = f"SELECT run_id, {', '.join(EVAL_COLUMNS)} FROM evaluations ORDER BY rowid"
+
+
+def _eval_problem(arr: NDArray[np.float64], n_phases: int) -> tuple[str, float] | None:
+    """The first column of evaluation rows arr [K, columns] with a value out of its range, and
+    that value; None when every value is in range."""
+    limits = {"success": 1.0, "phase": float(n_phases - 1)}
+    for i, (name, dt) in enumerate(EVAL_COLUMNS.items()):
+        a = arr[:, i]
+        bad = (~np.isfinite(a)) if dt.kind == "f" else (
+            (a < 0) | (a > limits.get(name, np.inf)) | (a != np.floor(a)))
+        if np.any(bad):
+            return name, float(a[bad][0])
+    return None
+
+
+def _all_evaluations(con: sqlite3.Connection, n_phases: int
+                     ) -> dict[str, NDArray[np.float64]] | None:
+    """Every run's greedy evaluation rows [K, columns] by run id, read in one query (one per
+    run cost more than the rows); None when a value is not a number or out of its range, for
+    the caller to read run by run (`_evaluations`), which names the run and the column."""
+    rows = con.execute(_ALL_EVAL_SQL).fetchall()
+    if not rows:
+        return {}
+    try:
+        arr = np.array([r[1:] for r in rows], dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    if _eval_problem(arr, n_phases) is not None:
+        return None
+    index: dict[str, list[int]] = {}
+    for i, r in enumerate(rows):
+        index.setdefault(str(r[0]), []).append(i)
+    return {run_id: arr[at] for run_id, at in index.items()}
 
 
 def _evaluations(con: sqlite3.Connection, path: Path, run_id: str,
@@ -178,23 +214,19 @@ def _evaluations(con: sqlite3.Connection, path: Path, run_id: str,
     except (TypeError, ValueError):
         raise ReportError(f"{path}: corrupt store: run {run_id}: the evaluations table holds "
                           "non-numeric values") from None
-    out = {name: arr[:, i] for i, name in enumerate(EVAL_COLUMNS)}
-    limits = {"success": 1.0, "phase": float(n_phases - 1)}
-    for name, dt in EVAL_COLUMNS.items():
-        a = out[name]
-        bad = (~np.isfinite(a)) if dt.kind == "f" else (
-            (a < 0) | (a > limits.get(name, np.inf)) | (a != np.floor(a)))
-        if np.any(bad):
-            raise ReportError(f"{path}: corrupt store: run {run_id}: evaluations.{name} holds "
-                              f"{a[bad][0]:g}, out of its range")
-    return out
+    problem = _eval_problem(arr, n_phases)
+    if problem is not None:
+        raise ReportError(f"{path}: corrupt store: run {run_id}: evaluations.{problem[0]} holds "
+                          f"{problem[1]:g}, out of its range")
+    return {name: arr[:, i] for i, name in enumerate(EVAL_COLUMNS)}
 
 
-Stored = dict[str, tuple[dict[str, NDArray[np.float64]] | None, int]]
+Stored = dict[str, tuple[dict[str, NDArray[Any]] | None, int]]
 
 
 def _run_arrays(con: sqlite3.Connection, path: Path, runs: Sequence[RunInfo]) -> Stored:
-    """Schema 3: each run's episode arrays (float64) and episode count, from `episode_arrays`;
+    """Schema 3: each run's episode arrays (their stored types) and episode count, from
+    `episode_arrays`;
     a BLOB that is not its run's `episodes` values of its field's type is refused, named."""
     cols = ", ".join(COLUMNS)
     out: Stored = {}
@@ -210,7 +242,7 @@ def _run_arrays(con: sqlite3.Connection, path: Path, runs: Sequence[RunInfo]) ->
                 raise ReportError(
                     f"{path}: corrupt store: run {run_id}: episode_arrays.{name} holds {what}, "
                     f"not a BLOB of {n} {ARRAY_DTYPES[name].str} values")
-            arrays[name] = a.astype(np.float64)
+            arrays[name] = a  # (as stored: checked by `_check_ranges`, then made float64)
         out[str(run_id)] = (arrays if n else None, n)
     return out
 
@@ -297,6 +329,7 @@ def load_results(path: Path) -> Results:
         incomplete: list[str] = []
         read = _run_arrays if schema_version(con) == 3 else _run_rows
         stored = read(con, path, runs)
+        every_evaluation = _all_evaluations(con, phase_limit)
         for info in runs:
             arrays, n = stored.get(info.run_id, (None, 0))
             if n != info.episodes:
@@ -305,8 +338,14 @@ def load_results(path: Path) -> Results:
                 continue
             _check_ranges(arrays, info.run_id, path, phase_limit)
             key = (info.algorithm, json.dumps(info.variant, sort_keys=True))
-            evaluations = _evaluations(con, path, info.run_id, phase_limit)
-            data.setdefault(key, []).append(RunData(info.seed, arrays, evaluations))
+            if every_evaluation is None:  # a bad value somewhere: run by run, to name it
+                evaluations = _evaluations(con, path, info.run_id, phase_limit)
+            else:
+                rows = every_evaluation.get(info.run_id)
+                evaluations = None if rows is None else {
+                    name: rows[:, i] for i, name in enumerate(EVAL_COLUMNS)}
+            floats = {name: a.astype(np.float64, copy=False) for name, a in arrays.items()}
+            data.setdefault(key, []).append(RunData(info.seed, floats, evaluations))
     except sqlite3.DatabaseError as err:
         raise ReportError(f"{path}: cannot read the store ({err})") from None
     finally:
