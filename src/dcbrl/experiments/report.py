@@ -234,7 +234,7 @@ def _run_arrays(con: sqlite3.Connection, path: Path, runs: Sequence[RunInfo]) ->
         if not isinstance(n, int) or n < 0:
             raise ReportError(f"{path}: corrupt store: episode_arrays.episodes holds {n!r}, "
                               "not a count")
-        arrays: dict[str, NDArray[np.float64]] = {}
+        arrays: dict[str, NDArray[Any]] = {}
         for name, blob in zip(COLUMNS, blobs, strict=True):
             a = decode(blob, name, n)
             if a is None:
@@ -341,9 +341,9 @@ def load_results(path: Path) -> Results:
             if every_evaluation is None:  # a bad value somewhere: run by run, to name it
                 evaluations = _evaluations(con, path, info.run_id, phase_limit)
             else:
-                rows = every_evaluation.get(info.run_id)
-                evaluations = None if rows is None else {
-                    name: rows[:, i] for i, name in enumerate(EVAL_COLUMNS)}
+                held = every_evaluation.get(info.run_id)
+                evaluations = None if held is None else {
+                    name: held[:, i] for i, name in enumerate(EVAL_COLUMNS)}
             floats = {name: a.astype(np.float64, copy=False) for name, a in arrays.items()}
             data.setdefault(key, []).append(RunData(info.seed, floats, evaluations))
     except sqlite3.DatabaseError as err:
