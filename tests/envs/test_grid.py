@@ -14,7 +14,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from dcbrl.envs.grid import GridWorlds, StepResult
+from dcbrl.envs.grid import GridWorlds, StepResult, phase_of
 from dcbrl.envs.scenario import MOVES, Scenario, ScenarioError, load_scenario, parse_scenario
 
 UP, DOWN, LEFT, RIGHT, STAY = range(5)
@@ -143,6 +143,8 @@ def test_phases_switch_at_exactly_the_configured_episodes() -> None:
     for _ in range(7):
         env.reset_worlds(np.ones(2, dtype=bool))
         seen.append(env.phase.tolist())
+        # every world's phase at once is the kernels' phase_of of each
+        assert seen[-1] == [phase_of(env.spec, int(e)) for e in env.episode]
     # episodes 0-1 phase 0, 2-4 phase 1, 5 phase 2, and the last phase stays after the schedule
     assert [p[0] for p in seen] == [0, 0, 1, 1, 1, 2, 2, 2]
     assert all(p[0] == p[1] for p in seen)

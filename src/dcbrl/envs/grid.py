@@ -214,6 +214,10 @@ class GridWorlds:
         self.episode = np.zeros(n_worlds, dtype=np.int64)
         self.returns = np.zeros((n_worlds, self.n_agents), dtype=np.float64)
         self.steps = np.zeros((n_worlds, self.n_agents), dtype=np.int64)
+        # each world's views, made once (the arrays above are written, never replaced)
+        self._worlds = [WorldState(self.pos[w], self.at_target[w], self.claimed[w],
+                                   self.t[w : w + 1], self.episode[w : w + 1], self.returns[w],
+                                   self.steps[w]) for w in range(n_worlds)]
 
     def _neighbour_codes(self) -> I:
         """[P, S] 8-bit code of which of the 8 surrounding cells are obstacles or off the grid."""
@@ -248,22 +252,22 @@ class GridWorlds:
 
     def world(self, w: int) -> WorldState:
         """World w's state arrays (views: the kernels write into this object's arrays)."""
-        return WorldState(self.pos[w], self.at_target[w], self.claimed[w], self.t[w : w + 1],
-                          self.episode[w : w + 1], self.returns[w], self.steps[w])
+        return self._worlds[w]
 
     # ---- observations and the schedule ---------------------------------------------------------
     @property
     def phase(self) -> I:
-        """[B] obstacle phase of each world, from its own episode count [paper: pre-defined]."""
-        spec = self.spec
-        return np.array([phase_of(spec, int(e)) for e in self.episode], dtype=np.int64)
+        """[B] obstacle phase of each world, from its own episode count [paper: pre-defined]:
+        `phase_of` of every world at once."""
+        at: I = np.searchsorted(self.spec.phase_starts, self.episode, side="right") - 1
+        return at.astype(np.int64)
 
     def observe(self, pos: I | None = None) -> I:
         """o^p of every agent [B, N]: the cell index, with the neighbour code if enabled."""
         p = self.pos if pos is None else pos
-        spec, out = self.spec, np.empty_like(p)
+        spec, out, phase = self.spec, np.empty_like(p), self.phase
         for w in range(p.shape[0]):
-            observe_world(spec, p[w], phase_of(spec, int(self.episode[w])), out[w])
+            observe_world(spec, p[w], int(phase[w]), out[w])
         return out
 
     def sensed_mask(self) -> Bool:
@@ -300,7 +304,7 @@ class GridWorlds:
             success=np.zeros(b, dtype=bool), failure=np.zeros(b, dtype=bool),
             truncated=np.zeros(b, dtype=bool),
         )
-        spec = self.spec
+        spec, phase = self.spec, self.phase
         arrived, proposed = np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
         for w in range(b):
             if not live_w[w]:
@@ -308,7 +312,7 @@ class GridWorlds:
             moved = StepOut(out.rewards[w], out.acting[w], out.absorbing[w], out.hit[w], arrived,
                             proposed)
             out.success[w], out.failure[w], out.truncated[w] = step_world(
-                spec, self.world(w), actions[w], phase_of(spec, int(self.episode[w])), moved)
+                spec, self.world(w), actions[w], int(phase[w]), moved)
         return replace(out, next_obs=self.observe())
 
 

@@ -138,6 +138,10 @@ class Team:
                                 np.ones((b, n_agents, n_actions), bool),
                                 np.zeros((b, n_agents), bool), np.zeros((b, n_agents, 2)),
                                 np.zeros((b, 1), np.int64))
+        # each world's views of the state and the buffers, made once (their arrays are never
+        # replaced, only written): slicing them per call was most of a driver step's Python
+        self._worlds = [world(self.team, w) for w in range(b)]
+        self._bufs = [world(self._buf, w) for w in range(b)]
 
     @property
     def q(self) -> Table:
@@ -158,9 +162,8 @@ class Team:
             raise ValueError("act: similarity retrieval on continuous observations needs keys")
         k = None if keys is None or not vectors else np.ascontiguousarray(keys, np.float32)
         for b in range(self.n_worlds):
-            act_world(self.kernel_params, world(self.team, b), obs[b],
-                      self._no_keys if k is None else k[b], acting[b], self._u[b],
-                      world(self._buf, b))
+            act_world(self.kernel_params, self._worlds[b], obs[b],
+                      self._no_keys if k is None else k[b], acting[b], self._u[b], self._bufs[b])
         return self._buf.actions.copy()
 
     def learn(self, obs: I, actions: I, rewards: F, next_obs: I, absorbing: Bool, acting: Bool,
@@ -170,13 +173,13 @@ class Team:
         hits = np.zeros(acting.shape, bool) if hit is None else hit
         for b in range(self.n_worlds):
             tr = Transition(obs[b], actions[b], rewards[b], next_obs[b], absorbing[b], hits[b])
-            learn_world(self.kernel_params, world(self.team, b), tr, acting[b], self._u[b],
-                        world(self._buf, b))
+            learn_world(self.kernel_params, self._worlds[b], tr, acting[b], self._u[b],
+                        self._bufs[b])
         return Outgoing(self._buf.send.copy(), self._buf.message.copy())
 
     def receive(self, delivery: Delivery) -> None:
         for b in range(self.n_worlds):
-            receive_world(self.kernel_params, world(self.team, b), delivery.received[b],
+            receive_world(self.kernel_params, self._worlds[b], delivery.received[b],
                           delivery.payload[b])
 
     def hazards(self) -> Outgoing:
@@ -187,7 +190,7 @@ class Team:
     def receive_hazards(self, delivery: Delivery) -> None:
         """Take in delivered hazards: each receiver masks them from now on."""
         for b in range(self.n_worlds):
-            receive_hazards_world(world(self.team, b), delivery.received[b], delivery.payload[b])
+            receive_hazards_world(self._worlds[b], delivery.received[b], delivery.payload[b])
 
     def end_episodes(self, worlds: I, success: Bool, returns: F, reached: Bool | None = None,
                      failure: Bool | None = None) -> None:
@@ -197,7 +200,7 @@ class Team:
         for i, b in enumerate(worlds):
             own = np.full(returns.shape[1], bool(success[i])) if reached is None else reached[i]
             failed = False if reached is None or failure is None else bool(failure[i])
-            end_world(self.kernel_params, world(self.team, int(b)), bool(success[i]), own,
+            end_world(self.kernel_params, self._worlds[int(b)], bool(success[i]), own,
                       failed, returns[i])
 
     def interventions(self) -> I:
