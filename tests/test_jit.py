@@ -23,6 +23,7 @@ from dcbrl._jit import (
     borrowed_names,
     compiled_for,
     jit,
+    type_key,
 )
 
 
@@ -238,3 +239,20 @@ def test_compiled_for_calls_the_compiled_code_without_dispatch() -> None:
         return k
 
     assert compiled_for(plain, t, 2.0) is plain
+
+
+def test_type_key_tells_apart_what_numba_types_apart() -> None:
+    """Equal keys for slices of one array and for equal structures of them; different keys
+    for another dtype, dimension count, layout, a read-only array, another tuple class or an
+    int beyond int64."""
+    block = np.zeros((4, 3, 2))
+    assert type_key(block[0]) == type_key(block[3])
+    assert type_key(Three(block[0], block[1], block[2])) == type_key(Three(*block[1:]))
+    frozen = np.zeros((3, 2))
+    frozen.setflags(write=False)
+    others = [block[0].astype(np.float32), block[0, 0], block[0].T, block[:, 0], frozen,
+              (block[0], block[1], block[2])]
+    assert all(type_key(other) != type_key(block[0]) for other in others)
+    assert type_key((block[0], block[1], block[2])) != type_key(Three(*block[:3]))
+    assert type_key(3) == type_key(2**62) != type_key(2**63)
+    assert type_key(True) != type_key(1)

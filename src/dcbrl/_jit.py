@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any, TypeVar, cast
 
 import numba
+import numpy as np
 from numba.core import ir, lowering, sigutils, types
 from numba.core.caching import CacheImpl, UserProvidedCacheLocator
 from numba.core.compiler import CompilerBase, DefaultPassBuilder
@@ -435,6 +436,21 @@ def jit_inline(fn: Fn) -> Fn:
     return cast(Fn, numba.njit(cache=True, inline="always", pipeline_class=_Compiler)(fn))
 
 
+def type_key(value: Any) -> Any:
+    """What numba's type of `value` depends on, computed in Python at a fraction of numba's
+    typing: an array's dtype, dimensions, contiguity and flags; a tuple's class and its
+    members' keys; an int's class and whether it fits int64; else the value's class. Values of
+    equal keys have the same numba type, so `compiled_for`'s code may be called with them."""
+    if isinstance(value, np.ndarray):
+        f = value.flags
+        return value.dtype.str, value.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned
+    if isinstance(value, tuple):
+        return type(value), tuple(type_key(v) for v in value)
+    if isinstance(value, int) and not isinstance(value, bool):
+        return int, -(2**63) <= value < 2**63
+    return type(value)
+
+
 def compiled_for(kernel: Fn, *args: Any) -> Fn:
     """`kernel`'s compiled code for the types of `args`, to call without numba's dispatch; the
     dispatcher itself if it has none yet (its call then compiles or loads it).
@@ -442,8 +458,10 @@ def compiled_for(kernel: Fn, *args: Any) -> Fn:
     The dispatcher types every call's arguments, and a NamedTuple, which it has no fast
     fingerprint for, is typed in Python: about 1 ms for `run_world`'s, which `train` calls once
     per world. A caller whose calls all pass arguments of the same types (the same structures
-    of arrays of the same dtypes and dimensions) types them once with this. Anything but a
-    numba dispatcher (a test's or a benchmark's wrapper) is returned as it is.
+    of arrays of the same dtypes and dimensions) types them once with this, and checks each
+    further call's arguments by `type_key` (the compiled code does not check its arguments'
+    types: an array of another dtype or layout would be read wrongly). Anything but a numba
+    dispatcher (a test's or a benchmark's wrapper) is returned as it is.
     """
     dispatcher: Any = kernel
     if not hasattr(dispatcher, "overloads"):

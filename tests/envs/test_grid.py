@@ -488,3 +488,19 @@ def test_b_worlds_stepped_together_equal_each_stepped_alone(sc: Scenario, seed: 
         together.reset_worlds(res.ended)
         assert together.episode.tolist() == [int(e.episode[0]) for e in alone]
         assert together.pos.tolist() == [e.pos[0].tolist() for e in alone]
+
+
+def test_a_copied_grid_steps_its_own_state() -> None:
+    """The per-world views are remade by a copy or a pickle: a copy moves its own agents and
+    counts its own episodes, and the original's stay."""
+    import copy
+    import pickle
+
+    env = GridWorlds(scenario(), 2)
+    env.reset()
+    for twin in (copy.deepcopy(env), pickle.loads(pickle.dumps(env))):
+        res = twin.step(np.array([[RIGHT], [DOWN]]))
+        assert res.next_obs.tolist() == [[1], [3]] and twin.pos.tolist() == [[1], [3]]
+        twin.reset_worlds(np.array([True, False]))
+        assert twin.episode.tolist() == [1, 0]
+        assert env.pos.tolist() == [[0], [0]] and env.episode.tolist() == [0, 0]

@@ -180,3 +180,25 @@ def test_act_explores_at_rate_epsilon() -> None:
     off = sum(int((ql.act(obs, acting) != 1).sum()) for _ in range(10))
     n, p = 10 * B * n_agents, 0.1 * 3 / 4
     assert abs(off / n - p) <= 4 * math.sqrt(p * (1 - p) / n)
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "pickle"])
+def test_a_copied_team_acts_and_learns_on_its_own_state(how: str) -> None:
+    """A team's per-world views are remade by a copy (greedy evaluation deep-copies the
+    learner): the copy acts on its own tables and returns the actions it chose, and leaves the
+    original's alone."""
+    import copy
+    import pickle
+
+    ql = team("ma-ql", epsilon=0.0)
+    ql.q[0, 0, 1] = [0, 0, 0, 1]
+    ql.act(OBS, ACTING)
+    twin = copy.deepcopy(ql) if how == "deepcopy" else pickle.loads(pickle.dumps(ql))
+    twin.q[0, 0, 1] = [0, 5, 0, 0]
+    twin.q[1, 1, 4] = [0, 0, 7, 0]
+    assert twin.act(OBS, ACTING)[0, 0] == 1 and twin.act(OBS, ACTING)[1, 1] == 2
+    assert ql.act(OBS, ACTING)[0, 0] == 3
+    before = ql.q.copy()
+    twin.learn(OBS, twin.act(OBS, ACTING), REWARDS, NEXT, ABSORBING, ACTING)
+    np.testing.assert_array_equal(ql.q, before)
+    assert not np.array_equal(twin.q, before)

@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import compiled_for, jit, jit_inline, jit_nogil
+from dcbrl._jit import compiled_for, jit, jit_inline, jit_nogil, type_key
 from dcbrl.arrays import Bool, F, I
 from dcbrl.comms.channel import (
     ChannelConfig,
@@ -366,11 +366,12 @@ def train(
     env_rngs = world_generators(seeds, "env") if isinstance(env, RoverSpec) else learner_rngs
     width = channel_width(scenario)
 
-    kernel = run_world  # after the first world, its compiled code: every world's arguments
-    # have the same types (`compiled_for`), so they are typed once, not once per world
+    # after the first world, its compiled code, called for every world whose arguments have
+    # the first one's types (`type_key`; by construction all do): typed once, not per world
+    kernel, key = run_world, None
 
     def play(b: int) -> None:
-        nonlocal kernel
+        nonlocal kernel, key
         link = make_link(cfg, learner.message, n_agents, width, peers)
         hazard_link = make_link(cfg, HAZARD, n_agents, width)
         records = Records(**{f.name: getattr(rec, f.name)[b] for f in fields(rec)})
@@ -379,10 +380,10 @@ def train(
         args = (learner.kernel_params, learner_rngs[b], channel_rngs[b], env,
                 world(learner.team, b), link, hazard_link, records, ev, table, fault_rngs[b],
                 env_rngs[b])
-        run = kernel
-        run(*args)
-        if run is run_world:
-            kernel = compiled_for(run_world, *args)
+        here = type_key(args)
+        (kernel if here == key else run_world)(*args)
+        if key is None:  # (threads: the kernel is set before the key that selects it)
+            kernel, key = compiled_for(run_world, *args), here
 
     # run_world releases the GIL, so worlds run on parallel threads; each writes only its own
     # slices and draws only from its own generators, so the results do not depend on `threads`

@@ -344,7 +344,7 @@ def load_results(path: Path) -> Results:
                 held = every_evaluation.get(info.run_id)
                 evaluations = None if held is None else {
                     name: held[:, i] for i, name in enumerate(EVAL_COLUMNS)}
-            floats = {name: a.astype(np.float64, copy=False) for name, a in arrays.items()}
+            floats = {name: a.astype(np.float64) for name, a in arrays.items()}  # (writable)
             data.setdefault(key, []).append(RunData(info.seed, floats, evaluations))
     except sqlite3.DatabaseError as err:
         raise ReportError(f"{path}: cannot read the store ({err})") from None

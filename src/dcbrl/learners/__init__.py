@@ -12,6 +12,7 @@ that what reads only the parameters and labels (the report, the command line) st
 
 from __future__ import annotations
 
+import functools
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -25,8 +26,10 @@ __all__ = ["ALGORITHMS", "CLASSES", "LABELS", "KeySpace", "Learner", "Outgoing",
            "make_params"]
 
 
+@functools.cache
 def classes() -> dict[str, type[Any]]:
-    """The team class of each algorithm name (imports the kernels)."""
+    """The team class of each algorithm name (imports the kernels); the one dict `CLASSES`
+    names."""
     from dcbrl.learners.team import DCBRL, HystereticQ, IndependentQ, LenientQ
 
     return {"dcbrl": DCBRL, "ma-ql": IndependentQ, "ma-lql": LenientQ, "ma-hql": HystereticQ}
