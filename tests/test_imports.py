@@ -100,6 +100,13 @@ def test_building_the_parser_imports_no_kernel_or_study() -> None:
     assert out == "[]"
 
 
+def printed(code: str) -> list[str]:
+    """The lines `code` prints in a fresh interpreter (its imports are its own)."""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True)
+    return done.stdout.splitlines()
+
+
 def test_the_training_loop_imports_neither_pettingzoo_nor_gymnasium() -> None:
     """The batched core and the loop do without the façades (0.2 s of imports); a façade's
     name still reaches them, and PettingZoo's registry still holds dcbrl's environments."""
@@ -116,8 +123,7 @@ def test_the_training_loop_imports_neither_pettingzoo_nor_gymnasium() -> None:
         "import dcbrl.envs\n"
         "try:\n    dcbrl.envs.NoSuchName\nexcept AttributeError as e:\n    print(e)\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout.splitlines()
+    out = printed(code)
     assert out[0] == "[]"
     assert out[1].split() == ["dcbrl.envs.pettingzoo_env", "dcbrl.envs.rover.pettingzoo_env",
                               "True", "True"]
@@ -137,8 +143,7 @@ def test_the_report_imports_no_kernel() -> None:
         "print(sorted(CLASSES), KeySpace.__module__, Learner.__module__, Outgoing.__module__)\n"
         "try:\n    dcbrl.learners.NoSuchName\nexcept AttributeError as e:\n    print(e)\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout.splitlines()
+    out = printed(code)
     assert out[0] == "[]"
     assert out[1].split() == ["['dcbrl',", "'ma-hql',", "'ma-lql',", "'ma-ql']",
                               "dcbrl.learners.base", "dcbrl.learners.base", "dcbrl.learners.base"]

@@ -107,8 +107,8 @@ def _execution(args: argparse.Namespace) -> Any:
 class ReportHelper:
     """`build_report` in a helper process forked before this one imports the kernels.
 
-    The helper imports the report's modules (matplotlib, the figures', the learners' labels:
-    2-2.9 s here) on the second core while this process imports, loads the kernels (one core) and
+    The helper imports the report's modules (matplotlib, the figures', the learners' labels;
+    no kernel) on the second core while this process imports, loads the kernels (one core) and
     trains; then it reads the store and draws. Only on Linux and only from a process without
     other threads (a fork copies the calling thread alone): `start` returns None otherwise and
     the report is built in this process, as it is whenever the helper fails (so that a bad

@@ -182,11 +182,17 @@ def _eval_problem(arr: NDArray[np.float64], n_phases: int) -> tuple[str, float] 
     return None
 
 
+def _eval_columns(arr: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:
+    """Evaluation rows arr [K, columns] as one array per `EVAL_COLUMNS` name."""
+    return {name: arr[:, i] for i, name in enumerate(EVAL_COLUMNS)}
+
+
 def _all_evaluations(con: sqlite3.Connection, n_phases: int
-                     ) -> dict[str, NDArray[np.float64]] | None:
-    """Every run's greedy evaluation rows [K, columns] by run id, read in one query (one per
-    run cost more than the rows); None when a value is not a number or out of its range, for
-    the caller to read run by run (`_evaluations`), which names the run and the column."""
+                     ) -> dict[str, dict[str, NDArray[np.float64]]] | None:
+    """Every run's greedy evaluation episodes (`_eval_columns`) by run id, read in one query
+    (one per run cost more than the rows); None when a value is not a number or out of its
+    range, for the caller to read run by run (`_evaluations`), which names the run and the
+    column."""
     rows = con.execute(_ALL_EVAL_SQL).fetchall()
     if not rows:
         return {}
@@ -199,7 +205,7 @@ def _all_evaluations(con: sqlite3.Connection, n_phases: int
     index: dict[str, list[int]] = {}
     for i, r in enumerate(rows):
         index.setdefault(str(r[0]), []).append(i)
-    return {run_id: arr[at] for run_id, at in index.items()}
+    return {run_id: _eval_columns(arr[at]) for run_id, at in index.items()}
 
 
 def _evaluations(con: sqlite3.Connection, path: Path, run_id: str,
@@ -218,7 +224,7 @@ def _evaluations(con: sqlite3.Connection, path: Path, run_id: str,
     if problem is not None:
         raise ReportError(f"{path}: corrupt store: run {run_id}: evaluations.{problem[0]} holds "
                           f"{problem[1]:g}, out of its range")
-    return {name: arr[:, i] for i, name in enumerate(EVAL_COLUMNS)}
+    return _eval_columns(arr)
 
 
 Stored = dict[str, tuple[dict[str, NDArray[Any]] | None, int]]
@@ -226,8 +232,8 @@ Stored = dict[str, tuple[dict[str, NDArray[Any]] | None, int]]
 
 def _run_arrays(con: sqlite3.Connection, path: Path, runs: Sequence[RunInfo]) -> Stored:
     """Schema 3: each run's episode arrays (their stored types) and episode count, from
-    `episode_arrays`;
-    a BLOB that is not its run's `episodes` values of its field's type is refused, named."""
+    `episode_arrays`; a BLOB that is not its run's `episodes` values of its field's type is
+    refused, named."""
     cols = ", ".join(COLUMNS)
     out: Stored = {}
     for run_id, n, *blobs in con.execute(f"SELECT run_id, episodes, {cols} FROM episode_arrays"):
@@ -341,9 +347,7 @@ def load_results(path: Path) -> Results:
             if every_evaluation is None:  # a bad value somewhere: run by run, to name it
                 evaluations = _evaluations(con, path, info.run_id, phase_limit)
             else:
-                held = every_evaluation.get(info.run_id)
-                evaluations = None if held is None else {
-                    name: held[:, i] for i, name in enumerate(EVAL_COLUMNS)}
+                evaluations = every_evaluation.get(info.run_id)
             floats = {name: a.astype(np.float64) for name, a in arrays.items()}  # (writable)
             data.setdefault(key, []).append(RunData(info.seed, floats, evaluations))
     except sqlite3.DatabaseError as err:
