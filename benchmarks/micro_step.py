@@ -1,100 +1,164 @@
-"""Micro-timings of pieces of `run_world`'s step on the paper preset, each in a compiled loop.
+"""The kernel's MA-QL step built up from its real pieces, beside `run_world`, in one process.
 
-pyinstrument cannot see inside the numba kernel; this times, in nopython loops of their own:
+pyinstrument cannot see inside the numba kernel and perf finds no hot spot in it, so this
+compiles (with dcbrl's own pipeline, `dcbrl._jit`) a loop of its own over one world that calls
+the kernel's leaf functions on the same inputs as `train` (paper preset, MA-QL defaults) and
+adds them level by level:
 
-- the block draw of uniforms (``Generator.random((256, N, 4))``, as `run_world` draws them);
-- `envs.grid.step_world` alone, with synthetic actions (cycling through the 4 moves), resetting
-  the episode when it ends;
-- `learners.independent.act_world` (epsilon-greedy on an all-zero Q-table, so every greedy pick
-  is a 4-way random tie-break) followed by the same `step_world`.
+1. the uniforms' block draw, `learners.independent.act_greedy`, `envs.grid.step_world`,
+   `envs.grid.observe_world`, `learners.independent.td_update_world` and the (o, a, Q) message;
+2. the channel: `comms.channel.exchange_world` (send, and deliver what is due);
+3. the receivers' blend, `learners.tabular.blend_world`: the whole of MA-QL's step.
 
-Synthetic inputs, so these are orders of magnitude for comparison with the marginal ns per
-agent-step of `overhead.py`, not a decomposition that adds up exactly.
-Run on demand: ``.venv/bin/python benchmarks/micro_step.py``.
+Each level plays B worlds x E episodes; `run_world` is timed inside `train` on the same worlds,
+the levels and the kernel alternated `--rounds` times (the machine's speed drifts between runs,
+so compare within one run). What level 3 leaves out of the kernel's time is `run_world`'s own
+generality: the branches of the other learners, safety, faults, hazards, the records and the
+greedy evaluation. The levels' records are not checked against the kernel's (the loop is a
+yardstick, not the training loop).
+
+    python benchmarks/micro_step.py [--rounds 8] [--worlds 30] [--episodes 1000]
 """
 
 from __future__ import annotations
 
+import argparse
+import os
+import statistics
+import sys
 import time
 from typing import Any
 
 import numba
 import numpy as np
 
-from dcbrl.envs.grid import GridWorlds, step_world
+from dcbrl._jit import _Compiler, compiled_for
+from dcbrl.comms.channel import ChannelConfig, exchange_world, make_link
+from dcbrl.envs import grid
 from dcbrl.envs.scenario import load_scenario
-from dcbrl.learners import independent
+from dcbrl.envs.world import key_space, n_observations, world_spec
+from dcbrl.experiments import loop
+from dcbrl.experiments.loop import BLOCK, copy_row, new_buffers
+from dcbrl.learners import make_learner, make_params
+from dcbrl.learners.base import N_UNIFORMS, Algorithm, Transition, world
+from dcbrl.learners.independent import act_greedy, td_update_world
+from dcbrl.learners.tabular import blend_world
+from dcbrl.streams import world_generators
+
+RULE_Q = int(Algorithm.Q)
+LEVELS = {1: "act, env step, observe, TD update", 2: "+ the channel (`exchange_world`)",
+          3: "+ blend (MA-QL's whole step)"}
 
 
-@numba.njit
-def draws(rng: Any, n: int, n_agents: int) -> float:
-    s = 0.0
-    for _ in range(n):
-        u = rng.random((256, n_agents, 4))
-        s += u[0, 0, 0]
-    return s
-
-
-@numba.njit
-def steps_loop(n: int, do_act: bool, env: Any, state: Any, u: Any, q: Any, obs: Any) -> int:
-    (next_cell, obstacles, targets, target_cells, team, collisions, ro, rt, rs, max_steps,
-     starts) = env
-    pos, at_target, claimed, t_ep, returns, steps, actions, rewards, acting, absorbing, hit = state
-    ends = 0
-    n_agents = pos.shape[0]
-    arrived = np.zeros(n_agents, np.bool_)
-    for i in range(n):
-        for a in range(n_agents):
-            acting[a] = not at_target[a]
-        if do_act:
-            independent.act_world(q, obs, u, 0.1, actions)
-        for a in range(n_agents):
-            actions[a] = (i + a) % 4
-        s, f, tr = step_world(pos, at_target, claimed, t_ep, returns, steps, actions, 0,
-                              next_cell, obstacles, targets, target_cells, team, collisions,
-                              ro, rt, rs, max_steps, rewards, acting, absorbing, hit, arrived)
-        if s or f or tr:
-            pos[:] = starts
-            at_target[:] = False
-            claimed[:] = False
-            t_ep[0] = 0
-            ends += 1
-    return ends
+@numba.njit(nogil=True, pipeline_class=_Compiler)
+def steps_loop(p: Any, rng: Any, env: Any, team: Any, link: Any, n_episodes: int,
+               level: int) -> int:
+    """Play n_episodes of one world with the pieces of `level`; returns its agent-steps."""
+    n_agents = env.starts.shape[0]
+    s = grid.new_world_state(env)
+    moved = grid.step_out(n_agents)
+    buf = new_buffers(n_agents, env.next_cell.shape[1], link.ring_payload.shape[2])
+    obs, next_obs = np.empty(n_agents, np.int64), np.empty(n_agents, np.int64)
+    tr = Transition(obs, buf.actions, moved.rewards, next_obs, moved.absorbing, moved.hit)
+    u_block, u = np.empty((BLOCK, n_agents, N_UNIFORMS)), np.empty((n_agents, N_UNIFORMS))
+    no_drop = np.ones((n_agents, n_agents))
+    inbox = np.zeros((1, n_agents, n_agents), np.bool_)
+    inbox_payload = np.zeros((1, n_agents, link.ring_payload.shape[2]))
+    received, payload = inbox[0], inbox_payload[0]
+    episode, t, agent_steps = 0, 0, 0
+    phase = grid.phase_of(env, episode)
+    grid.observe_world(env, s.pos, phase, obs)
+    while True:
+        if t % BLOCK == 0:
+            u_block[:] = rng.random((BLOCK, n_agents, N_UNIFORMS))
+        copy_row(u_block, t % BLOCK, u)
+        act_greedy(team.q, obs, u, p.epsilon, buf.actions)
+        success, failure, truncated = grid.step_world(env, s, buf.actions, phase, moved)
+        grid.observe_world(env, s.pos, phase, next_obs)
+        for n in range(n_agents):
+            buf.update[n] = moved.acting[n]
+        td_update_world(RULE_Q, p, team.q, team.temperature, tr, buf.update, u, buf.new_q)
+        for n in range(n_agents):
+            buf.send[n] = moved.acting[n] and p.share
+            if moved.acting[n]:
+                buf.message[n, 0], buf.message[n, 1] = obs[n], buf.actions[n]
+                buf.message[n, 2] = buf.new_q[n]
+        if level >= 2:
+            exchange_world(link, t, buf.send, buf.message, s.pos, no_drop, inbox, inbox_payload)
+        if level >= 3:
+            blend_world(team.q, received, payload, p.w_self, p.alpha2)
+        t += 1
+        if not (success or failure or truncated):
+            for n in range(n_agents):
+                obs[n] = next_obs[n]
+            continue
+        for n in range(n_agents):
+            agent_steps += s.steps[n]
+        episode += 1
+        if episode >= n_episodes:
+            return agent_steps
+        s.episode[0] = episode
+        grid.reset_world(env, s)
+        phase = grid.phase_of(env, episode)
+        grid.observe_world(env, s.pos, phase, obs)
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=8)
+    ap.add_argument("--worlds", type=int, default=30)
+    ap.add_argument("--episodes", type=int, default=1000)
+    args = ap.parse_args()
     sc = load_scenario("paper")
-    g = GridWorlds(sc, 1)
-    r = sc.rewards
-    n_agents = sc.n_agents
-    rng = np.random.default_rng(0)
-    draws(rng, 1, n_agents)  # compile
-    n = 20_000
+    env, params = world_spec(sc), make_params("ma-ql")
+
+    def worlds() -> tuple[Any, list[Any], list[Any]]:
+        learner = make_learner("ma-ql", params, sc.n_agents, n_observations(sc), sc.n_actions,
+                               world_generators(range(args.worlds), "learner"), key_space(sc))
+        links = [make_link(ChannelConfig(), learner.message, sc.n_agents, sc.width)
+                 for _ in range(args.worlds)]
+        return learner, [world(learner.team, b) for b in range(args.worlds)], links
+
+    inside = [0.0]
+    run_world = loop.run_world
+
+    def timed(*a: Any) -> None:
+        t = time.perf_counter()
+        run_world(*a)
+        inside[0] += time.perf_counter() - t
+
+    loop.run_world = timed  # type: ignore[assignment]
+    loop.train(sc, "ma-ql", params, range(2), 2)  # load (or compile) the kernel, untimed
     t0 = time.perf_counter()
-    draws(rng, n, n_agents)
-    dt = time.perf_counter() - t0
-    print(f"uniform block draw: {dt / (n * 256 * n_agents) * 1e9:.1f} ns per agent-step "
-          f"(4 uniforms)")
-    env = (g.next_cell, g.obstacles, g.targets, g.target_cells, g.team, sc.options.collisions,
-           float(r.obstacle), float(r.target), float(r.step), sc.max_steps, g.starts)
-
-    def state() -> tuple[Any, ...]:
-        z = np.zeros
-        return (g.starts.copy(), z(n_agents, np.bool_), z(g.target_cells.shape[0], np.bool_),
-                z(1, np.int64), z(n_agents), z(n_agents, np.int64), z(n_agents, np.int64),
-                z(n_agents), z(n_agents, np.bool_), z(n_agents, np.bool_), z(n_agents, np.bool_))
-
-    u = np.full((n_agents, 4), 0.5)
-    q = np.zeros((n_agents, sc.n_observations, sc.n_actions))
-    obs = np.zeros(n_agents, np.int64)
-    for do_act, name in ((False, "step_world"), (True, "act_world + step_world")):
-        steps_loop(10, do_act, env, state(), u, q, obs)  # compile
-        n = 2_000_000
-        t0 = time.perf_counter()
-        ends = steps_loop(n, do_act, env, state(), u, q, obs)
-        dt = time.perf_counter() - t0
-        print(f"{name}: {dt / n * 1e9:.0f} ns per team step of {n_agents} agents = "
-              f"{dt / (n_agents * n) * 1e9:.0f} ns per agent-step ({ends:,} episode ends)")
+    learner, teams, links = worlds()
+    steps_loop(learner.kernel_params, learner.uniforms.generators[0], env, teams[0], links[0],
+               2, 3)
+    print(f"# the levels' loop compiled in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    times: dict[Any, list[float]] = {"kernel": [], **{k: [] for k in LEVELS}}
+    for _ in range(args.rounds):
+        inside[0] = 0.0
+        out = loop.train(sc, "ma-ql", params, range(args.worlds), args.episodes)
+        times["kernel"].append(inside[0] / float(out.records.steps.sum()) * 1e9)
+        for level in LEVELS:
+            learner, teams, links = worlds()
+            gens = learner.uniforms.generators
+            fn = compiled_for(steps_loop, learner.kernel_params, gens[0], env, teams[0],
+                              links[0], args.episodes, level)  # typed once, as in train
+            agent_steps, t = 0, time.perf_counter()
+            for b in range(args.worlds):
+                agent_steps += fn(learner.kernel_params, gens[b], env, teams[b], links[b],
+                                  args.episodes, level)
+            times[level].append((time.perf_counter() - t) / agent_steps * 1e9)
+    print(f"# load (1/5/15 min): {' / '.join(f'{x:.2f}' for x in os.getloadavg())}; "
+          f"MA-QL, B = {args.worlds} x {args.episodes} episodes, {args.rounds} rounds "
+          "alternated")
+    print("| loop | ns per agent-step, min | median | of the kernel's (median of rounds) |")
+    print("| --- | ---: | ---: | ---: |")
+    kernel = times["kernel"]
+    for key, ts in times.items():
+        name = "`run_world` (inside `train`)" if key == "kernel" else f"{key}. {LEVELS[key]}"
+        share = statistics.median(x / k for x, k in zip(ts, kernel, strict=True))
+        print(f"| {name} | {min(ts):.0f} | {statistics.median(ts):.0f} | {share:.2f} |")
 
 
 if __name__ == "__main__":

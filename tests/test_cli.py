@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import argparse
+import signal
 import sqlite3
+import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
+from dcbrl import cli
 from dcbrl.cli import build_parser, main
 
 COMMANDS = [
@@ -278,3 +283,51 @@ def test_a_forked_child_ends_with_the_process_that_made_it(tmp_path: Path, child
     while _running(pid) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert not _running(pid)
+
+
+class _InterruptedWhileFreed:
+    """An object whose finalizer receives Ctrl-C (as a progress bar's may when the runs end)."""
+
+    def __del__(self) -> None:
+        signal.raise_signal(signal.SIGINT)
+
+
+def _interrupted_in_a_finalizer(args: argparse.Namespace) -> int:
+    _InterruptedWhileFreed()  # freed at once: SIGINT inside __del__, which Python swallows
+    return 0
+
+
+def _interrupted(args: argparse.Namespace) -> int:
+    raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize("command", [_interrupted_in_a_finalizer, _interrupted])
+def test_ctrl_c_anywhere_ends_the_command_as_interrupted(
+    command: Callable[[argparse.Namespace], int], monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """Exit status 130 and the message, without a traceback, also for a Ctrl-C that arrives
+    inside a finalizer (Python would print it as "Exception ignored" and carry on: the command
+    then finished with status 0); the SIGINT handler and the unraisable hook are put back."""
+    monkeypatch.setattr(cli, "cmd_scenario_show", command)
+    handler, hook = signal.getsignal(signal.SIGINT), sys.unraisablehook
+    assert main(["scenario", "show", "paper"]) == cli.EXIT_INTERRUPTED
+    err = capsys.readouterr().err
+    assert "dcbrl: interrupted" in err
+    assert "Traceback" not in err and "Exception ignored" not in err
+    assert signal.getsignal(signal.SIGINT) is handler and sys.unraisablehook is hook
+
+
+def test_other_unraisable_errors_are_still_printed(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Only a swallowed KeyboardInterrupt is silenced: another finalizer's error still reaches
+    the previous unraisable hook."""
+    seen: list[type[BaseException]] = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda info: seen.append(type(info.exc_value)))
+
+    class Failing:
+        def __del__(self) -> None:
+            raise ValueError("a finalizer's own error")
+
+    with cli.catch_interrupts() as interrupts:
+        Failing()
+    assert seen == [ValueError] and not interrupts.seen

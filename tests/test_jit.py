@@ -256,3 +256,27 @@ def test_type_key_tells_apart_what_numba_types_apart() -> None:
     assert type_key((block[0], block[1], block[2])) != type_key(Three(*block[:3]))
     assert type_key(3) == type_key(2**62) != type_key(2**63)
     assert type_key(True) != type_key(1)
+    assert type_key(np.zeros((3, 2))) == type_key(block[0])  # a base array and a view alike
+
+
+def test_equal_type_keys_mean_equal_numba_types() -> None:
+    """Soundness, the property `compiled_for`'s callers rely on: any two arrays of equal
+    `type_key` have the same numba type (the key may be stricter: then the dispatcher runs)."""
+    base = np.zeros((4, 6))
+    frozen = base.copy()
+    frozen.setflags(write=False)
+    unaligned = np.zeros(8 * 24 + 1, np.uint8)[1:].view(np.float64)
+    arrays = [base, base[1], base[:, 1], base[::2], base.T, np.asfortranarray(base), frozen,
+              base.astype(np.float32), base.astype(">f8"), base.astype(np.int64), base[0, :1],
+              np.zeros(6), np.zeros((2, 3, 4))[0], unaligned, np.zeros(0), np.zeros((0, 3))]
+    def numba_type(a: NDArray[Any]) -> Any:
+        try:
+            return numba.typeof(a)
+        except numba.core.errors.NumbaError:  # big-endian: numba has no type for it
+            return "untyped"
+
+    assert type_key(base.astype(">f8")) != type_key(base)
+    for a in arrays:
+        for b in arrays:
+            if type_key(a) == type_key(b):
+                assert numba_type(a) == numba_type(b), (a.dtype, a.shape, b.dtype, b.shape)

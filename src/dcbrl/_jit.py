@@ -436,16 +436,22 @@ def jit_inline(fn: Fn) -> Fn:
     return cast(Fn, numba.njit(cache=True, inline="always", pipeline_class=_Compiler)(fn))
 
 
+#: The array flags numba's type depends on (its layout, readonly and aligned): C_CONTIGUOUS,
+#: F_CONTIGUOUS, ALIGNED, WRITEABLE (numpy's `flags.num` bits; OWNDATA, set for a base array
+#: and not for its views, is not one of them).
+_TYPED_FLAGS = 0x1 | 0x2 | 0x100 | 0x400
+
+
 def type_key(value: Any) -> Any:
     """What numba's type of `value` depends on, computed in Python at a fraction of numba's
     typing: an array's dtype, dimensions, contiguity and flags; a tuple's class and its
     members' keys; an int's class and whether it fits int64; else the value's class. Values of
-    equal keys have the same numba type, so `compiled_for`'s code may be called with them."""
+    equal keys have the same numba type, so `compiled_for`'s code may be called with them.
+    (The dtype itself, not its `str`, which numpy builds anew at each read: half the time.)"""
     if isinstance(value, np.ndarray):
-        f = value.flags
-        return value.dtype.str, value.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned
+        return value.dtype, value.ndim, value.flags.num & _TYPED_FLAGS
     if isinstance(value, tuple):
-        return type(value), tuple(type_key(v) for v in value)
+        return type(value), *[type_key(v) for v in value]
     if isinstance(value, int) and not isinstance(value, bool):
         return int, -(2**63) <= value < 2**63
     return type(value)

@@ -12,7 +12,9 @@ import atexit
 import contextlib
 import gc
 import os
+import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -184,7 +186,6 @@ def _report_helper_main(conn: Any, parents_end: Any, parent: int) -> None:
     ends when the parent does (its end of the pipe closed here, so that the parent's exit is
     an end of file, and `plots.die_with_parent` once it is imported)."""
     import importlib
-    import signal
 
     parents_end.close()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -572,21 +573,70 @@ def _add_studies(sub: Any) -> None:
     q.set_defaults(func=cmd_study_faults)
 
 
+class Interrupts:
+    """Ctrl-C (SIGINT) as a KeyboardInterrupt, remembered while installed (`catch_interrupts`).
+
+    Python raises it wherever the main thread is at the time; inside a finalizer (an object's
+    ``__del__``, such as a progress bar's as the runs end) it cannot propagate: Python prints
+    it as "Exception ignored ... Traceback" and goes on, and the command would then finish as
+    if never interrupted (exit status 0). Remembered, it still ends the command as interrupted,
+    and the finalizer's traceback is not printed."""
+
+    def __init__(self) -> None:
+        self.seen = False
+
+    def handler(self, signum: int, frame: Any) -> None:
+        self.seen = True
+        raise KeyboardInterrupt
+
+    def hook(self, previous: Callable[[Any], object]) -> Callable[[Any], object]:
+        """An unraisable hook that drops a swallowed KeyboardInterrupt, else `previous`."""
+        def unraisable(info: Any) -> object:
+            if isinstance(info.exc_value, KeyboardInterrupt):
+                return None
+            return previous(info)
+        return unraisable
+
+
+@contextlib.contextmanager
+def catch_interrupts() -> Iterator[Interrupts]:
+    """`Interrupts` installed for SIGINT and as `sys.unraisablehook` (the previous ones back on
+    exit); in a thread other than the main one (where no signal handler can be set) only
+    remembered as not seen."""
+    interrupts = Interrupts()
+    if threading.current_thread() is not threading.main_thread():
+        yield interrupts
+        return
+    previous_handler = signal.signal(signal.SIGINT, interrupts.handler)
+    previous_hook = sys.unraisablehook
+    sys.unraisablehook = interrupts.hook(previous_hook)
+    try:
+        yield interrupts
+    finally:
+        signal.signal(signal.SIGINT, previous_handler)
+        sys.unraisablehook = previous_hook
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
-    try:
-        return func(args)
-    except (InputError, UsageError) as err:  # every bad-input error derives from InputError
-        print(f"dcbrl: error: {err}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
+    with catch_interrupts() as interrupts:
+        try:
+            code = func(args)
+        except (InputError, UsageError) as err:  # every bad-input error derives from InputError
+            print(f"dcbrl: error: {err}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        except KeyboardInterrupt:
+            interrupts.seen = True
+            code = EXIT_INTERRUPTED
+        except BrokenPipeError:
+            os._exit(0)
+    if interrupts.seen:  # (also one a finalizer swallowed)
         print("\ndcbrl: interrupted; finished runs are stored, run the same command to resume",
               file=sys.stderr)
         return EXIT_INTERRUPTED
-    except BrokenPipeError:
-        os._exit(0)
+    return code
 
 
 def entry() -> int:

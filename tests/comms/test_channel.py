@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from dcbrl.comms.channel import Channel, ChannelConfig
+from dcbrl.comms.channel import (
+    Channel,
+    ChannelConfig,
+    deliver_world,
+    exchange_world,
+    make_link,
+    scope_peers,
+    send_world,
+)
 from dcbrl.comms.messages import CASE, Q_VALUE
 from dcbrl.learners.team import DCBRL, IndependentQ
 from dcbrl.streams import world_generators
@@ -192,3 +200,30 @@ def test_flush_delivers_what_is_in_flight_in_due_order() -> None:
     assert [bool(d.received[0, 0, 1]) for d in flushed] == [True, True]
     assert [float(d.payload[0, 0, 0]) for d in flushed] == [0.0, 1.0]
     assert not ch.deliver().received.any() and not ch.deliver().received.any()
+
+
+@pytest.mark.parametrize("delay", [0, 1, 3])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_exchange_world_delivers_what_send_and_deliver_do(delay: int, seed: int) -> None:
+    """The training loop's `exchange_world` (without delay straight into the inbox, no ring)
+    delivers at each step what `send_world` then `deliver_world` deliver, and counts the same
+    messages, over random senders, drops, ranges and sharing scopes."""
+    rng = np.random.default_rng(seed)
+    n, fields = 4, len(Q_VALUE.fields)
+    peers = scope_peers(rng.integers(0, 2, n), n)
+    config = ChannelConfig(delay=delay, drop=0.3, range=int(rng.integers(1, 5)))
+    looped, stepped = (make_link(config, Q_VALUE, n, WIDTH, peers) for _ in range(2))
+    inbox, inbox_payload = np.zeros((1, n, n), bool), np.zeros((1, n, fields))
+    received, payload = np.zeros((1, n, n), bool), np.zeros((1, n, fields))
+    for t in range(12):
+        mask = rng.random(n) < 0.6
+        message = rng.random((n, fields))
+        pos = rng.integers(0, WIDTH * WIDTH, n)
+        u_drop = rng.random((n, n))
+        sent = exchange_world(looped, t, mask, message, pos, u_drop, inbox, inbox_payload)
+        expected, _ = send_world(stepped, t + delay, mask, message, pos, u_drop)
+        deliver_world(stepped, t, received, payload, 0)
+        assert sent == expected
+        assert np.array_equal(inbox, received)
+        heard = received[0].any(axis=1)  # a payload is read only where it was delivered
+        assert np.array_equal(inbox_payload[0][heard], payload[0][heard])

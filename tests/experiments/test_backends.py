@@ -92,10 +92,12 @@ def test_a_failing_job_is_reported_and_the_others_are_stored(
     assert (again.stored, again.skipped, again.failures) == (2, 6, [])
 
 
+#: Long enough that Ctrl-C, sent once two runs are stored, lands while jobs still train
+#: (20 000 episodes a job once let a loaded machine store all 16 before the interrupt).
 EXPERIMENT = """
 name = "interrupt"
 seeds = 4
-episodes = 20000
+episodes = 100000
 chunk = 1
 save_teams = 0
 [algorithms.dcbrl]

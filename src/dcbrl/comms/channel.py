@@ -81,16 +81,18 @@ def make_link(config: ChannelConfig, kind: MessageKind, n_agents: int, width: in
 
 
 @jit_inline
-def send_world(link: Link, due: int, mask: NDArray[np.bool_], payload: NDArray[np.float64],
-               pos: NDArray[np.int64], u_drop: NDArray[np.float64]) -> tuple[int, int]:
-    """One world's broadcasts, due at step `due` (now + delay): sender s reaches receiver r in
-    its scope (link.peers) when within max_range (Manhattan) and its draw u_drop[s, r] >= drop.
-    A sender with no peer sends nothing (SPEC 2: no message counted).
+def route_world(link: Link, mask: NDArray[np.bool_], payload: NDArray[np.float64],
+                pos: NDArray[np.int64], u_drop: NDArray[np.float64],
+                to_received: NDArray[np.bool_], to_payload: NDArray[np.float64], row: int
+                ) -> tuple[int, int]:
+    """One world's broadcasts into row `row` of to_received [., N_sender, N_receiver] and
+    to_payload [., N_sender, F]: sender s reaches receiver r in its scope (link.peers) when
+    within max_range (Manhattan) and its draw u_drop[s, r] >= drop. A sender with no peer
+    sends nothing (SPEC 2: no message counted).
 
     Returns (messages sent, deliveries).
     """
-    ring_received, ring_payload, peers = link.ring_received, link.ring_payload, link.peers
-    slot = due % ring_received.shape[0]
+    peers = link.peers
     n_agents, width, max_range, drop = mask.shape[0], link.width, link.max_range, link.drop
     sent, deliveries = 0, 0
     for s in range(n_agents):
@@ -106,25 +108,55 @@ def send_world(link: Link, due: int, mask: NDArray[np.bool_], payload: NDArray[n
                 ok = dist <= max_range
             if ok and drop > 0:
                 ok = u_drop[s, r] >= drop
-            ring_received[slot, s, r] = ok
+            to_received[row, s, r] = ok
             deliveries += ok
         for f in range(payload.shape[1]):
-            ring_payload[slot, s, f] = payload[s, f]
+            to_payload[row, s, f] = payload[s, f]
     return sent, deliveries
 
 
 @jit_inline
-def deliver_world(link: Link, t: int, received: NDArray[np.bool_], payload: NDArray[np.float64]
-                  ) -> None:
-    """Copy one world's messages due at step t into received [N, N] and payload [N, F]."""
+def send_world(link: Link, due: int, mask: NDArray[np.bool_], payload: NDArray[np.float64],
+               pos: NDArray[np.int64], u_drop: NDArray[np.float64]) -> tuple[int, int]:
+    """One world's broadcasts (`route_world`) into the ring's slot of step `due` (now + delay).
+
+    Returns (messages sent, deliveries).
+    """
+    ring_received = link.ring_received
+    return route_world(link, mask, payload, pos, u_drop, ring_received, link.ring_payload,
+                       due % ring_received.shape[0])
+
+
+@jit_inline
+def deliver_world(link: Link, t: int, to_received: NDArray[np.bool_],
+                  to_payload: NDArray[np.float64], row: int) -> None:
+    """Move one world's messages due at step t out of the ring into row `row` of to_received
+    [., N, N] and to_payload [., N, F]."""
     ring_received, ring_payload = link.ring_received, link.ring_payload
     slot = t % ring_received.shape[0]
-    for s in range(received.shape[0]):
-        for r in range(received.shape[1]):
-            received[s, r] = ring_received[slot, s, r]
+    for s in range(ring_received.shape[1]):
+        for r in range(ring_received.shape[2]):
+            to_received[row, s, r] = ring_received[slot, s, r]
             ring_received[slot, s, r] = False
-        for f in range(payload.shape[1]):
-            payload[s, f] = ring_payload[slot, s, f]
+        for f in range(ring_payload.shape[2]):
+            to_payload[row, s, f] = ring_payload[slot, s, f]
+
+
+@jit_inline
+def exchange_world(link: Link, t: int, mask: NDArray[np.bool_], payload: NDArray[np.float64],
+                   pos: NDArray[np.int64], u_drop: NDArray[np.float64],
+                   inbox: NDArray[np.bool_], inbox_payload: NDArray[np.float64]) -> int:
+    """One world's step on the link: this step's broadcasts sent, and what is due at step t
+    delivered into inbox [1, N, N] and inbox_payload [1, N, F]. Without delay the messages are
+    due now and go straight there (`route_world`: the same deliveries without the ring's copy
+    in and out, an eighth of MA-QL's step, `benchmarks/micro_step.py`), else through the ring.
+    Returns the messages sent."""
+    if link.delay == 0:
+        sent, _ = route_world(link, mask, payload, pos, u_drop, inbox, inbox_payload, 0)
+        return sent
+    sent, _ = send_world(link, t + link.delay, mask, payload, pos, u_drop)
+    deliver_world(link, t, inbox, inbox_payload, 0)
+    return sent
 
 
 class Channel:
@@ -179,7 +211,7 @@ class Channel:
         b, n, f = len(self._links), self.n_agents, len(self.kind.fields)
         out = Delivery(np.zeros((b, n, n), dtype=bool), np.zeros((b, n, f)))
         for w in range(b):
-            deliver_world(self._links[w], self._t, out.received[w], out.payload[w])
+            deliver_world(self._links[w], self._t, out.received, out.payload, w)
         self._t += 1
         return out
 
@@ -192,7 +224,7 @@ class Channel:
         for k in range(self.config.delay):
             d = Delivery(np.zeros((b, n, n), dtype=bool), np.zeros((b, n, f)))
             for w in range(b):
-                deliver_world(self._links[w], self._t + k, d.received[w], d.payload[w])
+                deliver_world(self._links[w], self._t + k, d.received, d.payload, w)
             out.append(d)
         return out
 

@@ -1,11 +1,11 @@
 """The training loop: one compiled kernel plays every episode of one world, world after world.
 
 One step of a world, read top to bottom in `run_world`: draw the world's uniforms, act (DCBRL:
-retrieve/reuse or solve), env step, learn (and who sends), send over the channel, deliver,
+retrieve/reuse or solve), env step, learn (and who sends), send over the channel and deliver,
 receive; at the episode's end the learner's end-of-episode work (DCBRL: `cbr.cycle`), the record,
 and the reset. Each piece is a per-world function of its own module (`envs.grid.step_world`,
-`learners.step.*_world`, `comms.channel.send_world`/`deliver_world`), the same code the
-step-by-step API (`GridWorlds`, the learner teams, `Channel`) runs. The kernel's inputs are
+`learners.step.*_world`, `comms.channel.exchange_world`), the code the step-by-step API
+(`GridWorlds`, the learner teams, `Channel`) runs too. The kernel's inputs are
 NamedTuples: `EnvSpec` (grid), `TeamState` and `LearnParams` (learners), `Link` (channel) and
 `Records` (here).
 
@@ -18,7 +18,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -30,9 +30,9 @@ from dcbrl.comms.channel import (
     ChannelConfig,
     Link,
     deliver_world,
+    exchange_world,
     make_link,
     scope_peers,
-    send_world,
 )
 from dcbrl.comms.faults import FaultTable, corrupt_world, fault_table, silence_hazards
 from dcbrl.comms.messages import HAZARD
@@ -216,10 +216,13 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
     u_block, u = np.empty((BLOCK, n_agents, N_UNIFORMS)), np.empty((n_agents, N_UNIFORMS))
     drop_block, u_drop = np.ones((BLOCK, n_agents, n_agents)), np.ones((n_agents, n_agents))
     hazard_drop_block, hazard_drop = drop_block.copy(), u_drop.copy()
-    received = np.zeros((n_agents, n_agents), np.bool_)
-    payload = np.zeros((n_agents, link.ring_payload.shape[2]))
-    hazard_received = np.zeros((n_agents, n_agents), np.bool_)
-    hazard_payload = np.zeros((n_agents, 2))
+    # what each link delivers at a step, [1, N, N] and [1, N, F] (the rows the channel writes),
+    # and their views [N, ...] that the receivers read (made once: no count per step)
+    inbox = np.zeros((1, n_agents, n_agents), np.bool_)
+    inbox_payload = np.zeros((1, n_agents, link.ring_payload.shape[2]))
+    received, payload = inbox[0], inbox_payload[0]
+    hazard_inbox, hazard_inbox_payload = inbox.copy(), np.zeros((1, n_agents, 2))
+    hazard_received, hazard_payload = hazard_inbox[0], hazard_inbox_payload[0]
     learned = p.safety == Safety.LEARNED
     episode, t, messages, cb_size = 0, 0, 0, stored_cases(team)
     message_bytes, hits, k_eval = 0, 0, 0
@@ -262,17 +265,16 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         if link.drop > 0:
             copy_row(drop_block, row, u_drop)
             copy_row(hazard_drop_block, row, hazard_drop)
-        sent, _ = send_world(link, t + link.delay, buf.send, buf.message, where, u_drop)
+        sent = exchange_world(link, t, buf.send, buf.message, where, u_drop, inbox,
+                              inbox_payload)
         messages += sent
         message_bytes += sent * link.message_bytes
-        deliver_world(link, t, received, payload)
         if learned:  # hazards: a message kind of its own, to every agent
             silence_hazards(faults, episode, buf.hazard_send)  # SPEC 6.4: silent sends none
-            sent, _ = send_world(hazard_link, t + link.delay, buf.hazard_send,
-                                 buf.hazard_message, where, hazard_drop)
+            sent = exchange_world(hazard_link, t, buf.hazard_send, buf.hazard_message, where,
+                                  hazard_drop, hazard_inbox, hazard_inbox_payload)
             messages += sent
             message_bytes += sent * hazard_link.message_bytes
-            deliver_world(hazard_link, t, hazard_received, hazard_payload)
             receive_hazards_world(team, hazard_received, hazard_payload)
         t += 1
         receive_world(p, team, received, payload)
@@ -284,9 +286,9 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
             continue
         # the episode's end: what is still in flight arrives first (SPEC 2)
         for k in range(link.delay):
-            deliver_world(link, t + k, received, payload)
+            deliver_world(link, t + k, inbox, inbox_payload, 0)
             if learned:
-                deliver_world(hazard_link, t + k, hazard_received, hazard_payload)
+                deliver_world(hazard_link, t + k, hazard_inbox, hazard_inbox_payload, 0)
                 receive_hazards_world(team, hazard_received, hazard_payload)
             receive_world(p, team, received, payload)
         for n in range(n_agents):
@@ -367,20 +369,26 @@ def train(
     width = channel_width(scenario)
 
     # after the first world, its compiled code, called for every world whose arguments have
-    # the first one's types (`type_key`; by construction all do): typed once, not per world
+    # the first one's types (by construction all do): typed once, not per world. The check
+    # keys only what each world has of its own (`type_key`): the other arguments are the same
+    # objects for every world
     kernel, key = run_world, None
+    record_rows = [getattr(rec, name) for name in Records._fields]  # [B, E] each
+    eval_rows = [getattr(evals, name) for name in EvalRecs._fields]  # [B, K] each
 
     def play(b: int) -> None:
         nonlocal kernel, key
         link = make_link(cfg, learner.message, n_agents, width, peers)
         hazard_link = make_link(cfg, HAZARD, n_agents, width)
-        records = Records(**{f.name: getattr(rec, f.name)[b] for f in fields(rec)})
-        ev = Evaluation(schedule.every, schedule.episodes, p_eval, eval_rngs[b],
-                        EvalRecs(**{f.name: getattr(evals, f.name)[b] for f in fields(evals)}))
-        args = (learner.kernel_params, learner_rngs[b], channel_rngs[b], env,
-                world(learner.team, b), link, hazard_link, records, ev, table, fault_rngs[b],
-                env_rngs[b])
-        here = type_key(args)
+        records = Records._make(rows[b] for rows in record_rows)
+        ev_records = EvalRecs._make(rows[b] for rows in eval_rows)
+        team = world(learner.team, b)
+        own = (learner_rngs[b], channel_rngs[b], team, link, hazard_link, records,
+               eval_rngs[b], ev_records, fault_rngs[b], env_rngs[b])
+        ev = Evaluation(schedule.every, schedule.episodes, p_eval, eval_rngs[b], ev_records)
+        args = (learner.kernel_params, learner_rngs[b], channel_rngs[b], env, team, link,
+                hazard_link, records, ev, table, fault_rngs[b], env_rngs[b])
+        here = type_key(own)
         (kernel if here == key else run_world)(*args)
         if key is None:  # (threads: the kernel is set before the key that selects it)
             kernel, key = compiled_for(run_world, *args), here

@@ -8,6 +8,7 @@ MA-LQL baselines (a Q-table, and MA-LQL's temperatures).
 
 from __future__ import annotations
 
+import functools
 from typing import Any, ClassVar
 
 import numpy as np
@@ -138,25 +139,26 @@ class Team:
                                 np.ones((b, n_agents, n_actions), bool),
                                 np.zeros((b, n_agents), bool), np.zeros((b, n_agents, 2)),
                                 np.zeros((b, 1), np.int64))
-        self._views()
 
-    def _views(self) -> None:
-        """Each world's views of the state and the buffers, made once (their arrays are only
-        written, never replaced): slicing them per call was most of a driver step's Python."""
-        self._worlds = [world(self.team, w) for w in range(self.n_worlds)]
-        self._bufs = [world(self._buf, w) for w in range(self.n_worlds)]
+    # Each world's views of the state and the buffers, made once, on the step-by-step API's
+    # first use (`train` slices the team itself; their arrays are only written, never
+    # replaced): slicing them per call was most of a driver step's Python.
+    @functools.cached_property
+    def _worlds(self) -> list[TeamState]:
+        return [world(self.team, w) for w in range(self.n_worlds)]
+
+    @functools.cached_property
+    def _bufs(self) -> list[StepBuffers]:
+        return [world(self._buf, w) for w in range(self.n_worlds)]
 
     def __getstate__(self) -> dict[str, Any]:
         """A copy's or a pickle's state, without the views: copied, they would be arrays of
         their own, no longer the copy's state (`copy.deepcopy` of a learner, as greedy
-        evaluation makes)."""
+        evaluation makes); the copy makes its own on first use."""
         state = self.__dict__.copy()
-        del state["_worlds"], state["_bufs"]
+        state.pop("_worlds", None)
+        state.pop("_bufs", None)
         return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-        self._views()
 
     @property
     def q(self) -> Table:
