@@ -1,7 +1,7 @@
 """The kernel's time per agent-step for learners with parts switched off, in one process.
 
-Times `run_world` alone (wrapped inside `train`, so `train`'s Python is left out) for DCBRL as
-configured by default, without retrieval (`p_cb = 0`: the solver acts, no case is sent), without
+Times `run_world` alone (`kernel_timer.KernelTimer` inside `train`: `train`'s Python and numba's
+typing of the arguments left out) for DCBRL as configured by default, without retrieval (`p_cb = 0`: the solver acts, no case is sent), without
 case sharing, and for MA-QL with and without Q-value sharing; paper preset, B = 30 worlds x
 1000 episodes, one thread, the variants alternated `--rounds` times (the machine's speed drifts
 between runs, so compare within one run). The difference between DCBRL with `p_cb = 0` and
@@ -14,12 +14,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
-from typing import Any
 
 from dcbrl.envs.scenario import load_scenario
 from dcbrl.experiments import loop
 from dcbrl.learners import make_params
+from kernel_timer import KernelTimer
 
 
 def main() -> None:
@@ -29,15 +28,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=1000)
     args = ap.parse_args()
     sc = load_scenario("paper")
-    inside = [0.0]
-    run_world = loop.run_world
-
-    def timed(*a: Any) -> None:
-        t = time.perf_counter()
-        run_world(*a)
-        inside[0] += time.perf_counter() - t
-
-    loop.run_world = timed  # type: ignore[assignment]
+    kernel = KernelTimer()
     dcbrl, ma_ql = make_params("dcbrl"), make_params("ma-ql")
     variants = {
         "DCBRL (defaults)": ("dcbrl", dcbrl),
@@ -53,10 +44,10 @@ def main() -> None:
     steps: dict[str, float] = {}
     for _ in range(args.rounds):
         for name, (algorithm, params) in variants.items():
-            inside[0] = 0.0
+            kernel.seconds = 0.0
             out = loop.train(sc, algorithm, params, range(args.worlds), args.episodes)
             agent_steps = float(out.records.steps.sum())
-            times[name].append(inside[0] / agent_steps * 1e9)
+            times[name].append(kernel.seconds / agent_steps * 1e9)
             steps[name] = float(out.records.steps.mean())
     print(f"# load (1/5/15 min): {' / '.join(f'{x:.2f}' for x in os.getloadavg())}; "
           f"B = {args.worlds} x {args.episodes} episodes, {args.rounds} rounds alternated")

@@ -10,7 +10,8 @@ adds them level by level:
 2. the channel: `comms.channel.exchange_world` (send, and deliver what is due);
 3. the receivers' blend, `learners.tabular.blend_world`: the whole of MA-QL's step.
 
-Each level plays B worlds x E episodes; `run_world` is timed inside `train` on the same worlds,
+Each level plays B worlds x E episodes; `run_world` is timed inside `train` on the same worlds
+(`kernel_timer.KernelTimer`: its compiled calls only, as the levels' are),
 the levels and the kernel alternated `--rounds` times (the machine's speed drifts between runs,
 so compare within one run). What level 3 leaves out of the kernel's time is `run_world`'s own
 generality: the branches of the other learners, safety, faults, hazards, the records and the
@@ -44,6 +45,7 @@ from dcbrl.learners.base import N_UNIFORMS, Algorithm, Transition, world
 from dcbrl.learners.independent import act_greedy, td_update_world
 from dcbrl.learners.tabular import blend_world
 from dcbrl.streams import world_generators
+from kernel_timer import KernelTimer
 
 RULE_Q = int(Algorithm.Q)
 LEVELS = {1: "act, env step, observe, TD update", 2: "+ the channel (`exchange_world`)",
@@ -119,15 +121,7 @@ def main() -> None:
                  for _ in range(args.worlds)]
         return learner, [world(learner.team, b) for b in range(args.worlds)], links
 
-    inside = [0.0]
-    run_world = loop.run_world
-
-    def timed(*a: Any) -> None:
-        t = time.perf_counter()
-        run_world(*a)
-        inside[0] += time.perf_counter() - t
-
-    loop.run_world = timed  # type: ignore[assignment]
+    kernel = KernelTimer()
     loop.train(sc, "ma-ql", params, range(2), 2)  # load (or compile) the kernel, untimed
     t0 = time.perf_counter()
     learner, teams, links = worlds()
@@ -136,9 +130,9 @@ def main() -> None:
     print(f"# the levels' loop compiled in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     times: dict[Any, list[float]] = {"kernel": [], **{k: [] for k in LEVELS}}
     for _ in range(args.rounds):
-        inside[0] = 0.0
+        kernel.seconds = 0.0
         out = loop.train(sc, "ma-ql", params, range(args.worlds), args.episodes)
-        times["kernel"].append(inside[0] / float(out.records.steps.sum()) * 1e9)
+        times["kernel"].append(kernel.seconds / float(out.records.steps.sum()) * 1e9)
         for level in LEVELS:
             learner, teams, links = worlds()
             gens = learner.uniforms.generators
@@ -154,10 +148,9 @@ def main() -> None:
           "alternated")
     print("| loop | ns per agent-step, min | median | of the kernel's (median of rounds) |")
     print("| --- | ---: | ---: | ---: |")
-    kernel = times["kernel"]
     for key, ts in times.items():
         name = "`run_world` (inside `train`)" if key == "kernel" else f"{key}. {LEVELS[key]}"
-        share = statistics.median(x / k for x, k in zip(ts, kernel, strict=True))
+        share = statistics.median(x / k for x, k in zip(ts, times["kernel"], strict=True))
         print(f"| {name} | {min(ts):.0f} | {statistics.median(ts):.0f} | {share:.2f} |")
 
 
