@@ -1,11 +1,12 @@
 """The kernel's time per agent-step for learners with parts switched off, in one process.
 
 Times `run_world` alone (`kernel_timer.KernelTimer` inside `train`: `train`'s Python and numba's
-typing of the arguments left out) for DCBRL as configured by default, without retrieval (`p_cb = 0`: the solver acts, no case is sent), without
-case sharing, and for MA-QL with and without Q-value sharing; paper preset, B = 30 worlds x
-1000 episodes, one thread, the variants alternated `--rounds` times (the machine's speed drifts
-between runs, so compare within one run). The difference between DCBRL with `p_cb = 0` and
-MA-QL is the case bookkeeping (TCB, touched slots, the end of episode), not the CBR phases.
+typing of the arguments left out) for DCBRL as configured by default, without retrieval
+(`p_cb = 0`: the solver acts, no case is sent), without case sharing, and for MA-QL with and
+without Q-value sharing; paper preset, B = 30 worlds x 1000 episodes, one thread, the variants
+alternated `--rounds` times (the machine's speed drifts between runs, so compare within one
+run). The difference between DCBRL with `p_cb = 0` and MA-QL is the case bookkeeping (TCB,
+touched slots, the end of episode), not the CBR phases.
 
     python benchmarks/kernel_parts.py [--rounds 4]
 """
