@@ -39,12 +39,12 @@ from dcbrl.envs import grid
 from dcbrl.envs.scenario import load_scenario
 from dcbrl.envs.world import key_space, n_observations, world_spec
 from dcbrl.experiments import loop
-from dcbrl.experiments.loop import BLOCK, copy_row, new_buffers
+from dcbrl.experiments.loop import copy_row, new_buffers
 from dcbrl.learners import make_learner, make_params
 from dcbrl.learners.base import N_UNIFORMS, Algorithm, Transition, world
 from dcbrl.learners.independent import act_greedy, td_update_world
 from dcbrl.learners.tabular import blend_world
-from dcbrl.streams import world_generators
+from dcbrl.streams import BLOCK, world_generators
 from kernel_timer import KernelTimer
 
 RULE_Q = int(Algorithm.Q)

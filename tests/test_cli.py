@@ -306,20 +306,25 @@ def test_ctrl_c_anywhere_ends_the_command_as_interrupted(
     command: Callable[[argparse.Namespace], int], monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    """Exit status 130 and the message, without a traceback, also for a Ctrl-C that arrives
-    inside a finalizer (Python would print it as "Exception ignored" and carry on: the command
-    then finished with status 0); the SIGINT handler and the unraisable hook are put back."""
+    """Exit status 130 and the message, also for a Ctrl-C that arrives inside a finalizer
+    (Python swallows it there, as an "Exception ignored" traceback, and carried on: the command
+    finished with status 0); the swallowed interrupt does not reach the unraisable hook that was
+    in place, and the SIGINT handler and the hook are put back."""
     monkeypatch.setattr(cli, "cmd_scenario_show", command)
-    handler, hook = signal.getsignal(signal.SIGINT), sys.unraisablehook
+    unraisable: list[BaseException | None] = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda info: unraisable.append(info.exc_value))
+    hook = sys.unraisablehook
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     assert main(["scenario", "show", "paper"]) == cli.EXIT_INTERRUPTED
     err = capsys.readouterr().err
-    assert "dcbrl: interrupted" in err
-    assert "Traceback" not in err and "Exception ignored" not in err
-    assert signal.getsignal(signal.SIGINT) is handler and sys.unraisablehook is hook
+    assert "dcbrl: interrupted" in err and "Traceback" not in err
+    assert unraisable == []
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert sys.unraisablehook is hook
 
 
-def test_other_unraisable_errors_are_still_printed(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Only a swallowed KeyboardInterrupt is silenced: another finalizer's error still reaches
+def test_other_unraisable_errors_are_still_passed_on(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Only a swallowed KeyboardInterrupt is taken: another finalizer's error still reaches
     the previous unraisable hook."""
     seen: list[type[BaseException]] = []
     monkeypatch.setattr(sys, "unraisablehook", lambda info: seen.append(type(info.exc_value)))
@@ -331,3 +336,14 @@ def test_other_unraisable_errors_are_still_printed(monkeypatch: pytest.MonkeyPat
     with cli.catch_interrupts() as interrupts:
         Failing()
     assert seen == [ValueError] and not interrupts.seen
+
+
+def test_an_ignored_ctrl_c_stays_ignored() -> None:
+    """A process started with SIGINT ignored (a background job) keeps ignoring it."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with cli.catch_interrupts():
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)

@@ -444,12 +444,14 @@ _TYPED_FLAGS = 0x1 | 0x2 | 0x100 | 0x400
 
 def type_key(value: Any) -> Any:
     """What numba's type of `value` depends on, computed in Python at a fraction of numba's
-    typing: an array's dtype, dimensions, contiguity and flags; a tuple's class and its
+    typing: an array's class, dtype (and whether it is an aligned struct), dimensions,
+    contiguity and flags; a tuple's class and its
     members' keys; an int's class and whether it fits int64; else the value's class. Values of
     equal keys have the same numba type, so `compiled_for`'s code may be called with them.
     (The dtype itself, not its `str`, which numpy builds anew at each read: half the time.)"""
-    if isinstance(value, np.ndarray):
-        return value.dtype, value.ndim, value.flags.num & _TYPED_FLAGS
+    if isinstance(value, np.ndarray):  # (the class: a subclass, numba may type otherwise or not)
+        dtype = value.dtype
+        return type(value), dtype, dtype.isalignedstruct, value.ndim, value.flags.num & _TYPED_FLAGS
     if isinstance(value, tuple):
         return type(value), *[type_key(v) for v in value]
     if isinstance(value, int) and not isinstance(value, bool):

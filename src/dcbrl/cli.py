@@ -579,8 +579,9 @@ class Interrupts:
     Python raises it wherever the main thread is at the time; inside a finalizer (an object's
     ``__del__``, such as a progress bar's as the runs end) it cannot propagate: Python prints
     it as "Exception ignored ... Traceback" and goes on, and the command would then finish as
-    if never interrupted (exit status 0). Remembered, it still ends the command as interrupted,
-    and the finalizer's traceback is not printed."""
+    if never interrupted (exit status 0). Remembered, it still ends the command as interrupted
+    (once what it was doing is done: a second Ctrl-C stops it at once), and the finalizer's
+    traceback is not printed."""
 
     def __init__(self) -> None:
         self.seen = False
@@ -590,9 +591,11 @@ class Interrupts:
         raise KeyboardInterrupt
 
     def hook(self, previous: Callable[[Any], object]) -> Callable[[Any], object]:
-        """An unraisable hook that drops a swallowed KeyboardInterrupt, else `previous`."""
+        """An unraisable hook that takes a swallowed KeyboardInterrupt as seen, and passes
+        anything else to `previous`."""
         def unraisable(info: Any) -> object:
             if isinstance(info.exc_value, KeyboardInterrupt):
+                self.seen = True
                 return None
             return previous(info)
         return unraisable
@@ -601,19 +604,22 @@ class Interrupts:
 @contextlib.contextmanager
 def catch_interrupts() -> Iterator[Interrupts]:
     """`Interrupts` installed for SIGINT and as `sys.unraisablehook` (the previous ones back on
-    exit); in a thread other than the main one (where no signal handler can be set) only
-    remembered as not seen."""
+    exit). Only over Python's default SIGINT handler: a process started with Ctrl-C ignored (a
+    background job) keeps ignoring it, one with a handler of its embedder's keeps that, and in
+    a thread other than the main one no handler can be set; there the interrupt is only
+    remembered if it reaches `main` as a KeyboardInterrupt."""
     interrupts = Interrupts()
-    if threading.current_thread() is not threading.main_thread():
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
         yield interrupts
         return
-    previous_handler = signal.signal(signal.SIGINT, interrupts.handler)
     previous_hook = sys.unraisablehook
-    sys.unraisablehook = interrupts.hook(previous_hook)
     try:
+        sys.unraisablehook = interrupts.hook(previous_hook)
+        signal.signal(signal.SIGINT, interrupts.handler)
         yield interrupts
     finally:
-        signal.signal(signal.SIGINT, previous_handler)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         sys.unraisablehook = previous_hook
 
 
@@ -626,7 +632,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             code = func(args)
         except (InputError, UsageError) as err:  # every bad-input error derives from InputError
             print(f"dcbrl: error: {err}", file=sys.stderr)
-            return EXIT_BAD_INPUT
+            return EXIT_BAD_INPUT  # (bad input is said as such, interrupted or not)
         except KeyboardInterrupt:
             interrupts.seen = True
             code = EXIT_INTERRUPTED

@@ -16,6 +16,10 @@ from numpy.typing import NDArray
 
 #: Sub-streams spawned from each run's seed, by purpose; a new purpose appends, never reorders.
 PURPOSES = ("learner", "channel", "evaluation", "faults", "env")
+#: Steps of draws the training kernel takes at once from a generator. A stream alone does not
+#: depend on it; two streams drawn from one generator in turn do (the channel's knowledge and
+#: hazard drops): the step-by-step API draws those in blocks of the same size.
+BLOCK = 256
 
 
 def world_generators(seeds: Sequence[int], purpose: str) -> list[np.random.Generator]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dcbrl.comms.channel import ChannelConfig
 from dcbrl.envs import GridWorldParallelEnv, load_scenario
 from dcbrl.experiments.loop import train
 from dcbrl.learners import ALGORITHMS, make_params
@@ -27,5 +28,30 @@ def test_train_parallel_env_gives_the_records_of_train(algorithm: str, seed: int
     assert [e["steps"] for e in history] == rec.steps[0].tolist()
     assert [e["messages"] for e in history] == rec.messages[0].tolist()
     assert [e["bytes"] for e in history] == rec.bytes[0].tolist()
+    for name, arr in expected.learner.state().items():
+        np.testing.assert_array_equal(learner.state()[name], arr, err_msg=name)
+
+
+@pytest.mark.parametrize("algorithm", ["ma-ql", "dcbrl"])
+@pytest.mark.parametrize("safety", ["none", "learned"])
+@pytest.mark.parametrize("channel", [{"drop": 0.3, "range": 2}, {"delay": 2, "drop": 0.3}],
+                         ids=["range-drops", "delay-drops"])
+def test_the_driver_gives_trains_records_over_a_faulty_channel(
+    algorithm: str, safety: str, channel: dict[str, float]
+) -> None:
+    """With drops, a range and a delay, and learned hazards (their own link): the driver
+    measures the range between the grid's cells and draws both links' drops from one stream
+    in the kernel's blocks, so its episodes are still `train`'s (the kernel delivers a link
+    without delay straight into its inbox, the driver's `Channel` through its ring)."""
+    cfg = ChannelConfig.model_validate(channel)
+    params = make_params(algorithm, {"safety": safety})
+    expected = train(load_scenario("paper"), algorithm, params, [5], EPISODES, channel=cfg)
+    learner, history = train_parallel_env(GridWorldParallelEnv("paper"), algorithm, params,
+                                          episodes=EPISODES, seed=5, channel=cfg)
+    rec = expected.records
+    assert [e["return"] for e in history] == rec.team_return[0].tolist()
+    assert [e["messages"] for e in history] == rec.messages[0].tolist()
+    assert [e["hits"] for e in history] == rec.hits[0].tolist()
+    assert rec.messages[0].sum() > 0
     for name, arr in expected.learner.state().items():
         np.testing.assert_array_equal(learner.state()[name], arr, err_msg=name)

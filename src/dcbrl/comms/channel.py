@@ -170,8 +170,11 @@ class Channel:
         generators: Sequence[np.random.Generator],
         width: int | None = None,
         peers: NDArray[np.bool_] | None = None,
+        block: int = 0,
     ) -> None:
-        """`peers` [N, N]: the sharing scope (`scope_peers`; default every other agent)."""
+        """`peers` [N, N]: the sharing scope (`scope_peers`; default every other agent);
+        `block`: steps of drops drawn at once (`UniformStream`; `streams.BLOCK` for two links
+        drawing from the same generators in turn, as the training kernel does)."""
         b = len(generators)
         self.kind = kind
         self.config = config
@@ -179,7 +182,8 @@ class Channel:
         self.n_agents = n_agents
         self._links = [make_link(config, kind, n_agents, width, peers) for _ in range(b)]
         self._t = 0
-        self._drops = UniformStream(generators, (n_agents, n_agents)) if config.drop > 0 else None
+        self._drops = (UniformStream(generators, (n_agents, n_agents), block)
+                       if config.drop > 0 else None)
         self._no_drops = np.ones((b, n_agents, n_agents))
         self.messages = np.zeros(b, dtype=np.int64)
         self.bytes = np.zeros(b, dtype=np.int64)

@@ -79,10 +79,7 @@ from dcbrl.learners.step import (
     receive_world,
     stored_cases,
 )
-from dcbrl.streams import world_generators
-
-#: Steps of uniforms drawn at once (the streams do not depend on it).
-BLOCK = 256
+from dcbrl.streams import BLOCK, world_generators
 
 
 class Records(NamedTuple):
@@ -372,12 +369,12 @@ def train(
     # the first one's types (by construction all do): typed once, not per world. The check
     # keys only what each world has of its own (`type_key`): the other arguments are the same
     # objects for every world
-    kernel, key = run_world, None
+    compiled: tuple[object, Callable[..., None]] | None = None  # (key, compiled code)
     record_rows = [getattr(rec, name) for name in Records._fields]  # [B, E] each
     eval_rows = [getattr(evals, name) for name in EvalRecs._fields]  # [B, K] each
 
     def play(b: int) -> None:
-        nonlocal kernel, key
+        nonlocal compiled
         link = make_link(cfg, learner.message, n_agents, width, peers)
         hazard_link = make_link(cfg, HAZARD, n_agents, width)
         records = Records._make(rows[b] for rows in record_rows)
@@ -388,10 +385,10 @@ def train(
         ev = Evaluation(schedule.every, schedule.episodes, p_eval, eval_rngs[b], ev_records)
         args = (learner.kernel_params, learner_rngs[b], channel_rngs[b], env, team, link,
                 hazard_link, records, ev, table, fault_rngs[b], env_rngs[b])
-        here = type_key(own)
-        (kernel if here == key else run_world)(*args)
-        if key is None:  # (threads: the kernel is set before the key that selects it)
-            kernel, key = compiled_for(run_world, *args), here
+        here, first = type_key(own), compiled  # (read once: another thread may set it)
+        (first[1] if first is not None and first[0] == here else run_world)(*args)
+        if first is None:  # one assignment: a thread never sees one world's key with another's code
+            compiled = (here, compiled_for(run_world, *args))
 
     # run_world releases the GIL, so worlds run on parallel threads; each writes only its own
     # slices and draws only from its own generators, so the results do not depend on `threads`

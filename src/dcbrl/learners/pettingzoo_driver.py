@@ -63,7 +63,7 @@ from dcbrl.learners import KeySpace, Learner, make_learner, make_params
 from dcbrl.learners.params import DCBRLParams, LearnerParams
 from dcbrl.learners.tabular import epsilon_greedy
 from dcbrl.limits import MAX_AGENT_OBSERVATIONS
-from dcbrl.streams import UniformStream, world_generators
+from dcbrl.streams import BLOCK, UniformStream, world_generators
 
 #: The info keys read as the env's own success verdict, in order of preference.
 SUCCESS_KEYS = ("success", "is_success")
@@ -242,9 +242,13 @@ def train_parallel_env(
     scope = learner.params.share_scope  # "all" by default on vector observations (SPEC 6.5)
     targets = share_targets(core.spec, scope) if core is not None else None
     cfg = channel or ChannelConfig()
-    link = Channel(learner.message, m.n_agents, cfg, world_generators([seed], "channel"),
-                   peers=scope_peers(targets, m.n_agents))
-    hazards = Channel(HAZARD, m.n_agents, cfg, world_generators([seed], "channel"))
+    # the two links draw their drops from one "channel" stream in turn, in the kernel's blocks,
+    # and on a dcbrl grid measure `range` between the agents' cells, as `train` does
+    drops = world_generators([seed], "channel")
+    width = core.spec.width if core is not None else None
+    link = Channel(learner.message, m.n_agents, cfg, drops, width,
+                   peers=scope_peers(targets, m.n_agents), block=BLOCK)
+    hazards = Channel(HAZARD, m.n_agents, cfg, drops, width, block=BLOCK)
     if p.safety == "sensed" and core is None:
         raise ValueError('safety "sensed" needs a dcbrl grid world (GridWorldParallelEnv): '
                          f"{type(env).__name__} gives no obstacle sensing")
@@ -324,11 +328,12 @@ def _episode(
         hit = _info_flags(m, infos, "hit_obstacle") & acting
         hits += int(hit.sum())
         out = learner.learn(obs, actions, r, next_obs, absorbing, acting, hit)
-        link.send(out.mask & acting, out.payload)
+        cells = core.pos if core is not None else None  # after the move, as in the loop
+        link.send(out.mask & acting, out.payload, cells)
         delivery = link.deliver()
         if learned:  # hazards: a message kind of its own, to every agent (SPEC 6.3)
             new = learner.hazards()
-            hazards.send(new.mask & acting, new.payload)
+            hazards.send(new.mask & acting, new.payload, cells)
             learner.receive_hazards(hazards.deliver())
         learner.receive(delivery)
         obs, keys = next_obs, next_keys
