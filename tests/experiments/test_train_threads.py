@@ -56,3 +56,50 @@ def test_the_worlds_arguments_are_typed_once_per_call(threads: int,
     for f in fields(runs[0].records):
         np.testing.assert_array_equal(getattr(runs[0].records, f.name),
                                       getattr(runs[1].records, f.name)[:2])
+
+
+@pytest.mark.parametrize(("n_worlds", "n_threads"),
+                         [(1, 2), (2, 2), (5, 3), (7, 2), (30, 2), (4, 8)])
+def test_world_blocks_hand_out_every_world_once(n_worlds: int, n_threads: int) -> None:
+    """Whichever threads ask, in any order, every world is handed out once, then None."""
+    from dcbrl.experiments.loop import WorldBlocks
+
+    rng = np.random.default_rng(n_worlds * 10 + n_threads)
+    blocks = WorldBlocks(n_worlds, n_threads)
+    assert len(blocks.blocks) <= n_threads
+    taken = []
+    while (b := blocks.take(int(rng.integers(len(blocks.blocks))))) is not None:
+        taken.append(b)
+    assert sorted(taken) == list(range(n_worlds))
+    assert all(blocks.take(t) is None for t in range(len(blocks.blocks)))
+
+
+def test_world_blocks_keep_the_worlds_playing_at_once_apart() -> None:
+    """Two threads in step play worlds half the batch apart (not neighbours, whose slices of
+    the [B, ...] arrays share cache lines); a thread done with its block takes the far end of
+    the other's."""
+    from dcbrl.experiments.loop import WorldBlocks
+
+    blocks = WorldBlocks(30, 2)
+    pairs = [(blocks.take(0), blocks.take(1)) for _ in range(15)]
+    assert pairs == [(b, b + 15) for b in range(15)]
+    blocks = WorldBlocks(30, 2)
+    first = [blocks.take(0) for _ in range(20)]  # before thread 1 takes any
+    assert blocks.take(1) == 15
+    assert first == [*range(15), 29, 28, 27, 26, 25]
+
+
+def test_run_on_threads_plays_each_world_once_and_raises_a_worlds_error() -> None:
+    from dcbrl.experiments.loop import WorldBlocks, run_on_threads
+
+    seen: list[int] = []
+    played: list[None] = []
+    run_on_threads(WorldBlocks(9, 2), seen.append, lambda: played.append(None))
+    assert sorted(seen) == list(range(9)) and len(played) == 9
+
+    def failing(b: int) -> None:
+        if b == 3:
+            raise ValueError("world 3")
+
+    with pytest.raises(ValueError, match="world 3"):
+        run_on_threads(WorldBlocks(9, 2), failing, lambda: None)

@@ -19,6 +19,7 @@ once per episode ([B, K] array `claimed`), and success is every target cell clai
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 from typing import Any, NamedTuple
 
@@ -214,25 +215,21 @@ class GridWorlds:
         self.episode = np.zeros(n_worlds, dtype=np.int64)
         self.returns = np.zeros((n_worlds, self.n_agents), dtype=np.float64)
         self.steps = np.zeros((n_worlds, self.n_agents), dtype=np.int64)
-        self._views()
 
-    def _views(self) -> None:
-        """Each world's `WorldState` views, made once (the arrays are written, never
-        replaced)."""
-        self._worlds = [WorldState(self.pos[w], self.at_target[w], self.claimed[w],
-                                   self.t[w : w + 1], self.episode[w : w + 1], self.returns[w],
-                                   self.steps[w]) for w in range(self.n_worlds)]
+    @functools.cached_property
+    def _worlds(self) -> list[WorldState]:
+        """Each world's `WorldState` views, made on first use (the arrays are written, never
+        replaced), as `dcbrl.learners.team.Team` makes its own."""
+        return [WorldState(self.pos[w], self.at_target[w], self.claimed[w], self.t[w : w + 1],
+                           self.episode[w : w + 1], self.returns[w], self.steps[w])
+                for w in range(self.n_worlds)]
 
     def __getstate__(self) -> dict[str, Any]:
         """A copy's or a pickle's state, without the views (copied, they would be arrays of
-        their own, no longer the copy's state)."""
+        their own, no longer the copy's state); the copy makes its own on first use."""
         state = self.__dict__.copy()
-        del state["_worlds"]
+        state.pop("_worlds", None)
         return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-        self._views()
 
     def _neighbour_codes(self) -> I:
         """[P, S] 8-bit code of which of the 8 surrounding cells are obstacles or off the grid."""

@@ -16,8 +16,9 @@ not depend on how many worlds share a job, nor on their order (DESIGN.md, "Rando
 from __future__ import annotations
 
 import os
+import queue
+import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -390,17 +391,84 @@ def train(
         if first is None:  # one assignment: a thread never sees one world's key with another's code
             compiled = (here, compiled_for(run_world, *args))
 
+    def played() -> None:
+        if progress is not None:
+            progress(n_episodes)
+
     # run_world releases the GIL, so worlds run on parallel threads; each writes only its own
     # slices and draws only from its own generators, so the results do not depend on `threads`
     n_threads = max(1, min(n_worlds, threads if threads is not None else os.cpu_count() or 1))
     if n_threads == 1:
         for b in range(n_worlds):
             play(b)
-            if progress is not None:
-                progress(n_episodes)
+            played()
     else:
-        with ThreadPoolExecutor(n_threads) as pool:
-            for _ in pool.map(play, range(n_worlds)):  # in order; re-raises a world's error
-                if progress is not None:
-                    progress(n_episodes)
+        run_on_threads(WorldBlocks(n_worlds, n_threads), play, played)
     return TrainResult(rec, learner, evals if schedule.count(n_episodes) > 0 else None)
+
+
+class WorldBlocks:
+    """Which world each of T threads plays next: the worlds 0..B-1 in T contiguous blocks, one
+    per thread, each played from its start; a thread whose block is done takes the last world
+    not yet started of the block with the most left.
+
+    So the worlds playing at once are far apart in the team's and the records' [B, ...] arrays,
+    whose neighbouring worlds' slices share cache lines (DCBRL's case-base flags are 50 bytes a
+    world on the paper preset, written at every step). Handed out in order, two threads played
+    neighbouring worlds, and DCBRL ran no faster on two threads than on one at 10 000 episodes
+    (`benchmarks/README.md`).
+    """
+
+    def __init__(self, n_worlds: int, n_threads: int) -> None:
+        size = -(-n_worlds // max(1, n_threads))
+        #: per block, [next world to start, end]
+        self.blocks = [[lo, min(lo + size, n_worlds)] for lo in range(0, n_worlds, size)]
+        self._lock = threading.Lock()
+
+    def take(self, thread: int) -> int | None:
+        """The next world for `thread` (an index of `blocks`), None when every one is taken."""
+        with self._lock:
+            own = self.blocks[thread]
+            if own[0] < own[1]:
+                own[0] += 1
+                return own[0] - 1
+            most = max(self.blocks, key=lambda block: block[1] - block[0])
+            if most[0] == most[1]:
+                return None
+            most[1] -= 1
+            return most[1]
+
+
+def run_on_threads(worlds: WorldBlocks, play: Callable[[int], None],
+                   played: Callable[[], None]) -> None:
+    """play(b) for every world of `worlds`, on one thread per block, and played() here after
+    each world. The first error (or an interruption here) stops the threads taking worlds;
+    it is raised once the worlds already started have finished."""
+    done: queue.SimpleQueue[BaseException | None] = queue.SimpleQueue()
+    stop = threading.Event()
+
+    def work(thread: int) -> None:
+        while not stop.is_set() and (b := worlds.take(thread)) is not None:
+            try:
+                play(b)
+            except BaseException as err:  # raised again in the caller's thread
+                stop.set()
+                done.put(err)
+                return
+            done.put(None)
+
+    n_worlds = sum(hi - lo for lo, hi in worlds.blocks)  # (before the threads take any)
+    threads = [threading.Thread(target=work, args=(t,), name=f"dcbrl-worlds-{t}")
+               for t in range(len(worlds.blocks))]
+    for thread in threads:
+        thread.start()
+    try:
+        for _ in range(n_worlds):
+            error = done.get()
+            if error is not None:
+                raise error
+            played()
+    finally:
+        stop.set()
+        for thread in threads:
+            thread.join()

@@ -22,7 +22,8 @@ environment is one world, so B = 1. The mapping from the PettingZoo side to the 
   *truncated* (the future it was cut off from still counts). An agent missing from the returned
   observations keeps its previous one as s'.
 - **channel**: a `dcbrl.comms.channel.Channel` carries the learner's messages with the configured
-  delay and drop; ``range`` is ignored, since a foreign env has no positions.
+  delay and drop; ``range`` applies on a dcbrl grid only (measured between the agents' cells, as
+  `train` does) and is ignored on a foreign env, which gives no positions.
 - **episode end**: when ``env.agents`` is empty (or after ``max_steps`` env steps, then treated as a
   truncation of the agents still acting).
 - **success** (which DCBRL's RETAIN and REVISE depend on), in this order: ``success_fn(infos,
