@@ -206,8 +206,9 @@ def test_flush_delivers_what_is_in_flight_in_due_order() -> None:
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_exchange_world_delivers_what_send_and_deliver_do(delay: int, seed: int) -> None:
     """The training loop's `exchange_world` (without delay straight into the inbox, no ring)
-    delivers at each step what `send_world` then `deliver_world` deliver, and counts the same
-    messages, over random senders, drops, ranges and sharing scopes."""
+    delivers at each step what `send_world` then `deliver_world` deliver, counts the same
+    messages and never says nothing was delivered when something was, over random senders,
+    drops, ranges and sharing scopes."""
     rng = np.random.default_rng(seed)
     n, fields = 4, len(Q_VALUE.fields)
     peers = scope_peers(rng.integers(0, 2, n), n)
@@ -220,10 +221,15 @@ def test_exchange_world_delivers_what_send_and_deliver_do(delay: int, seed: int)
         message = rng.random((n, fields))
         pos = rng.integers(0, WIDTH * WIDTH, n)
         u_drop = rng.random((n, n))
-        sent = exchange_world(looped, t, mask, message, pos, u_drop, inbox, inbox_payload)
+        sent, heard_now = exchange_world(looped, t, mask, message, pos, u_drop, inbox,
+                                         inbox_payload)
         expected, _ = send_world(stepped, t + delay, mask, message, pos, u_drop)
-        deliver_world(stepped, t, received, payload, 0)
+        delivered = deliver_world(stepped, t, received, payload, 0)
         assert sent == expected
+        assert delivered == int(received.sum())
+        assert heard_now or not received.any()  # never says nothing came when something did
+        if delay > 0:
+            assert heard_now == (delivered > 0)
         assert np.array_equal(inbox, received)
         heard = received[0].any(axis=1)  # a payload is read only where it was delivered
         assert np.array_equal(inbox_payload[0][heard], payload[0][heard])

@@ -129,34 +129,41 @@ def send_world(link: Link, due: int, mask: NDArray[np.bool_], payload: NDArray[n
 
 @jit_inline
 def deliver_world(link: Link, t: int, to_received: NDArray[np.bool_],
-                  to_payload: NDArray[np.float64], row: int) -> None:
+                  to_payload: NDArray[np.float64], row: int) -> int:
     """Move one world's messages due at step t out of the ring into row `row` of to_received
-    [., N, N] and to_payload [., N, F]."""
+    [., N, N] and to_payload [., N, F]; returns the deliveries."""
     ring_received, ring_payload = link.ring_received, link.ring_payload
     slot = t % ring_received.shape[0]
+    deliveries = 0
     for s in range(ring_received.shape[1]):
         for r in range(ring_received.shape[2]):
             to_received[row, s, r] = ring_received[slot, s, r]
+            deliveries += ring_received[slot, s, r]
             ring_received[slot, s, r] = False
         for f in range(ring_payload.shape[2]):
             to_payload[row, s, f] = ring_payload[slot, s, f]
+    return deliveries
 
 
 @jit_inline
 def exchange_world(link: Link, t: int, mask: NDArray[np.bool_], payload: NDArray[np.float64],
                    pos: NDArray[np.int64], u_drop: NDArray[np.float64],
-                   inbox: NDArray[np.bool_], inbox_payload: NDArray[np.float64]) -> int:
+                   inbox: NDArray[np.bool_], inbox_payload: NDArray[np.float64]
+                   ) -> tuple[int, bool]:
     """One world's step on the link: this step's broadcasts sent, and what is due at step t
     delivered into inbox [1, N, N] and inbox_payload [1, N, F]. Without delay the messages are
     due now and go straight there (`route_world`: the same deliveries without the ring's copy
     in and out, an eighth of MA-QL's step, `benchmarks/micro_step.py`), else through the ring.
-    Returns the messages sent."""
+    Returns (messages sent, heard): heard is False only when nothing was delivered now, so that
+    the training loop may skip the receivers' scans of the inbox (O(N^2) a step). Without
+    delay it is whether anything was sent (a sender may still reach no one: the receivers then
+    scan an empty inbox; a rewrite of `route_world` that counted its deliveries for this made
+    MA-QL a fifth slower at 64 agents, `benchmarks/README.md`)."""
     if link.delay == 0:
         sent, _ = route_world(link, mask, payload, pos, u_drop, inbox, inbox_payload, 0)
-        return sent
+        return sent, sent > 0
     sent, _ = send_world(link, t + link.delay, mask, payload, pos, u_drop)
-    deliver_world(link, t, inbox, inbox_payload, 0)
-    return sent
+    return sent, deliver_world(link, t, inbox, inbox_payload, 0) > 0
 
 
 class Channel:

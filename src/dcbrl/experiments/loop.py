@@ -263,19 +263,24 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         if link.drop > 0:
             copy_row(drop_block, row, u_drop)
             copy_row(hazard_drop_block, row, hazard_drop)
-        sent = exchange_world(link, t, buf.send, buf.message, where, u_drop, inbox,
-                              inbox_payload)
+        # (a receiver only acts on what reached it: when nothing was delivered, its scans of
+        # the N x N inbox are skipped, so agents that hear nothing cost O(1) a step, not O(N))
+        sent, heard = exchange_world(link, t, buf.send, buf.message, where, u_drop, inbox,
+                                     inbox_payload)
         messages += sent
         message_bytes += sent * link.message_bytes
         if learned:  # hazards: a message kind of its own, to every agent
             silence_hazards(faults, episode, buf.hazard_send)  # SPEC 6.4: silent sends none
-            sent = exchange_world(hazard_link, t, buf.hazard_send, buf.hazard_message, where,
-                                  hazard_drop, hazard_inbox, hazard_inbox_payload)
+            sent, hazards_heard = exchange_world(hazard_link, t, buf.hazard_send,
+                                                 buf.hazard_message, where, hazard_drop,
+                                                 hazard_inbox, hazard_inbox_payload)
             messages += sent
             message_bytes += sent * hazard_link.message_bytes
-            receive_hazards_world(team, hazard_received, hazard_payload)
+            if hazards_heard:
+                receive_hazards_world(team, hazard_received, hazard_payload)
         t += 1
-        receive_world(p, team, received, payload)
+        if heard:
+            receive_world(p, team, received, payload)
         if not (success or failure or truncated):
             for n in range(n_agents):  # (a loop: ``obs[:] =`` makes a view, a reference count)
                 obs[n] = next_obs[n]
@@ -284,11 +289,12 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
             continue
         # the episode's end: what is still in flight arrives first (SPEC 2)
         for k in range(link.delay):
-            deliver_world(link, t + k, inbox, inbox_payload, 0)
-            if learned:
-                deliver_world(hazard_link, t + k, hazard_inbox, hazard_inbox_payload, 0)
+            heard = deliver_world(link, t + k, inbox, inbox_payload, 0) > 0
+            if learned and deliver_world(hazard_link, t + k, hazard_inbox,
+                                         hazard_inbox_payload, 0) > 0:
                 receive_hazards_world(team, hazard_received, hazard_payload)
-            receive_world(p, team, received, payload)
+            if heard:
+                receive_world(p, team, received, payload)
         for n in range(n_agents):
             hits += moved.hit[n]
         cb_size += end_world(p, team, success, at_target, failure, s.returns)
