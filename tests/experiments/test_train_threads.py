@@ -103,3 +103,12 @@ def test_run_on_threads_plays_each_world_once_and_raises_a_worlds_error() -> Non
 
     with pytest.raises(ValueError, match="world 3"):
         run_on_threads(WorldBlocks(9, 2), failing, lambda: None)
+
+
+def test_no_worlds_make_no_blocks() -> None:
+    from dcbrl.experiments.loop import WorldBlocks, run_on_threads
+
+    assert WorldBlocks(0, 2).blocks == []
+    seen: list[int] = []
+    run_on_threads(WorldBlocks(0, 2), seen.append, lambda: None)
+    assert seen == []

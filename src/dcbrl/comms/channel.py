@@ -157,8 +157,7 @@ def exchange_world(link: Link, t: int, mask: NDArray[np.bool_], payload: NDArray
     Returns (messages sent, heard): heard is False only when nothing was delivered now, so that
     the training loop may skip the receivers' scans of the inbox (O(N^2) a step). Without
     delay it is whether anything was sent (a sender may still reach no one: the receivers then
-    scan an empty inbox; a rewrite of `route_world` that counted its deliveries for this made
-    MA-QL a fifth slower at 64 agents, `benchmarks/README.md`)."""
+    scan an empty inbox), which costs the routing nothing (`benchmarks/README.md`)."""
     if link.delay == 0:
         sent, _ = route_world(link, mask, payload, pos, u_drop, inbox, inbox_payload, 0)
         return sent, sent > 0

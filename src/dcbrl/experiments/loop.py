@@ -426,7 +426,7 @@ class WorldBlocks:
     """
 
     def __init__(self, n_worlds: int, n_threads: int) -> None:
-        size = -(-n_worlds // max(1, n_threads))
+        size = max(1, -(-n_worlds // max(1, n_threads)))  # (no worlds: no blocks)
         #: per block, [next world to start, end]
         self.blocks = [[lo, min(lo + size, n_worlds)] for lo in range(0, n_worlds, size)]
         self._lock = threading.Lock()
