@@ -33,7 +33,7 @@ from typing import Any
 import numba
 import numpy as np
 
-from dcbrl._jit import _Compiler, compiled_for
+from dcbrl._jit import Compiler, compiled_for
 from dcbrl.comms.channel import ChannelConfig, exchange_world, make_link
 from dcbrl.envs import grid
 from dcbrl.envs.scenario import load_scenario
@@ -52,7 +52,7 @@ LEVELS = {1: "act, env step, observe, TD update", 2: "+ the channel (`exchange_w
           3: "+ blend (MA-QL's whole step)"}
 
 
-@numba.njit(nogil=True, pipeline_class=_Compiler)
+@numba.njit(nogil=True, pipeline_class=Compiler)
 def steps_loop(p: Any, rng: Any, env: Any, team: Any, link: Any, n_episodes: int,
                level: int) -> int:
     """Play n_episodes of one world with the pieces of `level`; returns its agent-steps."""

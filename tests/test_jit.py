@@ -13,14 +13,16 @@ from typing import Any, NamedTuple
 
 import numba
 import numpy as np
+import pytest
 from numpy.typing import NDArray
 
 from dcbrl._jit import (
     NOT_IN_KERNELS,
     PACKAGE,
-    PackageCacheLocator,
-    _Compiler,
+    Compiler,
+    KernelLocator,
     borrowed_names,
+    cache_dir,
     compiled_for,
     jit,
     type_key,
@@ -67,7 +69,7 @@ def _compiled(pipeline: type | None) -> tuple[float, int]:
 
 def test_inlined_kernels_share_the_callers_tuples_with_the_same_result() -> None:
     plain, plain_increfs = _compiled(None)
-    shared, shared_increfs = _compiled(_Compiler)
+    shared, shared_increfs = _compiled(Compiler)
     expected = sum(_inner(Three(np.arange(3.0), np.ones(3), np.ones(2)), i % 3) for i in range(7))
     assert shared == plain == expected
     assert shared_increfs < plain_increfs
@@ -83,27 +85,33 @@ def _python(code: str, path: Path, **env: str) -> str:
 
 
 def test_no_kernel_module_imports_a_module_left_out_of_the_cache_key() -> None:
+    def left_out(path: Path) -> bool:  # a module outside the key may use the kernels
+        name = path.relative_to(PACKAGE).as_posix()
+        return any(name == out or (out.endswith("/") and name.startswith(out))
+                   for out in NOT_IN_KERNELS)
+
     kernels = [
         ".".join(p.relative_to(PACKAGE.parent).with_suffix("").parts).removesuffix(".__init__")
         for p in sorted(PACKAGE.rglob("*.py"))
         if re.search(r"^(from|import) (numba|dcbrl\._jit)", p.read_text(), re.M)
+        and not left_out(p)
     ]
     assert "dcbrl.experiments.loop" in kernels
     code = ("import importlib, sys\n"
             f"for m in {kernels!r}: importlib.import_module(m)\n"
             "print(' '.join(sorted(m for m in sys.modules if m.startswith('dcbrl.'))))")
     loaded = set(_python(code, PACKAGE.parent).split())
-    left_out = ["dcbrl." + name.removesuffix(".py").removesuffix("/").replace("/", ".")
-                for name in NOT_IN_KERNELS]
+    outside = ["dcbrl." + name.removesuffix(".py").removesuffix("/").replace("/", ".")
+               for name in NOT_IN_KERNELS]
     assert "dcbrl.experiments.loop" in loaded
-    assert "dcbrl.experiments.studies" in left_out
-    assert not [m for m in loaded for out in left_out if m == out or m.startswith(out + ".")]
+    assert "dcbrl.experiments.studies" in outside
+    assert not [m for m in loaded for out in outside if m == out or m.startswith(out + ".")]
 
 
 def test_the_cache_folder_depends_on_the_kernel_sources_not_on_where_they_are(
     tmp_path: Path,
 ) -> None:
-    code = "import dcbrl._jit, numba; print(numba.config.CACHE_DIR)"
+    code = "import dcbrl._jit as j; print(j.cache_dir())"
     env = {"DCBRL_CACHE_DIR": str(tmp_path / "cache")}
     here = _python(code, PACKAGE.parent, **env)
     copy = tmp_path / "checkout"
@@ -114,14 +122,71 @@ def test_the_cache_folder_depends_on_the_kernel_sources_not_on_where_they_are(
     loop = copy / "dcbrl" / "experiments" / "loop.py"
     loop.write_text(loop.read_text(encoding="utf-8") + "\n# edited\n", encoding="utf-8")
     assert _python(code, copy, **env) != here  # a kernel source: a fresh cache
+    assert _python(code, PACKAGE.parent, DCBRL_JIT="stock", **env) != here  # kept apart
+
+
+def test_importing_dcbrl_changes_no_numba_setting_for_other_code(tmp_path: Path) -> None:
+    """numba's cache folder, its cache locators and its inliner are what they were before the
+    import: only dcbrl's own dispatchers use dcbrl's cache and passes."""
+    code = ("import numba, numba.core.caching as c, numba.core.inline_closurecall as i\n"
+            "before = (numba.config.CACHE_DIR, list(c.CacheImpl._locator_classes),"
+            " i.InlineWorker.inline_ir)\n"
+            "import dcbrl, dcbrl.experiments.loop\n"
+            "after = (numba.config.CACHE_DIR, list(c.CacheImpl._locator_classes),"
+            " i.InlineWorker.inline_ir)\n"
+            "print(before == after)")
+    assert _python(code, PACKAGE.parent, DCBRL_CACHE_DIR=str(tmp_path)) == "True"
+
+
+def _read_only_python(code: str, folder: Path, **env: str) -> str:
+    """`_python` with `folder` read-only: by its modes for a user, by a read-only bind mount in
+    a private mount namespace for root (whom modes do not stop); skipped where neither works."""
+    if os.geteuid() != 0:
+        modes = {p: p.stat().st_mode for p in [folder, *folder.rglob("*")]}
+        for p in modes:
+            p.chmod(0o555 if p.is_dir() else 0o444)
+        try:
+            return _python(code, PACKAGE.parent, **env)
+        finally:
+            for p, mode in modes.items():
+                p.chmod(mode)
+    if shutil.which("unshare") is None:
+        pytest.skip("no unshare for a read-only mount")
+    script = (f'mount --bind "{folder}" "{folder}" && mount -o remount,bind,ro "{folder}" && '
+              f'exec "{sys.executable}" -c "$0"')
+    environ = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    environ.update(PYTHONPATH=str(PACKAGE.parent), **env)
+    done = subprocess.run(["unshare", "-m", "sh", "-c", script, code], capture_output=True,
+                          text=True, env=environ, timeout=120)
+    if done.returncode != 0 and "mount" in done.stderr:
+        pytest.skip(f"no read-only mount here: {done.stderr.strip()}")
+    assert done.returncode == 0, done.stderr
+    return done.stdout.strip()
+
+
+def test_a_warm_cache_on_a_read_only_folder_is_used_as_it_is(tmp_path: Path) -> None:
+    """A kernel compiled into a cache that is then made read-only loads from it (no compile,
+    no error); one not in it compiles, in memory, without failing on the folder."""
+    env = {"DCBRL_CACHE_DIR": str(tmp_path / "cache")}
+    code = ("from dcbrl.learners import tabular\n"
+            "import numpy as np\n"
+            "q = np.zeros((1, 2, 4)); q[0, 1, 2] = 3.0\n"
+            "print(tabular.row_max(q, 0, 1), sum(tabular.row_max.stats.cache_hits.values()))")
+    assert _python(code, PACKAGE.parent, **env) == "3.0 0"  # compiled and saved
+    again = _read_only_python(code, tmp_path / "cache", **env)
+    assert again == "3.0 1"  # loaded from the read-only cache
+    other = _read_only_python(code.replace("np.zeros((1, 2, 4))",
+                                           "np.zeros((1, 2, 4), np.float32)"),
+                              tmp_path / "cache", **env)
+    assert other == "3.0 0"  # a new signature: compiled in memory, nothing failed
 
 
 def test_kernels_are_cached_by_their_path_in_the_package() -> None:
     from dcbrl.learners import tabular
 
     kernel: Any = tabular.row_max
-    path = PackageCacheLocator.from_function(kernel.py_func, tabular.__file__).get_cache_path()
-    assert Path(path) == Path(numba.config.CACHE_DIR) / "dcbrl-learners"
+    path = KernelLocator.from_function(kernel.py_func, tabular.__file__).get_cache_path()
+    assert Path(path) == Path(cache_dir()) / "dcbrl-learners"
 
 
 class Pair(NamedTuple):
@@ -164,9 +229,9 @@ def test_borrowed_values_give_the_same_results_and_lose_no_count() -> None:
     from numba.core.runtime import _nrt_python as _nrt
     from numba.core.runtime import rtsys
 
-    reads = numba.njit(pipeline_class=_Compiler)(_reads)
-    escapes = numba.njit(pipeline_class=_Compiler)(_escapes)
-    fancy = numba.njit(pipeline_class=_Compiler)(_fancy)
+    reads = numba.njit(pipeline_class=Compiler)(_reads)
+    escapes = numba.njit(pipeline_class=Compiler)(_escapes)
+    fancy = numba.njit(pipeline_class=Compiler)(_fancy)
     idx = np.array([0, 2, 2])
     assert reads(_pair(), 9) == _reads(_pair(), 9)
     assert fancy(_pair(), idx) == _fancy(_pair(), idx)
@@ -207,7 +272,7 @@ def test_borrowed_names_are_the_arguments_and_what_they_hold() -> None:
         fresh = np.zeros(3)
         return float(row[0] + copy[0, 0] + fresh[0])
 
-    compiled = numba.njit(pipeline_class=_Compiler)(f)
+    compiled = numba.njit(pipeline_class=Compiler)(f)
     compiled(_pair(), np.array([0]))
     cres = next(iter(compiled.overloads.values()))
     typed = cres.type_annotation  # the typed IR's blocks and types

@@ -92,6 +92,24 @@ def cmd_scenario_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_warmup(args: argparse.Namespace) -> int:
+    from dcbrl.envs.resolve import load_any_scenario
+    from dcbrl.experiments.warmup import warm
+    from dcbrl.learners import ALGORITHMS
+
+    names = args.scenario or ["paper"]
+    scenarios = [(name, load_any_scenario(name if not name.endswith(".toml") else Path(name)))
+                 for name in names]
+    algorithms = args.algorithms or list(ALGORITHMS)
+    unknown = [a for a in algorithms if a not in ALGORITHMS]
+    if unknown:
+        print(f"dcbrl warmup: unknown algorithm {unknown[0]!r} (one of {', '.join(ALGORITHMS)})",
+              file=sys.stderr)
+        return 2
+    warm(scenarios, algorithms, say=lambda line: print(line, flush=True))
+    return 0
+
+
 def cmd_params(args: argparse.Namespace) -> int:
     from dcbrl.learners.params import parameters_markdown
 
@@ -417,6 +435,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("params", help="print every learner parameter with default and source")
     p.add_argument("--markdown", action="store_true", help="Markdown (the default format)")
     p.set_defaults(func=cmd_params)
+
+    p = sub.add_parser("warmup", help="compile the training kernels ahead (a cluster image)",
+                       description="Compile, or find in the cache, the training kernel of each "
+                       "scenario and algorithm, one line per kernel: for a container image or a "
+                       "Ray worker's start-up, so that the first run trains at once. The cache "
+                       "folder is $DCBRL_CACHE_DIR (else ~/.cache/dcbrl); a warm cache may then "
+                       "be read-only.")
+    p.add_argument("--scenario", action="append", default=None,
+                   help="preset name or scenario TOML file, repeatable (default: paper)")
+    p.add_argument("--algorithms", type=_names("algorithm"), default=None,
+                   help="comma-separated algorithms (default: all four)")
+    p.set_defaults(func=cmd_warmup)
 
     _add_studies(sub)
     return parser

@@ -30,7 +30,7 @@ CALLS: list[EvalSchedule | None] = []
 def fake_train(scenario: Any, algorithm: str, params: Any, seeds: list[int],
                episodes: int | None = None, channel: Any = None, progress: Any = None,
                evaluation: EvalSchedule | None = None, init: Any = None,
-               faults: Any = ()) -> Any:
+               faults: Any = (), on_compile: Any = None) -> Any:
     """Records [B, E] and evaluations [B, K] as the kernel would shape them (values from seeds)."""
     CALLS.append(evaluation)
     n = int(episodes or scenario.total_episodes)

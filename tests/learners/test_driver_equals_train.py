@@ -33,7 +33,7 @@ def test_train_parallel_env_gives_the_records_of_train(algorithm: str, seed: int
 
 
 @pytest.mark.parametrize("algorithm", ["ma-ql", "dcbrl"])
-@pytest.mark.parametrize("safety", ["none", "learned"])
+@pytest.mark.parametrize("safety", ["none", "sensed", "learned"])
 @pytest.mark.parametrize("channel", [{"drop": 0.3, "range": 2}, {"delay": 2, "drop": 0.3}],
                          ids=["range-drops", "delay-drops"])
 def test_the_driver_gives_trains_records_over_a_faulty_channel(

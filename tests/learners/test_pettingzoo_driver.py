@@ -192,8 +192,8 @@ class Spy:
         self.inner.act(obs, acting, allowed, keys)
         return np.full_like(obs, 2)
 
-    def learn(self, *args: np.ndarray) -> Any:
-        self.learned.append(tuple(a.copy() for a in args))
+    def learn(self, *args: np.ndarray | None) -> Any:
+        self.learned.append(tuple(a.copy() for a in args if a is not None))
         return self.inner.learn(*args)
 
     def receive(self, delivery: Any) -> None:

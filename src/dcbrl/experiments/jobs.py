@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from dcbrl.comms.channel import ChannelConfig
 from dcbrl.envs.resolve import parse_any_scenario
 from dcbrl.experiments.faults import sender_table
-from dcbrl.experiments.loop import train
+from dcbrl.experiments.loop import TrainResult, train
 from dcbrl.experiments.records import EvalSchedule
 from dcbrl.learners import make_params
 
@@ -58,6 +58,24 @@ class JobResult:
     error: str | None = None
 
 
+def train_job(job: Job, progress: Callable[[int], None] | None = None,
+              on_compile: Callable[[], None] | None = None) -> TrainResult:
+    """`train` of the job's seeds with its scenario, parameters, channel, evaluation and
+    faults; `on_compile` as in `train` (said before the kernel compiles)."""
+    return train(
+        parse_any_scenario(job.scenario, "job scenario"),
+        job.algorithm,
+        make_params(job.algorithm, job.params),
+        list(job.seeds),
+        job.episodes,
+        ChannelConfig.model_validate(job.channel),
+        progress,
+        evaluation=None if job.evaluation is None else EvalSchedule(*job.evaluation),
+        faults=job.faults,
+        on_compile=on_compile,
+    )
+
+
 def run_job(job: Job, progress: Callable[[int], None] | None = None) -> JobResult:
     """Train the job's seeds (`train`); an exception is returned as `error`, not raised."""
     start = time.perf_counter()
@@ -70,17 +88,7 @@ def run_job(job: Job, progress: Callable[[int], None] | None = None) -> JobResul
             pending[0], pending[1] = 0, time.monotonic()
 
     try:
-        result = train(
-            parse_any_scenario(job.scenario, "job scenario"),
-            job.algorithm,
-            make_params(job.algorithm, job.params),
-            list(job.seeds),
-            job.episodes,
-            ChannelConfig.model_validate(job.channel),
-            tick,
-            evaluation=None if job.evaluation is None else EvalSchedule(*job.evaluation),
-            faults=job.faults,
-        )
+        result = train_job(job, tick)
     except Exception:
         wall = time.perf_counter() - start
         return JobResult(job, error=traceback.format_exc(), wall_seconds=wall)

@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import compiled_for, jit, jit_inline, jit_nogil, type_key
+from dcbrl._jit import compiled_for, ensure_compiled, jit, jit_inline, jit_nogil, type_key
 from dcbrl.arrays import Bool, F, I
 from dcbrl.comms.channel import (
     ChannelConfig,
@@ -123,6 +123,7 @@ class TrainResult:
     records: EpisodeRecords
     learner: Learner
     evaluations: EvalRecords | None = None
+    compile_seconds: float = 0.0  #: spent compiling the kernel (0: it was in the cache)
 
 
 @jit
@@ -131,6 +132,7 @@ def new_buffers(n_agents: int, n_actions: int, fields: int) -> StepBuffers:
     return StepBuffers(np.zeros(n_agents, np.int64), np.zeros(n_agents, np.bool_),
                        np.zeros(n_agents, np.bool_), np.zeros(n_agents),
                        np.zeros(n_agents, np.bool_), np.zeros((n_agents, fields)),
+                       np.ones((n_agents, n_actions), np.bool_),
                        np.ones((n_agents, n_actions), np.bool_), np.zeros(n_agents, np.bool_),
                        np.zeros((n_agents, 2)), np.zeros(1, np.int64))
 
@@ -141,6 +143,17 @@ def copy_row(block: F, row: int, out: F) -> None:
     for n in range(out.shape[0]):
         for k in range(out.shape[1]):
             out[n, k] = block[row, n, k]
+
+
+@jit_inline
+def refill(block: F, draws: F) -> None:
+    """block [R, N, K] = draws of the same shape, element by element: an array assignment
+    (``block[:] = draws``) checks the shapes and compiles the formatting of their error
+    message, several seconds of compilation for a check that cannot fail here."""
+    for r in range(block.shape[0]):
+        for n in range(block.shape[1]):
+            for k in range(block.shape[2]):
+                block[r, n, k] = draws[r, n, k]
 
 
 @jit
@@ -222,8 +235,12 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
     hazard_inbox, hazard_inbox_payload = inbox.copy(), np.zeros((1, n_agents, 2))
     hazard_received, hazard_payload = hazard_inbox[0], hazard_inbox_payload[0]
     learned = p.safety == Safety.LEARNED
-    episode, t, messages, cb_size = 0, 0, 0, stored_cases(team)
-    message_bytes, hits, k_eval = 0, 0, 0
+    # int64 from the start: a literal 0 bound again to a call's result has the kernels it is
+    # passed to compiled twice, once for the literal's type (numba's typing of the loop)
+    episode: int = np.int64(0)  # type: ignore[assignment]
+    t: int = np.int64(0)  # type: ignore[assignment]
+    k_eval: int = np.int64(0)  # type: ignore[assignment]
+    messages, cb_size, message_bytes, hits = 0, stored_cases(team), 0, 0
     phase = phase_of(env, episode)
     at_target = s.at_target
     noise_block = draws(env, env_rng, BLOCK, n_agents)
@@ -234,13 +251,13 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         # every block is refilled in place: an array variable bound again in the loop costs a
         # reference count at every step, not only at the steps that bind it
         if t % BLOCK == 0:  # the world's uniforms, 4 per agent and step, used or not
-            u_block[:] = learner_rng.random((BLOCK, n_agents, N_UNIFORMS))
+            refill(u_block, learner_rng.random((BLOCK, n_agents, N_UNIFORMS)))
             if t > 0:  # the world's own draws (none on the grid)
-                noise_block[:] = draws(env, env_rng, BLOCK, n_agents)
+                refill(noise_block, draws(env, env_rng, BLOCK, n_agents))
             if link.drop > 0:
-                drop_block[:] = channel_rng.random((BLOCK, n_agents, n_agents))
+                refill(drop_block, channel_rng.random((BLOCK, n_agents, n_agents)))
                 if learned:  # the hazards' own drops, after the knowledge messages' block
-                    hazard_drop_block[:] = channel_rng.random((BLOCK, n_agents, n_agents))
+                    refill(hazard_drop_block, channel_rng.random((BLOCK, n_agents, n_agents)))
         row = t % BLOCK
         copy_row(u_block, row, u)
         copy_row(noise_block, row, noise)
@@ -255,6 +272,8 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         # env step
         success, failure, truncated = step(env, s, buf.actions, phase, moved, noise)
         observe(env, s, phase, next_obs, next_keys)
+        if p.safety == Safety.SENSED:  # the mask at s', where the TD target's max runs
+            sensed_mask(env, s, phase, buf.next_allowed)
         # learn, and who sends
         learn_world(p, team, tr, moved.acting, u, buf)
         corrupt_world(faults, episode, p.algorithm == Algorithm.DCBRL, buf.send, buf.message,
@@ -284,8 +303,9 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         if not (success or failure or truncated):
             for n in range(n_agents):  # (a loop: ``obs[:] =`` makes a view, a reference count)
                 obs[n] = next_obs[n]
-            if keys.shape[1] > 0:  # (a zero-width copy still costs a slice per step)
-                keys[:] = next_keys
+            for n in range(keys.shape[0]):  # (zero-width keys: nothing to copy)
+                for d in range(keys.shape[1]):
+                    keys[n, d] = next_keys[n, d]
             continue
         # the episode's end: what is still in flight arrives first (SPEC 2)
         for k in range(link.delay):
@@ -335,21 +355,26 @@ def train(
     init: Learner | None = None,
     faults: Sequence[tuple[Sequence[int], str, int]] = (),
     threads: int | None = 1,
+    on_compile: Callable[[], None] | None = None,
 ) -> TrainResult:
     """Train one team per seed; returns the per-episode records [len(seeds), E] and the teams,
     and with `evaluation` the greedy evaluation records [len(seeds), K] (SPEC 6.1).
 
+    `channel`: None runs the scenario's own channel (its ``[channel]`` table; an ideal one if it
+    has none), as `dcbrl run` does.
     `init`: a trained learner whose state (Q-tables, case bases) starts every world (transfer;
     `dcbrl.learners.io.carry_state`), instead of empty tables. `faults`: (agents, kind, start)
     of the faulty senders (SPEC 6.4, `dcbrl.comms.faults`). The worlds run on `threads`
     threads (None: one per CPU core), with identical results; the default 1 leaves the cores to
     a runner's worker processes (each already one per core). `scenario` is a grid `Scenario`
     or a `RoverScenario` (`dcbrl.envs.world`); the rover's slip draws come from each seed's
-    "env" stream."""
+    "env" stream. `on_compile` is called before the kernel is compiled, if it is not in the
+    cache (the first run's notice), and the kernel's compile seconds are then in
+    `TrainResult.compile_seconds`."""
     seeds = list(seeds)
     n_worlds, n_agents = len(seeds), scenario.n_agents
     n_episodes = episodes if episodes is not None else scenario.total_episodes
-    cfg = channel or ChannelConfig()
+    cfg = channel or scenario.channel or ChannelConfig()  # the scenario's own, as `dcbrl run`
     env = world_spec(scenario)  # the scenario's lookup tables
     learner = make_learner(algorithm, params, n_agents, n_observations(scenario),
                            scenario.n_actions, world_generators(seeds, "learner"),
@@ -377,6 +402,7 @@ def train(
     # keys only what each world has of its own (`type_key`): the other arguments are the same
     # objects for every world
     compiled: tuple[object, Callable[..., None]] | None = None  # (key, compiled code)
+    compile_seconds = [0.0]
     record_rows = [getattr(rec, name) for name in Records._fields]  # [B, E] each
     eval_rows = [getattr(evals, name) for name in EvalRecs._fields]  # [B, K] each
 
@@ -393,6 +419,8 @@ def train(
         args = (learner.kernel_params, learner_rngs[b], channel_rngs[b], env, team, link,
                 hazard_link, records, ev, table, fault_rngs[b], env_rngs[b])
         here, first = type_key(own), compiled  # (read once: another thread may set it)
+        if first is None:
+            compile_seconds[0] += ensure_compiled(run_world, args, on_compile)
         (first[1] if first is not None and first[0] == here else run_world)(*args)
         if first is None:  # one assignment: a thread never sees one world's key with another's code
             compiled = (here, compiled_for(run_world, *args))
@@ -410,7 +438,8 @@ def train(
             played()
     else:
         run_on_threads(WorldBlocks(n_worlds, n_threads), play, played)
-    return TrainResult(rec, learner, evals if schedule.count(n_episodes) > 0 else None)
+    return TrainResult(rec, learner, evals if schedule.count(n_episodes) > 0 else None,
+                       compile_seconds[0])
 
 
 class WorldBlocks:

@@ -30,6 +30,7 @@ from dcbrl.experiments.faults import fault_triples
 from dcbrl.experiments.jobs import Job, JobResult
 from dcbrl.experiments.store import ResultsStore, RunRow, dump_json
 from dcbrl.experiments.teams import team_saver
+from dcbrl.experiments.warmup import prepare_jobs
 from dcbrl.learners.io import package_version
 from dcbrl.limits import check_path_text
 
@@ -164,6 +165,7 @@ def run_plan(
         todo = [r for r in plan.runs if r.run_id not in done]
         summary = RunSummary(len(plan.runs), len(plan.runs) - len(todo))
         jobs = make_jobs(plan, todo, chunk or plan.config.chunk)
+        prepare_jobs(jobs)  # the one-time compilation, said and done before the bar starts
         bar = tqdm(
             total=len(todo) * plan.episodes, unit="ep", disable=not show_progress,
             desc=f"{plan.config.name}: {len(todo)} runs", file=sys.stderr, smoothing=0.05,

@@ -212,6 +212,8 @@ class StepBuffers(NamedTuple):
     send: Bool  #: who broadcasts its message this step
     message: F  #: [N, fields] a^c (a case) or the shared (o, a, Q)
     allowed: Bool  #: [N, A] the moves the safety mask leaves (all True with safety "none")
+    #: [N, A] the moves the mask allows at s', where the TD target's max runs (SPEC 6.3)
+    next_allowed: Bool
     hazard_send: Bool  #: who broadcasts a new hazard this step (safety "learned")
     hazard_message: F  #: [N, 2] the new hazard (o, a) (`comms.messages.HAZARD`)
     interventions: I  #: [1] choices the mask changed this episode
@@ -263,9 +265,10 @@ class Learner(Protocol):
         ...
 
     def learn(self, obs: I, actions: I, rewards: F, next_obs: I, absorbing: Bool, acting: Bool,
-              hit: Bool | None = None) -> Outgoing:
+              hit: Bool | None = None, next_allowed: Bool | None = None) -> Outgoing:
         """Learn from the transitions (s, a, r, s', absorbing) of the acting agents; `hit`
-        [B, N] marks moves into an obstacle (learned hazards)."""
+        [B, N] marks moves into an obstacle (learned hazards); `next_allowed` [B, N, A] is the
+        sensed mask at s' (SPEC 6.3: the TD target's max runs over it)."""
         ...
 
     def receive(self, delivery: Delivery) -> None:

@@ -18,8 +18,8 @@ from dcbrl.cbr.case_base import touch
 from dcbrl.cbr.retrieve import retrieve_case
 from dcbrl.cbr.reuse import reuse_case
 from dcbrl.cbr.vectors import case_message, retrieve_vector, set_query
-from dcbrl.learners.base import LearnParams, StepBuffers, TeamState
-from dcbrl.learners.tabular import choose, choose_allowed
+from dcbrl.learners.base import LearnParams, Safety, StepBuffers, TeamState
+from dcbrl.learners.tabular import choose, choose_safe
 
 
 @jit_inline
@@ -36,7 +36,7 @@ def act_cases(p: LearnParams, team: TeamState, obs: I, acting: Bool, u: F, epsil
     cb, used, tcb, touched = team.cases.cb, team.cases.used, team.cases.tcb, team.cases.touched
     action = cb.action
     q, actions, reused, message = team.q, buf.actions, buf.reused, buf.message
-    allowed, safe = buf.allowed, p.safety != 0
+    allowed, safe = buf.allowed, p.safety != Safety.NONE
     for n in range(obs.shape[0]):
         o = obs[n]
         reused[n] = acting[n] and u[n, 2] < p.p_cb and retrieve_case(cb.present, n, o)
@@ -48,9 +48,8 @@ def act_cases(p: LearnParams, team: TeamState, obs: I, acting: Bool, u: F, epsil
             actions[n] = reuse_case(cb, used, n, o, message)
             continue
         if safe:
-            actions[n] = choose_allowed(q, n, o, epsilon, u[n, 0], u[n, 1], allowed)
-            if acting[n] and actions[n] != choose(q, n, o, epsilon, u[n, 0], u[n, 1]):
-                buf.interventions[0] += 1
+            actions[n] = choose_safe(q, n, o, epsilon, u[n, 0], u[n, 1], allowed, acting[n],
+                                     buf.interventions)
         else:
             actions[n] = choose(q, n, o, epsilon, u[n, 0], u[n, 1])
         if acting[n]:  # the TCB holds this episode's latest case for o
@@ -70,8 +69,8 @@ def act_vectors(p: LearnParams, team: TeamState, obs: I, keys: F32, acting: Bool
     case used or records the TCB case, so greedy evaluation leaves the stores as they were.
     Safety as in `act_cases`."""
     vs, q = team.vectors, team.q
-    actions, reused, message, allowed, safe = buf.actions, buf.reused, buf.message, buf.allowed, (
-        p.safety != 0)
+    actions, reused, message, allowed = buf.actions, buf.reused, buf.message, buf.allowed
+    safe = p.safety != Safety.NONE
     slots, action = vs.slot, vs.action
     for n in range(obs.shape[0]):
         o = obs[n]
@@ -89,8 +88,7 @@ def act_vectors(p: LearnParams, team: TeamState, obs: I, keys: F32, acting: Bool
             case_message(vs, n, slot, message[n])
             continue
         if safe:
-            actions[n] = choose_allowed(q, n, o, epsilon, u[n, 0], u[n, 1], allowed)
-            if acting[n] and actions[n] != choose(q, n, o, epsilon, u[n, 0], u[n, 1]):
-                buf.interventions[0] += 1
+            actions[n] = choose_safe(q, n, o, epsilon, u[n, 0], u[n, 1], allowed, acting[n],
+                                     buf.interventions)
         else:
             actions[n] = choose(q, n, o, epsilon, u[n, 0], u[n, 1])

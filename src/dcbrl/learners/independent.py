@@ -13,8 +13,8 @@ import dcbrl.learners.lenient as lenient
 import dcbrl.learners.qlearning as qlearning
 from dcbrl._jit import jit_inline
 from dcbrl.arrays import Bool, F, I, Table
-from dcbrl.learners.base import Algorithm, LearnParams, Transition
-from dcbrl.learners.tabular import choose, choose_allowed, row_max
+from dcbrl.learners.base import Algorithm, LearnParams, Safety, Transition
+from dcbrl.learners.tabular import allowed_max, choose, choose_safe, row_max
 
 
 @jit_inline
@@ -30,17 +30,21 @@ def act_masked(q: Table, obs: I, acting: Bool, u: F, epsilon: float, allowed: Bo
     """`act_greedy` among the moves allowed [N, A] leaves (SPEC 6.3); interventions [1] counts
     the acting agents' choices the mask changed."""
     for n in range(obs.shape[0]):
-        o = obs[n]
-        actions[n] = choose_allowed(q, n, o, epsilon, u[n, 0], u[n, 1], allowed)
-        if acting[n] and actions[n] != choose(q, n, o, epsilon, u[n, 0], u[n, 1]):
-            interventions[0] += 1
+        actions[n] = choose_safe(q, n, obs[n], epsilon, u[n, 0], u[n, 1], allowed, acting[n],
+                                 interventions)
 
 
 @jit_inline
 def td_update_world(rule: int, p: LearnParams, q: Table, temperature: F, tr: Transition,
-                    update: Bool, u: F, new_q: F) -> None:
+                    update: Bool, u: F, next_allowed: Bool, new_q: F) -> None:
     """One world's TD updates of the agents in `update` [N] by `rule` (an `Algorithm` code);
-    new_q [N] receives each updated Q(s, a) before it is stored in the table's dtype."""
+    new_q [N] receives each updated Q(s, a) before it is stored in the table's dtype.
+
+    With safety on, the target's max over next actions runs over the actions next_allowed
+    [N, A] leaves at s' (SPEC 6.3): a masked action's Q stays at its initial 0, above every
+    learned value under the -1 step reward, and would make every cell beside a hazard an
+    attractor."""
+    masked = p.safety != Safety.NONE
     obs, actions, rewards, next_obs, absorbing = tr.obs, tr.actions, tr.rewards, tr.next_obs, \
         tr.absorbing
     for n in range(obs.shape[0]):
@@ -48,8 +52,9 @@ def td_update_world(rule: int, p: LearnParams, q: Table, temperature: F, tr: Tra
             continue
         s, a = obs[n], actions[n]
         q_sa = float(q[n, s, a])
-        target = qlearning.td_target(rewards[n], row_max(q, n, next_obs[n]), absorbing[n],
-                                     p.gamma)
+        o_next = next_obs[n]
+        best = allowed_max(q, n, o_next, next_allowed) if masked else row_max(q, n, o_next)
+        target = qlearning.td_target(rewards[n], best, absorbing[n], p.gamma)
         if rule == Algorithm.Q:
             new = qlearning.update(q_sa, target, p.alpha)
         elif rule == Algorithm.HYSTERETIC:

@@ -83,6 +83,9 @@ class SpaceMap:
     n_actions: int
     #: the vector observations (MultiDiscrete or Box), None for Discrete ones
     keys: KeySpace | None = None
+    #: each observation is PettingZoo's ``{"observation": ..., "action_mask": ...}`` (the
+    #: classic envs' layout): the mask is what safety "sensed" keeps to (SPEC 6.3)
+    masked: bool = False
 
     @property
     def n_agents(self) -> int:
@@ -100,6 +103,8 @@ class SpaceMap:
              previous_keys: F32 | None = None) -> tuple[I, F32 | None]:
         """The table rows [1, N] and, for vector observations, the vectors [1, N, D] (float32);
         agents absent from `obs` keep their previous ones."""
+        if self.masked:
+            obs = {agent: o["observation"] for agent, o in obs.items()}
         out = np.zeros((1, self.n_agents), dtype=np.int64) if previous is None else previous.copy()
         space = self.keys
         if space is None:
@@ -118,6 +123,17 @@ class SpaceMap:
             if radix is not None:
                 out[0, i] = int(((x.astype(np.int64) - space.low.astype(np.int64)) * radix).sum())
         return out, keys
+
+    def masks(self, obs: dict[str, Any]) -> Bool | None:
+        """[1, N, A] the moves each agent's ``action_mask`` allows (an absent agent: all), None
+        when the env gives no masks."""
+        if not self.masked:
+            return None
+        out = np.ones((1, self.n_agents, self.n_actions), dtype=bool)
+        for i, agent in enumerate(self.agents):
+            if agent in obs:
+                out[0, i] = np.asarray(obs[agent]["action_mask"]).reshape(-1) != 0
+        return out
 
     def env_actions(self, actions: I, acting: Bool) -> dict[str, int]:
         """The env's action dict for the acting agents, from learner actions [1, N]."""
@@ -176,6 +192,10 @@ def space_map(env: ParallelEnv, algorithm: str | None = None) -> SpaceMap:
         raise ValueError("the env has no possible_agents")
     obs_spaces = [env.observation_space(a) for a in agents]
     act_spaces = [env.action_space(a) for a in agents]
+    masked = all(isinstance(o, spaces.Dict) and set(o.spaces) == {"observation", "action_mask"}
+                 for o in obs_spaces)
+    if masked:  # PettingZoo's action-mask layout: the observation inside, the mask beside it
+        obs_spaces = [o["observation"] for o in obs_spaces]
     vector = any(isinstance(o, (spaces.MultiDiscrete, spaces.Box)) for o in obs_spaces)
     for agent, o, a in zip(agents, obs_spaces, act_spaces, strict=True):
         if not isinstance(a, spaces.Discrete):
@@ -196,13 +216,15 @@ def space_map(env: ParallelEnv, algorithm: str | None = None) -> SpaceMap:
     action_start = tuple(int(a.start) for a in act_spaces)
     if vector:
         keys, rows = _vector_space(agents, obs_spaces, algorithm)
-        return SpaceMap(agents, (0,) * len(agents), action_start, rows, counts.pop(), keys)
+        return SpaceMap(agents, (0,) * len(agents), action_start, rows, counts.pop(), keys,
+                        masked)
     return SpaceMap(
         agents=agents,
         obs_start=tuple(int(o.start) for o in obs_spaces),
         action_start=action_start,
         n_obs=max(int(o.n) for o in obs_spaces),
         n_actions=counts.pop(),
+        masked=masked,
     )
 
 
@@ -278,10 +300,10 @@ def evaluate_parallel_env(
     player = copy.deepcopy(learner)
     player.kernel_params = player.kernel_params._replace(epsilon=0.0, epsilon_min=0.0, p_cb=1.0)
     player.uniforms = UniformStream(world_generators([seed], "evaluation"), player.uniforms.shape)
-    m, core = space_map(env, "dcbrl"), _grid(env)
+    m = space_map(env, "dcbrl")
 
-    def choose(obs: I, keys: F32 | None, acting: Bool) -> I:
-        return player.act(obs, acting, core.sensed_mask() if core is not None else None, keys)
+    def choose(obs: I, keys: F32 | None, acting: Bool, allowed: Bool | None) -> I:
+        return player.act(obs, acting, allowed, keys)
 
     return [_play(env, m, choose, seed if e == 0 else None, success_fn, max_steps)
             for e in range(episodes)]
@@ -292,6 +314,12 @@ def _grid(env: ParallelEnv) -> GridWorlds | None:
     obstacles are what safety "sensed" senses), None for a foreign env."""
     core = getattr(getattr(env, "unwrapped", env), "core", None)
     return core if isinstance(core, GridWorlds) else None
+
+
+def _allowed(m: SpaceMap, core: GridWorlds | None, raw_obs: dict[str, Any]) -> Bool | None:
+    """[1, N, A] what safety "sensed" keeps to now (SPEC 6.3): a dcbrl grid's sensing, else the
+    env's own ``action_mask``s, else nothing (None)."""
+    return core.sensed_mask() if core is not None else m.masks(raw_obs)
 
 
 def _info_flags(m: SpaceMap, infos: dict[str, dict[str, Any]], key: str) -> Bool:
@@ -321,14 +349,14 @@ def _episode(
     hits = interventions = 0
     while env.agents:
         acting = _acting(m, env)
-        allowed = core.sensed_mask() if core is not None else None
-        actions = learner.act(obs, acting, allowed, keys)
+        actions = learner.act(obs, acting, _allowed(m, core, raw_obs), keys)
         raw_next, rewards, terms, truncs, infos = env.step(m.env_actions(actions, acting))
         next_obs, next_keys = m.read(raw_next, obs, keys)
         r, absorbing = tracker.step(acting, rewards, terms, truncs, infos)
         hit = _info_flags(m, infos, "hit_obstacle") & acting
         hits += int(hit.sum())
-        out = learner.learn(obs, actions, r, next_obs, absorbing, acting, hit)
+        next_allowed = _allowed(m, core, raw_next)  # at s', where the target's max runs
+        out = learner.learn(obs, actions, r, next_obs, absorbing, acting, hit, next_allowed)
         cells = core.pos if core is not None else None  # after the move, as in the loop
         link.send(out.mask & acting, out.payload, cells)
         delivery = link.deliver()
@@ -337,7 +365,7 @@ def _episode(
             hazards.send(new.mask & acting, new.payload, cells)
             learner.receive_hazards(hazards.deliver())
         learner.receive(delivery)
-        obs, keys = next_obs, next_keys
+        obs, keys, raw_obs = next_obs, next_keys, raw_next
         if max_steps is not None and tracker.cycles >= max_steps:
             tracker.truncated |= _acting(m, env)[0]
             break
@@ -515,27 +543,31 @@ def play_episode(
     m = space_map(env, "dcbrl")
     gen = rng if rng is not None else np.random.default_rng(seed)
 
-    def choose(obs: I, keys: F32 | None, acting: Bool) -> I:
-        if greedy:
+    def choose(obs: I, keys: F32 | None, acting: Bool, allowed: Bool | None) -> I:
+        if greedy:  # (without the safety mask: `evaluate_parallel_env` keeps to it)
             return greedy_actions(learner, obs, keys=keys)
         return behaviour_actions(learner, obs, gen, keys)
 
     return _play(env, m, choose, seed, success_fn, max_steps)
 
 
-def _play(env: ParallelEnv, m: SpaceMap, choose: Callable[[I, F32 | None, Bool], I],
+def _play(env: ParallelEnv, m: SpaceMap,
+          choose: Callable[[I, F32 | None, Bool, Bool | None], I],
           seed: int | None, success_fn: SuccessFn | None, max_steps: int | None) -> Episode:
-    """One episode in which `choose(obs, keys, acting)` picks the actions and nothing is learned
-    or sent (greedy evaluation, `play_episode`); the per-episode dict of training, no messages."""
+    """One episode in which `choose(obs, keys, acting, allowed)` picks the actions (allowed: the
+    sensed mask, `_allowed`) and nothing is learned or sent (greedy evaluation,
+    `play_episode`); the per-episode dict of training, no messages."""
     raw_obs, infos = env.reset(seed=seed)
     obs, keys = m.read(raw_obs)
     tracker = _Tracker(m, infos)
+    core = _grid(env)
     while env.agents:
         acting = _acting(m, env)
-        raw_next, rewards, terms, truncs, infos = env.step(
-            m.env_actions(choose(obs, keys, acting), acting))
+        allowed = _allowed(m, core, raw_obs)
+        raw_obs, rewards, terms, truncs, infos = env.step(
+            m.env_actions(choose(obs, keys, acting, allowed), acting))
         tracker.step(acting, rewards, terms, truncs, infos)
-        obs, keys = m.read(raw_next, obs, keys)
+        obs, keys = m.read(raw_obs, obs, keys)
         if max_steps is not None and tracker.cycles >= max_steps:
             tracker.truncated |= _acting(m, env)[0]
             break

@@ -83,6 +83,10 @@ def learn_world(p: LearnParams, team: TeamState, tr: Transition, acting: Bool, u
                 buf: StepBuffers) -> None:
     """The acting agents' TD updates, then who sends (buf.send) what (buf.message).
 
+    With safety on, the TD target's max runs over buf.next_allowed, the mask at s' (SPEC 6.3):
+    "sensed" is set by the caller (the sensing at s'), "learned" here from the hazard memory
+    at tr.next_obs.
+
     Baselines: every acting agent updates by its rule and, with `share`, sends (o, a, new Q).
     DCBRL: the solver learns by Q-learning (with `solver_only`, not after a reused case), and an
     agent that reused a case sends it (a^c) when `share_cases`. Safety "learned": an agent whose
@@ -93,7 +97,10 @@ def learn_world(p: LearnParams, team: TeamState, tr: Transition, acting: Bool, u
     for n in range(acting.shape[0]):
         update[n] = acting[n] and not (dcbrl and p.solver_only and reused[n])
     rule = SOLVER_RULE if dcbrl else p.algorithm
-    td_update_world(rule, p, team.q, team.temperature, tr, update, u, new_q)
+    if p.safety == Safety.LEARNED:
+        buf.next_allowed[:] = True
+        mask_hazards(p, team, tr.next_obs, buf.next_allowed)
+    td_update_world(rule, p, team.q, team.temperature, tr, update, u, buf.next_allowed, new_q)
     obs, actions = tr.obs, tr.actions
     if dcbrl and p.similar:  # the reused case is marked used, the solver's case into the TCB
         learn_vectors(team.vectors, acting, reused, actions, obs)

@@ -26,6 +26,20 @@ def row_max(q: Table, n: int, o: int) -> float:
 
 
 @jit_inline
+def allowed_max(q: Table, n: int, o: int, allowed: Bool) -> float:
+    """max over the actions allowed[n] leaves (allowed [N, A]) of Q[o, a], agent n: the TD
+    target's max at s' under a safety mask (SPEC 6.3). A masked action is never taken, so its
+    Q-value is never learned and must not serve as a target; with none allowed (the mask is
+    then ignored, as at action choice) it is `row_max`."""
+    best, found = -np.inf, False
+    for a in range(q.shape[2]):
+        if allowed[n, a]:
+            best = max(best, float(q[n, o, a]))
+            found = True
+    return best if found else row_max(q, n, o)
+
+
+@jit_inline
 def choose(q: Table, n: int, o: int, epsilon: float, u_explore: float, u_pick: float) -> int:
     """Agent n's greedy action of Q[o, :] (q [N, O, A]) with probability 1 - epsilon, else a
     uniform one.
@@ -46,6 +60,17 @@ def choose(q: Table, n: int, o: int, epsilon: float, u_explore: float, u_pick: f
                 return a
             kth -= 1
     return int(n_actions - 1)
+
+
+@jit_inline
+def choose_safe(q: Table, n: int, o: int, epsilon: float, u_explore: float, u_pick: float,
+                allowed: Bool, acting: bool, interventions: I) -> int:
+    """`choose_allowed`, counting in interventions [1] an acting agent's choice that the mask
+    changed (the unmasked `choose` with the same draws would differ) [SPEC 6.3]."""
+    action = choose_allowed(q, n, o, epsilon, u_explore, u_pick, allowed)
+    if acting and action != choose(q, n, o, epsilon, u_explore, u_pick):
+        interventions[0] += 1
+    return action
 
 
 #: Up to this many agents `blend_world` checks for same-entry senders pairwise (no scratch array).

@@ -137,6 +137,7 @@ class Team:
                                 np.zeros((b, n_agents), bool),
                                 np.zeros((b, n_agents, len(self.message.fields))),
                                 np.ones((b, n_agents, n_actions), bool),
+                                np.ones((b, n_agents, n_actions), bool),
                                 np.zeros((b, n_agents), bool), np.zeros((b, n_agents, 2)),
                                 np.zeros((b, 1), np.int64))
 
@@ -184,9 +185,14 @@ class Team:
         return self._buf.actions.copy()
 
     def learn(self, obs: I, actions: I, rewards: F, next_obs: I, absorbing: Bool, acting: Bool,
-              hit: Bool | None = None) -> Outgoing:
-        """`hit` [B, N]: whose move went into an obstacle (safety "learned"; default none)."""
+              hit: Bool | None = None, next_allowed: Bool | None = None) -> Outgoing:
+        """`hit` [B, N]: whose move went into an obstacle (safety "learned"; default none).
+        `next_allowed` [B, N, A]: the sensed mask at s' (`GridWorlds.sensed_mask` after the
+        step), where the TD target's max runs under safety "sensed" (SPEC 6.3); learned hazards
+        are masked by the step itself."""
         self._buf.actions[...] = actions
+        self._buf.next_allowed[...] = (True if next_allowed is None
+                                       or self.params.safety != "sensed" else next_allowed)
         hits = np.zeros(acting.shape, bool) if hit is None else hit
         for b in range(self.n_worlds):
             tr = Transition(obs[b], actions[b], rewards[b], next_obs[b], absorbing[b], hits[b])

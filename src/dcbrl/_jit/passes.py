@@ -1,14 +1,4 @@
-"""Typed wrappers around numba's decorators: compiled kernels that keep their Python signatures.
-
-Kernels are cached on disk, so each compiles once per machine and type signature (the first
-run of a fresh install pays the compilation; README, "First run"). numba checks a cached kernel
-against its own source file only, not against the kernels it calls; so the cache lives in a
-folder named by a hash of the sources the kernels are built from (every source but the
-command line's and the experiment plumbing's, `NOT_IN_KERNELS`), and any change of one of them
-starts a fresh cache. Inside it a kernel is found by its module's path in the package
-(`PackageCacheLocator`), so another checkout of the same sources reuses the cache. The folder
-is ``$DCBRL_CACHE_DIR``, else ``$XDG_CACHE_HOME/dcbrl`` or ``~/.cache/dcbrl``, else the temp
-dir; ``$NUMBA_CACHE_DIR``, when set, is used as it is (numba's own layout).
+"""dcbrl's compiler passes: NamedTuple arguments at no reference-counting cost (pipeline "dcbrl").
 
 Every kernel compiles with numba's nopython pipeline plus two passes after type inference
 (`ShareStructures`, `HoistFieldReads`), so that the per-step kernels can take NamedTuples
@@ -20,93 +10,28 @@ is bound; and with `BorrowingLower`, a variable bound once to an argument, a fie
 one (``q[n]`` of an argument's ``q``) takes no count. What still counts per step: views of the
 loop's own arrays (its buffers, allocated in the kernel, as ``buf.message[n]``), so per-step
 code indexes those in place (``message[n, 0]``, or pass the array and n).
+
+These rest on numba's internals (its IR, its lowering's reference counting, its inliner), so
+the package pins numba to the tested range, ``DCBRL_JIT=stock`` compiles with numba's own
+pipeline instead (`dcbrl._jit.dispatch`), and `tests/test_jit.py` runs the real kernels under
+numba's allocation statistics with both pipelines. Nothing here changes numba for other code:
+the inliner's shared memo (`shared_inline_memo`) is in force only while dcbrl's pipeline
+compiles.
 """
 
 from __future__ import annotations
 
-import functools
-import hashlib
+import contextlib
 import inspect
-import os
-import tempfile
 import textwrap
-from collections.abc import Callable
-from pathlib import Path
-from typing import Any, TypeVar, cast
+from collections.abc import Callable, Iterator
+from typing import Any, cast
 
-import numba
-import numpy as np
-from numba.core import ir, lowering, sigutils, types
-from numba.core.caching import CacheImpl, UserProvidedCacheLocator
+from numba.core import ir, lowering, types
 from numba.core.compiler import CompilerBase, DefaultPassBuilder
 from numba.core.compiler_machinery import FunctionPass, PassManager, register_pass
 from numba.core.ir_utils import build_definitions, replace_var_names
 from numba.core.typed_passes import InlineOverloads, NativeLowering, NopythonTypeInference
-from numba.extending import overload
-
-Fn = TypeVar("Fn", bound=Callable[..., Any])
-
-
-#: The package's folder: the root of the paths that name its kernels in the cache.
-PACKAGE = Path(__file__).resolve().parent
-#: Modules no kernel module imports (`tests/test_jit.py` checks it): the command line and the
-#: experiment plumbing (store, report, figures, backends). Left out of the cache's key, so that
-#: editing them does not recompile the kernels; every other source is in the key. A name
-#: ending in "/" is a folder: every module in it.
-NOT_IN_KERNELS = (
-    "cli.py", "experiments/backends.py", "experiments/jobs.py", "experiments/plots.py",
-    "experiments/report.py", "experiments/runner.py", "experiments/stats.py",
-    "experiments/store.py", "experiments/studies/",
-)
-
-
-def _in_key(name: str) -> bool:
-    """Whether the package source `name` (a path inside the package) is in the cache's key."""
-    return not any(name == left or (left.endswith("/") and name.startswith(left))
-                   for left in NOT_IN_KERNELS)
-
-
-def _cache_dir() -> str:
-    """The folder of the kernels' cache, named by a hash of the sources they are built from."""
-    digest = hashlib.sha256()
-    for path in sorted(PACKAGE.rglob("*.py")):
-        name = path.relative_to(PACKAGE).as_posix()
-        if _in_key(name):
-            digest.update(name.encode() + b"\0" + path.read_bytes())
-    home = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    base = os.environ.get("DCBRL_CACHE_DIR") or str(Path(home) / "dcbrl")
-    for root in (base, str(Path(tempfile.gettempdir()) / "dcbrl-cache")):
-        folder = Path(root) / "numba" / digest.hexdigest()[:16]
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-            return str(folder)
-        except OSError:
-            continue
-    return ""
-
-
-class PackageCacheLocator(UserProvidedCacheLocator):
-    """Where numba caches a dcbrl kernel: the cache folder plus the kernel's module path inside
-    the package, not a hash of its absolute path (numba's default), so that another checkout
-    or install of the same sources reuses the cache instead of compiling again."""
-
-    def __init__(self, py_func: Callable[..., Any], py_file: str) -> None:
-        super().__init__(py_func, py_file)  # type: ignore[no-untyped-call]
-        inside = Path(py_file).resolve().parent.relative_to(PACKAGE).parts
-        self._cache_path = os.path.join(numba.config.CACHE_DIR,  # type: ignore[attr-defined]
-                                        "-".join(("dcbrl", *inside)))
-
-    @classmethod
-    def from_function(cls, py_func: Callable[..., Any], py_file: str) -> Any:
-        if not Path(py_file).resolve().is_relative_to(PACKAGE):
-            return None
-        return super().from_function(py_func, py_file)  # type: ignore[no-untyped-call]
-
-
-if not os.environ.get("NUMBA_CACHE_DIR"):
-    numba.config.CACHE_DIR = _cache_dir()  # type: ignore[attr-defined]
-    if PackageCacheLocator not in CacheImpl._locator_classes:
-        CacheImpl._locator_classes.insert(0, PackageCacheLocator)
 
 
 def _holds_arrays(ty: types.Type) -> bool:
@@ -241,37 +166,6 @@ class HoistFieldReadsAgain(HoistFieldReads):
     _name = "dcbrl_hoist_field_reads_again"
 
 
-def _share_inline_memo() -> bool:
-    """Make numba's IR inliner copy a callee once, not once per block (compile time only).
-
-    `InlineWorker.inline_ir` deep-copies the callee's IR block by block, each with a memo of
-    its own, so every block copies the callee's whole scope (all its variables) again: for the
-    loop's nested inlined kernels most of the compile time. One memo for all the blocks copies
-    the scope once; the blocks' copies are the same (the inliner then renames every variable
-    into the caller's scope). Applied only where numba's source is the one this was written
-    against (checked by text); elsewhere numba is left as it is. Returns whether it applied."""
-    from numba.core import inline_closurecall
-
-    worker = inline_closurecall.InlineWorker
-    if getattr(worker.inline_ir, "_dcbrl_shared_memo", False):
-        return True
-    old = ("            for block_label, block in the_ir.blocks.items():\n"
-           "                new_block = copy.deepcopy(the_ir.blocks[block_label])\n")
-    new = ("            memo = {}\n"
-           "            for block_label, block in the_ir.blocks.items():\n"
-           "                new_block = copy.deepcopy(the_ir.blocks[block_label], memo)\n")
-    source = inspect.getsource(worker.inline_ir)
-    if source.count(old) != 1:
-        return False
-    namespace: dict[str, Any] = {}
-    code = compile(textwrap.dedent(source.replace(old, new)), inline_closurecall.__file__, "exec")
-    exec(code, vars(inline_closurecall), namespace)  # numba's own function, one line changed
-    namespace["inline_ir"]._dcbrl_shared_memo = True
-    worker.inline_ir = namespace["inline_ir"]  # type: ignore[method-assign]
-    return True
-
-
-SHARED_INLINE_MEMO = _share_inline_memo()
 
 
 def _basic_index(ty: types.Type) -> bool:
@@ -403,9 +297,60 @@ class BorrowingLowering(NativeLowering):
         return BorrowingLower
 
 
-class _Compiler(CompilerBase):
+def _shared_memo_inliner() -> Callable[..., Any] | None:
+    """numba's `InlineWorker.inline_ir` with one memo for the deep copy of all the callee's
+    blocks, not one per block, or None where numba's source is not the one this was written
+    against (checked by text: the pipeline then compiles as numba does, only slower).
+
+    numba copies a callee block by block, each with a memo of its own, so every block copies
+    the callee's whole scope (all its variables) again: for the loop's nested inlined kernels
+    most of the compile time. One memo for all the blocks copies the scope once; the blocks'
+    copies are the same (the inliner then renames every variable into the caller's scope)."""
+    from numba.core import inline_closurecall
+
+    old = ("            for block_label, block in the_ir.blocks.items():\n"
+           "                new_block = copy.deepcopy(the_ir.blocks[block_label])\n")
+    new = ("            memo = {}\n"
+           "            for block_label, block in the_ir.blocks.items():\n"
+           "                new_block = copy.deepcopy(the_ir.blocks[block_label], memo)\n")
+    source = inspect.getsource(inline_closurecall.InlineWorker.inline_ir)
+    if source.count(old) != 1:
+        return None
+    namespace: dict[str, Any] = {}
+    code = compile(textwrap.dedent(source.replace(old, new)), inline_closurecall.__file__, "exec")
+    exec(code, vars(inline_closurecall), namespace)  # numba's own function, one line changed
+    return cast(Callable[..., Any], namespace["inline_ir"])
+
+
+_SHARED_MEMO_INLINE_IR = _shared_memo_inliner()
+_depth = 0  # nesting of dcbrl compiles (numba's compiler lock makes them one thread's)
+
+
+@contextlib.contextmanager
+def shared_inline_memo() -> Iterator[None]:
+    """The shared-memo inliner in force for the duration of one (outermost) dcbrl compile,
+    numba's own restored after it: other numba users never see it."""
+    global _depth
+    from numba.core.inline_closurecall import InlineWorker
+
+    if _SHARED_MEMO_INLINE_IR is None:
+        yield
+        return
+    original: Any = InlineWorker.__dict__["inline_ir"] if _depth == 0 else None
+    if _depth == 0:
+        InlineWorker.inline_ir = _SHARED_MEMO_INLINE_IR  # type: ignore[method-assign]
+    _depth += 1
+    try:
+        yield
+    finally:
+        _depth -= 1
+        if _depth == 0:
+            InlineWorker.inline_ir = original  # type: ignore[method-assign]
+
+
+class Compiler(CompilerBase):
     """numba's nopython pipeline with `ShareStructures` and `HoistFieldReads` after typing,
-    and again after the inlining of overloads."""
+    and again after the inlining of overloads, lowered by `BorrowingLower`."""
 
     def define_pipelines(self) -> list[PassManager]:
         pm: PassManager = DefaultPassBuilder.define_nopython_pipeline(  # type: ignore[no-untyped-call]
@@ -419,111 +364,6 @@ class _Compiler(CompilerBase):
         pm.finalize()  # type: ignore[no-untyped-call]
         return [pm]
 
-
-def jit(fn: Fn) -> Fn:
-    """Compile `fn` in nopython mode (callable from Python and from other kernels)."""
-    return cast(Fn, numba.njit(cache=True, pipeline_class=_Compiler)(fn))
-
-
-def jit_nogil(fn: Fn) -> Fn:
-    """`jit`, releasing the GIL while it runs: for whole-world kernels run on parallel threads."""
-    return cast(Fn, numba.njit(cache=True, nogil=True, pipeline_class=_Compiler)(fn))
-
-
-def jit_inline(fn: Fn) -> Fn:
-    """`jit`, inlined into compiled callers: for the small per-step kernels of the hot loop,
-    where a call's argument passing costs more than the work."""
-    return cast(Fn, numba.njit(cache=True, inline="always", pipeline_class=_Compiler)(fn))
-
-
-#: The array flags numba's type depends on (its layout, readonly and aligned): C_CONTIGUOUS,
-#: F_CONTIGUOUS, ALIGNED, WRITEABLE (numpy's `flags.num` bits; OWNDATA, set for a base array
-#: and not for its views, is not one of them).
-_TYPED_FLAGS = 0x1 | 0x2 | 0x100 | 0x400
-
-
-def type_key(value: Any) -> Any:
-    """What numba's type of `value` depends on, computed in Python at a fraction of numba's
-    typing: an array's class, dtype (and whether it is an aligned struct), dimensions,
-    contiguity and flags; a tuple's class and its
-    members' keys; an int's class and whether it fits int64; else the value's class. Values of
-    equal keys have the same numba type, so `compiled_for`'s code may be called with them.
-    (The dtype itself, not its `str`, which numpy builds anew at each read: half the time.)"""
-    if isinstance(value, np.ndarray):  # (the class: a subclass, numba may type otherwise or not)
-        dtype = value.dtype
-        return type(value), dtype, dtype.isalignedstruct, value.ndim, value.flags.num & _TYPED_FLAGS
-    if isinstance(value, tuple):
-        return type(value), *[type_key(v) for v in value]
-    if isinstance(value, int) and not isinstance(value, bool):
-        return int, -(2**63) <= value < 2**63
-    return type(value)
-
-
-def compiled_for(kernel: Fn, *args: Any) -> Fn:
-    """`kernel`'s compiled code for the types of `args`, to call without numba's dispatch; the
-    dispatcher itself if it has none yet (its call then compiles or loads it).
-
-    The dispatcher types every call's arguments, and a NamedTuple, which it has no fast
-    fingerprint for, is typed in Python: about 1 ms for `run_world`'s, which `train` calls once
-    per world. A caller whose calls all pass arguments of the same types (the same structures
-    of arrays of the same dtypes and dimensions) types them once with this, and checks each
-    further call's arguments by `type_key` (the compiled code does not check its arguments'
-    types: an array of another dtype or layout would be read wrongly). Anything but a numba
-    dispatcher (a test's or a benchmark's wrapper) is returned as it is.
-    """
-    dispatcher: Any = kernel
-    if not hasattr(dispatcher, "overloads"):
-        return kernel
-    found = dispatcher.overloads.get(tuple(dispatcher.typeof_pyval(a) for a in args))
-    return kernel if found is None else cast(Fn, found.entry_point)
-
-
-def ufunc(signature: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
-    """Compile a scalar rule into a NumPy ufunc: it then takes scalars or arrays, in Python
-    and in kernels alike, so one function states the rule for every caller.
-
-    Nothing is compiled at import (loading one ufunc from numba's cache costs 0.1-0.2 s, ten of
-    them were half of ``import dcbrl.experiments.runner``): a Python call builds the ufunc
-    (`numba.vectorize`, cached on disk) on first use, and a kernel calls the scalar rule through
-    `numba.extending.overload`, its arguments and result converted to `signature`'s types as the
-    ufunc's single loop converts them, so both give the same values as before.
-    """
-
-    def wrap(fn: Callable[..., Any]) -> Callable[..., Any]:
-        built: list[Callable[..., Any]] = []
-
-        @functools.wraps(fn)
-        def call(*args: Any) -> Any:
-            if not built:
-                built.append(numba.vectorize([signature], cache=True)(fn))  # type: ignore[no-untyped-call]
-            return built[0](*args)
-
-        def typer(*args: Any) -> Callable[..., Any]:
-            return impl
-
-        impl = _converting(fn, signature)
-        typer.__signature__ = inspect.signature(impl)  # type: ignore[attr-defined]
-        overload(call)(typer)
-        return call
-
-    return wrap
-
-
-#: How a kernel converts a scalar to a ufunc signature's type (the types dcbrl's rules use).
-_CONVERT = {"float64": "float", "bool": "bool", "int64": "int"}
-
-
-def _converting(fn: Callable[..., Any], signature: str) -> Callable[..., Any]:
-    """A kernel-side implementation of `fn` with `fn`'s parameters, each converted to
-    `signature`'s argument type and the result to its return type."""
-    args, ret = sigutils.normalize_signature(signature)  # type: ignore[no-untyped-call]
-    names = list(inspect.signature(fn).parameters)
-    if len(names) != len(args):
-        raise TypeError(f"{fn.__name__}: {len(names)} parameters, signature {signature!r}")
-    body = ", ".join(f"{_CONVERT[str(t)]}({n})" for n, t in zip(names, args, strict=True))
-    source = (f"def {fn.__name__}({', '.join(names)}):\n"
-              f"    return {_CONVERT[str(ret)]}(_rule({body}))\n")
-    namespace: dict[str, Any] = {"_rule": numba.njit(cache=True)(fn)}
-    # a fixed template over fn's own parameter names: no user input reaches it
-    exec(source, namespace)
-    return cast(Callable[..., Any], namespace[fn.__name__])
+    def _compile_core(self) -> Any:
+        with shared_inline_memo():
+            return super()._compile_core()  # type: ignore[no-untyped-call]
