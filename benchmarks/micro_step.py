@@ -79,7 +79,8 @@ def steps_loop(p: Any, rng: Any, env: Any, team: Any, link: Any, n_episodes: int
         grid.observe_world(env, s.pos, phase, next_obs)
         for n in range(n_agents):
             buf.update[n] = moved.acting[n]
-        td_update_world(RULE_Q, p, team.q, team.temperature, tr, buf.update, u, buf.new_q)
+        td_update_world(RULE_Q, p, team.q, team.temperature, tr, buf.update, u, buf.next_allowed,
+                        buf.new_q)
         for n in range(n_agents):
             buf.send[n] = moved.acting[n] and p.share
             if moved.acting[n]:

@@ -5,7 +5,8 @@ The file pins the results of the four algorithms so that speed work cannot chang
 Regenerate only when a rule changes on purpose, and say so in the commit:
     .venv/bin/python tests/data/make_golden.py
 Re-made for issue 11 (SPEC 2's sharing scope, SPEC 4 step 7's merge after a success);
-`golden_records_v1.npz` keeps the DCBRL records of before, which `OLD_RULES` reproduce.
+`golden_records_v1.npz` keeps the DCBRL records of before, which `OLD_RULES` reproduce. Issue 27
+added the `SAFETY` cases (SPEC 6.3's masked max); every earlier case was left as it was.
 """
 
 from __future__ import annotations
@@ -62,6 +63,14 @@ PARAMS: dict[str, dict[str, Any]] = {
 }
 
 
+#: Safety cases (SPEC 6.3, the TD target's max over the allowed moves), added for issue 27:
+#: sensed and learned hazards, for a baseline and DCBRL, on the paper preset.
+SAFETY: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("ma-ql", {"safety": "sensed"}), ("dcbrl", {"safety": "sensed"}),
+    ("ma-lql", {"safety": "learned"}), ("dcbrl", {"safety": "learned"}),
+)
+
+
 def cases() -> list[tuple[str, str, str, dict[str, Any]]]:
     out = []
     for sc in scenarios():
@@ -70,6 +79,8 @@ def cases() -> list[tuple[str, str, str, dict[str, Any]]]:
                 out.append((sc, ch, alg, {}))
                 if PARAMS[alg] and sc == "paper":
                     out.append((sc, ch, alg, PARAMS[alg]))
+            if sc == "paper":
+                out += [(sc, ch, alg, values) for alg, values in SAFETY]
     return out
 
 
@@ -111,7 +122,7 @@ def old_rule_cases() -> list[tuple[str, str, str, dict[str, Any]]]:
     new rules moved (the baselines' scenarios here have one target or team targets, where the
     scope changes nothing), on the perfect channel: with a delay, messages in flight at an
     episode's end now arrive before its end (SPEC 2), which has no old-rule option."""
-    return [c for c in cases() if c[2] == "dcbrl" and c[1] == "perfect"]
+    return [c for c in cases() if c[2] == "dcbrl" and c[1] == "perfect" and "safety" not in c[3]]
 
 
 def main() -> None:

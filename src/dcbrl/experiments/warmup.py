@@ -24,9 +24,10 @@ from dcbrl.envs.resolve import AnyScenario
 from dcbrl.envs.rover.scenario import RoverScenario
 from dcbrl.experiments.jobs import Job, train_job
 
-#: Seconds to compile the training kernel on the reference machine (2 cores, an empty cache,
-#: `benchmarks/cold_start.py`), by world kind: the notice's figure until this machine has one.
-REFERENCE_SECONDS = {"grid": 150.0, "rover": 150.0}
+#: Seconds to compile the training kernel on the reference machine (2 cores, an empty cache:
+#: `benchmarks/cold_start.py` measured 219 s for the grid's on 2026-12-24), by world kind: the
+#: notice's figure until this machine has measured its own.
+REFERENCE_SECONDS = {"grid": 220.0, "rover": 220.0}
 #: Where the last compile times measured on this machine are kept (the cache's root).
 TIMES_FILE = "compile-seconds.json"
 
