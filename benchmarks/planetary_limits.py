@@ -1,14 +1,15 @@
 """What limits a phase of mars-crater: which rovers fail, where, and how far they still are.
 
-Trains the team (`train` with the scenario's own channel, the given learner parameters, the
-preset's 4000 episodes), then plays greedy episodes (epsilon 0, p_cb 1, the sensed mask kept
-to, nothing learned) of every phase with the trained teams of all seeds, and reports per phase
+Trains the team (`train` with the scenario's own channel, the given learner parameters, for
+--trained episodes, default the preset's 4000), then plays greedy episodes (epsilon 0, p_cb 1,
+the sensed mask kept to, nothing learned) of the phase the training ended in (or --phase) with
+the trained teams of all seeds, and reports per phase
 and rover: how often it reaches its target, and for the episodes it does not, the cell where
 it stands at the step cap and the shortest path left from there (BFS on that phase's
 obstacles), against its shortest path from the start.
 
     python benchmarks/planetary_limits.py [--algorithm dcbrl] [--seeds 5] [--episodes 5]
-        [--params '{"safety": "sensed", "outcome": "own"}'] [--json out.json]
+        [--trained 3200] [--params '{"safety": "sensed", "outcome": "own"}'] [--json out.json]
 """
 
 from __future__ import annotations
@@ -48,19 +49,26 @@ def main() -> None:
     ap.add_argument("--params", default='{"safety": "sensed", "outcome": "own"}')
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--episodes", type=int, default=5, help="greedy episodes per phase")
+    ap.add_argument("--trained", type=int, default=None,
+                    help="training episodes before the greedy episodes (default: all)")
     ap.add_argument("--json", default=None, help="write the table as JSON here")
     args = ap.parse_args()
     sc = load_scenario(args.scenario)
     values: dict[str, Any] = json.loads(args.params)
     if args.algorithm != "dcbrl":
         values.pop("outcome", None)
-    res = train(sc, args.algorithm, make_params(args.algorithm, values), list(range(args.seeds)))
+    res = train(sc, args.algorithm, make_params(args.algorithm, values), list(range(args.seeds)),
+                args.trained)
+    trained = res.records.success.shape[1]
+    last = int(np.searchsorted(sc.phase_starts, trained - 1, side="right")) - 1
     team = res.learner
     team.kernel_params = team.kernel_params._replace(epsilon=0.0, epsilon_min=0.0, p_cb=1.0)
     b, n = args.seeds, sc.n_agents
     core = GridWorlds(sc, b)
     rows: list[dict[str, Any]] = []
     for phase, start in enumerate(sc.phase_starts):
+        if phase != last:
+            continue
         dist = [distances(sc, core, phase, int(core.targets[i])) for i in range(n)]
         reached = np.zeros(n)
         left: list[list[int]] = [[] for _ in range(n)]
@@ -90,9 +98,9 @@ def main() -> None:
                 "stuck_cells": sorted({f"[{c // sc.width}, {c % sc.width}]"
                                        for c in where[i]})[:4],
             })
-    print(f"{args.scenario}, {args.algorithm} {values}, {args.seeds} seeds x {args.episodes} "
-          "greedy episodes per phase; training success "
-          f"{res.records.success.mean():.1%}")
+    print(f"{args.scenario}, {args.algorithm} {values}, trained {trained} episodes, "
+          f"{args.seeds} seeds x {args.episodes} greedy episodes in phase {last + 1}; training "
+          f"success {res.records.success.mean():.1%}")
     print("| phase | rover | shortest path | reaches its target | path left when not "
           "(median) | where it stops |")
     print("| ---: | ---: | ---: | ---: | ---: | --- |")
