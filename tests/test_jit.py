@@ -345,3 +345,43 @@ def test_equal_type_keys_mean_equal_numba_types() -> None:
         for b in arrays:
             if type_key(a) == type_key(b):
                 assert numba_type(a) == numba_type(b), (a.dtype, a.shape, b.dtype, b.shape)
+
+
+REFERENCE = """
+import json, sys
+from dcbrl.comms.channel import ChannelConfig
+from dcbrl.envs.scenario import load_scenario
+from dcbrl.experiments.loop import train
+from dcbrl.learners import make_params
+alg, values = sys.argv[1], json.loads(sys.argv[2])
+r = train(load_scenario("paper"), alg, make_params(alg, values), [7], 30,
+          ChannelConfig(delay=1, drop=0.2)).records
+print(json.dumps([r.team_return.tolist(), r.messages.tolist(), r.cb_size.tolist()]))
+"""
+
+
+@pytest.mark.parametrize(("algorithm", "values"), [
+    ("dcbrl", {"safety": "learned"}), ("ma-lql", {"safety": "sensed"}),
+])
+def test_the_compiled_kernel_gives_the_records_of_plain_python(
+        algorithm: str, values: dict[str, Any], tmp_path: Path) -> None:
+    """The real training loop compiled by dcbrl's pipeline against the same source run as plain
+    Python (``NUMBA_DISABLE_JIT=1``): the passes change no number. (numba's own pipeline,
+    ``DCBRL_JIT=stock``, does not pass this for DCBRL with numba 0.68.1: its records part from
+    Python's at the first RETAIN; `docs/decisions.md`, "Compile time".)"""
+    import json
+
+    args = [algorithm, json.dumps(values)]
+    env = {"DCBRL_CACHE_DIR": str(tmp_path / "unused")}
+    plain = _python_args(REFERENCE, args, NUMBA_DISABLE_JIT="1", **env)
+    compiled = _python_args(REFERENCE, args)
+    assert json.loads(compiled) == json.loads(plain)
+
+
+def _python_args(code: str, args: list[str], **env: str) -> str:
+    """`_python` with command-line arguments, the package at its own place."""
+    environ = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    environ.update(PYTHONPATH=str(PACKAGE.parent), **env)
+    done = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
+                          env=environ, timeout=600, check=True)
+    return done.stdout.strip().splitlines()[-1]

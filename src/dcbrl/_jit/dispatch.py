@@ -124,6 +124,8 @@ def ufunc(signature: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """
 
     def wrap(fn: Callable[..., Any]) -> Callable[..., Any]:
+        if numba.config.DISABLE_JIT:  # type: ignore[attr-defined]  # plain Python: the rule itself
+            return fn
         built: list[Callable[..., Any]] = []
 
         @functools.wraps(fn)

@@ -13,10 +13,10 @@ code indexes those in place (``message[n, 0]``, or pass the array and n).
 
 These rest on numba's internals (its IR, its lowering's reference counting, its inliner), so
 the package pins numba to the tested range, ``DCBRL_JIT=stock`` compiles with numba's own
-pipeline instead (`dcbrl._jit.dispatch`), and `tests/test_jit.py` runs the real kernels under
-numba's allocation statistics with both pipelines. Nothing here changes numba for other code:
-the inliner's shared memo (`shared_inline_memo`) is in force only while dcbrl's pipeline
-compiles.
+pipeline instead (`dcbrl._jit.dispatch`), the real kernels run under numba's allocation
+statistics (`tests/experiments/test_kernel_memory.py`) and against the same source run as plain
+Python (`tests/test_jit.py`). Nothing here changes numba for other code: the inliner's shared
+memo (`shared_inline_memo`) is in force only while dcbrl's pipeline compiles.
 """
 
 from __future__ import annotations
