@@ -41,6 +41,16 @@ def _holds_arrays(ty: types.Type) -> bool:
     return bool(ty.is_internal and isinstance(ty, (types.Array, types.NumPyRandomGeneratorType)))
 
 
+def bindings(blocks: dict[int, Any]) -> dict[str, int]:
+    """How many times each variable of a function's IR blocks is assigned ("bound once" is
+    what every pass here relies on)."""
+    bound: dict[str, int] = {}
+    for block in blocks.values():
+        for stmt in block.find_insts(ir.Assign):
+            bound[stmt.target.name] = bound.get(stmt.target.name, 0) + 1
+    return bound
+
+
 @register_pass(mutates_CFG=False, analysis_only=False)  # type: ignore[no-untyped-call]
 class ShareStructures(FunctionPass):
     """Let an inlined kernel read its caller's NamedTuples instead of copies of them.
@@ -59,10 +69,7 @@ class ShareStructures(FunctionPass):
 
     def run_pass(self, state: Any) -> bool:
         blocks, typemap = state.func_ir.blocks, state.typemap
-        bound: dict[str, int] = {}
-        for block in blocks.values():
-            for stmt in block.find_insts(ir.Assign):
-                bound[stmt.target.name] = bound.get(stmt.target.name, 0) + 1
+        bound = bindings(blocks)
         alias: dict[str, str] = {}
         for block in blocks.values():
             for stmt in block.find_insts(ir.Assign):
@@ -103,10 +110,7 @@ class HoistFieldReads(FunctionPass):
 
     def run_pass(self, state: Any) -> bool:
         blocks, typemap = state.func_ir.blocks, state.typemap
-        bound: dict[str, int] = {}
-        for block in blocks.values():
-            for stmt in block.find_insts(ir.Assign):
-                bound[stmt.target.name] = bound.get(stmt.target.name, 0) + 1
+        bound = bindings(blocks)
 
         def sources(stmt: Any) -> list[str] | None:
             """The once-bound variables a movable read depends on, or None if it is not one."""
@@ -187,12 +191,8 @@ def borrowed_names(func_ir: Any, typemap: dict[str, types.Type]) -> set[str]:
     their own: each is bound once, to an argument or to what a borrowed value holds (a tuple's
     field, an array's view by integers and slices, the same value under another name, a tuple
     or NamedTuple packed from borrowed values and scalars)."""
-    bound: dict[str, int] = {}
-    assigns = []
-    for block in func_ir.blocks.values():
-        for stmt in block.find_insts(ir.Assign):
-            bound[stmt.target.name] = bound.get(stmt.target.name, 0) + 1
-            assigns.append(stmt)
+    bound = bindings(func_ir.blocks)
+    assigns = [stmt for block in func_ir.blocks.values() for stmt in block.find_insts(ir.Assign)]
     out: set[str] = set()
 
     def _held(name: str) -> bool:

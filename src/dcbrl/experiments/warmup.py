@@ -25,9 +25,10 @@ from dcbrl.envs.rover.scenario import RoverScenario
 from dcbrl.experiments.jobs import Job, train_job
 
 #: Seconds to compile the training kernel on the reference machine (2 cores, an empty cache:
-#: `benchmarks/cold_start.py` measured 219 s for the grid's on 2026-12-24), by world kind: the
-#: notice's figure until this machine has measured its own.
-REFERENCE_SECONDS = {"grid": 220.0, "rover": 220.0}
+#: `benchmarks/cold_start.py` measured 219 s for the grid's on 2026-12-24): the notice's figure
+#: until this machine has measured its own. The rover's kernel was not timed apart; the grid's
+#: figure stands for it.
+REFERENCE_SECONDS = 220.0
 #: Where the last compile times measured on this machine are kept (the cache's root).
 TIMES_FILE = "compile-seconds.json"
 
@@ -78,7 +79,7 @@ def _record(kind: str, seconds: float) -> None:
 
 def expected_seconds(kind: str) -> float:
     """About how long the `kind` kernel takes to compile here."""
-    return measured_seconds().get(kind, REFERENCE_SECONDS[kind])
+    return measured_seconds().get(kind, REFERENCE_SECONDS)
 
 
 def notice(kind: str) -> str:
@@ -93,6 +94,16 @@ def _duration(seconds: float) -> str:
     return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
 
 
+def _prepared(kind: str, compile_seconds: Callable[[Callable[[], None]], float],
+              say: Say) -> float:
+    """Run `compile_seconds(announce)` (a one-episode `train` that loads or compiles the `kind`
+    kernel, calling announce first if it compiles); keep a compile's time for the next notice."""
+    seconds = compile_seconds(lambda: say(notice(kind)))
+    if seconds > 0:
+        _record(kind, seconds)
+    return seconds
+
+
 def prepare_jobs(jobs: Sequence[Job], say: Say = _stderr) -> float:
     """Load or compile the kernel of every job (one seed, one episode each; a kernel already
     there costs milliseconds), saying so before each compile; returns the seconds compiled."""
@@ -102,19 +113,16 @@ def prepare_jobs(jobs: Sequence[Job], say: Say = _stderr) -> float:
         if key in seen:
             continue
         seen.add(key)
-        kind = world_kind(job.scenario)
-        def announce(kind: str = kind) -> None:
-            say(notice(kind))
+        one = replace(job, seeds=job.seeds[:1], run_ids=job.run_ids[:1], episodes=1,
+                      keep_state=())
+
+        def compile_job(announce: Callable[[], None], one: Job = one) -> float:
+            return train_job(one, on_compile=announce).compile_seconds
 
         try:
-            seconds = train_job(replace(job, seeds=job.seeds[:1], run_ids=job.run_ids[:1],
-                                        episodes=1, keep_state=()),
-                                on_compile=announce).compile_seconds
+            total += _prepared(world_kind(job.scenario), compile_job, say)
         except Exception:  # the job itself fails the same way and is reported as failed
             continue
-        if seconds > 0:
-            _record(kind, seconds)
-            total += seconds
     return total
 
 
@@ -127,19 +135,16 @@ def warm(scenarios: Sequence[tuple[str, AnyScenario]], algorithms: Sequence[str]
 
     total = 0.0
     for name, scenario in scenarios:
-        kind = world_kind(scenario)
         for algorithm in algorithms:
-            def announce(kind: str = kind) -> None:
-                say(notice(kind))
+            def compile_one(announce: Callable[[], None], sc: AnyScenario = scenario,
+                            alg: str = algorithm) -> float:
+                return train(sc, alg, make_params(alg), [0], episodes=1,
+                             on_compile=announce).compile_seconds
 
             start = time.perf_counter()
-            seconds = train(scenario, algorithm, make_params(algorithm), [0], episodes=1,
-                            on_compile=announce).compile_seconds
-            if seconds > 0:
-                _record(kind, seconds)
-                total += seconds
-                say(f"dcbrl warmup: {name} {algorithm}: compiled in {seconds:.1f} s")
-            else:
-                say(f"dcbrl warmup: {name} {algorithm}: in the cache "
-                    f"({time.perf_counter() - start:.2f} s)")
+            seconds = _prepared(world_kind(scenario), compile_one, say)
+            total += seconds
+            say(f"dcbrl warmup: {name} {algorithm}: compiled in {seconds:.1f} s" if seconds > 0
+                else f"dcbrl warmup: {name} {algorithm}: in the cache "
+                     f"({time.perf_counter() - start:.2f} s)")
     return total
