@@ -145,7 +145,7 @@ def test_a_corrupt_evaluation_is_refused_naming_its_run(
 
 def test_evaluations_read_at_once_are_each_runs_own(store_factory: Any) -> None:
     """The one query's rows, grouped by run, are what each run's own query reads."""
-    from dcbrl.experiments.report import _evaluations
+    from dcbrl.results import _evaluations
 
     out = store_factory(seeds=3, episodes=30, algorithms=("dcbrl", "ma-ql"), eval_every=10)
     res = load_results(out / "results.sqlite")

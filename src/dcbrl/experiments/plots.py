@@ -31,11 +31,10 @@ from PIL import Image
 from PIL.PngImagePlugin import PngInfo
 
 from dcbrl.experiments import stats
-from dcbrl.learners.params import LABELS
+from dcbrl.results import Scalar, format_value, group_label
 
 matplotlib.use("Agg")
 
-Scalar = bool | int | float | str | None
 DPI = 150
 PHASE_LINE: dict[str, Any] = {"color": "red", "linestyle": ":", "linewidth": 1.0}
 
@@ -117,17 +116,6 @@ class GroupData:
     def success_interval(self) -> stats.Interval:
         """Success rate over all episodes: mean over seeds and bootstrap interval."""
         return stats.bootstrap_mean([stats.success_rate(r.arrays["success"]) for r in self.runs])
-
-
-def group_label(algorithm: str, variant: Mapping[str, Scalar]) -> str:
-    """The paper's display name of the algorithm, followed by the swept values, if any."""
-    name = LABELS.get(algorithm, algorithm)
-    parts = [f"{k}={_fmt_value(v)}" for k, v in sorted(variant.items())]
-    return " ".join([name, *parts])
-
-
-def _fmt_value(v: Scalar) -> str:
-    return json.dumps(v) if isinstance(v, str | bool) or v is None else f"{v:g}"
 
 
 #: Settings of every figure's drawing: glyphs rasterised from their outlines, not hinted to the
@@ -676,7 +664,7 @@ def sweep_figure(groups: Sequence[GroupData], out_dir: Path) -> list[Path]:
                        linewidth=1, label=f"{g.label} (not swept)")
             ax.axhspan(100 * iv.low, 100 * iv.high, color=algo_color[g.algorithm], alpha=0.1)
         if not numeric:
-            ax.set_xticks(list(pos.values()), [_fmt_value(v) for v in values])
+            ax.set_xticks(list(pos.values()), [format_value(v) for v in values])
         ax.set_xlabel(key)
         ax.set_ylabel("success rate (%)")
         ax.set_ylim(0, 105)

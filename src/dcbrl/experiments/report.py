@@ -11,17 +11,13 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import sqlite3
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NoReturn
-from urllib.parse import quote
+from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from dcbrl.errors import InputError
 from dcbrl.experiments import stats
 from dcbrl.experiments.faults import fault_lines
 from dcbrl.experiments.plots import (
@@ -29,41 +25,22 @@ from dcbrl.experiments.plots import (
     Figure2Frame,
     GroupData,
     RunData,
-    Scalar,
     draw_figure2,
     start_saving,
     sweep_figure,
 )
-from dcbrl.experiments.records import COLUMNS, EVAL_COLUMNS
-from dcbrl.experiments.store import ARRAY_DTYPES, decode, schema_problem, schema_version
+from dcbrl.experiments.records import COLUMNS
 from dcbrl.experiments.store import FILENAME as STORE
 from dcbrl.learners.params import LABELS
+from dcbrl.results import ResultsError, Scalar, StoredRun, read_store
 
 #: The paper's reported success rates over its 3000 episodes (fractions) [paper].
 PAPER_RATES = {"dcbrl": 0.9030, "ma-ql": 0.7993, "ma-lql": 0.5083, "ma-hql": 0.4080}
 PAPER_EPISODES = 3000
-#: The most phases a stored episode may name when the stored scenario does not list its phases.
-MAX_PHASES = 1000
 
 
-class ReportError(InputError):
-    """The results store cannot be reported on; the message names the file and the problem."""
-
-
-@dataclass(frozen=True)
-class RunInfo:
-    """The descriptive columns of one stored run (everything but its episodes)."""
-
-    run_id: str
-    algorithm: str
-    seed: int
-    params: dict[str, Any]
-    variant: dict[str, Scalar]
-    channel: dict[str, Any]
-    episodes: int
-    wall_seconds: float
-    package_version: str
-    git_revision: str
+#: The store cannot be reported on (`dcbrl.results.ResultsError`: the same class).
+ReportError = ResultsError
 
 
 @dataclass(frozen=True)
@@ -74,7 +51,7 @@ class Results:
     meta: dict[str, str]
     scenario: dict[str, Any]
     shortest_paths: list[list[int | None]] | None
-    runs: list[RunInfo]
+    runs: list[StoredRun]
     groups: list[GroupData]
     n_phases: int
     #: run_ids whose stored episode rows differ in number from `runs.episodes`.
@@ -93,200 +70,10 @@ class Results:
     def is_sweep(self) -> bool:
         return len({json.dumps(g.variant, sort_keys=True) for g in self.groups}) > 1
 
-    def group_runs(self, g: GroupData) -> list[RunInfo]:
+    def group_runs(self, g: GroupData) -> list[StoredRun]:
         key = json.dumps(g.variant, sort_keys=True)
         return [r for r in self.runs
                 if r.algorithm == g.algorithm and json.dumps(r.variant, sort_keys=True) == key]
-
-
-# ---- reading the store -----------------------------------------------------------------------
-
-
-def _connect(path: Path) -> sqlite3.Connection:
-    if not path.exists():
-        raise ReportError(f"{path}: no results store here (run the experiment first)")
-    if not path.is_file():
-        raise ReportError(f"{path}: not a file")
-    try:
-        con = sqlite3.connect(f"file:{quote(str(path.resolve()))}?mode=ro", uri=True)
-        con.execute("SELECT name FROM sqlite_master").fetchall()
-    except sqlite3.DatabaseError as err:
-        raise ReportError(f"{path}: not an SQLite database ({err})") from None
-    return con
-
-
-def _check_schema(con: sqlite3.Connection, path: Path) -> None:
-    problem = schema_problem(con, read=True)
-    if problem is not None:
-        raise ReportError(f"{path}: {problem}")
-
-
-_NUMBER, _INTEGER = ("real", "integer"), ("integer",)
-
-
-def _check_types(con: sqlite3.Connection, path: Path, table: str,
-                 cols: Sequence[tuple[str, tuple[str, ...]]]) -> None:
-    """Refuse a value of the wrong SQLite type (a corrupt or hand-edited store), naming it."""
-    kinds_sql = {c: ", ".join(repr(k) for k in kinds) for c, kinds in cols}
-    wrong = [f"sum(typeof({c}) NOT IN ({kinds_sql[c]}))" for c, _ in cols]
-    counts = con.execute(f"SELECT {', '.join(wrong)} FROM {table}").fetchone()
-    for (col, kinds), count in zip(cols, counts, strict=True):
-        if count:
-            (bad,) = con.execute(f"SELECT {col} FROM {table} WHERE typeof({col}) NOT IN "
-                                 f"({kinds_sql[col]}) LIMIT 1").fetchone()
-            raise ReportError(f"{path}: corrupt store: {table}.{col} holds {bad!r}, "
-                              f"not {' or '.join(kinds)}")
-
-
-def _episode_types(con: sqlite3.Connection, path: Path) -> NoReturn:
-    """The slow, naming check of the episodes' types: run only once a fast read has failed."""
-    _check_types(con, path, "episodes", [("episode", _INTEGER)] + [
-        (name, _NUMBER if dt.kind == "f" else _INTEGER) for name, dt in COLUMNS.items()])
-    raise ReportError(f"{path}: corrupt store: the episodes table holds non-numeric values")
-
-
-def _check_ranges(arrays: dict[str, NDArray[Any]], run_id: str, path: Path,
-                  n_phases: int) -> None:
-    """Refuse stored episode values outside their range (success 0/1, phase < n_phases, ...);
-    the arrays as stored (schema 3's integer BLOBs hold whole numbers by their type)."""
-    for name, dt in COLUMNS.items():
-        a = arrays[name]
-        if dt.kind == "f":
-            if not np.all(np.isfinite(a)):
-                raise ReportError(f"{path}: corrupt store: run {run_id}: episodes.{name} holds "
-                                  "non-finite values")
-            continue
-        high = 1 if dt.kind == "b" else (n_phases - 1 if name == "phase" else None)
-        lo, hi = float(a.min()), float(a.max())
-        fraction = a.dtype.kind == "f" and bool(np.any(a != np.floor(a)))  # (schema 2's REALs)
-        if lo < 0 or (high is not None and hi > high) or fraction:
-            bound = f"whole numbers in [0, {high}]" if high is not None else "whole numbers >= 0"
-            raise ReportError(f"{path}: corrupt store: run {run_id}: episodes.{name} ranges "
-                              f"over [{lo:g}, {hi:g}], must be {bound}")
-
-
-_EVAL_SQL = f"SELECT {', '.join(EVAL_COLUMNS)} FROM evaluations WHERE run_id = ? ORDER BY rowid"
-_ALL_EVAL_SQL = f"SELECT run_id, {', '.join(EVAL_COLUMNS)} FROM evaluations ORDER BY rowid"
-
-
-def _eval_problem(arr: NDArray[np.float64], n_phases: int) -> tuple[str, float] | None:
-    """The first column of evaluation rows arr [K, columns] with a value out of its range, and
-    that value; None when every value is in range."""
-    limits = {"success": 1.0, "phase": float(n_phases - 1)}
-    for i, (name, dt) in enumerate(EVAL_COLUMNS.items()):
-        a = arr[:, i]
-        bad = (~np.isfinite(a)) if dt.kind == "f" else (
-            (a < 0) | (a > limits.get(name, np.inf)) | (a != np.floor(a)))
-        if np.any(bad):
-            return name, float(a[bad][0])
-    return None
-
-
-def _eval_columns(arr: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:
-    """Evaluation rows arr [K, columns] as one array per `EVAL_COLUMNS` name."""
-    return {name: arr[:, i] for i, name in enumerate(EVAL_COLUMNS)}
-
-
-def _all_evaluations(con: sqlite3.Connection, n_phases: int
-                     ) -> dict[str, dict[str, NDArray[np.float64]]] | None:
-    """Every run's greedy evaluation episodes (`_eval_columns`) by run id, read in one query
-    (one per run cost more than the rows); None when a value is not a number or out of its
-    range, for the caller to read run by run (`_evaluations`), which names the run and the
-    column."""
-    rows = con.execute(_ALL_EVAL_SQL).fetchall()
-    if not rows:
-        return {}
-    try:
-        arr = np.array([r[1:] for r in rows], dtype=np.float64)
-    except (TypeError, ValueError):
-        return None
-    if _eval_problem(arr, n_phases) is not None:
-        return None
-    index: dict[str, list[int]] = {}
-    for i, r in enumerate(rows):
-        index.setdefault(str(r[0]), []).append(i)
-    return {run_id: _eval_columns(arr[at]) for run_id, at in index.items()}
-
-
-def _evaluations(con: sqlite3.Connection, path: Path, run_id: str,
-                 n_phases: int) -> dict[str, NDArray[np.float64]] | None:
-    """The run's greedy evaluation episodes (SPEC 6.1) as arrays, None when it has none;
-    refuses values of the wrong type or range as `_check_ranges` does for the episodes."""
-    rows = con.execute(_EVAL_SQL, (run_id,)).fetchall()
-    if not rows:
-        return None
-    try:
-        arr = np.asarray(rows, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ReportError(f"{path}: corrupt store: run {run_id}: the evaluations table holds "
-                          "non-numeric values") from None
-    problem = _eval_problem(arr, n_phases)
-    if problem is not None:
-        raise ReportError(f"{path}: corrupt store: run {run_id}: evaluations.{problem[0]} holds "
-                          f"{problem[1]:g}, out of its range")
-    return _eval_columns(arr)
-
-
-Stored = dict[str, tuple[dict[str, NDArray[Any]] | None, int]]
-
-
-def _run_arrays(con: sqlite3.Connection, path: Path, runs: Sequence[RunInfo]) -> Stored:
-    """Schema 3: each run's episode arrays (their stored types) and episode count, from
-    `episode_arrays`; a BLOB that is not its run's `episodes` values of its field's type is
-    refused, named."""
-    cols = ", ".join(COLUMNS)
-    out: Stored = {}
-    for run_id, n, *blobs in con.execute(f"SELECT run_id, episodes, {cols} FROM episode_arrays"):
-        if not isinstance(n, int) or n < 0:
-            raise ReportError(f"{path}: corrupt store: episode_arrays.episodes holds {n!r}, "
-                              "not a count")
-        arrays: dict[str, NDArray[Any]] = {}
-        for name, blob in zip(COLUMNS, blobs, strict=True):
-            a = decode(blob, name, n)
-            if a is None:
-                what = f"{len(blob)} bytes" if isinstance(blob, bytes) else repr(blob)[:40]
-                raise ReportError(
-                    f"{path}: corrupt store: run {run_id}: episode_arrays.{name} holds {what}, "
-                    f"not a BLOB of {n} {ARRAY_DTYPES[name].str} values")
-            arrays[name] = a  # (as stored: checked by `_check_ranges`, then made float64)
-        out[str(run_id)] = (arrays if n else None, n)
-    return out
-
-
-def _run_rows(con: sqlite3.Connection, path: Path, runs: Sequence[RunInfo]) -> Stored:
-    """Schema 2: each run's episode rows from `episodes`, as arrays (float64) and their count;
-    refuses non-numeric values and gaps in the episode indices."""
-    cols = ", ".join(["episode", *COLUMNS])
-    out: Stored = {}
-    for info in runs:
-        ep = con.execute(
-            f"SELECT {cols} FROM episodes WHERE run_id = ? ORDER BY episode", (info.run_id,)
-        ).fetchall()
-        if not ep:
-            out[info.run_id] = (None, 0)
-            continue
-        try:
-            arr = np.asarray(ep, dtype=np.float64)
-        except (TypeError, ValueError):
-            _episode_types(con, path)
-        idx = arr[:, 0].astype(int)
-        if idx[0] != 0 or np.any(np.diff(idx) != 1):
-            raise ReportError(f"{path}: run {info.run_id} has gaps in its episode indices")
-        out[info.run_id] = ({name: arr[:, i + 1] for i, name in enumerate(COLUMNS)}, len(ep))
-    return out
-
-
-def _json(text: str | None, what: str, path: Path, kind: type = dict) -> Any:
-    """Parse a JSON field of the store, which must hold a `kind` (an object or a list)."""
-    if text is None:
-        return None
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as err:
-        raise ReportError(f"{path}: {what} is not valid JSON ({err})") from None
-    if not isinstance(value, kind):
-        raise ReportError(f"{path}: {what} is not a JSON {'object' if kind is dict else 'list'}")
-    return value
 
 
 def _sort_key(g: GroupData) -> tuple[int, str, list[tuple[str, int, float, str]]]:
@@ -302,68 +89,25 @@ def _sort_key(g: GroupData) -> tuple[int, str, list[tuple[str, int, float, str]]
 
 
 def load_results(path: Path) -> Results:
-    """Read a results store (read-only); raise `ReportError` if it is missing or unusable."""
-    con = _connect(path)
-    try:
-        _check_schema(con, path)
-        meta = {str(k): str(v) for k, v in con.execute("SELECT key, value FROM meta")}
-        scenario = _json(meta.get("scenario"), "meta scenario", path) or {}
-        sp = _json(meta.get("shortest_paths"), "meta shortest_paths", path, list)
-        phases = scenario.get("phases")
-        phase_limit = len(phases) if isinstance(phases, list) and phases else MAX_PHASES
-        _check_types(con, path, "runs", [("seed", _INTEGER), ("episodes", _INTEGER),
-                                         ("wall_seconds", _NUMBER)])
-        rows = con.execute(
-            "SELECT run_id, algorithm, seed, params, variant, channel, episodes, wall_seconds, "
-            "package_version, git_revision FROM runs WHERE status = 'done' "
-            "ORDER BY algorithm, variant, seed"
-        ).fetchall()
-        if not rows:
-            raise ReportError(f"{path}: no finished runs in the store (status 'done')")
-        runs = [
-            RunInfo(
-                run_id=str(r[0]), algorithm=str(r[1]), seed=int(r[2]),
-                params=_json(r[3], f"runs.params of {r[0]}", path) or {},
-                variant=_json(r[4], f"runs.variant of {r[0]}", path) or {},
-                channel=_json(r[5], f"runs.channel of {r[0]}", path) or {},
-                episodes=int(r[6] or 0), wall_seconds=float(r[7] or 0.0),
-                package_version=str(r[8]), git_revision=str(r[9]),
-            )
-            for r in rows
-        ]
-        data: dict[tuple[str, str], list[RunData]] = {}
-        incomplete: list[str] = []
-        read = _run_arrays if schema_version(con) == 3 else _run_rows
-        stored = read(con, path, runs)
-        every_evaluation = _all_evaluations(con, phase_limit)
-        for info in runs:
-            arrays, n = stored.get(info.run_id, (None, 0))
-            if n != info.episodes:
-                incomplete.append(info.run_id)
-            if arrays is None:
-                continue
-            _check_ranges(arrays, info.run_id, path, phase_limit)
-            key = (info.algorithm, json.dumps(info.variant, sort_keys=True))
-            if every_evaluation is None:  # a bad value somewhere: run by run, to name it
-                evaluations = _evaluations(con, path, info.run_id, phase_limit)
-            else:
-                evaluations = every_evaluation.get(info.run_id)
-            floats = {name: a.astype(np.float64) for name, a in arrays.items()}  # (writable)
-            data.setdefault(key, []).append(RunData(info.seed, floats, evaluations))
-    except sqlite3.DatabaseError as err:
-        raise ReportError(f"{path}: cannot read the store ({err})") from None
-    finally:
-        con.close()
-    if not data:
-        raise ReportError(f"{path}: the finished runs have no episodes")
+    """Read a results store (read-only, `dcbrl.results.read_store`) into the report's groups:
+    one `GroupData` per (algorithm, variant), its runs by seed, the arrays as float64."""
+    stored = read_store(path)
+    data: dict[tuple[str, str], list[RunData]] = {}
+    for run in stored.runs:
+        if run.episodes is None:
+            continue
+        floats = {name: a.astype(np.float64) for name, a in run.episodes.items()}  # (writable)
+        ev = (None if run.evaluations is None else
+              {name: a.astype(np.float64) for name, a in run.evaluations.items()})
+        key = (run.algorithm, json.dumps(run.variant, sort_keys=True))
+        data.setdefault(key, []).append(RunData(run.seed, floats, ev))
     groups = sorted(
         (GroupData(a, json.loads(v), sorted(rs, key=lambda r: r.seed))
          for (a, v), rs in data.items()),
         key=_sort_key,
     )
-    max_phase = max(int(np.max(r.arrays["phase"])) for g in groups for r in g.runs)
-    n_phases = max(len(phases) if isinstance(phases, list) else 0, max_phase + 1)
-    return Results(path, meta, scenario, sp, runs, groups, n_phases, incomplete)
+    return Results(stored.path, stored.meta, stored.scenario, stored.shortest_paths,
+                   stored.runs, groups, stored.n_phases, stored.incomplete)
 
 
 # ---- the summary -----------------------------------------------------------------------------
@@ -468,7 +212,7 @@ def _parameters(res: Results) -> list[str]:
 def _markdown(res: Results, rows: list[SummaryRow], window: int, figures: list[Path]) -> str:
     n_ph = res.n_phases
     greedy = any(r.evaluations is not None for g in res.groups for r in g.runs)
-    episodes = sorted({r.episodes for r in res.runs})
+    episodes = sorted({r.n_episodes for r in res.runs})
     lines = [
         f"# Experiment report: scenario `{res.scenario_name}`",
         "",

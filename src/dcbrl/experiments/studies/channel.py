@@ -147,7 +147,7 @@ def outputs(out: Path) -> list[Path]:
                  f"interval ({stats.RESAMPLES} resamples)", fontsize=9)
     written = save_figure(fig, out, "channel")
 
-    episodes = sorted({r.episodes for r in res.runs})
+    episodes = sorted({r.n_episodes for r in res.runs})
     lines = [
         f"# Channel study: scenario `{res.scenario_name}`",
         "",

@@ -21,12 +21,13 @@ from pydantic import ValidationError
 
 from dcbrl.experiments import stats
 from dcbrl.experiments.config import ConfigError, ExperimentConfig
-from dcbrl.experiments.plots import GroupData, Scalar, colors, save_figure
+from dcbrl.experiments.plots import GroupData, colors, save_figure
 from dcbrl.experiments.report import Results, format_interval, markdown_table
 from dcbrl.experiments.runner import Outcome
 from dcbrl.learners import make_params
 from dcbrl.learners.params import LABELS
 from dcbrl.limits import describe
+from dcbrl.results import Scalar
 
 __all__ = ["StudyOutcome", "StudyRow", "algorithm_order", "check_params", "colors", "errorbar",
            "format_interval", "greedy_success", "markdown_table", "save_figure", "study_row",

@@ -167,7 +167,7 @@ def _rows(out: Path, sizes: Sequence[int]) -> list[_SizeRow]:
                  "wall_us": stats.bootstrap_mean([1e6 * w for w in per_step]),
                  "wall_run": stats.bootstrap_mean(list(wall.values()))},
                 study_row(res, g, {"agents": n}, n),
-                sorted({r.episodes for r in res.runs}), res.scenario_name,
+                sorted({r.n_episodes for r in res.runs}), res.scenario_name,
             ))
     return rows
 
