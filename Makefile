@@ -18,6 +18,10 @@ $(BIN)/.installed-dev: pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e ".[dev,ray]"
+	# marl-eval, to test `dcbrl export --format marl-eval` with the library that reads it: its
+	# data utilities need only NumPy and colorama, while its pins (pandas 1.4.4) do not build
+	# on this Python, hence without its dependencies
+	$(BIN)/python -m pip install -q --no-deps "id-marl-eval==0.0.4" "colorama>=0.4"
 	touch $(BIN)/.installed $@
 
 reproduce: $(BIN)/.installed

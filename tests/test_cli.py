@@ -201,7 +201,7 @@ def test_the_report_helper_writes_what_this_process_would(
     lines = _run_python(HELPER + told + kill + f"paths = h(Path({str(out)!r})); h.close(); "
                         "print('matplotlib' in sys.modules); print(*[p.name for p in paths])")
     assert lines[0] == str(helper_dies)
-    assert lines[1].split() == ["figure2.png", "figure2.svg", "report.md"]
+    assert lines[1].split() == ["figure2.png", "figure2.svg", "report.md", "report.html"]
     for name in lines[1].split():
         assert (out / name).read_bytes() == (here / name).read_bytes(), name
 

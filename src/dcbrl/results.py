@@ -47,6 +47,8 @@ Scalar = bool | int | float | str | None
 #: The tidy tables of a result set.
 TableName = Literal["runs", "episodes", "evaluations"]
 TABLES: tuple[TableName, ...] = ("runs", "episodes", "evaluations")
+#: The first columns of every table, the run's keys (then one ``variant.KEY`` per swept value).
+RUN_KEYS = ("run_id", "scenario", "algorithm", "label", "seed")
 #: A table: its columns in order, one NumPy array each (integers int64, reals float64, text
 #: object arrays of str; a variant value a run does not have is None).
 Table = dict[str, NDArray[Any]]

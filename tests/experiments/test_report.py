@@ -62,7 +62,7 @@ def test_report_writes_the_figures_and_markdown(store_factory: StoreFactory) -> 
     out = store_factory(seeds=3, episodes=60)
     paths = build_report(out, window=10)
     names = sorted(p.name for p in paths)
-    assert names == ["figure2.png", "figure2.svg", "report.md"]
+    assert names == ["figure2.png", "figure2.svg", "report.html", "report.md"]
     for p in paths:
         assert p.is_file() and p.stat().st_size > 0
     with Image.open(out / "figure2.png") as img:
@@ -193,7 +193,7 @@ def test_report_opens_the_store_read_only(paper_dir: Path) -> None:
     summary_table(paper_dir)
     assert hashlib.sha256(store.read_bytes()).hexdigest() == before
     assert sorted(p.name for p in paper_dir.iterdir()) == [
-        "figure2.png", "figure2.svg", "report.md", "results.sqlite"]
+        "figure2.png", "figure2.svg", "report.html", "report.md", "results.sqlite"]
 
 
 # ---- bad stores ------------------------------------------------------------------------------
@@ -296,7 +296,7 @@ def test_corrupt_values_are_refused_with_their_column(
     assert not (out / "report.md").exists()
 
 
-@pytest.mark.parametrize("blocked", ["figure2.png", "figure2.svg", "report.md"])
+@pytest.mark.parametrize("blocked", ["figure2.png", "figure2.svg", "report.md", "report.html"])
 def test_a_report_file_that_cannot_be_written_is_a_report_error(
         store_factory: StoreFactory, blocked: str) -> None:
     """Whichever file cannot be written (the PNG's encoding runs on a thread, the SVG in a

@@ -168,13 +168,27 @@ def optimality_gap(tasks: Sequence[ArrayLike], gamma: float = 1.0) -> float:
 
 def _improvement(x: FloatArray, y: FloatArray) -> FloatArray:
     """[R] P(X > Y) + P(X == Y) / 2 of the runs of one task: the Mann-Whitney U of the rows of
-    x [R, n_x] over those of y [R, n_y], divided by n_x * n_y (only the statistic is used, so
-    the asymptotic method avoids enumerating the exact distribution). Identical rows give
-    exactly 0.5 (U of x over y equals U of y over x and they sum to n_x n_y), rliable's rule."""
-    with np.errstate(divide="ignore", invalid="ignore"):  # the p-value of constant rows
-        u = scipy.stats.mannwhitneyu(x, y, alternative="greater", method="asymptotic", axis=1)
-    out: FloatArray = np.asarray(u.statistic, dtype=np.float64) / (x.shape[1] * y.shape[1])
-    return out
+    x [R, n_x] over those of y [R, n_y], divided by n_x * n_y. One row (the data) goes to
+    `scipy.stats.mannwhitneyu`; the bootstrap's rows count the pairs at once (the same U, by its
+    definition; 5x faster than mannwhitneyu along axis 1, which ranks each row). Identical rows
+    give exactly 0.5 (U of x over y equals U of y over x and they sum to n_x n_y), rliable's
+    rule."""
+    if x.shape[0] == 1:
+        with np.errstate(divide="ignore", invalid="ignore"):  # the p-value of constant rows
+            u = scipy.stats.mannwhitneyu(x[0], y[0], alternative="greater", method="asymptotic")
+        return np.array([float(u.statistic) / (x.shape[1] * y.shape[1])])
+    out = np.zeros(x.shape[0])
+    step = max(1, _PAIRS // max(x.shape[1] * y.shape[1], 1))
+    for start in range(0, x.shape[0], step):
+        a, b = x[start:start + step, :, None], y[start:start + step, None, :]
+        out[start:start + step] = (np.count_nonzero(a > b, axis=(1, 2))
+                                   + 0.5 * np.count_nonzero(a == b, axis=(1, 2)))
+    result: FloatArray = out / (x.shape[1] * y.shape[1])
+    return result
+
+
+#: Pairs compared at once by `_improvement` (bounds its memory to a few tens of MB).
+_PAIRS = 4_000_000
 
 
 def probability_of_improvement(x_tasks: Sequence[ArrayLike], y_tasks: Sequence[ArrayLike]) -> float:

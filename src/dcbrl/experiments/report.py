@@ -18,8 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from dcbrl.experiments import stats
+from dcbrl.experiments import aggregate, stats
 from dcbrl.experiments.faults import fault_lines
+from dcbrl.experiments.html import write_html
 from dcbrl.experiments.plots import (
     BAND_POINTS,
     Figure2Frame,
@@ -120,12 +121,19 @@ class SummaryRow:
     `metrics` maps each name of `stats.seed_metrics` (``success``, ``success_phase_0``, ...) to
     its mean and 95 % bootstrap interval over seeds; rates are fractions in [0, 1].
     `paper_success` is the paper's reported rate (a fraction) when the scenario is the paper's.
+    `success_iqm` is the interquartile mean of the seeds' success rates with its bootstrap
+    interval (`aggregate.iqm`, Agarwal et al. 2021), robust to a few outlying seeds.
     """
 
     group: GroupData
     seeds: int
     paper_success: float | None
     metrics: dict[str, stats.Interval]
+    success_iqm: stats.Interval
+
+    @property
+    def success_per_seed(self) -> list[float]:
+        return [stats.success_rate(r.arrays["success"]) for r in self.group.runs]
 
     @property
     def algorithm(self) -> str:
@@ -144,9 +152,24 @@ def summary_rows(res: Results) -> list[SummaryRow]:
     """One typed row per (algorithm, variant), in the order of `res.groups`."""
     return [
         SummaryRow(g, len(g.runs), PAPER_RATES.get(g.algorithm) if res.is_paper else None,
-                   stats.summarize([r.metrics(res.n_phases) for r in g.runs]))
+                   stats.summarize([r.metrics(res.n_phases) for r in g.runs]),
+                   aggregate.stratified_bootstrap(
+                       aggregate.iqm, [[stats.success_rate(r.arrays["success"]) for r in g.runs]]))
         for g in res.groups
     ]
+
+
+def improvement_rows(rows: Sequence[SummaryRow]) -> list[tuple[SummaryRow, SummaryRow,
+                                                               stats.Interval]]:
+    """(reference, other, P(reference > other)) for every other group: the probability that a
+    seed of the reference (the first DCBRL group, else the first) has a higher success rate
+    than a seed of the other, ties half (`aggregate.probability_of_improvement_interval`)."""
+    if len(rows) < 2:
+        return []
+    ref = next((r for r in rows if r.algorithm == "dcbrl"), rows[0])
+    return [(ref, r, aggregate.probability_of_improvement_interval(
+        [ref.success_per_seed], [r.success_per_seed], resamples=stats.CURVE_RESAMPLES))
+        for r in rows if r is not ref]
 
 
 # ---- formatting ------------------------------------------------------------------------------
@@ -250,7 +273,7 @@ def _markdown(res: Results, rows: list[SummaryRow], window: int, figures: list[P
         "",
     ]
     extra = [name for name in stats.EXTRA_COUNTS if name in COLUMNS]
-    header = ["algorithm", "seeds", "success rate [95 % CI]"]
+    header = ["algorithm", "seeds", "success rate [95 % CI]", "success IQM [95 % CI]"]
     if greedy:
         header.append("greedy success [95 % CI]")
     if res.is_paper:
@@ -260,7 +283,8 @@ def _markdown(res: Results, rows: list[SummaryRow], window: int, figures: list[P
                "case base mean"]
     body = []
     for row in rows:
-        cells = [row.label, str(row.seeds), _pct_iv(row, "success")]
+        cells = [row.label, str(row.seeds), _pct_iv(row, "success"),
+                 format_interval(row.success_iqm, scale=100, digits=2, unit=" %")]
         if greedy:
             cells.append(_greedy_iv(row, "greedy_success"))
         if res.is_paper:
@@ -272,7 +296,20 @@ def _markdown(res: Results, rows: list[SummaryRow], window: int, figures: list[P
                   _num_iv(row, "cb_mean")]
         body.append(cells)
     lines += markdown_table(header, body)
-    lines.append("")
+    lines += ["", "Success IQM: the interquartile mean of the seeds' success rates (the mean of "
+              "the middle half, Agarwal et al., NeurIPS 2021), with the same bootstrap interval; "
+              "`dcbrl compare` aggregates it over several folders.", ""]
+    gains = improvement_rows(rows)
+    if gains:
+        ref = gains[0][0].label
+        lines += [f"Probability of improvement P({ref} > X): the probability that a seed of "
+                  f"{ref} has a higher success rate than a seed of X (ties count half; the "
+                  "Mann-Whitney U over the seeds / (n_ref n_X)), with a 95 % bootstrap interval "
+                  f"({stats.CURVE_RESAMPLES} resamples of both groups' seeds):", ""]
+        lines += markdown_table(["X", f"P({ref} > X) [95 % CI]"],
+                                [[other.label, format_interval(iv, digits=3)]
+                                 for _, other, iv in gains])
+        lines.append("")
     if greedy:
         lines += ["Greedy success (SPEC 6.1): the share of the greedy evaluation episodes "
                   "(epsilon = 0, p_cb = 1, nothing learned) that succeeded, per seed, then the "
@@ -361,9 +398,10 @@ def build_report(out_dir: Path, *, window: int = stats.WINDOW,
     """Read ``out_dir/results.sqlite`` and write the figures and ``report.md`` into `out_dir`.
 
     Returns the written paths: ``figure2.png``, ``figure2.svg``, with a sweep also ``sweep.png``
-    and ``sweep.svg``, and ``report.md``. Raises `ReportError` when the store is missing, not
-    SQLite, not of the documented schema, or has no finished runs. Figure 2 is drawn into
-    `frame` (`plots.figure2_frame`, made ahead) if it is one for as many groups.
+    and ``sweep.svg``, ``report.md`` and ``report.html`` (the same page, self-contained,
+    `html.write_html`). Raises `ReportError` when the store is missing, not SQLite, not of the
+    documented schema, or has no finished runs. Figure 2 is drawn into `frame`
+    (`plots.figure2_frame`, made ahead) if it is one for as many groups.
     """
     out_dir = Path(out_dir)
     res = load_results(out_dir / STORE)
@@ -387,8 +425,9 @@ def build_report(out_dir: Path, *, window: int = stats.WINDOW,
             written += sweep_figure(res.groups, out_dir)
         md = out_dir / "report.md"
         md.write_text(_markdown(res, rows, window, written), encoding="utf-8")
+        html = write_html(md)  # the same page, self-contained, for a browser
     except OSError as err:
         where = err.filename or out_dir
         raise ReportError(f"{where}: cannot write the report ({err.strerror or err}); the "
                           "results are stored, run `dcbrl report` on the folder later") from None
-    return [*written, md]
+    return [*written, md, html]
