@@ -347,3 +347,30 @@ def test_an_ignored_ctrl_c_stays_ignored() -> None:
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def test_export_and_compare_from_the_command_line(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`dcbrl export` and `dcbrl compare` write their files and print their paths; a folder
+    without a store or a file of the user's in the way exits 2, nothing written."""
+    out = _stored_run(tmp_path)
+    capsys.readouterr()
+    assert main(["export", str(out), "--format", "csv"]) == 0
+    printed = capsys.readouterr().out.split()
+    assert printed == [str(out / "export" / f"{t}.csv") for t in ("runs", "episodes",
+                                                                 "evaluations")]
+    with (out / "export" / "evaluations.csv").open() as f:  # 30 episodes: no evaluation
+        assert f.read().count("\n") == 1
+    assert main(["export", str(out), "--format", "marl-eval", "--out", str(tmp_path / "m")]) == 2
+    assert "no run has greedy evaluations" in capsys.readouterr().err
+    assert not (tmp_path / "m").exists() or not any((tmp_path / "m").iterdir())
+    assert main(["compare", str(out), "--out", str(tmp_path / "c")]) == 0
+    assert (tmp_path / "c" / "compare.json").is_file()
+    assert main(["export", str(tmp_path / "nothing"), "--format", "csv"]) == 2
+    assert "no results store here" in capsys.readouterr().err
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "compare.svg").write_text("<svg>mine</svg>")
+    assert main(["compare", str(out), "--out", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err
+    assert "compare.svg: exists and was not written by dcbrl" in err and "Traceback" not in err
+    assert sorted(p.name for p in (tmp_path / "d").iterdir()) == ["compare.svg"]

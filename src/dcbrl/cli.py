@@ -343,12 +343,39 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    from dcbrl.experiments.export import export
+    from dcbrl.limits import check_path_text
+    from dcbrl.results import load
+
+    folder = check_path_text(args.folder, "results folder")
+    out = check_path_text(args.out, "--out") if args.out else folder / "export"
+    for path in export(load(folder), args.format, out):
+        print(path)
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from dcbrl.experiments.compare import compare
+    from dcbrl.limits import check_path_text
+
+    folders = [check_path_text(f, "results folder") for f in args.folders]
+    for path in compare(folders, check_path_text(args.out, "--out"), metric=args.metric,
+                        reference=args.reference):
+        print(path)
+    return 0
+
+
 def cmd_migrate(args: argparse.Namespace) -> int:
+    from dcbrl.experiments.lock import writer_lock
     from dcbrl.experiments.store import migrate
     from dcbrl.limits import check_path_text
 
     folder = check_path_text(args.folder, "results folder")
-    runs = migrate(folder)
+    # a writer of the folder: refused while another dcbrl writes into it (a missing folder is
+    # migrate's own refusal, "no results store here")
+    with writer_lock(folder) if folder.is_dir() else contextlib.nullcontext():
+        runs = migrate(folder)
     print(f"{folder}: {runs} runs converted to store schema 3", file=sys.stderr)
     return 0
 
@@ -398,6 +425,36 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Rebuild figure2.png/svg and report.md from results.sqlite.")
     p.add_argument("folder", help="results folder holding results.sqlite")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("export", help="the runs, episodes and evaluations as CSV, Parquet or "
+                       "marl-eval JSON", description="Write a results folder's runs, episodes "
+                       "and greedy evaluations as tidy tables (csv, parquet: runs, episodes, "
+                       "evaluations) or in marl-eval's JSON layout, into a folder of files with "
+                       "a manifest; a file dcbrl did not write there is never replaced "
+                       "(docs/results-store.md).")
+    p.add_argument("folder", help="results folder holding results.sqlite")
+    p.add_argument("--format", required=True, choices=("csv", "parquet", "marl-eval"),
+                   help="csv (standard library), parquet (needs dcbrl[parquet]) or marl-eval")
+    p.add_argument("--out", default=None, help="the export folder (default FOLDER/export)")
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("compare", help="aggregate metrics (IQM, optimality gap, probability of "
+                       "improvement, profiles) across result folders",
+                       description="Each results store in the folders (a folder's own, or every "
+                       "one below a study's folder) is a task; per algorithm, over its tasks: "
+                       "IQM, mean, median, optimality gap with stratified bootstrap intervals, "
+                       "performance profiles and the probability of improvement of the "
+                       "reference over each other algorithm (Agarwal et al. 2021). Writes "
+                       "compare.md, compare.html, compare.png/svg and compare.json.")
+    p.add_argument("folders", nargs="+", help="results folders or study folders")
+    p.add_argument("--metric", default="success",
+                   choices=("success", "success_last", "greedy_success"),
+                   help="each run's score: training success rate (default), over the last "
+                   "quarter of the episodes, or greedy evaluation success")
+    p.add_argument("--reference", default=None,
+                   help="the algorithm compared with each other (default: DCBRL)")
+    p.add_argument("--out", default="compare", help="output folder (default ./compare)")
+    p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("migrate", help="convert a results folder's store to the current schema",
                        description="Convert results.sqlite of schema 2 (one row per episode) to "

@@ -159,9 +159,13 @@ def test_marl_eval_json_is_what_marl_eval_reads(swept: Path, tmp_path: Path) -> 
 
 
 def test_marl_eval_needs_evaluations(store_factory: StoreFactory, tmp_path: Path) -> None:
+    res = load(store_factory(seeds=2, episodes=30))
     with pytest.raises(ExportError, match="no run has greedy evaluations"):
-        export(load(store_factory(seeds=2, episodes=30)), "marl-eval", tmp_path)
+        export(res, "marl-eval", tmp_path)
     assert not any(tmp_path.iterdir())
+    export(res, "csv", tmp_path)  # the tables: the evaluations' is its header alone
+    text = (tmp_path / "evaluations.csv").read_text()
+    assert text == "run_id,scenario,algorithm,label,seed,episode,phase,success,team_return,steps\n"
 
 
 def test_an_export_replaces_only_its_own_files(swept: Path, tmp_path: Path) -> None:

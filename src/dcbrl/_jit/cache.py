@@ -38,7 +38,9 @@ PACKAGE = Path(__file__).resolve().parent.parent
 #: editing them does not recompile the kernels; every other source is in the key. A name
 #: ending in "/" is a folder: every module in it.
 NOT_IN_KERNELS = (
-    "cli.py", "experiments/backends.py", "experiments/jobs.py", "experiments/plots.py",
+    "cli.py", "results.py", "experiments/aggregate.py", "experiments/backends.py",
+    "experiments/compare.py", "experiments/export.py", "experiments/html.py",
+    "experiments/jobs.py", "experiments/lock.py", "experiments/plots.py",
     "experiments/report.py", "experiments/runner.py", "experiments/stats.py",
     "experiments/store.py", "experiments/studies/", "experiments/warmup.py",
 )

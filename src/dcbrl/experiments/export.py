@@ -211,7 +211,7 @@ def _csv_writer(table: Table) -> Callable[[IO[bytes]], object]:
             run = table["run_id"]
             starts: list[int] = (np.flatnonzero(np.r_[True, run[1:] != run[:-1]]).tolist()
                                  if len(run) else [])
-            ends = [*starts[1:], len(run)]
+            ends = [*starts[1:], len(run)] if starts else []
             values = [table[n].tolist() for n in names[n_keys:]]
             prefix = io.StringIO()
             keys = csv.writer(prefix, lineterminator=",")

@@ -1,10 +1,12 @@
 """Run an experiment into a results folder: plan -> backend -> store -> report, resuming.
 
 `run_experiment` is the one path the CLI's `run` and `reproduce` and every study take. The
-folder is checked first (writable, `teams/` a folder, the store dcbrl's own, of this experiment,
-writable and not locked), so nothing is trained that could not be stored; runs already stored
-are skipped; the rest are split into jobs of (variant, chunk of seeds) and given to the backend.
-Each finished job is written in one transaction by this process, then the report is rebuilt.
+folder is checked first (writable, not being written by another dcbrl, `teams/` a folder, the
+store dcbrl's own, of this experiment, writable and not locked), so nothing is trained that could
+not be stored; runs already stored are skipped; the rest are split into jobs of (variant, chunk
+of seeds) and given to the backend. Each finished job is written in one transaction by this
+process, then the report is rebuilt; the folder's writer lock (`lock.writer_lock`) is held from
+the check to the report.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from dcbrl.experiments.backends import Backend, InProcessBackend, chunks, make_b
 from dcbrl.experiments.config import ConfigError, ExperimentConfig, Plan, Run, plan
 from dcbrl.experiments.faults import fault_triples
 from dcbrl.experiments.jobs import Job, JobResult
+from dcbrl.experiments.lock import writer_lock
 from dcbrl.experiments.store import ResultsStore, RunRow, dump_json
 from dcbrl.experiments.teams import team_saver
 from dcbrl.experiments.warmup import prepare_jobs
@@ -232,7 +235,9 @@ def run_experiment(
     """Plan `config`, run what `out_dir`'s store lacks on the chosen backend, store it, report.
 
     The one path of the CLI's `run` and `reproduce` and of every study. Bad input raises
-    ConfigError, StoreError or ReportError before anything is trained where it can be known.
+    ConfigError, StoreError or ReportError before anything is trained where it can be known;
+    `lock.FolderBusy` (a StoreError) if another dcbrl is writing into `out_dir` (one writer per
+    folder: `lock.writer_lock`, held from before the store is opened until the report is built).
     `report` builds the report from the folder (default `build_report`, in this process, its
     imports on a thread while the jobs train; the CLI passes its `ReportHelper`, which is told
     the report's number of groups ahead, its `prepare`).
@@ -245,19 +250,24 @@ def run_experiment(
     execution = execution or Execution()
     # the backend first: an unreachable cluster is refused before any folder or store is made
     backend = make_backend(execution.backend, execution.workers, execution.address)
-    store = open_store(the_plan, out_dir)  # checks the folder and the store before training
-    store.close()
-    # built here, the report's imports overlap the training, once the kernels are loaded
-    # (loading them is Python's work too) and release the GIL; a failed import is raised again,
-    # with its traceback, by build_report's own import
-    importing = None if report is not None else threading.Thread(
-        target=_import_quietly, args=(REPORT,), daemon=True, name="dcbrl-import-report").start
-    summary = run_plan(
-        the_plan, out_dir, backend, chunk=execution.chunk,
-        show_progress=execution.show_progress, on_team=team_saver(the_plan, out_dir),
-        on_running=importing,
-    )
-    return Outcome(out_dir, summary, (report or build_report)(out_dir))
+    prepare_folder(out_dir)  # the folder holds the writer lock
+    # one writer per folder: a second dcbrl aimed at it is refused here, before its store is
+    # opened, naming this one; held through the training, the storing and the report
+    with writer_lock(out_dir):
+        store = open_store(the_plan, out_dir)  # checks the folder and the store before training
+        store.close()
+        # built here, the report's imports overlap the training, once the kernels are loaded
+        # (loading them is Python's work too) and release the GIL; a failed import is raised
+        # again, with its traceback, by build_report's own import
+        importing = None if report is not None else threading.Thread(
+            target=_import_quietly, args=(REPORT,), daemon=True,
+            name="dcbrl-import-report").start
+        summary = run_plan(
+            the_plan, out_dir, backend, chunk=execution.chunk,
+            show_progress=execution.show_progress, on_team=team_saver(the_plan, out_dir),
+            on_running=importing,
+        )
+        return Outcome(out_dir, summary, (report or build_report)(out_dir))
 
 
 def _import_quietly(module: str) -> None:
