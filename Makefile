@@ -1,6 +1,7 @@
 # Two commands on a fresh machine with only Python and pip:
 #   make reproduce   set up .venv, install dcbrl, run the paper's experiment (results/paper)
-#   make test        set up .venv, install dcbrl with the dev and ray extras, run the tests
+#   make test        set up .venv, install dcbrl with the dev, ray, mpe and lbforaging extras
+#                    (the adapter tests run on mpe2 and lbforaging), run the tests
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -17,7 +18,7 @@ $(BIN)/.installed: pyproject.toml
 $(BIN)/.installed-dev: pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e ".[dev,ray]"
+	$(BIN)/python -m pip install -q -e ".[dev,ray,mpe,lbforaging]"
 	# marl-eval, to test `dcbrl export --format marl-eval` with the library that reads it: its
 	# data utilities need only NumPy and colorama, while its pins (pandas 1.4.4) do not build
 	# on this Python, hence without its dependencies

@@ -43,11 +43,13 @@ ALGORITHMS: dict[str, tuple[str, dict[str, Any], str]] = {
 
 def make_env(args: argparse.Namespace) -> Any:
     """simple_spread with discrete actions, tile-coded: agent i codes landmark i's offset."""
-    from mpe2 import simple_spread_v3
+    import mpe2
 
     from dcbrl.envs.wrappers import TileCodingWrapper
 
-    env = simple_spread_v3.parallel_env(
+    # mpe2 1.2 renamed it v4 (same observations; episodes end the same way by default)
+    spread = getattr(mpe2, "simple_spread_v4", None) or mpe2.simple_spread_v3
+    env = spread.parallel_env(
         N=args.agents, max_cycles=args.max_cycles, continuous_actions=False
     )
     dims = {a: (4 + 2 * i, 5 + 2 * i) for i, a in enumerate(env.possible_agents)}

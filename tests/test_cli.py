@@ -28,14 +28,28 @@ def test_every_command_has_help(command: list[str], capsys: pytest.CaptureFixtur
     assert "usage: dcbrl" in capsys.readouterr().out
 
 
+STUDIES = ("channel", "team-size", "safety", "transfer", "faults")
+
+
 def test_study_commands_have_help(capsys: pytest.CaptureFixture[str]) -> None:
+    """Each study has its help, and `dcbrl study --help` and `dcbrl --help` name every one."""
     parser = build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
     assert "study" in sub.choices  # type: ignore[operator]
-    for study in ("channel", "team-size"):
+    study_sub = next(a for a in sub.choices["study"]._actions  # type: ignore[index]
+                     if a.dest == "study_command")
+    assert sorted(study_sub.choices) == sorted(STUDIES)  # type: ignore[arg-type]
+    for command in (["study"], []):
+        with pytest.raises(SystemExit) as exit_:
+            main([*command, "--help"])
+        assert exit_.value.code == 0
+        text = " ".join(capsys.readouterr().out.split())  # (argparse wraps the lines)
+        assert all(study in text for study in STUDIES), text
+    for study in STUDIES:
         with pytest.raises(SystemExit) as exit_:
             main(["study", study, "--help"])
         assert exit_.value.code == 0
+        assert f"usage: dcbrl study {study}" in capsys.readouterr().out
 
 
 def test_scenario_show_prints_grids_and_shortest_paths(capsys: pytest.CaptureFixture[str]) -> None:
@@ -157,16 +171,6 @@ def test_the_console_script_returns_mains_exit_status(tmp_path: Path) -> None:
     assert "Traceback" not in done.stderr
 
 
-def _run_python(code: str) -> list[str]:
-    """stdout of `code` in a fresh interpreter (one thread: where `ReportHelper` can start)."""
-    import subprocess
-    import sys
-
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    return done.stdout.split("\n")
-
-
 def _stored_run(tmp_path: Path) -> Path:
     exp = tmp_path / "e.toml"
     exp.write_text("seeds = 2\nepisodes = 30\nsave_teams = 0\n[algorithms.ma-ql]\n"
@@ -174,115 +178,6 @@ def _stored_run(tmp_path: Path) -> Path:
     out = tmp_path / "out"
     assert main(["run", str(exp), "--out", str(out), "--workers", "1", "--no-progress"]) == 0
     return out
-
-
-HELPER = ("import sys; from pathlib import Path; from dcbrl.cli import ReportHelper; "
-          "h = ReportHelper.start(); assert h is not None; ")
-
-
-@pytest.mark.parametrize(("helper_dies", "prepare"), [(False, None), (False, 2), (False, 5),
-                                                    (True, 2)])
-def test_the_report_helper_writes_what_this_process_would(
-        tmp_path: Path, helper_dies: bool, prepare: int | None) -> None:
-    """`ReportHelper` builds the report in its own process (this one never imports matplotlib)
-    with the same bytes as `build_report` here, told the number of groups ahead (`prepare`:
-    Figure 2's frame made early) or not, or told a wrong one; if it dies, this process builds
-    it."""
-    import shutil
-
-    from dcbrl.experiments.runner import build_report
-
-    out = _stored_run(tmp_path)
-    here = tmp_path / "here"
-    shutil.copytree(out, here)
-    build_report(here)
-    kill = "h.process.kill(); h.process.join(); " if helper_dies else ""
-    told = f"h.prepare({prepare}); " if prepare is not None else ""
-    lines = _run_python(HELPER + told + kill + f"paths = h(Path({str(out)!r})); h.close(); "
-                        "print('matplotlib' in sys.modules); print(*[p.name for p in paths])")
-    assert lines[0] == str(helper_dies)
-    assert lines[1].split() == ["figure2.png", "figure2.svg", "report.md", "report.html"]
-    for name in lines[1].split():
-        assert (out / name).read_bytes() == (here / name).read_bytes(), name
-
-
-def test_a_bad_folder_gives_the_report_helpers_caller_its_own_error(tmp_path: Path) -> None:
-    from dcbrl.experiments.runner import build_report
-
-    with pytest.raises(Exception) as here:
-        build_report(tmp_path)
-    lines = _run_python(HELPER + f"\ntry:\n    h(Path({str(tmp_path)!r}))\n"
-                        "except Exception as e:\n    print(type(e).__name__, e)\nh.close()")
-    assert lines[0] == f"{type(here.value).__name__} {here.value}"
-
-
-def test_no_report_helper_beside_other_threads() -> None:
-    """A fork copies only the calling thread, so with another thread running none is made."""
-    import threading
-
-    from dcbrl.cli import ReportHelper
-
-    stop = threading.Event()
-    other = threading.Thread(target=stop.wait)
-    other.start()
-    try:
-        assert ReportHelper.start() is None
-    finally:
-        stop.set()
-        other.join()
-
-
-@pytest.mark.parametrize(("prepare", "frames"), [(2, ["2"]), (5, ["5", "2"]), (None, ["2"])])
-def test_the_report_helper_draws_into_the_frame_it_was_told_to_make(
-        tmp_path: Path, prepare: int | None, frames: list[str]) -> None:
-    """Told the right number of groups, the helper makes Figure 2's frame once and draws into
-    it (no second frame); told a wrong one, it makes another for the report's count."""
-    out = _stored_run(tmp_path)  # two groups
-    log = tmp_path / "frames.log"
-    patch = ("import dcbrl.experiments.plots as P; made = P.figure2_frame\n"
-             "def logged(n, **options):\n"
-             f"    open({str(log)!r}, 'a').write(f'{{n}}\\n')\n"
-             "    return made(n, **options)\n"
-             "P.figure2_frame = logged\n")
-    told = f"h.prepare({prepare}); " if prepare is not None else ""
-    _run_python(patch + HELPER + told + f"h(Path({str(out)!r})); h.close()")
-    assert log.read_text().split() == frames
-
-
-def _running(pid: int) -> bool:
-    """Whether process `pid` exists and is not a zombie."""
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (FileNotFoundError, IndexError):
-        return False
-    return state != "Z"
-
-
-@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
-@pytest.mark.parametrize("child", ["helper", "svg"])
-def test_a_forked_child_ends_with_the_process_that_made_it(tmp_path: Path, child: str) -> None:
-    """The report helper and a figure's SVG child do not outlive a parent that ends without
-    stopping them (killed, or interrupted in the middle of a report)."""
-    import subprocess
-    import sys
-    import time
-
-    pid_file = tmp_path / "pid"
-    if child == "helper":
-        code = HELPER + f"import os; Path({str(pid_file)!r}).write_text(str(h.process.pid)); "
-    else:
-        code = ("import os, time; from pathlib import Path; from dcbrl.experiments import plots\n"
-                "c = plots._start_child(time.sleep, 60); assert c is not None\n"
-                f"Path({str(pid_file)!r}).write_text(str(c.pid))\n")
-    # no pipes: a child that outlived its parent would hold them open, and the test would hang
-    subprocess.run([sys.executable, "-c", code + "os._exit(0)"], check=True, timeout=120,
-                   stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL)
-    pid = int(pid_file.read_text())
-    deadline = time.monotonic() + 20
-    while _running(pid) and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert not _running(pid)
 
 
 class _InterruptedWhileFreed:
@@ -321,32 +216,6 @@ def test_ctrl_c_anywhere_ends_the_command_as_interrupted(
     assert unraisable == []
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     assert sys.unraisablehook is hook
-
-
-def test_other_unraisable_errors_are_still_passed_on(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Only a swallowed KeyboardInterrupt is taken: another finalizer's error still reaches
-    the previous unraisable hook."""
-    seen: list[type[BaseException]] = []
-    monkeypatch.setattr(sys, "unraisablehook", lambda info: seen.append(type(info.exc_value)))
-
-    class Failing:
-        def __del__(self) -> None:
-            raise ValueError("a finalizer's own error")
-
-    with cli.catch_interrupts() as interrupts:
-        Failing()
-    assert seen == [ValueError] and not interrupts.seen
-
-
-def test_an_ignored_ctrl_c_stays_ignored() -> None:
-    """A process started with SIGINT ignored (a background job) keeps ignoring it."""
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        with cli.catch_interrupts():
-            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
-        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 def test_export_and_compare_from_the_command_line(

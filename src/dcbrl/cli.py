@@ -8,14 +8,11 @@ status 2, without a traceback and without touching what is stored.
 from __future__ import annotations
 
 import argparse
-import atexit
 import contextlib
 import gc
 import os
-import signal
 import sys
-import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -124,114 +121,6 @@ def _execution(args: argparse.Namespace) -> Any:
                      chunk=args.chunk, show_progress=not args.no_progress)
 
 
-class ReportHelper:
-    """`build_report` in a helper process forked before this one imports the kernels.
-
-    The helper imports the report's modules (matplotlib, the figures', the learners' labels;
-    no kernel) on the second core while this process imports, loads the kernels (one core) and
-    trains; then it reads the store and draws. Only on Linux and only from a process without
-    other threads (a fork copies the calling thread alone): `start` returns None otherwise and
-    the report is built in this process, as it is whenever the helper fails (so that a bad
-    store's error is this process's own, with its traceback)."""
-
-    def __init__(self, process: Any, conn: Any) -> None:
-        self.process, self.conn = process, conn
-
-    @classmethod
-    def start(cls) -> ReportHelper | None:
-        import threading
-
-        if not sys.platform.startswith("linux") or threading.active_count() > 1:
-            return None
-        import multiprocessing as mp
-
-        try:
-            ctx = mp.get_context("fork")
-            conn, child_conn = ctx.Pipe()
-        except (ValueError, OSError):
-            return None
-        try:
-            # not a daemon: the helper forks a child of its own for the SVG (plots.save_figure)
-            process = ctx.Process(target=_report_helper_main,
-                                  args=(child_conn, conn, os.getpid()), name="dcbrl-report")
-            process.start()
-        except (AssertionError, OSError):
-            conn.close()
-            return None
-        finally:
-            child_conn.close()
-        helper = cls(process, conn)
-        # stopped at the latest when this process exits (before multiprocessing's own exit
-        # handler, which would otherwise wait for the helper while it waits for a message)
-        atexit.register(helper.close)
-        return helper
-
-    def prepare(self, groups: int) -> None:
-        """Tell the helper the report will have `groups` groups: it makes Figure 2's frame
-        (axes, tick objects: `plots.figure2_frame`) while the runs train."""
-        with contextlib.suppress(OSError):
-            self.conn.send(("prepare", groups))
-
-    def __call__(self, out_dir: Path) -> list[Path]:
-        """The report of `out_dir`, built by the helper (here if the helper fails)."""
-        status, paths = "failed", []
-        try:
-            self.conn.send(("build", str(out_dir)))
-            while not self.conn.poll(1.0):  # (its SVG child holds the pipe too: no EOF alone)
-                if not self.process.is_alive():
-                    break
-            else:
-                status, paths = self.conn.recv()
-        except (EOFError, OSError):
-            pass
-        if status == "done":
-            return [Path(p) for p in paths]
-        from dcbrl.experiments.runner import build_report
-
-        return build_report(out_dir)
-
-    def close(self) -> None:
-        """Stop the helper (it holds nothing open but its end of the pipe)."""
-        self.conn.close()
-        self.process.kill()
-        self.process.join()
-
-
-def _report_helper_main(conn: Any, parents_end: Any, parent: int) -> None:
-    """The helper's work: import the report's modules, then do what `ReportHelper` sends:
-    ("prepare", groups) makes Figure 2's frame for the next report; ("build", folder) builds
-    its report, replying ("done", paths) or ("failed", []). SIGINT is the parent's; the helper
-    ends when the parent does (its end of the pipe closed here, so that the parent's exit is
-    an end of file, and `plots.die_with_parent` once it is imported)."""
-    import importlib
-
-    parents_end.close()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        report: Any = importlib.import_module("dcbrl.experiments.report")
-        plots: Any = importlib.import_module("dcbrl.experiments.plots")
-        plots.die_with_parent(parent)
-    except Exception:
-        report = plots = None
-    frame = None
-    while True:
-        try:
-            what, arg = conn.recv()
-        except EOFError:
-            return
-        if what == "prepare":
-            with contextlib.suppress(Exception):
-                if frame is not None:
-                    plots.plt.close(frame.fig)
-                frame = plots.figure2_frame(arg)
-            continue
-        reply: tuple[str, list[str]] = ("failed", [])
-        with contextlib.suppress(Exception):
-            reply = ("done", [str(p) for p in report.build_report(Path(arg), frame=frame)])
-        frame = None  # a frame is drawn once
-        conn.send(reply)
-
-
 def _print_outcome(outcome: Any) -> int:
     """Print what `run_experiment` did (stderr) and the files it wrote (stdout)."""
     for line in outcome.describe():
@@ -242,7 +131,9 @@ def _print_outcome(outcome: Any) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    with _report_helper() as report:
+    from dcbrl.experiments.report_helper import started  # first: the helper forks before the rest
+
+    with started() as report:
         from dcbrl.experiments.config import parse_config
         from dcbrl.experiments.runner import run_experiment
 
@@ -256,7 +147,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    with _report_helper() as report:
+    from dcbrl.experiments.report_helper import started  # first: the helper forks before the rest
+
+    with started() as report:
         from dcbrl.experiments.config import load_config
         from dcbrl.experiments.runner import run_experiment
 
@@ -264,17 +157,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         out = Path(args.out) if args.out else Path(config.out)
         return _print_outcome(run_experiment(config, out, _execution(args),
                                              Path(args.experiment).parent, report=report))
-
-
-@contextlib.contextmanager
-def _report_helper() -> Iterator[ReportHelper | None]:
-    """A `ReportHelper` for the command's run (None where none can start), closed after it."""
-    helper = ReportHelper.start()
-    try:
-        yield helper
-    finally:
-        if helper is not None:
-            helper.close()
 
 
 def _given(args: argparse.Namespace, names: Sequence[str]) -> dict[str, Any]:
@@ -548,9 +430,14 @@ def _nonnegative(text: str) -> int:
 
 def _add_studies(sub: Any) -> None:
     """The `study` commands; their defaults (stated in the help) are the studies' dataclasses'."""
-    p = sub.add_parser("study", help="run a ready-made study (channel faults, team size, safety)",
-                       description="Studies beyond the paper; see docs/studies.md. Each resumes "
-                       "if stopped and writes study.md, study.json and its figure into --out.")
+    p = sub.add_parser("study", help="run a ready-made study (channel, team-size, safety, "
+                       "transfer, faults)",
+                       description="Studies beyond the paper (docs/studies.md): channel (delay "
+                       "and drop of the messages), team-size (the number of agents), safety (the "
+                       "extensions of SPEC 6), transfer (a trained team on unseen maps) and "
+                       "faults (faulty and lying teammates, docs/faults.md). Each writes "
+                       "study.md, study.json and its figure into --out; all but transfer resume "
+                       "if stopped.")
     ssub = p.add_subparsers(dest="study_command", required=True, metavar="STUDY")
 
     q = ssub.add_parser("channel", help="success under channel delay x drop, four algorithms",
@@ -660,60 +547,12 @@ def _add_studies(sub: Any) -> None:
     q.set_defaults(func=cmd_study_faults)
 
 
-class Interrupts:
-    """Ctrl-C (SIGINT) as a KeyboardInterrupt, remembered while installed (`catch_interrupts`).
-
-    Python raises it wherever the main thread is at the time; inside a finalizer (an object's
-    ``__del__``, such as a progress bar's as the runs end) it cannot propagate: Python prints
-    it as "Exception ignored ... Traceback" and goes on, and the command would then finish as
-    if never interrupted (exit status 0). Remembered, it still ends the command as interrupted
-    (once what it was doing is done: a second Ctrl-C stops it at once), and the finalizer's
-    traceback is not printed."""
-
-    def __init__(self) -> None:
-        self.seen = False
-
-    def handler(self, signum: int, frame: Any) -> None:
-        self.seen = True
-        raise KeyboardInterrupt
-
-    def hook(self, previous: Callable[[Any], object]) -> Callable[[Any], object]:
-        """An unraisable hook that takes a swallowed KeyboardInterrupt as seen, and passes
-        anything else to `previous`."""
-        def unraisable(info: Any) -> object:
-            if isinstance(info.exc_value, KeyboardInterrupt):
-                self.seen = True
-                return None
-            return previous(info)
-        return unraisable
-
-
-@contextlib.contextmanager
-def catch_interrupts() -> Iterator[Interrupts]:
-    """`Interrupts` installed for SIGINT and as `sys.unraisablehook` (the previous ones back on
-    exit). Only over Python's default SIGINT handler: a process started with Ctrl-C ignored (a
-    background job) keeps ignoring it, one with a handler of its embedder's keeps that, and in
-    a thread other than the main one no handler can be set; there the interrupt is only
-    remembered if it reaches `main` as a KeyboardInterrupt."""
-    interrupts = Interrupts()
-    if (threading.current_thread() is not threading.main_thread()
-            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
-        yield interrupts
-        return
-    previous_hook = sys.unraisablehook
-    try:
-        sys.unraisablehook = interrupts.hook(previous_hook)
-        signal.signal(signal.SIGINT, interrupts.handler)
-        yield interrupts
-    finally:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        sys.unraisablehook = previous_hook
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
+    from dcbrl.experiments.interrupts import catch_interrupts
+
     with catch_interrupts() as interrupts:
         try:
             code = func(args)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 from typing import Any
 
 import gymnasium
@@ -102,9 +104,12 @@ def test_lbforaging_through_the_adapter() -> None:
 
 def test_mpe2_simple_spread_through_the_wrapper() -> None:
     pytest.importorskip("mpe2")
-    from mpe2 import simple_spread_v3
+    # simple_spread_v4 from mpe2 1.2 on (which has no v3), v3 on mpe2 1.1: the same
+    # observations, and the same episode end without terminate_on_success
+    v4 = importlib.util.find_spec("mpe2.simple_spread_v4") is not None
+    simple_spread = importlib.import_module(f"mpe2.simple_spread_v{4 if v4 else 3}")
 
-    env = simple_spread_v3.parallel_env(max_cycles=10, continuous_actions=False)
+    env = simple_spread.parallel_env(max_cycles=10, continuous_actions=False)
     dims = {a: (4 + 2 * i, 5 + 2 * i) for i, a in enumerate(env.possible_agents)}
     wrapped = TileCodingWrapper(env, tiles=9, dims=dims, low=-1.5, high=1.5)
     parallel_api_test(wrapped, num_cycles=20)

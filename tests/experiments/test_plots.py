@@ -3,9 +3,7 @@ other, are the same bytes; a failed child leaves the SVG to this process."""
 
 from __future__ import annotations
 
-import multiprocessing
 import os
-import threading
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +11,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
-from dcbrl.experiments import plots
+from dcbrl.experiments import background, plots
 
 
 def _figure(layout: str | None) -> Any:
@@ -39,15 +37,15 @@ def children(monkeypatch: pytest.MonkeyPatch) -> list[Any]:
     if not plots.FORK_SVG:
         pytest.skip("the SVG is not drawn in a child on this platform")
     started: list[Any] = []
-    start_child = plots._start_child
+    start_child = background.start_child
 
     def counted(*args: Any) -> Any:
         child = start_child(*args)
         started.append(child)
         return child
 
-    monkeypatch.setattr(plots, "_may_fork", lambda: True)
-    monkeypatch.setattr(plots, "_start_child", counted)
+    monkeypatch.setattr(background, "may_fork", lambda: True)
+    monkeypatch.setattr(background, "start_child", counted)
     return started
 
 
@@ -92,30 +90,6 @@ def test_a_failed_child_leaves_the_svg_to_this_process(
     monkeypatch.setattr(plots, "FORK_SVG", False)
     plots.save_figure(_figure(None), tmp_path / "in-turn", "fig")
     assert _files(tmp_path / "failed", "fig") == _files(tmp_path / "in-turn", "fig")
-
-
-def test_no_child_where_one_cannot_be_started(monkeypatch: pytest.MonkeyPatch) -> None:
-    def refuse(*_: Any, **__: Any) -> Any:
-        raise ValueError("cannot find context for 'fork'")
-
-    monkeypatch.setattr(multiprocessing, "get_context", refuse)
-    assert plots._start_child(print) is None
-    assert plots._joined(None) is False
-
-
-def test_no_fork_beside_another_thread(monkeypatch: pytest.MonkeyPatch) -> None:
-    """A fork copies only the calling thread: with another one running, no child is made."""
-    monkeypatch.setattr(threading, "active_count", lambda: 1)
-    assert plots._may_fork()
-    monkeypatch.undo()
-    stop = threading.Event()
-    other = threading.Thread(target=stop.wait)
-    other.start()
-    try:
-        assert not plots._may_fork()
-    finally:
-        stop.set()
-        other.join()
 
 
 def _groups(n: int = 3) -> list[plots.GroupData]:

@@ -39,9 +39,10 @@ PACKAGE = Path(__file__).resolve().parent.parent
 #: ending in "/" is a folder: every module in it.
 NOT_IN_KERNELS = (
     "cli.py", "results.py", "experiments/aggregate.py", "experiments/backends.py",
-    "experiments/compare.py", "experiments/export.py", "experiments/html.py",
-    "experiments/jobs.py", "experiments/lock.py", "experiments/plots.py",
-    "experiments/report.py", "experiments/runner.py", "experiments/stats.py",
+    "experiments/background.py", "experiments/compare.py", "experiments/export.py",
+    "experiments/html.py", "experiments/interrupts.py", "experiments/jobs.py",
+    "experiments/lock.py", "experiments/plots.py", "experiments/report.py",
+    "experiments/report_helper.py", "experiments/runner.py", "experiments/stats.py",
     "experiments/store.py", "experiments/studies/", "experiments/warmup.py",
 )
 

@@ -8,15 +8,9 @@ display needed); each figure is saved as PNG (150 dpi) and SVG, drawn side by si
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import json
-import multiprocessing as mp
 import os
-import signal
-import sys
-import threading
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,7 +24,7 @@ from numpy.typing import NDArray
 from PIL import Image
 from PIL.PngImagePlugin import PngInfo
 
-from dcbrl.experiments import stats
+from dcbrl.experiments import background, stats
 from dcbrl.results import Scalar, format_value, group_label
 
 matplotlib.use("Agg")
@@ -126,14 +120,13 @@ DRAW: Any = {"text.hinting": "no_hinting"}
 #: glyph (which took most of its time and size), and ids hashed with a fixed salt so that the
 #: same figure gives the same file (matplotlib's default salt is random per process).
 SVG: Any = {"svg.fonttype": "none", "svg.hashsalt": "dcbrl"}
-#: Draw the SVG in a forked child while this process draws the PNG (Linux: fork is cheap and
-#: copies the finished figure; elsewhere, beside other threads (`_may_fork`), or if the child
-#: cannot be started or fails, the SVG is drawn here while the PNG is encoded). The files are
-#: the same bytes either way (tests/experiments/test_plots.py). Figure 2 of the paper run:
-#: 2.37 -> 1.80 s (medians of 8 alternated calls on two cores).
-FORK_SVG = sys.platform.startswith("linux")
-#: How long the PNG's process waits for the SVG's child before drawing the SVG itself.
-FORK_TIMEOUT_S = 60.0
+#: Draw the SVG in a forked child while this process draws the PNG (`background.FORK`, Linux:
+#: fork is cheap and copies the finished figure; elsewhere, beside other threads
+#: (`background.may_fork`), or if the child cannot be started or fails, the SVG is drawn here
+#: while the PNG is encoded). The files are the same bytes either way
+#: (tests/experiments/test_plots.py). Figure 2 of the paper run: 2.37 -> 1.80 s (medians of 8
+#: alternated calls on two cores).
+FORK_SVG = background.FORK
 
 
 def save_figure(fig: Any, out_dir: Path, stem: str) -> list[Path]:
@@ -154,20 +147,22 @@ def start_saving(fig: Any, out_dir: Path, stem: str) -> PendingFigure:
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     png, svg = out_dir / f"{stem}.png", out_dir / f"{stem}.svg"
-    child = _start_child(_write_svg, fig, svg) if FORK_SVG and _may_fork() else None
+    child = (background.start_child(_write_svg, fig, svg)
+             if FORK_SVG and background.may_fork() else None)
     try:
         image = _draw_png(fig)
     except BaseException:
-        _stop(child)  # it would write the SVG of a figure that failed to draw
+        background.stop(child)  # it would write the SVG of a figure that failed to draw
         plt.close(fig)
         raise
-    return PendingFigure(fig, png, svg, _Background(_encode_png, image, png), child)
+    return PendingFigure(fig, png, svg, background.Background(_encode_png, image, png), child)
 
 
 class PendingFigure:
     """A figure being written by `start_saving`."""
 
-    def __init__(self, fig: Any, png: Path, svg: Path, encoding: _Background, child: Any) -> None:
+    def __init__(self, fig: Any, png: Path, svg: Path, encoding: background.Background,
+                 child: Any) -> None:
         self.fig, self.png, self.svg = fig, png, svg
         self._encoding, self._child = encoding, child
 
@@ -181,10 +176,10 @@ class PendingFigure:
         PNG's encoding runs), the figure closed; raises what writing either raised (the SVG's
         error, or an interruption, first: the PNG's is then only waited for)."""
         try:
-            if not _joined(self._child):
+            if not background.joined(self._child):
                 _write_svg(self.fig, self.svg)
         except BaseException:
-            _stop(self._child)
+            background.stop(self._child)
             self._encoding.join()
             plt.close(self.fig)
             raise
@@ -193,30 +188,6 @@ class PendingFigure:
         finally:
             plt.close(self.fig)
         return self.paths
-
-
-class _Background:
-    """`target(*args)` on a thread of its own; `result` waits and raises what it raised."""
-
-    def __init__(self, target: Callable[..., None], *args: Any) -> None:
-        self._error: BaseException | None = None
-
-        def run() -> None:
-            try:
-                target(*args)
-            except BaseException as err:  # re-raised by result(), in the waiting thread
-                self._error = err
-
-        self._thread = threading.Thread(target=run, name="dcbrl-save", daemon=True)
-        self._thread.start()
-
-    def join(self) -> None:
-        self._thread.join()
-
-    def result(self) -> None:
-        self._thread.join()
-        if self._error is not None:
-            raise self._error
 
 
 def _draw_png(fig: Any) -> Image.Image:
@@ -244,64 +215,6 @@ def _write_svg(fig: Any, path: Path) -> None:
     """Write `fig` as SVG (`DRAW`, `SVG`; no date in its metadata)."""
     with matplotlib.rc_context({**DRAW, **SVG}):
         fig.savefig(path, format="svg", metadata={"Date": None})
-
-
-def _may_fork() -> bool:
-    """Whether this process may fork a child to draw: only while it runs no other thread (a
-    fork copies the calling thread alone, so a lock another thread held stays held in the
-    child: a progress bar's monitor, a Ray driver's gRPC threads), as in `dcbrl report` and
-    the report helper of `run` and `reproduce` (`cli.ReportHelper`)."""
-    return threading.active_count() == 1
-
-
-def _start_child(target: Callable[..., None], *args: Any) -> Any:
-    """`target(*args)` in a forked child process, or None if one cannot be started here (no
-    fork, or this process may not have children, as in a daemonic pool worker)."""
-    try:
-        ctx = mp.get_context("fork")
-        child = ctx.Process(target=_child_main, args=(os.getpid(), target, *args), daemon=True)
-        child.start()
-    except (ValueError, AssertionError, OSError):
-        return None
-    return child
-
-
-def _child_main(parent: int, target: Callable[..., None], *args: Any) -> None:
-    """A forked child's work: `target(*args)`; a failure is its exit status 1 (no traceback:
-    the parent then does the work itself). It dies with its parent (`die_with_parent`) and
-    leaves SIGINT to it, so an interrupted report leaves no process drawing behind it."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    die_with_parent(parent)
-    try:
-        target(*args)
-    except Exception:
-        raise SystemExit(1) from None
-
-
-def die_with_parent(parent: int) -> None:
-    """Have Linux kill this forked process when its parent (pid `parent`) ends
-    (``prctl(PR_SET_PDEATHSIG, SIGKILL)``), and end now if it already has."""
-    with contextlib.suppress(Exception):
-        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
-    if os.getppid() != parent:
-        os._exit(1)
-
-
-def _stop(child: Any) -> None:
-    """Kill `child` (from `_start_child`, or None) and wait for it."""
-    if child is not None:
-        child.kill()
-        child.join()
-
-
-def _joined(child: Any) -> bool:
-    """Whether `child` (from `_start_child`, or None) finished its work within FORK_TIMEOUT_S."""
-    if child is None:
-        return False
-    child.join(FORK_TIMEOUT_S)
-    if child.is_alive():
-        _stop(child)
-    return bool(child.exitcode == 0)
 
 
 def colors(n: int) -> list[Any]:
