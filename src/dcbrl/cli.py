@@ -207,7 +207,8 @@ def cmd_study_faults(args: argparse.Namespace) -> int:
 
     from dcbrl.experiments.studies import faults
 
-    given = _given(args, ["seeds", "episodes", "fractions", "kinds", "defences", "outcome"])
+    given = _given(args, ["seeds", "episodes", "fractions", "kinds", "defences", "outcome",
+                           "map", "safety"])
     if args.quick:  # the quick preset, then what was given
         base = faults.FaultsStudy.quick(given.get("out", faults.FaultsStudy.out))
         study = dataclasses.replace(base, **given)
@@ -533,7 +534,12 @@ def _add_studies(sub: Any) -> None:
                    help="comma-separated faulty fractions k/8 (default 0,0.125,0.25,0.5)")
     q.add_argument("--kinds", type=lambda t: [k.strip() for k in t.split(",")],
                    help="comma-separated fault kinds (default silent,random-cases,inverted,"
-                   "inflated)")
+                   "inflated; also sleeper: inverted from episode 300)")
+    q.add_argument("--map", choices=("paper-8", "mars-crater", "lander-32"),
+                   help="the 8-agent map (default paper-8; the presets run with safe actions)")
+    q.add_argument("--safety", choices=("none", "sensed", "learned"),
+                   help="every learner's safety, SPEC 6.3 (default none on paper-8, sensed on "
+                   "the presets)")
     q.add_argument("--defences", type=lambda t: [k.strip() for k in t.split(",")],
                    help="comma-separated sender_trust defences (default none,beta,beta-bound,"
                    "beta-agree; beta-agree is DCBRL's only)")

@@ -165,3 +165,37 @@ def test_the_study_refuses_a_foreign_study_json(tmp_path: Path, capsys) -> None:
     assert main(["study", "faults", "--out", str(tmp_path / "x"), "--defences", "none,trust"]) == 2
     assert "unknown defence 'trust'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_the_study_runs_on_a_preset_with_safe_actions_and_sleepers(tmp_path: Path) -> None:
+    """--map mars-crater: the preset itself (no paper-8 file), every learner with safety
+    "sensed"; a sleeper is inverted from episode SLEEPER_START (its faults table says so)."""
+    from dcbrl.experiments.studies.faults import SLEEPER_START
+
+    study = FaultsStudy(map="mars-crater", seeds=1, episodes=20, fractions=(0.0, 3 / 8),
+                        kinds=("sleeper", "inflated"), algorithms=("dcbrl", "ma-ql"),
+                        defences=("none",), out=tmp_path)
+    cells = {e.folder.name: e for e in experiments(study)}
+    assert set(cells) == {"no-sharing", "honest", "3of8-sleeper", "3of8-inflated"}
+    sleeper = cells["3of8-sleeper"].config
+    assert sleeper.scenario == "mars-crater"
+    assert [(f.agents, f.kind, f.start) for f in sleeper.faults] == [
+        ([0, 1, 2], "inverted", SLEEPER_START)]
+    assert [f.start for f in cells["3of8-inflated"].config.faults] == [0]
+    assert all(v["safety"] == "sensed" for v in sleeper.algorithms.values())
+    assert FaultsStudy(map="paper-8").learner_safety == "none"
+    with pytest.raises(ConfigError, match="unknown map 'moon'"):
+        FaultsStudy(map="moon")
+    with pytest.raises(ConfigError, match="unknown fault kind 'nap'"):
+        FaultsStudy(kinds=("nap",))
+
+
+def test_a_sleepers_catches_count_from_its_turn() -> None:
+    """Distrust before the sleeper lies is no catch; after, episodes count from its turn."""
+    at = np.full((1, 3, 3), -1, np.int64)
+    at[0, 1, 0] = 350  # receiver 1 caught liar 0 fifty episodes after it turned at 300
+    at[0, 2, 0] = 120  # receiver 2 distrusted it while it was still honest
+    m = trust_metrics(at, None, [0], start=300)
+    assert m["liar_pairs_distrusted"] == 0.5 and m["liar_pairs_distrusted_within_100"] == 0.5
+    assert m["episodes_to_distrust_median"] == 50.0
+    assert trust_metrics(at, None, [0])["liar_pairs_distrusted"] == 1.0  # a liar from 0

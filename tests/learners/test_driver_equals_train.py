@@ -55,3 +55,35 @@ def test_the_driver_gives_trains_records_over_a_faulty_channel(
     assert rec.messages[0].sum() > 0
     for name, arr in expected.learner.state().items():
         np.testing.assert_array_equal(learner.state()[name], arr, err_msg=name)
+
+
+@pytest.mark.parametrize("algorithm", ["ma-ql", "dcbrl"])
+@pytest.mark.parametrize("kind", ["silent", "random-cases", "inverted", "inflated"])
+def test_the_driver_applies_faults_as_train_does(algorithm: str, kind: str) -> None:
+    """A faulty sender (SPEC 6.4), a sleeper from episode 10, with learned hazards and a
+    defence on: the driver rewrites its messages where the compiled loop does, so the records
+    and the state (reputations included) are `train`'s."""
+    faults = [((0,), kind, 10)]
+    params = make_params(algorithm, {"safety": "learned", "sender_trust": "beta-bound"})
+    expected = train(load_scenario("paper"), algorithm, params, [7], EPISODES, faults=faults)
+    learner, history = train_parallel_env(GridWorldParallelEnv("paper"), algorithm, params,
+                                          episodes=EPISODES, seed=7, faults=faults)
+    honest = train(load_scenario("paper"), algorithm, params, [7], EPISODES)
+    rec = expected.records
+    assert [e["return"] for e in history] == rec.team_return[0].tolist()
+    assert [e["messages"] for e in history] == rec.messages[0].tolist()
+    lied = (rec.messages[0] != honest.records.messages[0]).any() or any(
+        not np.array_equal(arr, honest.learner.state()[name])
+        for name, arr in expected.learner.state().items())
+    assert lied  # the fault was exercised: fewer messages, or what the team learned differs
+    for name, arr in expected.learner.state().items():
+        np.testing.assert_array_equal(learner.state()[name], arr, err_msg=name)
+
+
+def test_the_driver_refuses_a_fault_outside_the_team() -> None:
+    with pytest.raises(ValueError, match="agent 5 is not in the team"):
+        train_parallel_env(GridWorldParallelEnv("paper"), "ma-ql", episodes=1,
+                           faults=[((5,), "inverted", 0)])
+    with pytest.raises(ValueError, match="unknown kind 'lying'"):
+        train_parallel_env(GridWorldParallelEnv("paper"), "ma-ql", episodes=1,
+                           faults=[((0,), "lying", 0)])

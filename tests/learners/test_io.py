@@ -239,7 +239,7 @@ def test_parameters_doc_is_generated() -> None:
 # ---- format version 2: the observation kind and the feature layout -------------------------------
 def test_meta_records_the_observation(saved: dict[str, Any], paper: Scenario) -> None:
     meta = load_team(saved["dcbrl"][0]).meta
-    assert meta["format_version"] == FORMAT_VERSION == 3
+    assert meta["format_version"] == FORMAT_VERSION == 4
     assert meta["observation"] == {"kind": "cell", "n_observations": 25, "features": None}
 
 
@@ -293,6 +293,30 @@ def test_version_3_saves_int8_case_actions_and_the_reputation(
     origin[0, 0] = 7
     with pytest.raises(TeamFileError, match="'trust_origin' names senders outside -1..1"):
         load_team(rewrite(path, tmp_path / "origin.npz", trust_origin=origin))
+
+
+@pytest.mark.parametrize("algorithm", ["ma-ql", "ma-lql", "ma-hql"])
+def test_version_4_saves_the_baselines_reputation(
+    tmp_path: Path, saved: dict[str, Any], algorithm: str
+) -> None:
+    """A baseline's sender reputation of its Q-entries (SPEC 6.4) is saved and loaded back; a
+    version-3 file of a baseline (without it) still loads, with a fresh reputation."""
+    path, learner, params = saved[algorithm]
+    assert {"trust_up", "trust_down"} <= set(entries(path))
+    state = learner.state()
+    state["trust_down"][1, 1, 0] = 9.0  # receiver 1 has caught sender 0 lying nine times
+    again = save_team(tmp_path / "t.npz", learner, algorithm, params, load_scenario("paper"),
+                      world=1, seed=SEEDS[1])
+    loaded = load_team(again).learner.state()
+    assert loaded["trust_down"][0, 1, 0] == 9.0
+    np.testing.assert_array_equal(loaded["q"][0], state["q"][1])
+    old = rewrite(again, tmp_path / "v3.npz", meta_format_version=3, trust_up=None,
+                  trust_down=None)
+    fresh = load_team(old).learner.state()
+    assert not fresh["trust_down"].any() and not fresh["trust_up"].any()
+    np.testing.assert_array_equal(fresh["q"][0], state["q"][1])
+    with pytest.raises(TeamFileError, match="do not match"):  # version 4 must carry them
+        load_team(rewrite(again, tmp_path / "v4.npz", trust_up=None))
 
 
 def test_vector_case_base_round_trip(tmp_path: Path, paper: Scenario) -> None:

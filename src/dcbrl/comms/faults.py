@@ -48,12 +48,19 @@ class FaultTable(NamedTuple):
 
 def fault_table(n_agents: int, faults: Sequence[tuple[Sequence[int], str, int]] = ()
                 ) -> FaultTable:
-    """The kernel's table from (agents, kind, start) triples (validated beforehand; a later
-    entry naming the same agent overrides an earlier one)."""
+    """The kernel's table from (agents, kind, start) triples (a later entry naming the same
+    agent overrides an earlier one); ValueError naming an unknown kind, an agent outside the
+    team or a negative start (an experiment file's `FaultSpec` says so earlier, with its table)."""
     kind = np.zeros(n_agents, np.int8)
     start = np.zeros(n_agents, np.int64)
     for agents, name, first in faults:
+        if name not in KINDS[1:]:
+            raise ValueError(f"faults: unknown kind {name!r} (known: {', '.join(KINDS[1:])})")
+        if int(first) < 0:
+            raise ValueError(f"faults: start {first} must be >= 0")
         for a in agents:
+            if not 0 <= int(a) < n_agents:
+                raise ValueError(f"faults: agent {a} is not in the team (agents 0..{n_agents - 1})")
             kind[a] = KINDS.index(name)
             start[a] = first
     return FaultTable(kind, start, INFLATE)

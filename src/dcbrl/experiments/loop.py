@@ -296,7 +296,7 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
             messages += sent
             message_bytes += sent * hazard_link.message_bytes
             if hazards_heard:
-                receive_hazards_world(team, hazard_received, hazard_payload)
+                receive_hazards_world(p, team, hazard_received, hazard_payload)
         t += 1
         if heard:
             receive_world(p, team, received, payload)
@@ -312,7 +312,7 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
             heard = deliver_world(link, t + k, inbox, inbox_payload, 0) > 0
             if learned and deliver_world(hazard_link, t + k, hazard_inbox,
                                          hazard_inbox_payload, 0) > 0:
-                receive_hazards_world(team, hazard_received, hazard_payload)
+                receive_hazards_world(p, team, hazard_received, hazard_payload)
             if heard:
                 receive_world(p, team, received, payload)
         for n in range(n_agents):

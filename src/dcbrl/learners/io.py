@@ -9,8 +9,9 @@ the observation kind and, for features, the layout of the exact feature index (t
 tables). Version 3 adds DCBRL's sender reputation (``trust_up``, ``trust_down``,
 ``trust_origin``: SPEC 6.4), the vector case bases of similarity retrieval (``vcb_*``: SPEC 6.5)
 and stores case actions as int8 (the smallest lossless integer for the actions, widened to the
-learner's int64 on load). Version 1 and 2 files still load (a DCBRL team then starts with a
-fresh reputation). Everything read is checked; a file that is not a valid team file raises
+learner's int64 on load). Version 4 adds the baselines' sender reputation of their Q-entries
+(``trust_up``, ``trust_down``). Older files still load (the team then starts with a fresh
+reputation). Everything read is checked; a file that is not a valid team file raises
 `TeamFileError` naming the problem.
 """
 
@@ -36,13 +37,18 @@ from dcbrl.limits import MAX_META_BYTES, MAX_SEED, check_input_file, describe
 from dcbrl.streams import world_generators
 
 FORMAT = "dcbrl-team"
-#: Version 2 added `meta["observation"]` (observation kind and feature layout); version 3 the
-#: sender reputation, vector case bases and int8 case actions.
-FORMAT_VERSION = 3
-#: Versions this reader loads: 1 (before feature observations; o^p a cell code), 2 and 3.
-READABLE_VERSIONS = (1, 2, 3)
-#: State arrays a version added (absent from older files: the learner keeps its fresh ones).
-STATE_SINCE = {3: ("trust_up", "trust_down", "trust_origin")}
+#: Version 2 added `meta["observation"]` (observation kind and feature layout); version 3 DCBRL's
+#: sender reputation, vector case bases and int8 case actions; version 4 the baselines' sender
+#: reputation.
+FORMAT_VERSION = 4
+#: Versions this reader loads: 1 (before feature observations; o^p a cell code), 2, 3 and 4.
+READABLE_VERSIONS = (1, 2, 3, 4)
+#: State arrays a version added, by algorithm (absent from older files: the learner keeps its
+#: fresh ones).
+STATE_SINCE: dict[int, dict[str, tuple[str, ...]]] = {
+    3: {"dcbrl": ("trust_up", "trust_down", "trust_origin")},
+    4: {a: ("trust_up", "trust_down") for a in ("ma-ql", "ma-lql", "ma-hql")},
+}
 #: Case actions, stored (version 3) as int8 when every action fits.
 ACTION_ARRAYS = ("cb_action", "vcb_action")
 META_KEY = "meta"
@@ -309,11 +315,13 @@ def _read_state(
     expected: dict[str, NDArray[Any]],
     n_actions: int,
     version: int,
+    algorithm: str,
 ) -> dict[str, NDArray[Any]]:
     """The file's arrays: exactly the learner's state names (less those a later version added),
     shapes [N, ...] and dtypes (`file_dtype`), widened to the learner's dtypes; each is refused
     unread when it is larger than the array it must fill."""
-    later = {name for since, added in STATE_SINCE.items() if version < since for name in added}
+    later = {name for since, added in STATE_SINCE.items() if version < since
+             for name in added.get(algorithm, ())}
     wanted = {name: want for name, want in expected.items() if name not in later}
     names = set(archive.files) - {META_KEY}
     if names != set(wanted):
@@ -382,7 +390,8 @@ def load_team(path: str | Path) -> LoadedTeam:
             )
         learner = _fresh_learner(algorithm, params, scenario, meta["seed"])
         expected = learner.state()
-        entries = _read_state(p, archive, expected, scenario.n_actions, meta["format_version"])
+        entries = _read_state(p, archive, expected, scenario.n_actions, meta["format_version"],
+                              algorithm)
         _check_codes(p, learner, entries)
     learner.load_state({name: entries[name][None] if name in entries else array
                         for name, array in expected.items()})

@@ -46,7 +46,7 @@ the default arguments the episodes equal `train`'s, bit for bit
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -58,9 +58,11 @@ from pettingzoo import ParallelEnv
 from dcbrl.arrays import F32, Bool, F, I
 from dcbrl.cbr.similarity import nearest
 from dcbrl.comms.channel import Channel, ChannelConfig, scope_peers
+from dcbrl.comms.faults import FaultTable, corrupt_world, fault_table, silence_hazards
 from dcbrl.comms.messages import HAZARD
 from dcbrl.envs.grid import GridWorlds, share_targets
 from dcbrl.learners import KeySpace, Learner, make_learner, make_params
+from dcbrl.learners.base import Outgoing
 from dcbrl.learners.params import DCBRLParams, LearnerParams
 from dcbrl.learners.tabular import epsilon_greedy
 from dcbrl.limits import MAX_AGENT_OBSERVATIONS
@@ -246,11 +248,15 @@ def train_parallel_env(
     channel: ChannelConfig | None = None,
     success_fn: SuccessFn | None = None,
     max_steps: int | None = None,
+    faults: Sequence[tuple[Sequence[int], str, int]] = (),
 ) -> tuple[Learner, list[Episode]]:
     """Train a team of `algorithm` ("dcbrl", "ma-ql", "ma-lql", "ma-hql") on `env` for `episodes`.
 
     The env is reset with ``seed`` before the first episode and without a seed afterwards; the
     learner's and channel's random streams come from ``seed`` as in `dcbrl.experiments.loop`.
+    `faults`: (agent indices, kind, first episode) of the faulty senders (SPEC 6.4, an
+    experiment file's ``[[faults]]``), whose messages `dcbrl.comms.faults.corrupt_world`
+    rewrites after `learn` and before the channel, as the compiled loop does.
     Returns the learner (B = 1) and one dict per episode: ``return`` (sum of the agents' returns),
     ``returns`` (per agent), ``steps`` (sum over agents of the steps each took), ``cycles`` (env
     steps), ``success``, ``messages`` and ``bytes`` sent over the channel.
@@ -275,11 +281,32 @@ def train_parallel_env(
     if p.safety == "sensed" and core is None:
         raise ValueError('safety "sensed" needs a dcbrl grid world (GridWorldParallelEnv): '
                          f"{type(env).__name__} gives no obstacle sensing")
+    liars = _Liars(fault_table(m.n_agents, faults), world_generators([seed], "faults")[0],
+                   algorithm == "dcbrl", m.n_actions) if faults else None
     history = []
     for e in range(episodes):
         history.append(_episode(env, m, learner, (link, hazards), seed if e == 0 else None,
-                                success_fn, max_steps))
+                                success_fn, max_steps, liars, e))
     return learner, history
+
+
+@dataclass(frozen=True)
+class _Liars:
+    """The faulty senders of a training run (SPEC 6.4) and the world's "faults" stream."""
+
+    table: FaultTable
+    rng: np.random.Generator
+    cases: bool  #: DCBRL's messages are cases <o, a, tv, er>, the baselines' Q-entries
+    n_actions: int
+
+    def corrupt(self, episode: int, out: Outgoing) -> None:
+        """Rewrite what the faulty senders send this step (world 0), in place."""
+        corrupt_world(self.table, episode, self.cases, out.mask[0], out.payload[0],
+                      self.n_actions, self.rng)
+
+    def silence(self, episode: int, new: Outgoing) -> None:
+        """A silent sender sends no hazard either."""
+        silence_hazards(self.table, episode, new.mask[0])
 
 
 def evaluate_parallel_env(
@@ -335,8 +362,11 @@ def _episode(
     seed: int | None,
     success_fn: SuccessFn | None,
     max_steps: int | None,
+    liars: _Liars | None = None,
+    index: int = 0,
 ) -> Episode:
-    """One training episode: the loop.py step order, then `end_episodes` for the one world.
+    """One training episode (the `index`-th): the loop.py step order, then `end_episodes` for
+    the one world; `liars` rewrite the faulty senders' messages before the channel.
 
     On a dcbrl grid world the infos give what the safety rules and outcome "own" read: the
     obstacle hits (``hit_obstacle``), who is at its target (``at_target``) and the failure."""
@@ -357,11 +387,15 @@ def _episode(
         hits += int(hit.sum())
         next_allowed = _allowed(m, core, raw_next)  # at s', where the target's max runs
         out = learner.learn(obs, actions, r, next_obs, absorbing, acting, hit, next_allowed)
+        if liars is not None:  # SPEC 6.4: what the faulty senders send instead
+            liars.corrupt(index, out)
         cells = core.pos if core is not None else None  # after the move, as in the loop
         link.send(out.mask & acting, out.payload, cells)
         delivery = link.deliver()
         if learned:  # hazards: a message kind of its own, to every agent (SPEC 6.3)
             new = learner.hazards()
+            if liars is not None:
+                liars.silence(index, new)
             hazards.send(new.mask & acting, new.payload, cells)
             learner.receive_hazards(hazards.deliver())
         learner.receive(delivery)

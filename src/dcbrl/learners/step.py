@@ -138,8 +138,13 @@ def receive_world(p: LearnParams, team: TeamState, received: Bool, payload: F) -
 
 
 @jit_inline
-def receive_hazards_world(team: TeamState, received: Bool, payload: F) -> None:
-    """Take in delivered hazards (o, a) [N, 2]: each receiver masks them from this episode on."""
+def receive_hazards_world(p: LearnParams, team: TeamState, received: Bool, payload: F) -> None:
+    """Take in delivered hazards (o, a) [N, 2]: each receiver masks them from this episode on.
+
+    With a sender-trust defence (SPEC 6.4) a hazard is judged as the sender's cases or Q-entries
+    are: one from a sender the receiver distrusts is not taken in (`gate_world`, the one rule)
+    [ours: a liar's hazards could mask a team's only way through]."""
+    gate_world(team.trust, p.gate, received)
     hazard, episode = team.hazard, team.episodes[0]
     for r in range(received.shape[1]):
         for s in range(received.shape[0]):

@@ -213,7 +213,8 @@ class Team:
     def receive_hazards(self, delivery: Delivery) -> None:
         """Take in delivered hazards: each receiver masks them from now on."""
         for b in range(self.n_worlds):
-            receive_hazards_world(self._worlds[b], delivery.received[b], delivery.payload[b])
+            receive_hazards_world(self.kernel_params, self._worlds[b], delivery.received[b],
+                                  delivery.payload[b])
 
     def end_episodes(self, worlds: I, success: Bool, returns: F, reached: Bool | None = None,
                      failure: Bool | None = None) -> None:
@@ -266,6 +267,8 @@ class IndependentQ(Team):
     algorithm = Algorithm.Q
     message = Q_VALUE
     params: QParams
+    #: the Q-table and the sender reputation of the Q-entries (SPEC 6.4)
+    saved: ClassVar[tuple[str, ...]] = ("q", "trust_up", "trust_down")
 
 
 class HystereticQ(IndependentQ):
@@ -280,7 +283,7 @@ class LenientQ(IndependentQ):
 
     algorithm = Algorithm.LENIENT
     params: LenientParams
-    saved = ("q", "temperature")
+    saved = ("q", "temperature", "trust_up", "trust_down")
 
     @property
     def temperature(self) -> F:

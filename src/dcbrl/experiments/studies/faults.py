@@ -1,8 +1,10 @@
 """``dcbrl study faults`` (SPEC 6.4): success when some teammates lie, with and without a defence.
 
 On `paper_8` (the paper's 5 x 5 grid and phase-1 wall with 8 agents sharing its target, so a
-teammate's case or Q-entry for a cell is as good as one's own), the four algorithms train with
-the first k agents faulty, k / 8 in `fractions`, for every kind of `dcbrl.comms.faults`, each
+teammate's case or Q-entry for a cell is as good as one's own), or on a preset of 8 agents where
+sharing pays more (`MAPS`: ``mars-crater``, ``lander-32``, with safe actions), the four
+algorithms train with the first k agents faulty, k / 8 in `fractions`, for every kind of
+`dcbrl.comms.faults` and ``sleeper`` (inverted from episode `SLEEPER_START`), each
 under each of the `defences` (``sender_trust`` "none", "beta", "beta-bound", and DCBRL's
 "beta-agree": on cases for DCBRL, on Q-entries for the baselines,
 `dcbrl.learners.tabular.judge_entries`); plus each algorithm
@@ -65,6 +67,12 @@ DEFENCES = ("none", "beta", "beta-bound", "beta-agree")
 CASE_ONLY = ("beta-agree",)
 #: The paper's 5 x 5 map, phase 1, with 8 agents on the top rows and one shared target [ours].
 STARTS = ((0, 0), (0, 4), (0, 1), (0, 3), (0, 2), (1, 0), (1, 4), (1, 2))
+#: The maps the study runs on: its own paper-8, or a preset of 8 agents (safe actions on).
+MAPS = ("paper-8", "mars-crater", "lander-32")
+#: A sleeper: honest for its first SLEEPER_START episodes, then inverted [ours, the issue's 300].
+SLEEPER, SLEEPER_START = "sleeper", 300
+#: The kinds of the study: `dcbrl.comms.faults`' and the sleeper.
+STUDY_KINDS = (*KINDS[1:], SLEEPER)
 
 
 def paper_8_data(episodes: int) -> dict[str, Any]:
@@ -91,6 +99,10 @@ class FaultsStudy:
     episodes: int = 1000
     fractions: tuple[float, ...] = (0.0, 1 / 8, 1 / 4, 1 / 2)
     kinds: tuple[str, ...] = KINDS[1:]
+    #: the study's map (`MAPS`); its learners' `safety` (default: "none" on paper-8, "sensed"
+    #: on the presets, where crashing is the rule without it, docs/planetary.md)
+    map: str = "paper-8"
+    safety: str | None = None
     algorithms: tuple[str, ...] = ALGORITHMS
     sender_trust_min: float = 0.3
     defences: tuple[str, ...] = DEFENCES
@@ -106,8 +118,12 @@ class FaultsStudy:
             if not 0 <= f <= 1 or abs(f * len(STARTS) - round(f * len(STARTS))) > 1e-9:
                 raise ConfigError(f"faulty fraction {f}: must be k / {len(STARTS)}, k = 0..8")
         for k in self.kinds:
-            if k not in KINDS[1:]:
-                raise ConfigError(f"unknown fault kind {k!r} (known: {', '.join(KINDS[1:])})")
+            if k not in STUDY_KINDS:
+                raise ConfigError(f"unknown fault kind {k!r} (known: {', '.join(STUDY_KINDS)})")
+        if self.map not in MAPS:
+            raise ConfigError(f"unknown map {self.map!r} (known: {', '.join(MAPS)})")
+        if self.safety not in (None, "none", "sensed", "learned"):
+            raise ConfigError(f"safety {self.safety!r}: must be none, sensed or learned")
         for a in self.algorithms:
             if a not in ALGORITHMS:
                 raise ConfigError(f"unknown algorithm {a!r} (known: {', '.join(ALGORITHMS)})")
@@ -125,6 +141,10 @@ class FaultsStudy:
         if not 0 <= self.sender_trust_min <= 1:
             raise ConfigError(f"sender_trust_min {self.sender_trust_min} must be in [0, 1]")
 
+
+    @property
+    def learner_safety(self) -> str:
+        return self.safety or ("none" if self.map == "paper-8" else "sensed")
 
     @classmethod
     def quick(cls, out: Path) -> FaultsStudy:
@@ -150,6 +170,8 @@ class _Experiment:
 def _params(study: FaultsStudy, algorithm: str, defence: str, sharing: bool) -> dict[str, Any]:
     """The learner parameters of a cell: the defence, DCBRL's outcome, sharing off if not."""
     values: dict[str, Any] = {"sender_trust": defence, "sender_trust_min": study.sender_trust_min}
+    if study.learner_safety != "none":
+        values["safety"] = study.learner_safety
     if algorithm == "dcbrl":
         values["outcome"] = study.outcome
     if not sharing:
@@ -159,6 +181,18 @@ def _params(study: FaultsStudy, algorithm: str, defence: str, sharing: bool) -> 
 
 def _scenario_path(study: FaultsStudy) -> Path:
     return (study.out / "paper-8.toml").resolve()
+
+
+def _scenario(study: FaultsStudy) -> str:
+    """The experiments' scenario: the study's paper-8 file, or the preset's name."""
+    return str(_scenario_path(study)) if study.map == "paper-8" else study.map
+
+
+def _fault(liars: Sequence[int], kind: str) -> dict[str, Any]:
+    """The ``[[faults]]`` table of k liars of a kind (a sleeper: inverted from SLEEPER_START)."""
+    if kind == SLEEPER:
+        return {"agents": list(liars), "kind": "inverted", "start": SLEEPER_START}
+    return {"agents": list(liars), "kind": kind, "start": 0}
 
 
 def experiments(study: FaultsStudy) -> list[_Experiment]:
@@ -178,11 +212,11 @@ def experiments(study: FaultsStudy) -> list[_Experiment]:
                       if a == "dcbrl" or defence not in CASE_ONLY}
         folder = study.out / name
         config = parse_config({
-            "name": f"study-faults {name}", "scenario": str(_scenario_path(study)),
+            "name": f"study-faults {name}", "scenario": _scenario(study),
             "seeds": study.seeds, "episodes": study.episodes, "out": str(folder),
             "save_teams": 0, "eval_episodes": 0, "chunk": study.seeds,
             "algorithms": algorithms,
-            "faults": [{"agents": list(liars), "kind": kind, "start": 0}] if liars else [],
+            "faults": [_fault(liars, kind)] if liars else [],
         }, f"study faults ({name})")
         plans.append(_Experiment(folder, defence, fraction, kind if liars else "none", sharing,
                                  liars, config))
@@ -195,7 +229,8 @@ def run(study: FaultsStudy, execution: Execution | None = None) -> StudyOutcome:
     _check_out(study.out)
     todo = experiments(study)
     check_params((e.folder.name, e.config) for e in todo)
-    write_if_changed(_scenario_path(study), scenario_toml(paper_8_data(study.episodes)))
+    if study.map == "paper-8":
+        write_if_changed(_scenario_path(study), scenario_toml(paper_8_data(study.episodes)))
     outcome = StudyOutcome()
     for e in todo:
         outcome.experiments.append(run_experiment(e.config, e.folder,
@@ -233,7 +268,7 @@ def read_senders(store: Path, run_ids: Sequence[str]) -> dict[str, dict[str, NDA
 
 
 def trust_metrics(at: NDArray[np.int64], cases: NDArray[np.int64] | None,
-                  liars: Sequence[int], threshold: int = 100) -> dict[str, Any]:
+                  liars: Sequence[int], threshold: int = 100, start: int = 0) -> dict[str, Any]:
     """SPEC 6.4's metrics from the runs' final reputations, over the honest receivers.
 
     `at` [B, receiver, sender]: the first episode each receiver held each sender distrusted (-1
@@ -241,15 +276,18 @@ def trust_metrics(at: NDArray[np.int64], cases: NDArray[np.int64] | None,
     own on the diagonal), None for the baselines (no case base). Per (honest receiver, liar)
     pair: ever distrusted, within `threshold` episodes, the median and last episode it happened.
     Per (liar, seed): the episode by which every honest receiver distrusted it
-    (`liars_distrusted_by_all*`). Honest senders: the share of (receiver, sender) pairs ever
-    distrusted, and of senders distrusted by anyone. The share of the honest agents' case bases
-    that came from liars, and from any teammate.
+    (`liars_distrusted_by_all*`). `start`: the first lying episode (a sleeper's turn): "within"
+    counts a distrust from then to `threshold` episodes after, episodes count from it, and a
+    distrust before it (of a sender still honest) is not a catch. Honest senders: the share of
+    (receiver, sender) pairs ever distrusted, and of senders distrusted by anyone. The share of
+    the honest agents' case bases that came from liars, and from any teammate.
     """
     n = at.shape[1]
     honest = [a for a in range(n) if a not in liars]
     out: dict[str, Any] = {}
     if liars:
         block = at[:, honest][:, :, list(liars)]  # [B, honest receivers, liars]
+        block = np.where(block >= start, block - start, -1)  # from the first lie on
         pairs = block.ravel()
         caught = pairs[pairs >= 0]
         out["liar_pairs_distrusted"] = float(np.mean(pairs >= 0))
@@ -297,6 +335,7 @@ def rows(study: FaultsStudy) -> list[dict[str, Any]]:
                 at = np.stack([senders[info.run_id]["distrusted_at"] for info in runs])
                 cases = np.stack([senders[info.run_id]["cases"] for info in runs])
                 row: dict[str, Any] = {
+                    "map": study.map, "safety": study.learner_safety,
                     "algorithm": algorithm, "faulty_fraction": e.fraction, "kind": e.kind,
                     "defence": e.defence, "sharing": e.sharing, "faulty_agents": list(e.liars),
                     "outcome": study.outcome if algorithm == "dcbrl" else None,
@@ -305,7 +344,8 @@ def rows(study: FaultsStudy) -> list[dict[str, Any]]:
                     "episodes": study.episodes,
                     "messages_per_agent_episode": r.messages_per_agent_episode,
                 }
-                row |= trust_metrics(at, cases if algorithm == "dcbrl" else None, e.liars)
+                row |= trust_metrics(at, cases if algorithm == "dcbrl" else None, e.liars,
+                                     start=SLEEPER_START if e.kind == SLEEPER else 0)
                 out.append(row)
     _add_losses(out)
     return out
@@ -351,9 +391,13 @@ def _pct(x: float | None) -> str:
 def markdown(study: FaultsStudy, rows: Sequence[dict[str, Any]]) -> str:
     """study.md: the settings, the honest-sharing check, and one table of every cell."""
     lines = ["# Study: faulty and lying teammates (SPEC 6.4)", "",
-             f"Map `paper-8` (5 x 5, the paper's phase-1 wall, 8 agents, one target), "
+             ("Map `paper-8` (5 x 5, the paper's phase-1 wall, 8 agents, one target), "
+              if study.map == "paper-8" else f"Map `{study.map}` (the preset, 8 agents), ")
+             + f"safety `{study.learner_safety}`, "
              f"{study.episodes} episodes, {study.seeds} seeds; the first k of 8 agents faulty "
-             f"from episode 0; `sender_trust_min` = {study.sender_trust_min}; DCBRL's `outcome` = "
+             f"from episode 0 (a sleeper from episode {SLEEPER_START}, then inverted; its "
+             f"catches counted from then); `sender_trust_min` = {study.sender_trust_min}; "
+             f"DCBRL's `outcome` = "
              f"{study.outcome}. Success: mean over "
              "seeds of the run's success rate over all episodes (95 % bootstrap interval). "
              "Loss: points below the algorithm's honest sharing team.", "",
