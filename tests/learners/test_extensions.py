@@ -186,6 +186,30 @@ def test_a_learned_hazard_is_masked_shared_as_a_counted_message_and_forgotten() 
     assert 1 in chosen(200)
 
 
+@pytest.mark.parametrize("algorithm", ["ma-ql", "dcbrl"])
+def test_a_distrusted_senders_hazards_are_not_taken_in(algorithm: str) -> None:
+    """With a defence (SPEC 6.4) a hazard is judged as the sender's cases and Q-entries are:
+    agent 1 distrusts agent 0 (ten refuted deliveries, no agreement), so agent 0's hazard at
+    (o=3, a=1) is not masked by agent 1; without a defence it is."""
+    masked = []
+    for defence in ("none", "beta-bound"):
+        p = make_params(algorithm, {"safety": "learned", "sender_trust": defence,
+                                    "epsilon": 1.0})
+        team = make_learner(algorithm, p, 2, 5, 4, world_generators([3], "learner"))
+        team.team.trust.down[0, 1, 0] = 10.0  # receiver 1 holds sender 0 a liar
+        both = np.ones((1, 2), bool)
+        obs, actions = np.array([[3, 0]]), np.array([[1, 2]])
+        team.learn(obs, actions, np.array([[-100.0, -1.0]]), obs, both, both,
+                   np.array([[True, False]]))
+        link = Channel(HAZARD, 2, ChannelConfig(), world_generators([3], "channel"))
+        new = team.hazards()
+        link.send(new.mask, new.payload)
+        team.receive_hazards(link.deliver())
+        at3 = np.array([[3, 3]])
+        masked.append(all(team.act(at3, both)[0][1] != 1 for _ in range(200)))
+    assert masked == [True, False]
+
+
 def test_learned_hazards_are_counted_in_the_records() -> None:
     """Without Q sharing every message is a hazard: messages = new hazards <= hits, 5 bytes each."""
     res = train(load_scenario("paper"), "ma-ql",
