@@ -171,15 +171,6 @@ def test_the_console_script_returns_mains_exit_status(tmp_path: Path) -> None:
     assert "Traceback" not in done.stderr
 
 
-def _stored_run(tmp_path: Path) -> Path:
-    exp = tmp_path / "e.toml"
-    exp.write_text("seeds = 2\nepisodes = 30\nsave_teams = 0\n[algorithms.ma-ql]\n"
-                   "[algorithms.dcbrl]\n")
-    out = tmp_path / "out"
-    assert main(["run", str(exp), "--out", str(out), "--workers", "1", "--no-progress"]) == 0
-    return out
-
-
 class _InterruptedWhileFreed:
     """An object whose finalizer receives Ctrl-C (as a progress bar's may when the runs end)."""
 
@@ -219,10 +210,11 @@ def test_ctrl_c_anywhere_ends_the_command_as_interrupted(
 
 
 def test_export_and_compare_from_the_command_line(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+        tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        stored_run: Callable[[Path], Path]) -> None:
     """`dcbrl export` and `dcbrl compare` write their files and print their paths; a folder
     without a store or a file of the user's in the way exits 2, nothing written."""
-    out = _stored_run(tmp_path)
+    out = stored_run(tmp_path)
     capsys.readouterr()
     assert main(["export", str(out), "--format", "csv"]) == 0
     printed = capsys.readouterr().out.split()

@@ -3,11 +3,10 @@ forked helper process, the same bytes as here; here if the helper fails or canno
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-
-from dcbrl.cli import main
 
 
 def _run_python(code: str) -> list[str]:
@@ -20,15 +19,6 @@ def _run_python(code: str) -> list[str]:
     return done.stdout.split("\n")
 
 
-def _stored_run(tmp_path: Path) -> Path:
-    exp = tmp_path / "e.toml"
-    exp.write_text("seeds = 2\nepisodes = 30\nsave_teams = 0\n[algorithms.ma-ql]\n"
-                   "[algorithms.dcbrl]\n")
-    out = tmp_path / "out"
-    assert main(["run", str(exp), "--out", str(out), "--workers", "1", "--no-progress"]) == 0
-    return out
-
-
 HELPER = ("import sys; from pathlib import Path; "
           "from dcbrl.experiments.report_helper import ReportHelper; "
           "h = ReportHelper.start(); assert h is not None; ")
@@ -37,7 +27,8 @@ HELPER = ("import sys; from pathlib import Path; "
 @pytest.mark.parametrize(("helper_dies", "prepare"), [(False, None), (False, 2), (False, 5),
                                                     (True, 2)])
 def test_the_report_helper_writes_what_this_process_would(
-        tmp_path: Path, helper_dies: bool, prepare: int | None) -> None:
+        tmp_path: Path, helper_dies: bool, prepare: int | None,
+        stored_run: Callable[[Path], Path]) -> None:
     """`ReportHelper` builds the report in its own process (this one never imports matplotlib)
     with the same bytes as `build_report` here, told the number of groups ahead (`prepare`:
     Figure 2's frame made early) or not, or told a wrong one; if it dies, this process builds
@@ -46,7 +37,7 @@ def test_the_report_helper_writes_what_this_process_would(
 
     from dcbrl.experiments.runner import build_report
 
-    out = _stored_run(tmp_path)
+    out = stored_run(tmp_path)
     here = tmp_path / "here"
     shutil.copytree(out, here)
     build_report(here)
@@ -88,10 +79,11 @@ def test_no_report_helper_beside_other_threads() -> None:
 
 @pytest.mark.parametrize(("prepare", "frames"), [(2, ["2"]), (5, ["5", "2"]), (None, ["2"])])
 def test_the_report_helper_draws_into_the_frame_it_was_told_to_make(
-        tmp_path: Path, prepare: int | None, frames: list[str]) -> None:
+        tmp_path: Path, prepare: int | None, frames: list[str],
+        stored_run: Callable[[Path], Path]) -> None:
     """Told the right number of groups, the helper makes Figure 2's frame once and draws into
     it (no second frame); told a wrong one, it makes another for the report's count."""
-    out = _stored_run(tmp_path)  # two groups
+    out = stored_run(tmp_path)  # two groups
     log = tmp_path / "frames.log"
     patch = ("import dcbrl.experiments.plots as P; made = P.figure2_frame\n"
              "def logged(n, **options):\n"

@@ -155,13 +155,9 @@ def test_hits_are_counted_and_only_failed_episodes_have_them() -> None:
     assert safe.hits.sum() == 0 and safe.interventions.sum() > 0
 
 
-def test_a_learned_hazard_is_masked_shared_as_a_counted_message_and_forgotten() -> None:
-    """Agent 0 hits at (o=3, a=1): from then on neither agent 0 nor, after the HAZARD message,
-    agent 1 chooses action 1 at o = 3 (epsilon 1: uniform among allowed); hazard_ttl = 4
-    episodes later the pair is allowed again."""
-    p = make_params("ma-ql", {"safety": "learned", "hazard_ttl": 4, "epsilon": 1.0,
-                              "share": False})
-    team = make_learner("ma-ql", p, 2, 5, 4, world_generators([3], "learner"))
+def _hit_and_share(team: Any) -> Channel:
+    """Agent 0 hits at (o=3, a=1) (agent 1 moves at o=0); its new hazard goes over a HAZARD
+    link to the team, which takes it in. Returns the link (its counts)."""
     both = np.ones((1, 2), bool)
     obs, actions = np.array([[3, 0]]), np.array([[1, 2]])
     team.learn(obs, actions, np.array([[-100.0, -1.0]]), obs, both, both,
@@ -171,7 +167,19 @@ def test_a_learned_hazard_is_masked_shared_as_a_counted_message_and_forgotten() 
     assert new.mask.tolist() == [[True, False]]
     link.send(new.mask, new.payload)
     team.receive_hazards(link.deliver())
+    return link
+
+
+def test_a_learned_hazard_is_masked_shared_as_a_counted_message_and_forgotten() -> None:
+    """Agent 0 hits at (o=3, a=1): from then on neither agent 0 nor, after the HAZARD message,
+    agent 1 chooses action 1 at o = 3 (epsilon 1: uniform among allowed); hazard_ttl = 4
+    episodes later the pair is allowed again."""
+    p = make_params("ma-ql", {"safety": "learned", "hazard_ttl": 4, "epsilon": 1.0,
+                              "share": False})
+    team = make_learner("ma-ql", p, 2, 5, 4, world_generators([3], "learner"))
+    link = _hit_and_share(team)
     assert link.messages.tolist() == [1] and link.bytes.tolist() == [HAZARD.size_bytes]
+    both = np.ones((1, 2), bool)
     at3 = np.array([[3, 3]])
 
     def chosen(steps: int) -> set[int]:
@@ -197,15 +205,8 @@ def test_a_distrusted_senders_hazards_are_not_taken_in(algorithm: str) -> None:
                                     "epsilon": 1.0})
         team = make_learner(algorithm, p, 2, 5, 4, world_generators([3], "learner"))
         team.team.trust.down[0, 1, 0] = 10.0  # receiver 1 holds sender 0 a liar
-        both = np.ones((1, 2), bool)
-        obs, actions = np.array([[3, 0]]), np.array([[1, 2]])
-        team.learn(obs, actions, np.array([[-100.0, -1.0]]), obs, both, both,
-                   np.array([[True, False]]))
-        link = Channel(HAZARD, 2, ChannelConfig(), world_generators([3], "channel"))
-        new = team.hazards()
-        link.send(new.mask, new.payload)
-        team.receive_hazards(link.deliver())
-        at3 = np.array([[3, 3]])
+        _hit_and_share(team)
+        both, at3 = np.ones((1, 2), bool), np.array([[3, 3]])
         masked.append(all(team.act(at3, both)[0][1] != 1 for _ in range(200)))
     assert masked == [True, False]
 
