@@ -208,7 +208,7 @@ def cmd_study_faults(args: argparse.Namespace) -> int:
     from dcbrl.experiments.studies import faults
 
     given = _given(args, ["seeds", "episodes", "fractions", "kinds", "defences", "outcome",
-                           "map", "safety"])
+                           "map", "safety", "merge_shared"])
     if args.quick:  # the quick preset, then what was given
         base = faults.FaultsStudy.quick(given.get("out", faults.FaultsStudy.out))
         study = dataclasses.replace(base, **given)
@@ -535,8 +535,13 @@ def _add_studies(sub: Any) -> None:
     q.add_argument("--kinds", type=lambda t: [k.strip() for k in t.split(",")],
                    help="comma-separated fault kinds (default silent,random-cases,inverted,"
                    "inflated; also sleeper: inverted from episode 300)")
-    q.add_argument("--map", choices=("paper-8", "mars-crater", "lander-32"),
-                   help="the 8-agent map (default paper-8; the presets run with safe actions)")
+    q.add_argument("--map", choices=("paper-8", "ridge-8", "mars-crater", "lander-32"),
+                   help="the 8-agent map (default paper-8; ridge-8 is made for the study; the "
+                   "presets run with safe actions, DCBRL with outcome own and merge_shared "
+                   "always)")
+    q.add_argument("--merge-shared", dest="merge_shared", choices=("on-success", "always"),
+                   help="DCBRL's merge of shared cases (default on-success on paper-8, always "
+                   "on the presets)")
     q.add_argument("--safety", choices=("none", "sensed", "learned"),
                    help="every learner's safety, SPEC 6.3 (default none on paper-8, sensed on "
                    "the presets)")
@@ -544,7 +549,8 @@ def _add_studies(sub: Any) -> None:
                    help="comma-separated sender_trust defences (default none,beta,beta-bound,"
                    "beta-agree; beta-agree is DCBRL's only)")
     q.add_argument("--outcome", choices=("team", "own"),
-                   help="whose outcome DCBRL learns from, SPEC 6.6 (default team)")
+                   help="whose outcome DCBRL learns from, SPEC 6.6 (default team on paper-8, "
+                   "own on the presets)")
     q.add_argument("--quick", action="store_true",
                    help="a small study: 2 seeds x 60 episodes, faulty fractions 0 and 0.25, "
                    "inverted, DCBRL and MA-QL (the options given still apply)")

@@ -183,7 +183,11 @@ def test_the_study_runs_on_a_preset_with_safe_actions_and_sleepers(tmp_path: Pat
         ([0, 1, 2], "inverted", SLEEPER_START)]
     assert [f.start for f in cells["3of8-inflated"].config.faults] == [0]
     assert all(v["safety"] == "sensed" for v in sleeper.algorithms.values())
-    assert FaultsStudy(map="paper-8").learner_safety == "none"
+    assert sleeper.algorithms["dcbrl"]["outcome"] == "own"  # the extensions where sharing pays
+    assert sleeper.algorithms["dcbrl"]["merge_shared"] == "always"
+    paper = FaultsStudy(map="paper-8")  # the paper's rules on the study's own map
+    assert (paper.learner_safety, paper.dcbrl_outcome, paper.dcbrl_merge) == (
+        "none", "team", "on-success")
     with pytest.raises(ConfigError, match="unknown map 'moon'"):
         FaultsStudy(map="moon")
     with pytest.raises(ConfigError, match="unknown fault kind 'nap'"):

@@ -67,8 +67,9 @@ DEFENCES = ("none", "beta", "beta-bound", "beta-agree")
 CASE_ONLY = ("beta-agree",)
 #: The paper's 5 x 5 map, phase 1, with 8 agents on the top rows and one shared target [ours].
 STARTS = ((0, 0), (0, 4), (0, 1), (0, 3), (0, 2), (1, 0), (1, 4), (1, 2))
-#: The maps the study runs on: its own paper-8, or a preset of 8 agents (safe actions on).
-MAPS = ("paper-8", "mars-crater", "lander-32")
+#: The maps the study runs on: its own paper-8, or a preset of 8 agents (safe actions on);
+#: ridge-8 is the preset made for it, where sharing pays (docs/faults.md).
+MAPS = ("paper-8", "ridge-8", "mars-crater", "lander-32")
 #: A sleeper: honest for its first SLEEPER_START episodes, then inverted [ours, the issue's 300].
 SLEEPER, SLEEPER_START = "sleeper", 300
 #: The kinds of the study: `dcbrl.comms.faults`' and the sleeper.
@@ -106,7 +107,10 @@ class FaultsStudy:
     algorithms: tuple[str, ...] = ALGORITHMS
     sender_trust_min: float = 0.3
     defences: tuple[str, ...] = DEFENCES
-    outcome: str = "team"
+    #: DCBRL's `outcome` and `merge_shared` (default: the paper's "team" and "on-success" on
+    #: paper-8; on the presets "own" and "always", under which its sharing pays there)
+    outcome: str | None = None
+    merge_shared: str | None = None
     out: Path = Path("results/study-faults")
 
     def __post_init__(self) -> None:
@@ -136,8 +140,10 @@ class FaultsStudy:
         if 0 not in self.fractions:
             raise ConfigError("fractions must include 0: every loss is measured against the "
                               "honest team (no faulty agent)")
-        if self.outcome not in ("team", "own"):
+        if self.outcome not in (None, "team", "own"):
             raise ConfigError(f"outcome {self.outcome!r}: must be team or own")
+        if self.merge_shared not in (None, "on-success", "always"):
+            raise ConfigError(f"merge_shared {self.merge_shared!r}: must be on-success or always")
         if not 0 <= self.sender_trust_min <= 1:
             raise ConfigError(f"sender_trust_min {self.sender_trust_min} must be in [0, 1]")
 
@@ -145,6 +151,14 @@ class FaultsStudy:
     @property
     def learner_safety(self) -> str:
         return self.safety or ("none" if self.map == "paper-8" else "sensed")
+
+    @property
+    def dcbrl_outcome(self) -> str:
+        return self.outcome or ("team" if self.map == "paper-8" else "own")
+
+    @property
+    def dcbrl_merge(self) -> str:
+        return self.merge_shared or ("on-success" if self.map == "paper-8" else "always")
 
     @classmethod
     def quick(cls, out: Path) -> FaultsStudy:
@@ -173,7 +187,8 @@ def _params(study: FaultsStudy, algorithm: str, defence: str, sharing: bool) -> 
     if study.learner_safety != "none":
         values["safety"] = study.learner_safety
     if algorithm == "dcbrl":
-        values["outcome"] = study.outcome
+        values["outcome"] = study.dcbrl_outcome
+        values["merge_shared"] = study.dcbrl_merge
     if not sharing:
         values["share_cases" if algorithm == "dcbrl" else "share"] = False
     return values
@@ -338,7 +353,8 @@ def rows(study: FaultsStudy) -> list[dict[str, Any]]:
                     "map": study.map, "safety": study.learner_safety,
                     "algorithm": algorithm, "faulty_fraction": e.fraction, "kind": e.kind,
                     "defence": e.defence, "sharing": e.sharing, "faulty_agents": list(e.liars),
-                    "outcome": study.outcome if algorithm == "dcbrl" else None,
+                    "outcome": study.dcbrl_outcome if algorithm == "dcbrl" else None,
+                    "merge_shared": study.dcbrl_merge if algorithm == "dcbrl" else None,
                     "success": r.success, "success_ci": list(r.success_ci),
                     "greedy_success": r.greedy_success, "seeds": r.seeds,
                     "episodes": study.episodes,
@@ -397,8 +413,8 @@ def markdown(study: FaultsStudy, rows: Sequence[dict[str, Any]]) -> str:
              f"{study.episodes} episodes, {study.seeds} seeds; the first k of 8 agents faulty "
              f"from episode 0 (a sleeper from episode {SLEEPER_START}, then inverted; its "
              f"catches counted from then); `sender_trust_min` = {study.sender_trust_min}; "
-             f"DCBRL's `outcome` = "
-             f"{study.outcome}. Success: mean over "
+             f"DCBRL's `outcome` = {study.dcbrl_outcome}, `merge_shared` = "
+             f"{study.dcbrl_merge}. Success: mean over "
              "seeds of the run's success rate over all episodes (95 % bootstrap interval). "
              "Loss: points below the algorithm's honest sharing team.", "",
              "## Does honest sharing help here?", ""]
