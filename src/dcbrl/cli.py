@@ -208,7 +208,7 @@ def cmd_study_faults(args: argparse.Namespace) -> int:
     from dcbrl.experiments.studies import faults
 
     given = _given(args, ["seeds", "episodes", "fractions", "kinds", "defences", "outcome",
-                           "map", "safety", "merge_shared"])
+                           "map", "safety", "merge_shared", "forget"])
     if args.quick:  # the quick preset, then what was given
         base = faults.FaultsStudy.quick(given.get("out", faults.FaultsStudy.out))
         study = dataclasses.replace(base, **given)
@@ -539,6 +539,8 @@ def _add_studies(sub: Any) -> None:
                    help="the 8-agent map (default paper-8; ridge-8 is made for the study; the "
                    "presets run with safe actions, DCBRL with outcome own and merge_shared "
                    "always)")
+    q.add_argument("--forget", type=float, help="the reputation's forgetting factor per "
+                   "episode, sender_trust_forget (default 1: never forget)")
     q.add_argument("--merge-shared", dest="merge_shared", choices=("on-success", "always"),
                    help="DCBRL's merge of shared cases (default on-success on paper-8, always "
                    "on the presets)")

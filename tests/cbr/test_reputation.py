@@ -14,8 +14,10 @@ from dcbrl.cbr.reputation import (
     below_probability,
     distrusted,
     empty_trust,
+    forget_trust,
     gate_world,
     judge_cases,
+    median_reputation,
     reputation,
 )
 from dcbrl.cbr.share import collect_world
@@ -214,3 +216,31 @@ def test_beta_agree_judges_each_received_case_by_the_receivers_own_q() -> None:
     judge_cases(t, BOUND, q, received, payload)  # the other rules take no such evidence
     assert t.up.sum() + t.down.sum() == 4.0
     assert received[0, 1] and received[2, 1]  # judging drops nothing; gate_world does
+
+
+def test_beta_median_judges_a_sender_against_the_receivers_other_senders() -> None:
+    """8 agents; receiver 0's reputations of senders 1..7: three liars at 0.2 (lots of
+    evidence), four honest at 0.9. The median (0.9) times 0.75 = 0.675 is the threshold: the
+    liars are distrusted, the honest are not; a fixed 0.3 would distrust the liars too, but an
+    honest majority all at 0.25 stays trusted under the median rule while 0.3 distrusts it."""
+    _, t = _world(n=8)
+    median = BOUND._replace(relative=True, ratio=0.75)
+    for s, (up, down) in zip(range(1, 8), [(19, 79)] * 3 + [(89, 9)] * 4, strict=True):
+        t.up[0, s], t.down[0, s] = float(up), float(down)
+    assert median_reputation(t, 0) == pytest.approx(90 / 100)
+    assert [distrusted(t, median, 0, s) for s in range(1, 8)] == [True] * 3 + [False] * 4
+    for s in range(4, 8):  # the honest senders, early: all at 0.25
+        t.up[0, s], t.down[0, s] = 24.0, 74.0
+    assert median_reputation(t, 0) == pytest.approx(25 / 100)
+    assert not any(distrusted(t, median, 0, s) for s in range(4, 8))
+    assert all(distrusted(t, BOUND, 0, s) for s in range(4, 8))
+
+
+def test_forgetting_fades_every_count() -> None:
+    """forget = 0.5: every count halves after an episode; forget = 1 changes nothing."""
+    _, t = _world()
+    t.up[0, 1], t.down[1, 0] = 8.0, 6.0
+    forget_trust(t, BOUND)
+    assert (t.up[0, 1], t.down[1, 0]) == (8.0, 6.0)
+    forget_trust(t, BOUND._replace(forget=0.5))
+    assert (t.up[0, 1], t.down[1, 0]) == (4.0, 3.0)

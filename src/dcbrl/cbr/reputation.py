@@ -28,6 +28,16 @@ Two rules decide "below the threshold" (`distrusted`):
   nothing where the receiver has no clear preference (no experience of o, or Q still small). A
   receiver does not need to adopt a case to judge it, so a distrusted honest sender keeps being
   heard and can be trusted again.
+- ``beta-median`` [ours, after the median rules of Byzantine-robust federated learning (Yin et
+  al. 2018; FedPG-BR, Fan et al. 2021), which hold while fewer than half the senders lie]: the
+  evidence of "beta-agree" (DCBRL) or of the Q-entries (baselines), and the bound rule, but
+  against a threshold of the receiver's own: `TrustGate.ratio` times the median reputation of
+  all its senders. A liar is judged against what the receiver's honest majority earns, not
+  against a fixed 0.3 that an honest sender may fall below early or a liar may stay above.
+
+`TrustGate.forget` is the beta reputation's forgetting factor [lit: Josang and Ismail 2002]:
+after each episode every count is multiplied by it, so old evidence fades (a sleeper's honest
+past stops shielding its lies); the bound rule then reads the counts rounded down.
 """
 
 from __future__ import annotations
@@ -65,6 +75,12 @@ class TrustGate(NamedTuple):
     #: "beta-agree": each received case is also evidence, by its action's agreement with the
     #: receiver's own Q (`judge_cases`) [ours]
     agree: bool = False
+    #: "beta-median": the threshold is `ratio` times the median reputation of the receiver's
+    #: senders, not `trust_min` [ours]
+    relative: bool = False
+    ratio: float = 0.75
+    #: the forgetting factor of the counts, per episode (1: none) [lit: Josang and Ismail 2002]
+    forget: float = 1.0
 
 
 class SenderTrust(NamedTuple):
@@ -125,8 +141,26 @@ def below_probability(up: float, down: float, x: float) -> float:
 
 
 @jit_inline
+def median_reputation(trust: SenderTrust, r: int) -> float:
+    """The median of receiver r's reputations of its senders (every agent but r; the mean of
+    the two middle ones for an even count), 0.5 alone: `distrusted`'s relative threshold."""
+    n = trust.up.shape[1]
+    values = np.empty(max(n - 1, 1))
+    k = 0
+    for s in range(n):
+        if s != r:
+            values[k] = reputation(trust, r, s)
+            k += 1
+    if k == 0:
+        return 0.5
+    v = np.sort(values[:k])
+    return float(v[k // 2]) if k % 2 else float(0.5 * (v[k // 2 - 1] + v[k // 2]))
+
+
+@jit_inline
 def distrusted(trust: SenderTrust, gate: TrustGate, r: int, s: int) -> bool:
-    """Whether receiver r holds sender s below gate.trust_min, by the gate's rule (module doc).
+    """Whether receiver r holds sender s below its threshold, by the gate's rule (module doc):
+    gate.trust_min, or ("beta-median") gate.ratio times r's median reputation of its senders.
 
     "beta-bound" sums the posterior only where it must: a mean at or above the threshold never
     reaches CONFIDENCE (for a Beta with both parameters >= 1, P(rate < mean) < 0.7, tested); a
@@ -135,15 +169,16 @@ def distrusted(trust: SenderTrust, gate: TrustGate, r: int, s: int) -> bool:
     large evidence counts of the baselines' Q-entries without the sum.
     """
     mean = reputation(trust, r, s)
-    if mean >= gate.trust_min:
+    threshold = gate.ratio * median_reputation(trust, r) if gate.relative else gate.trust_min
+    if mean >= threshold:
         return False
     if not gate.bound:
         return True
     a, b = trust.up[r, s] + 1.0, trust.down[r, s] + 1.0
     var = a * b / ((a + b) * (a + b) * (a + b + 1.0))
-    if (gate.trust_min - mean) ** 2 >= var * CONFIDENCE / (1.0 - CONFIDENCE):
+    if (threshold - mean) ** 2 >= var * CONFIDENCE / (1.0 - CONFIDENCE):
         return True
-    return below_probability(trust.up[r, s], trust.down[r, s], gate.trust_min) >= CONFIDENCE
+    return below_probability(trust.up[r, s], trust.down[r, s], threshold) >= CONFIDENCE
 
 
 @jit_inline
@@ -230,6 +265,18 @@ def merge_received(trust: SenderTrust | None, gate: TrustGate | None, cb: CaseBa
     if better(cb.present[o], cb.er[o], er):
         trust.origin[n, o] = s
     return adopt_case(cb, o, action, er, tv)
+
+
+@jit_inline
+def forget_trust(trust: SenderTrust, gate: TrustGate) -> None:
+    """After an episode: every count times gate.forget (old evidence fades) [lit: Josang and
+    Ismail 2002]; nothing at 1, the default."""
+    if gate.forget >= 1.0:
+        return
+    for r in range(trust.up.shape[0]):
+        for s in range(trust.up.shape[1]):
+            trust.up[r, s] *= gate.forget
+            trust.down[r, s] *= gate.forget
 
 
 @jit_inline

@@ -159,8 +159,10 @@ def learn_params(algorithm: Algorithm, p: LearnerParams, similar: bool = False) 
         out = out._replace(share=p.share, w_self=self_weight(p.alpha1, p.consensus),
                            alpha2=p.alpha2,
                            gate=TrustGate(p.sender_trust != "none", p.sender_trust_min,
-                                          p.sender_trust == "beta-bound", 0.0,
-                                          p.sender_trust_tolerance))
+                                          p.sender_trust in ("beta-bound", "beta-median"), 0.0,
+                                          p.sender_trust_tolerance, False,
+                                          p.sender_trust == "beta-median",
+                                          p.sender_trust_ratio, p.sender_trust_forget))
     if isinstance(p, HystereticParams):
         out = out._replace(beta=p.beta)
     if isinstance(p, LenientParams):
@@ -171,9 +173,12 @@ def learn_params(algorithm: Algorithm, p: LearnerParams, similar: bool = False) 
                            trust=TrustRules(p.trust_up, p.trust_down, p.trust_min, p.tv0,
                                             p.merge_shared == "always", p.outcome == "own"),
                            gate=TrustGate(p.sender_trust != "none", p.sender_trust_min,
-                                          p.sender_trust in ("beta-bound", "beta-agree"),
+                                          p.sender_trust in ("beta-bound", "beta-agree",
+                                                             "beta-median"),
                                           p.trust_min, p.sender_trust_tolerance,
-                                          p.sender_trust == "beta-agree"),
+                                          p.sender_trust in ("beta-agree", "beta-median"),
+                                          p.sender_trust == "beta-median",
+                                          p.sender_trust_ratio, p.sender_trust_forget),
                            similar=similar, theta=p.theta)
     return out
 

@@ -62,9 +62,11 @@ class QParams(LearnerParams):
         description="blend alpha1*Q_self + alpha2*Q_shared [ours], or the paper's printed "
         "(1-alpha1)*Q_self + alpha2*Q_shared",
     )
-    sender_trust: Literal["none", "beta", "beta-bound"] = Field(
+    sender_trust: Literal["none", "beta", "beta-bound", "beta-median"] = Field(
         "none", description="blend a shared entry only while its sender's beta reputation (r: "
-        "entries within sender_trust_tolerance of the own Q, s: others) passes [ours, SPEC 6.4]"
+        "entries within sender_trust_tolerance of the own Q, s: others) passes [ours, SPEC 6.4]; "
+        "beta-median: beta-bound against sender_trust_ratio times the median reputation of "
+        "the receiver's senders [ours]"
     )
     sender_trust_min: float = Field(
         0.3, ge=0, le=1, description="with beta: no entry blended from a sender below [ours]"
@@ -72,6 +74,14 @@ class QParams(LearnerParams):
     sender_trust_tolerance: float = Field(
         1.0, ge=0, le=MAX_PARAMETER, description="a shared Q this close to the own agrees "
         "[ours: one step's reward]"
+    )
+    sender_trust_ratio: float = Field(
+        0.75, gt=0, le=1, description="beta-median: distrust below this share of the median "
+        "reputation of the receiver's senders [ours]"
+    )
+    sender_trust_forget: float = Field(
+        1.0, gt=0, le=1, description="the beta reputation's forgetting factor: every count "
+        "times this after each episode, 1 = never forget [lit: Josang and Ismail 2002]"
     )
 
 
@@ -125,12 +135,13 @@ class DCBRLParams(LearnerParams):
         "team", description="REVISE, RETAIN and the merge use the team's success [paper], or "
         "the agent's own: at its target and no obstacle hit [ours, SPEC 6.6]"
     )
-    sender_trust: Literal["none", "beta", "beta-bound", "beta-agree"] = Field(
+    sender_trust: Literal["none", "beta", "beta-bound", "beta-agree", "beta-median"] = Field(
         "none", description="adopt received cases by the sender's beta reputation (r + 1) / "
         "(r + s + 2), tv0 = reputation [SPEC 6.4; lit: Josang and Ismail 2002]; beta-bound: "
         "distrust only when P(rate < sender_trust_min) >= 0.95 [ours; lit: TRAVOS]; "
         "beta-agree: beta-bound, and each received case is evidence by its action's agreement "
-        "with the own Q [ours]"
+        "with the own Q [ours]; beta-median: beta-agree against sender_trust_ratio times the "
+        "median reputation of the receiver's senders [ours]"
     )
     sender_trust_min: float = Field(
         0.3, ge=0, le=1, description="with beta: no case adopted from a sender below [SPEC 6.4]"
@@ -138,6 +149,14 @@ class DCBRLParams(LearnerParams):
     sender_trust_tolerance: float = Field(
         1.0, ge=0, le=MAX_PARAMETER, description="beta-agree: a case whose action's Q is this "
         "close to the own greedy Q agrees [ours: one step's reward]"
+    )
+    sender_trust_ratio: float = Field(
+        0.75, gt=0, le=1, description="beta-median: distrust below this share of the median "
+        "reputation of the receiver's senders [ours]"
+    )
+    sender_trust_forget: float = Field(
+        1.0, gt=0, le=1, description="the beta reputation's forgetting factor: every count "
+        "times this after each episode, 1 = never forget [lit: Josang and Ismail 2002]"
     )
     theta: float = Field(
         0.0, ge=0, le=MAX_PARAMETER, description="vector observations: RETRIEVE the most "

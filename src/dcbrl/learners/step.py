@@ -13,7 +13,7 @@ import numpy as np
 from dcbrl._jit import jit, jit_inline
 from dcbrl.arrays import F32, Bool, F, I
 from dcbrl.cbr.cycle import end_episode
-from dcbrl.cbr.reputation import gate_world, judge_cases
+from dcbrl.cbr.reputation import forget_trust, gate_world, judge_cases
 from dcbrl.cbr.share import collect_world
 from dcbrl.cbr.vectors import collect_vectors, end_vectors, learn_vectors
 from dcbrl.learners.base import (
@@ -166,15 +166,19 @@ def end_world(p: LearnParams, team: TeamState, success: bool, reached: Bool, fai
 
     reached [N]: who is at its own target; with outcome "own" (SPEC 6.6) agent n learns from
     reached[n] and no obstacle hit, else every agent from the team's success. Counts the
-    training episode (team.episodes) for epsilon_e and the hazards' age.
+    training episode (team.episodes) for epsilon_e and the hazards' age, and lets the sender
+    reputation's old evidence fade (`forget_trust`).
     """
     team.episodes[0] += 1
+    changed = 0
     if p.algorithm == Algorithm.DCBRL:
         outcome = np.empty(reached.shape[0], np.bool_)
         for n in range(reached.shape[0]):
             outcome[n] = (reached[n] and not failure) if p.trust.own_outcome else success
         if p.similar:
-            return end_vectors(team.vectors, outcome, returns, p.trust, p.theta, team.trust,
-                               p.gate)
-        return end_episode(team.cases, outcome, returns, p.trust, team.trust, p.gate)
-    return 0
+            changed = end_vectors(team.vectors, outcome, returns, p.trust, p.theta, team.trust,
+                                  p.gate)
+        else:
+            changed = end_episode(team.cases, outcome, returns, p.trust, team.trust, p.gate)
+    forget_trust(team.trust, p.gate)  # SPEC 6.4: old evidence fades (sender_trust_forget)
+    return changed

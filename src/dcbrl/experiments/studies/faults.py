@@ -62,7 +62,7 @@ from dcbrl.learners.params import LABELS
 #: The four algorithms, in the paper's order.
 ALGORITHMS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
 #: The defences (`sender_trust`): DCBRL's on cases, the baselines' on Q-entries (docs/faults.md).
-DEFENCES = ("none", "beta", "beta-bound", "beta-agree")
+DEFENCES = ("none", "beta", "beta-bound", "beta-agree", "beta-median")
 #: DCBRL's only: the baselines' Q-entry reputation already judges by agreement.
 CASE_ONLY = ("beta-agree",)
 #: The paper's 5 x 5 map, phase 1, with 8 agents on the top rows and one shared target [ours].
@@ -106,6 +106,8 @@ class FaultsStudy:
     safety: str | None = None
     algorithms: tuple[str, ...] = ALGORITHMS
     sender_trust_min: float = 0.3
+    #: the reputation's forgetting factor per episode (`sender_trust_forget`; 1: never)
+    forget: float = 1.0
     defences: tuple[str, ...] = DEFENCES
     #: DCBRL's `outcome` and `merge_shared` (default: the paper's "team" and "on-success" on
     #: paper-8; on the presets "own" and "always", under which its sharing pays there)
@@ -144,6 +146,8 @@ class FaultsStudy:
             raise ConfigError(f"outcome {self.outcome!r}: must be team or own")
         if self.merge_shared not in (None, "on-success", "always"):
             raise ConfigError(f"merge_shared {self.merge_shared!r}: must be on-success or always")
+        if not 0 < self.forget <= 1:
+            raise ConfigError(f"forget {self.forget} must be in (0, 1]")
         if not 0 <= self.sender_trust_min <= 1:
             raise ConfigError(f"sender_trust_min {self.sender_trust_min} must be in [0, 1]")
 
@@ -184,6 +188,8 @@ class _Experiment:
 def _params(study: FaultsStudy, algorithm: str, defence: str, sharing: bool) -> dict[str, Any]:
     """The learner parameters of a cell: the defence, DCBRL's outcome, sharing off if not."""
     values: dict[str, Any] = {"sender_trust": defence, "sender_trust_min": study.sender_trust_min}
+    if study.forget != 1.0:
+        values["sender_trust_forget"] = study.forget
     if study.learner_safety != "none":
         values["safety"] = study.learner_safety
     if algorithm == "dcbrl":
@@ -350,7 +356,7 @@ def rows(study: FaultsStudy) -> list[dict[str, Any]]:
                 at = np.stack([senders[info.run_id]["distrusted_at"] for info in runs])
                 cases = np.stack([senders[info.run_id]["cases"] for info in runs])
                 row: dict[str, Any] = {
-                    "map": study.map, "safety": study.learner_safety,
+                    "map": study.map, "safety": study.learner_safety, "forget": study.forget,
                     "algorithm": algorithm, "faulty_fraction": e.fraction, "kind": e.kind,
                     "defence": e.defence, "sharing": e.sharing, "faulty_agents": list(e.liars),
                     "outcome": study.dcbrl_outcome if algorithm == "dcbrl" else None,
