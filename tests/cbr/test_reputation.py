@@ -230,8 +230,8 @@ def test_beta_median_judges_a_sender_against_the_receivers_other_senders() -> No
     assert median_reputation(t, 0) == pytest.approx(90 / 100)
     assert [distrusted(t, median, 0, s) for s in range(1, 8)] == [True] * 3 + [False] * 4
     for s in range(4, 8):  # the honest senders, early: all at 0.25
-        t.up[0, s], t.down[0, s] = 24.0, 74.0
-    assert median_reputation(t, 0) == pytest.approx(25 / 100)
+        t.up[0, s], t.down[0, s] = 99.0, 299.0
+    assert median_reputation(t, 0) == pytest.approx(100 / 400)
     assert not any(distrusted(t, median, 0, s) for s in range(4, 8))
     assert all(distrusted(t, BOUND, 0, s) for s in range(4, 8))
 
