@@ -141,20 +141,35 @@ def below_probability(up: float, down: float, x: float) -> float:
 
 
 @jit_inline
+def _order_statistic(trust: SenderTrust, r: int, k: int) -> float:
+    """The k-th smallest (from 0) of receiver r's reputations of its senders (all but r), by
+    counting (no allocation: `distrusted` calls it per delivery; N is at most a few dozen)."""
+    n = trust.up.shape[1]
+    for s in range(n):
+        if s == r:
+            continue
+        v = reputation(trust, r, s)
+        below = equal = 0
+        for t in range(n):
+            if t != r:
+                w = reputation(trust, r, t)
+                below += w < v
+                equal += w == v
+        if below <= k < below + equal:
+            return v
+    return 0.5
+
+
+@jit_inline
 def median_reputation(trust: SenderTrust, r: int) -> float:
     """The median of receiver r's reputations of its senders (every agent but r; the mean of
     the two middle ones for an even count), 0.5 alone: `distrusted`'s relative threshold."""
-    n = trust.up.shape[1]
-    values = np.empty(max(n - 1, 1))
-    k = 0
-    for s in range(n):
-        if s != r:
-            values[k] = reputation(trust, r, s)
-            k += 1
-    if k == 0:
+    k = trust.up.shape[1] - 1
+    if k <= 0:
         return 0.5
-    v = np.sort(values[:k])
-    return float(v[k // 2]) if k % 2 else float(0.5 * (v[k // 2 - 1] + v[k // 2]))
+    if k % 2:
+        return _order_statistic(trust, r, k // 2)
+    return 0.5 * (_order_statistic(trust, r, k // 2 - 1) + _order_statistic(trust, r, k // 2))
 
 
 @jit_inline
