@@ -378,10 +378,13 @@ def _run_rows(con: sqlite3.Connection, path: Path, runs: Sequence[StoredRun]) ->
     return out
 
 
-def _json(text: str | None, what: str, path: Path, kind: type = dict) -> Any:
+def _json(text: object, what: str, path: Path, kind: type = dict) -> Any:
     """Parse a JSON field of the store, which must hold a `kind` (an object or a list)."""
     if text is None:
         return None
+    if not isinstance(text, str):  # (a BLOB or a number where the schema has TEXT)
+        raise ResultsError(f"{path}: corrupt store: {what} holds {type(text).__name__} "
+                           f"{repr(text)[:40]}, not JSON text")
     try:
         value = json.loads(text)
     except json.JSONDecodeError as err:

@@ -102,3 +102,21 @@ def test_load_refuses_what_is_not_a_store(tmp_path: Path) -> None:
     con.close()
     with pytest.raises(ResultsError, match="not a dcbrl results store"):
         load(other)
+
+
+@pytest.mark.parametrize("value", [b"\x00\x01\x02\x03\x04", 5, 1.5])
+def test_a_json_column_holding_no_text_is_named(store_factory: StoreFactory,
+                                                  value: object) -> None:
+    """runs.variant as a BLOB or a number (a corrupt or hand-edited store) is refused by name,
+    not a UnicodeDecodeError from json (found by the store fuzzer); a number becomes text by
+    the column's TEXT affinity, and is then no JSON object."""
+    import shutil
+
+    src = store_factory(seeds=1, episodes=30)
+    folder = src.parent / f"corrupt-{type(value).__name__}"
+    shutil.copytree(src, folder)
+    with sqlite3.connect(folder / "results.sqlite") as con:
+        con.execute("UPDATE runs SET variant = ?", (value,))
+    with pytest.raises(ResultsError,
+                       match=r"runs\.variant of \S+ (holds bytes .*not JSON text|is not a JSON)"):
+        load(folder)
