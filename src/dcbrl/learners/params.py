@@ -49,6 +49,16 @@ class LearnerParams(BaseModel):
     dtype: Literal["float64", "float32"] = Field(
         "float64", description="Q-table precision; float32 halves memory on large maps [ours]"
     )
+    # the sender-trust defence's rules every learner has (SPEC 6.4; `sender_trust` itself, its
+    # kinds and its threshold are each learner's own, below)
+    sender_trust_ratio: float = Field(
+        0.75, gt=0, le=1, description="beta-median: distrust below this share of the median "
+        "reputation of the receiver's senders [ours]"
+    )
+    sender_trust_forget: float = Field(
+        1.0, gt=0, le=1, description="the beta reputation's forgetting factor: every count "
+        "times this after each episode, 1 = never forget [lit: Josang and Ismail 2002]"
+    )
 
 
 class QParams(LearnerParams):
@@ -74,14 +84,6 @@ class QParams(LearnerParams):
     sender_trust_tolerance: float = Field(
         1.0, ge=0, le=MAX_PARAMETER, description="a shared Q this close to the own agrees "
         "[ours: one step's reward]"
-    )
-    sender_trust_ratio: float = Field(
-        0.75, gt=0, le=1, description="beta-median: distrust below this share of the median "
-        "reputation of the receiver's senders [ours]"
-    )
-    sender_trust_forget: float = Field(
-        1.0, gt=0, le=1, description="the beta reputation's forgetting factor: every count "
-        "times this after each episode, 1 = never forget [lit: Josang and Ismail 2002]"
     )
 
 
@@ -149,14 +151,6 @@ class DCBRLParams(LearnerParams):
     sender_trust_tolerance: float = Field(
         1.0, ge=0, le=MAX_PARAMETER, description="beta-agree: a case whose action's Q is this "
         "close to the own greedy Q agrees [ours: one step's reward]"
-    )
-    sender_trust_ratio: float = Field(
-        0.75, gt=0, le=1, description="beta-median: distrust below this share of the median "
-        "reputation of the receiver's senders [ours]"
-    )
-    sender_trust_forget: float = Field(
-        1.0, gt=0, le=1, description="the beta reputation's forgetting factor: every count "
-        "times this after each episode, 1 = never forget [lit: Josang and Ismail 2002]"
     )
     theta: float = Field(
         0.0, ge=0, le=MAX_PARAMETER, description="vector observations: RETRIEVE the most "
