@@ -34,7 +34,8 @@ import numba
 import numpy as np
 
 from dcbrl._jit import Compiler, compiled_for
-from dcbrl.comms.channel import ChannelConfig, exchange_world, make_link
+from dcbrl.comms.channel import exchange_world, make_link
+from dcbrl.comms.config import ChannelConfig
 from dcbrl.envs import grid
 from dcbrl.envs.scenario import load_scenario
 from dcbrl.envs.world import key_space, n_observations, world_spec

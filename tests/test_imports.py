@@ -91,6 +91,39 @@ def test_no_import_cycle_in_the_package() -> None:
     assert cycle is None, " -> ".join(cycle or [])
 
 
+#: The package's layers, lowest first: a module imports from its own layer or lower ones only
+#: (DESIGN.md). The package root only registers the environments by name.
+LAYERS = (
+    ("dcbrl", "dcbrl._jit", "dcbrl.arrays", "dcbrl.errors", "dcbrl.limits", "dcbrl.streams"),
+    ("dcbrl.comms",),
+    ("dcbrl.envs",),
+    ("dcbrl.cbr",),
+    ("dcbrl.learners",),
+    ("dcbrl.experiments", "dcbrl.results"),
+    ("dcbrl.cli",),
+)
+
+
+def layer(module: str) -> int:
+    """The index in `LAYERS` of the longest prefix naming `module`'s layer."""
+    best, found = -1, -1
+    for i, names in enumerate(LAYERS):
+        for name in names:
+            if (module == name or module.startswith(name + ".")) and len(name) > best:
+                best, found = len(name), i
+    assert found >= 0, f"{module}: in no layer"
+    return found
+
+
+def test_imports_point_down_the_layers() -> None:
+    """envs do not import learners, cbr does not import learners, nothing imports the command
+    line: each layer builds on the ones below it only."""
+    upward = sorted(f"{m} -> {n}" for m, targets in import_graph().items() for n in targets
+                    if layer(n) > layer(m))
+    assert upward == []
+    assert layer("dcbrl.envs.world") < layer("dcbrl.learners.base")
+
+
 def test_building_the_parser_imports_no_kernel_or_study() -> None:
     code = ("import sys; from dcbrl.cli import build_parser; build_parser(); "
             "print(sorted(m for m in sys.modules if m.startswith(('numba', 'numpy', "
@@ -146,5 +179,5 @@ def test_the_report_imports_no_kernel() -> None:
     out = printed(code)
     assert out[0] == "[]"
     assert out[1].split() == ["['dcbrl',", "'ma-hql',", "'ma-lql',", "'ma-ql']",
-                              "dcbrl.learners.base", "dcbrl.learners.base", "dcbrl.learners.base"]
+                              "dcbrl.envs.keys", "dcbrl.learners.base", "dcbrl.learners.base"]
     assert out[2] == "module 'dcbrl.learners' has no attribute 'NoSuchName'"

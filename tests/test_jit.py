@@ -17,7 +17,6 @@ import pytest
 from numpy.typing import NDArray
 
 from dcbrl._jit import (
-    NOT_IN_KERNELS,
     PACKAGE,
     Compiler,
     KernelLocator,
@@ -25,6 +24,7 @@ from dcbrl._jit import (
     cache_dir,
     compiled_for,
     jit,
+    kernel_sources,
     type_key,
 )
 
@@ -84,28 +84,21 @@ def _python(code: str, path: Path, **env: str) -> str:
     return done.stdout.strip()
 
 
-def test_no_kernel_module_imports_a_module_left_out_of_the_cache_key() -> None:
-    def left_out(path: Path) -> bool:  # a module outside the key may use the kernels
-        name = path.relative_to(PACKAGE).as_posix()
-        return any(name == out or (out.endswith("/") and name.startswith(out))
-                   for out in NOT_IN_KERNELS)
-
-    kernels = [
-        ".".join(p.relative_to(PACKAGE.parent).with_suffix("").parts).removesuffix(".__init__")
-        for p in sorted(PACKAGE.rglob("*.py"))
-        if re.search(r"^(from|import) (numba|dcbrl\._jit)", p.read_text(), re.M)
-        and not left_out(p)
-    ]
-    assert "dcbrl.experiments.loop" in kernels
+def test_the_cache_key_holds_every_module_the_kernels_load() -> None:
+    """`kernel_sources` is read from the import statements; what importing the kernel modules
+    actually loads (a dynamic import included) must be inside it, and the plumbing outside."""
+    key = {".".join(p.relative_to(PACKAGE.parent).with_suffix("").parts).removesuffix(".__init__")
+           for p in kernel_sources()}
+    assert {"dcbrl.experiments.loop", "dcbrl.learners.step", "dcbrl.envs.world",
+            "dcbrl._jit.passes", "dcbrl.learners.params"} <= key
+    assert not {"dcbrl.cli", "dcbrl.experiments.report", "dcbrl.experiments.store",
+                "dcbrl.learners.pettingzoo_driver", "dcbrl.experiments.studies.faults"} & key
     code = ("import importlib, sys\n"
-            f"for m in {kernels!r}: importlib.import_module(m)\n"
-            "print(' '.join(sorted(m for m in sys.modules if m.startswith('dcbrl.'))))")
+            f"for m in {sorted(key)!r}: importlib.import_module(m)\n"
+            "print(' '.join(sorted(m for m in sys.modules if m.startswith('dcbrl'))))")
     loaded = set(_python(code, PACKAGE.parent).split())
-    outside = ["dcbrl." + name.removesuffix(".py").removesuffix("/").replace("/", ".")
-               for name in NOT_IN_KERNELS]
     assert "dcbrl.experiments.loop" in loaded
-    assert "dcbrl.experiments.studies" in outside
-    assert not [m for m in loaded for out in outside if m == out or m.startswith(out + ".")]
+    assert loaded <= key, sorted(loaded - key)
 
 
 def test_the_cache_folder_depends_on_the_kernel_sources_not_on_where_they_are(
@@ -118,7 +111,9 @@ def test_the_cache_folder_depends_on_the_kernel_sources_not_on_where_they_are(
     shutil.copytree(PACKAGE, copy / "dcbrl", ignore=shutil.ignore_patterns("__pycache__"))
     assert _python(code, copy, **env) == here  # another checkout: the same cache
     (copy / "dcbrl" / "experiments" / "report.py").write_text("# edited\n", encoding="utf-8")
-    assert _python(code, copy, **env) == here  # not a kernel source
+    driver = copy / "dcbrl" / "learners" / "pettingzoo_driver.py"
+    driver.write_text(driver.read_text(encoding="utf-8") + "\n# edited\n", encoding="utf-8")
+    assert _python(code, copy, **env) == here  # not kernel sources
     loop = copy / "dcbrl" / "experiments" / "loop.py"
     loop.write_text(loop.read_text(encoding="utf-8") + "\n# edited\n", encoding="utf-8")
     assert _python(code, copy, **env) != here  # a kernel source: a fresh cache
@@ -349,7 +344,7 @@ def test_equal_type_keys_mean_equal_numba_types() -> None:
 
 REFERENCE = """
 import json, sys
-from dcbrl.comms.channel import ChannelConfig
+from dcbrl.comms.config import ChannelConfig
 from dcbrl.envs.scenario import load_scenario
 from dcbrl.experiments.loop import train
 from dcbrl.learners import make_params

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from dcbrl.comms.channel import ChannelConfig
+from dcbrl.comms.config import ChannelConfig
 from dcbrl.envs.scenario import load_scenario
 from dcbrl.experiments.loop import EpisodeRecords, train
 from dcbrl.learners import make_params

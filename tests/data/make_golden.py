@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from dcbrl.comms.channel import ChannelConfig
+from dcbrl.comms.config import ChannelConfig
 from dcbrl.envs.scenario import Scenario, load_scenario, parse_scenario
 from dcbrl.experiments.loop import train
 from dcbrl.learners import ALGORITHMS, make_params

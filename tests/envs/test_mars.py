@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from dcbrl.comms.channel import ChannelConfig
+from dcbrl.comms.config import ChannelConfig
 from dcbrl.envs.generate import lander_cells, scenario_toml, with_team_size
 from dcbrl.envs.scenario import Scenario, load_scenario, parse_scenario
 from dcbrl.experiments.config import ExperimentConfig, plan

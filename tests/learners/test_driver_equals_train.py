@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dcbrl.comms.channel import ChannelConfig
+from dcbrl.comms.config import ChannelConfig
 from dcbrl.envs import GridWorldParallelEnv, load_scenario
 from dcbrl.experiments.loop import train
 from dcbrl.learners import ALGORITHMS, make_params

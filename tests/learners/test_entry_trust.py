@@ -1,16 +1,15 @@
-"""The baselines' sender reputation on Q-entries (SPEC 6.4, `tabular.judge_entries`), by hand."""
+"""The baselines' sender reputation on Q-entries (SPEC 6.4, `reputation.judge_entries`), by hand."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from dcbrl.cbr.reputation import TrustGate, empty_trust
+from dcbrl.cbr.reputation import TrustGate, empty_trust, judge_entries
 from dcbrl.envs.scenario import load_scenario
 from dcbrl.experiments.loop import train
 from dcbrl.learners import make_params
 from dcbrl.learners.base import Algorithm, learn_params
 from dcbrl.learners.params import ALGORITHMS
-from dcbrl.learners.tabular import judge_entries
 
 BETA = TrustGate(True, 0.3, tolerance=1.0)
 

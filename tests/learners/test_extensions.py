@@ -11,7 +11,8 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from dcbrl.comms.channel import Channel, ChannelConfig, scope_peers
+from dcbrl.comms.channel import Channel, scope_peers
+from dcbrl.comms.config import ChannelConfig
 from dcbrl.comms.messages import HAZARD
 from dcbrl.envs.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
 from dcbrl.experiments.loop import train

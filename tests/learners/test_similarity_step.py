@@ -10,12 +10,13 @@ from numpy.typing import NDArray
 
 from dcbrl.comms.channel import Delivery
 from dcbrl.comms.messages import CASE, vector_case
+from dcbrl.envs.keys import KeySpace
 from dcbrl.envs.scenario import load_scenario
 from dcbrl.errors import InputError
 from dcbrl.experiments.loop import train
 from dcbrl.experiments.records import EvalSchedule
 from dcbrl.learners import make_params
-from dcbrl.learners.base import N_UNIFORMS, KeySpace
+from dcbrl.learners.base import N_UNIFORMS
 from dcbrl.learners.params import DCBRLParams
 from dcbrl.learners.team import DCBRL
 from dcbrl.streams import UniformStream, world_generators

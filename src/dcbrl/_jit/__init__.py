@@ -8,7 +8,7 @@
 ``DCBRL_JIT=stock`` compiles every kernel with numba's own pipeline (its cache kept apart).
 """
 
-from dcbrl._jit.cache import NOT_IN_KERNELS, PACKAGE, KernelLocator, cache_dir
+from dcbrl._jit.cache import PACKAGE, KernelLocator, cache_dir, kernel_sources
 from dcbrl._jit.dispatch import (
     PIPELINE,
     compiled_for,
@@ -21,6 +21,6 @@ from dcbrl._jit.dispatch import (
 )
 from dcbrl._jit.passes import Compiler, borrowed_names
 
-__all__ = ["NOT_IN_KERNELS", "PACKAGE", "PIPELINE", "Compiler", "KernelLocator",
-           "borrowed_names", "cache_dir", "compiled_for", "ensure_compiled", "jit", "jit_inline",
-           "jit_nogil", "type_key", "ufunc"]
+__all__ = ["PACKAGE", "PIPELINE", "Compiler", "KernelLocator", "borrowed_names", "cache_dir",
+           "compiled_for", "ensure_compiled", "jit", "jit_inline", "jit_nogil", "kernel_sources",
+           "type_key", "ufunc"]

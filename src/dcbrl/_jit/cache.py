@@ -2,7 +2,7 @@
 
 numba checks a cached kernel against its own source file only, not against the kernels it
 calls; so the cache lives in a folder named by a hash of the sources the kernels are built
-from (every source but the command line's and the experiment plumbing's, `NOT_IN_KERNELS`)
+from (the kernel modules and what they import, `kernel_sources`, read from the import graph)
 and by the compiler pipeline (`DCBRL_JIT`), and any change of one of them starts a fresh
 cache. Inside it a kernel is found by its module's path in the package (`KernelLocator`), so
 another checkout of the same sources reuses the cache. The folder is ``$DCBRL_CACHE_DIR``, else
@@ -15,6 +15,7 @@ this cache (`KernelCache`): numba's global settings stay as they were for other 
 
 from __future__ import annotations
 
+import ast
 import contextlib
 import functools
 import hashlib
@@ -33,24 +34,64 @@ from numba.core.caching import (
 
 #: The package's folder: the root of the paths that name its kernels in the cache.
 PACKAGE = Path(__file__).resolve().parent.parent
-#: Modules no kernel module imports (`tests/test_jit.py` checks it): the command line and the
-#: experiment plumbing (store, report, figures, backends). Left out of the cache's key, so that
-#: editing them does not recompile the kernels; every other source is in the key. A name
-#: ending in "/" is a folder: every module in it.
-NOT_IN_KERNELS = (
-    "cli.py", "results.py", "experiments/aggregate.py", "experiments/backends.py",
-    "experiments/background.py", "experiments/compare.py", "experiments/export.py",
-    "experiments/html.py", "experiments/interrupts.py", "experiments/jobs.py",
-    "experiments/lock.py", "experiments/plots.py", "experiments/report.py",
-    "experiments/report_helper.py", "experiments/runner.py", "experiments/stats.py",
-    "experiments/store.py", "experiments/studies/", "experiments/warmup.py",
-)
+#: What makes a module a kernel module: it imports numba, or one of dcbrl's kernel decorators.
+_DECORATORS = frozenset({"jit", "jit_inline", "jit_nogil", "ufunc"})
 
 
-def _in_key(name: str) -> bool:
-    """Whether the package source `name` (a path inside the package) is in the cache's key."""
-    return not any(name == left or (left.endswith("/") and name.startswith(left))
-                   for left in NOT_IN_KERNELS)
+def _imports(tree: ast.Module) -> tuple[bool, set[str]]:
+    """Whether a module's syntax tree defines kernels (`_DECORATORS`), and the dcbrl modules
+    (or module attributes) it imports anywhere, in a function too (an overload imports when
+    numba types it); imports under ``if TYPE_CHECKING:`` only name types and are left out."""
+    typing_only = {id(node) for top in ast.walk(tree)
+                   if isinstance(top, ast.If) and "TYPE_CHECKING" in ast.unparse(top.test)
+                   for stmt in top.body for node in ast.walk(stmt)}
+    kernel, names = False, set()
+    for node in ast.walk(tree):
+        if id(node) in typing_only:
+            continue
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                kernel = kernel or alias.name.split(".")[0] == "numba"
+                names.add(alias.name)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            imported = {alias.name for alias in node.names}
+            kernel = kernel or node.module.split(".")[0] == "numba" or (
+                node.module.startswith("dcbrl._jit") and bool(imported & _DECORATORS))
+            names.add(node.module)
+            names.update(f"{node.module}.{name}" for name in imported)
+    return kernel, {name for name in names if name.split(".")[0] == "dcbrl"}
+
+
+def _module_file(name: str) -> Path | None:
+    """The source of the dcbrl module `name` ("dcbrl.a.b"), or None if it names no module."""
+    base = PACKAGE.joinpath(*name.split(".")[1:])
+    for path in (base.with_suffix(".py"), base / "__init__.py"):
+        if path.is_file():
+            return path
+    return None
+
+
+@functools.cache
+def kernel_sources() -> tuple[Path, ...]:
+    """The package's sources the compiled kernels are built from: every kernel module (one that
+    imports numba or a kernel decorator) and every dcbrl module it imports, to the closure, with
+    their packages' ``__init__``. What is left (the command line, the store, the report, the
+    PettingZoo driver, the studies) can change without recompiling a kernel; the import graph
+    is read from the sources, so no list is kept by hand."""
+    parsed = {path: _imports(ast.parse(path.read_bytes(), str(path)))
+              for path in sorted(PACKAGE.rglob("*.py"))}
+    todo = [path for path, (kernel, _) in parsed.items() if kernel]
+    found: set[Path] = set()
+    while todo:
+        path = todo.pop()
+        if path in found or path not in parsed:
+            continue
+        found.add(path)
+        todo.extend(p for p in map(_module_file, parsed[path][1]) if p is not None)
+        parent = path.parent if path.name != "__init__.py" else path.parent.parent
+        if parent.is_relative_to(PACKAGE) and (parent / "__init__.py").is_file():
+            todo.append(parent / "__init__.py")
+    return tuple(sorted(found))
 
 
 def pipeline() -> str:
@@ -73,10 +114,8 @@ def cache_dir() -> str:
     """The folder of the kernels' cache: the sources' hash and the pipeline under the root (or
     under the temp dir when the root can be neither made nor read); "" if neither works."""
     digest = hashlib.sha256(pipeline().encode())
-    for path in sorted(PACKAGE.rglob("*.py")):
-        name = path.relative_to(PACKAGE).as_posix()
-        if _in_key(name):
-            digest.update(name.encode() + b"\0" + path.read_bytes())
+    for path in kernel_sources():
+        digest.update(path.relative_to(PACKAGE).as_posix().encode() + b"\0" + path.read_bytes())
     leaf = Path("numba") / f"{pipeline()}-{digest.hexdigest()[:16]}"
     for root in (cache_root(), Path(tempfile.gettempdir()) / "dcbrl-cache"):
         folder = root / leaf

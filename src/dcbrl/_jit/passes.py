@@ -101,6 +101,10 @@ class HoistFieldReads(FunctionPass):
     bound once never changes, so its field reads (``getattr``, ``static_getitem``, unpacking,
     themselves bound once) move to just after the tuple's binding: outside the loop; so do
     tuples packed from such reads (``a, b = t.a, t.b``), after the last of them.
+
+    One pass over the blocks, each statement placed once (no list search: numba's IR
+    statements compare by structure, and searching the bodies was 7 % of the training kernel's
+    compile); a moved read keeps its order among the reads of the same tuple.
     """
 
     _name = "dcbrl_hoist_field_reads"
@@ -111,6 +115,8 @@ class HoistFieldReads(FunctionPass):
     def run_pass(self, state: Any) -> bool:
         blocks, typemap = state.func_ir.blocks, state.typemap
         bound = bindings(blocks)
+        defined = {stmt.target.name: (label, stmt) for label, block in blocks.items()
+                   for stmt in block.find_insts(ir.Assign)}
 
         def sources(stmt: Any) -> list[str] | None:
             """The once-bound variables a movable read depends on, or None if it is not one."""
@@ -127,29 +133,57 @@ class HoistFieldReads(FunctionPass):
                 names = [value.value.name]
             else:
                 return None
-            return names if all(bound.get(name) == 1 for name in names) else None
+            ok = all(bound.get(name) == 1 and name in defined for name in names)
+            return names if ok else None
 
+        # where each variable ends up: a movable read goes to the block of its sources (which
+        # may have moved themselves: team.cases, then .cb, then .present), others stay
+        home: dict[str, int] = {}
+        movable: dict[str, list[str]] = {}
+
+        def place(name: str) -> int:
+            if name not in home:
+                label, stmt = defined[name]
+                home[name] = label  # (provisional: guards a cycle)
+                names = sources(stmt)
+                if names is not None:
+                    labels = {place(source) for source in names}
+                    if len(labels) == 1:
+                        movable[name] = names
+                        home[name] = labels.pop()
+            return home[name]
+
+        for name in defined:
+            place(name)
+        if not movable:
+            return False
+        # each block's statements in order, every moved read emitted right after the last of
+        # its sources (one pass: each waits on the sources not yet emitted)
+        waiting: dict[str, list[str]] = {}
+        missing: dict[str, int] = {}
+        for name, names in movable.items():
+            missing[name] = len(set(names))
+            for source in set(names):
+                waiting.setdefault(source, []).append(name)
         changed = False
-        for _ in range(8):  # nested fields: team.cases, then .cb, then .present
-            where = {stmt.target.name: (label, stmt) for label, block in blocks.items()
-                     for stmt in block.find_insts(ir.Assign)}
-            moved = False
-            for block in blocks.values():
-                for stmt in list(block.body):
-                    names = sources(stmt)
-                    if names is None or len({where[name][0] for name in names}) != 1:
-                        continue
-                    home = blocks[where[names[0]][0]].body
-                    after = max(home.index(where[name][1]) for name in names)
-                    if home is block.body and block.body.index(stmt) == after + 1:
-                        continue
-                    block.body.remove(stmt)
-                    after = max(home.index(where[name][1]) for name in names)
-                    home.insert(after + 1, stmt)
-                    where[stmt.target.name] = (where[names[0]][0], stmt)
-                    moved = changed = True
-            if not moved:
-                break
+        for label, block in blocks.items():
+            body: list[Any] = []
+            for stmt in block.body:
+                if isinstance(stmt, ir.Assign) and stmt.target.name in movable:
+                    continue
+                pending = [stmt]
+                while pending:  # the statement, then each read it completes, depth first
+                    done = pending.pop()
+                    body.append(done)
+                    ready = []
+                    for reader in (waiting.get(done.target.name, ())
+                                   if isinstance(done, ir.Assign) else ()):
+                        missing[reader] -= 1
+                        if missing[reader] == 0 and home[reader] == label:
+                            ready.append(defined[reader][1])
+                    pending.extend(reversed(ready))
+            changed = changed or [id(s) for s in body] != [id(s) for s in block.body]
+            block.body = body
         if changed:
             state.func_ir._definitions = build_definitions(blocks)  # type: ignore[no-untyped-call]
         return changed

@@ -109,7 +109,7 @@ def reputation(trust: SenderTrust, r: int, s: int) -> float:
     return float((trust.up[r, s] + 1.0) / (trust.up[r, s] + trust.down[r, s] + 2.0))
 
 
-@jit_inline
+@jit
 def below_probability(up: float, down: float, x: float) -> float:
     """P(rate < x) under the posterior Beta(up + 1, down + 1) of whole counts up, down.
 
@@ -117,7 +117,9 @@ def below_probability(up: float, down: float, x: float) -> float:
     a + b - 1, = 1 - sum_{k < a} C(n, k) x^k (1 - x)^(n - k). The terms are summed in logs from
     k = a - 1 down (pmf(k - 1) = pmf(k) k (1 - x) / ((n - k + 1) x)), stopping once they fall
     below 1e-17 of the sum while decreasing: O(sqrt(n)) terms, as the Q-entry evidence counts of
-    the baselines reach the tens of thousands.
+    the baselines reach the tens of thousands. Compiled apart and called (scalars only: the
+    call costs nothing next to the sum): inlined into every caller of `distrusted` it was the
+    largest single part of the training kernel's code.
     """
     if x <= 0.0:
         return 0.0
@@ -199,6 +201,29 @@ def distrusted(trust: SenderTrust, gate: TrustGate, r: int, s: int) -> bool:
 
 
 @jit_inline
+def count_evidence(trust: SenderTrust, r: int, s: int, agrees: bool) -> None:
+    """One piece of receiver r's evidence about sender s: an outcome revised up (r) or not (s)."""
+    if agrees:
+        trust.up[r, s] += 1.0
+    else:
+        trust.down[r, s] += 1.0
+
+
+@jit_inline
+def clear_greedy(q: Table, r: int, o: int, tolerance: float) -> int:
+    """Receiver r's greedy action of Q[o, :] (q [N, O, A]) where it is clear, its value more
+    than `tolerance` above every other action's; -1 where it is not."""
+    best = 0
+    for b in range(1, q.shape[2]):
+        if q[r, o, b] > q[r, o, best]:
+            best = b
+    for b in range(q.shape[2]):
+        if b != best and q[r, o, b] >= q[r, o, best] - tolerance:
+            return -1
+    return best
+
+
+@jit_inline
 def judge_cases(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, payload: F
                 ) -> None:
     """"beta-agree": each delivered case <o, a, ...> (payload [N_sender, 4]) is evidence about its
@@ -213,20 +238,35 @@ def judge_cases(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, p
             if not received[s, r]:
                 continue
             o, a = int(payload[s, 0]), int(payload[s, 1])
-            best = 0
-            for b in range(1, q.shape[2]):
-                if q[r, o, b] > q[r, o, best]:
-                    best = b
-            clear = True
-            for b in range(q.shape[2]):
-                if b != best and q[r, o, b] >= q[r, o, best] - gate.tolerance:
-                    clear = False
-            if not clear:
+            best = clear_greedy(q, r, o, gate.tolerance)
+            if best >= 0:
+                count_evidence(trust, r, s, a == best)
+
+
+@jit_inline
+def judge_entries(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, payload: F,
+                  episode: int) -> None:
+    """The baselines' sender reputation on Q-entries (SPEC 6.4's defence, for MA-QL/LQL/HQL) [ours].
+
+    Each delivered (o, a, Q) is evidence about its sender: it agrees (r + 1) when within
+    gate.tolerance of the receiver's own Q[o, a] before the blend, else disagrees (s + 1); the
+    beta reputation and rule of `distrusted` (mean, bound or median) then decide whether this
+    delivery is blended (received[s, r] cleared if not). The evidence does not need the blend, so
+    it keeps coming while a sender is distrusted, and an honest one can be trusted again.
+    `episode` (episodes ended) + 1 is recorded as the first distrust, as DCBRL's end_trust does.
+    """
+    if not gate.beta:
+        return
+    for s in range(received.shape[0]):
+        for r in range(received.shape[1]):
+            if not received[s, r]:
                 continue
-            if a == best:
-                trust.up[r, s] += 1.0
-            else:
-                trust.down[r, s] += 1.0
+            o, a = int(payload[s, 0]), int(payload[s, 1])
+            count_evidence(trust, r, s, abs(payload[s, 2] - q[r, o, a]) <= gate.tolerance)
+            if distrusted(trust, gate, r, s):
+                received[s, r] = False
+                if trust.distrusted_at[r, s] < 0:
+                    trust.distrusted_at[r, s] = episode + 1
 
 
 @jit_inline
@@ -247,10 +287,7 @@ def credit_sender(trust: SenderTrust | None, n: int, o: int, success: bool) -> N
         return
     s = trust.origin[n, o]
     if s >= 0:
-        if success:
-            trust.up[n, s] += 1.0
-        else:
-            trust.down[n, s] += 1.0
+        count_evidence(trust, n, s, success)
 
 
 @jit_inline
@@ -263,6 +300,19 @@ def retain_own(trust: SenderTrust | None, cb: CaseBase, n: int, o: int, action: 
 
 
 @jit_inline
+def merge_trust(trust: SenderTrust, gate: TrustGate, n: int, s: int, tv0: float) -> float:
+    """The tv a case that receiver n merges from sender s starts with: tv0, or with the beta
+    defence the sender's reputation (at least gate.case_min under "beta-bound"); -1 when the
+    defence refuses the sender. The one rule of both merges (cells and vector cases)."""
+    if not (gate.beta and s >= 0):
+        return tv0
+    if distrusted(trust, gate, n, s):
+        return -1.0
+    tv = reputation(trust, n, s)
+    return max(tv, gate.case_min) if gate.bound else tv
+
+
+@jit_inline
 def merge_received(trust: SenderTrust | None, gate: TrustGate | None, cb: CaseBase, n: int,
                    o: int, action: int, er: float, tv0: float) -> int:
     """Merge agent n's TCB_others case o (`adopt_case`), recording its sender as the origin.
@@ -272,13 +322,9 @@ def merge_received(trust: SenderTrust | None, gate: TrustGate | None, cb: CaseBa
     if trust is None or gate is None:
         return adopt_case(cb, o, action, er, tv0)
     s = int(trust.others_from[n, o])
-    tv = tv0
-    if gate.beta and s >= 0:
-        if distrusted(trust, gate, n, s):
-            return 0
-        tv = reputation(trust, n, s)
-        if gate.bound:
-            tv = max(tv, gate.case_min)
+    tv = merge_trust(trust, gate, n, s, tv0)
+    if tv < 0.0:
+        return 0
     if better(cb.present[o], cb.er[o], er):
         trust.origin[n, o] = s
     return adopt_case(cb, o, action, er, tv)

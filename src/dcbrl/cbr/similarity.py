@@ -56,6 +56,7 @@ from numpy.typing import NDArray
 
 from dcbrl._jit import jit, jit_inline
 from dcbrl.cbr import INITIAL_TRUST
+from dcbrl.cbr.retain import TRUST_TOLERANCE  # (slack in trust comparisons, defined once)
 from dcbrl.comms.messages import vector_case
 
 KeyArray = NDArray[np.float32]
@@ -64,8 +65,6 @@ SlotArray = NDArray[np.int32]
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-#: Slack in comparisons of trust values (they move in float steps, see `retain.TRUST_TOLERANCE`).
-TRUST_TOLERANCE = 1e-9
 #: Slack of the theta test, relative to max(theta, 1), so that a case exactly theta away in exact
 #: arithmetic (three cells of distance weight 1/3 against theta = 1) is within despite float32
 #: rounding. Keys of discrete features differ by at least the smallest weight, far above it.

@@ -26,13 +26,13 @@ Every array has the worlds' axis first in a learner ([B, N, ...], the weights [B
 one world's in the kernels (`learners.base.world`). A team without vector observations holds
 zero-sized arrays (C = D = T = 0), which no kernel reads.
 
-The step's order: `act_vectors` (RETRIEVE by `similarity.nearest` within theta, REUSE or the
-solver) writes only the scratch, so greedy evaluation changes no store; `learn_vectors` then
-marks the reused case used (and counts its use) or records the solver's case in the TCB;
-`collect_vectors` takes the delivered cases; `end_vectors` is steps 5-8: REVISE the used cases,
-RETAIN the TCB after a success (newest first, so that at theta = 0 the episode's latest case
-per key wins, as with cells), merge TCB_others (theta-gated: `similarity.adopt_at`), remove
-cases below trust_min.
+The step's order: `learners.dcbrl.reuse_vector` (RETRIEVE by `similarity.nearest` within theta,
+REUSE or the solver) writes only the scratch, so greedy evaluation changes no store;
+`learn_vectors` then marks the reused case used (and counts its use) or records the solver's
+case in the TCB; `collect_vectors` takes the delivered cases; `end_vectors` is steps 5-8: REVISE
+the used cases, RETAIN the TCB after a success (newest first, so that at theta = 0 the episode's
+latest case per key wins, as with cells), merge TCB_others (theta-gated: `similarity.adopt_at`),
+remove cases below trust_min.
 """
 
 from __future__ import annotations
@@ -46,22 +46,22 @@ from numpy.typing import NDArray
 from dcbrl._jit import jit, jit_inline
 from dcbrl.arrays import F32, Bool, F, I
 from dcbrl.cbr import INITIAL_TRUST
+from dcbrl.cbr.case_base import CaseBase
 from dcbrl.cbr.cycle import TrustRules
 from dcbrl.cbr.reputation import (
     OWN,
     SenderTrust,
     TrustGate,
     credit_sender,
-    distrusted,
     end_trust,
-    reputation,
+    merge_trust,
 )
-from dcbrl.cbr.revise import revised_trust
+from dcbrl.cbr.retain import trusted
+from dcbrl.cbr.revise import revise_case
 from dcbrl.cbr.similarity import (
     EVICTED,
     INSERTED,
     KEPT,
-    TRUST_TOLERANCE,
     adopt_at,
     nearest,
     remove_case,
@@ -194,7 +194,7 @@ def _same_key(keys: F32, codes: I, i: int, key: F32, code: int) -> bool:
     return True
 
 
-@jit_inline
+@jit
 def _hash(key: F32) -> int:
     """A hash of a continuous key's values (equal keys, equal hashes; -0.0 as 0.0): each value's
     float32 mantissa and exponent (`math.frexp`), mixed FNV-style, then folded."""
@@ -209,12 +209,14 @@ def _hash(key: F32) -> int:
     return int(h ^ (h >> np.int64(29)))
 
 
-@jit_inline
+@jit
 def _find(keys: F32, codes: I, count: int, at: I32, key: F32, code: int) -> int:
     """The entry of an episode list (keys [T, D], codes [T], `count` entries) holding this
     exact key, -1 if none: for an exact code one lookup in the list's index `at` [size], for
     a continuous key a probe of its hash table `at` [H] (a scan only if the list keeps no
-    index). A list holds each exact key at most once, so each gives the same entry."""
+    index). A list holds each exact key at most once, so each gives the same entry.
+    Compiled apart and called, with `_hash`, `_index` and `_unindex`: only similarity retrieval
+    reaches them, and inlined they were a tenth of every training kernel's code."""
     if at.shape[0] == 0:
         for i in range(count):
             if _same_key(keys, codes, i, key, code):
@@ -231,7 +233,7 @@ def _find(keys: F32, codes: I, count: int, at: I32, key: F32, code: int) -> int:
     return -1
 
 
-@jit_inline
+@jit
 def _index(at: I32, key: F32, code: int, entry: int) -> None:
     """List `entry` (holding this key, not yet listed) in the list's index `at`."""
     if at.shape[0] == 0:
@@ -246,7 +248,7 @@ def _index(at: I32, key: F32, code: int, entry: int) -> None:
     at[h] = entry
 
 
-@jit_inline
+@jit
 def _unindex(at: I32, keys: F32, codes: I, count: int) -> None:
     """Empty a list's index of its `count` entries, entry by entry (O(count), not O(width)):
     an entry's slot is found by probing from its hash past any slot, emptied or not."""
@@ -357,12 +359,10 @@ def end_vectors(vs: VectorStores, outcome: Bool, returns: F, rules: TrustRules, 
         success = bool(outcome[n])
         merge = success or rules.merge_always
         marked = np.sort(vs.marked[n, :vs.n_marked[n]])
+        cb = CaseBase(vs.present[n], vs.action[n], vs.tv[n], vs.er[n])
         for slot in marked:  # 5. REVISE
             if vs.used[n, slot] and vs.present[n, slot]:
-                vs.tv[n, slot] = revised_trust(vs.tv[n, slot], success, rules.trust_up,
-                                               rules.trust_down)
-                if success:
-                    vs.er[n, slot] = returns[n]
+                revise_case(cb, slot, success, returns[n], rules.trust_up, rules.trust_down)
                 credit_sender(trust, n, slot, success)
         if success:  # 6. RETAIN, newest first (the latest case per key wins at theta = 0)
             for i in range(vs.tcb_n[n] - 1, -1, -1):
@@ -375,13 +375,9 @@ def end_vectors(vs: VectorStores, outcome: Bool, returns: F, rules: TrustRules, 
         if merge:  # 7. merge TCB_others, tv0 (with the beta defence: the sender's reputation)
             for i in range(vs.others_n[n]):
                 s = int(vs.others_from[n, i])
-                tv = rules.tv0
-                if gate.beta and s >= 0:  # as `reputation.merge_received`
-                    if distrusted(trust, gate, n, s):
-                        continue
-                    tv = reputation(trust, n, s)
-                    if gate.bound:
-                        tv = max(tv, gate.case_min)
+                tv = merge_trust(trust, gate, n, s, rules.tv0)
+                if tv < 0.0:  # refused by the sender-trust defence
+                    continue
                 result, slot = _adopt(vs, n, vs.others_keys[n, i], vs.others_code[n, i],
                                       vs.others_action[n, i], vs.others_er[n, i], tv, theta)
                 if result != KEPT:
@@ -390,7 +386,7 @@ def end_vectors(vs: VectorStores, outcome: Bool, returns: F, rules: TrustRules, 
                     _mark(vs, n, slot)
         for i in range(vs.n_marked[n]):  # 8. removal, and the episode's marks emptied
             slot = vs.marked[n, i]
-            if vs.present[n, slot] and vs.tv[n, slot] < rules.trust_min - TRUST_TOLERANCE:
+            if vs.present[n, slot] and not trusted(vs.tv[n, slot], rules.trust_min):
                 remove_case(vs.present[n], vs.code[n], vs.slot_of[n], slot)
                 change -= 1
             vs.used[n, slot] = vs.is_marked[n, slot] = False

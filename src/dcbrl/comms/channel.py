@@ -16,21 +16,11 @@ from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field
 
 from dcbrl._jit import jit_inline
+from dcbrl.comms.config import ChannelConfig
 from dcbrl.comms.messages import MessageKind
 from dcbrl.streams import UniformStream
-
-
-class ChannelConfig(BaseModel):
-    """Channel faults [ours, SPEC section 2]; the paper's experiment uses none of them."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    delay: int = Field(0, ge=0, description="steps between sending and delivery [ours]")
-    drop: float = Field(0.0, ge=0.0, le=1.0, description="probability a receiver misses it [ours]")
-    range: int | None = Field(None, ge=0, description="max Manhattan distance in cells [ours]")
 
 
 @dataclass(frozen=True)

@@ -69,12 +69,14 @@ def _sign(x: int) -> int:
     return -1 if x < 0 else 0
 
 
-@jit_inline
+@jit
 def encode_agent(
     p: int, target: int, obstacles: BoolArray, phase: int, height: int, width: int,
     max_distance: int, out: IntArray,
 ) -> None:
-    """Write one agent's feature vector [D] into `out`: cell p, target cell, obstacles [P, S]."""
+    """Write one agent's feature vector [D] into `out`: cell p, target cell, obstacles [P, S].
+    Compiled apart and called (as `agent_code`): inlined, each call site of the world's observe
+    made the training kernel larger (a sixth of its code was these two functions)."""
     r, c = p // width, p % width
     for k in range(8):
         nr, nc = r + _DR[k], c + _DC[k]
@@ -86,7 +88,7 @@ def encode_agent(
     out[DISTANCE] = min(abs(dr) + abs(dc), max_distance)
 
 
-@jit_inline
+@jit
 def agent_code(
     p: int, target: int, obstacles: BoolArray, phase: int, height: int, width: int,
     max_distance: int, radix: IntArray,

@@ -64,7 +64,7 @@ from pydantic import (
     model_validator,
 )
 
-from dcbrl.comms.channel import ChannelConfig
+from dcbrl.comms.config import ChannelConfig
 from dcbrl.envs.features import DEFAULT_MAX_DISTANCE, FeatureLayout
 from dcbrl.envs.generate import Generator, generate_obstacles
 from dcbrl.errors import InputError

@@ -39,12 +39,12 @@ from dcbrl.arrays import F32, Bool, F, I
 from dcbrl.envs import grid
 from dcbrl.envs.features import N_FEATURES
 from dcbrl.envs.grid import EnvSpec, GridWorlds, StepOut, WorldState
+from dcbrl.envs.keys import KeySpace
 from dcbrl.envs.resolve import AnyScenario
 from dcbrl.envs.rover import kernels as rover
 from dcbrl.envs.rover.dynamics import N_HEADINGS, OBS_DIM, OBS_HIGH, OBS_LOW
 from dcbrl.envs.rover.kernels import RoverSpec, RoverState
 from dcbrl.envs.rover.scenario import RoverScenario
-from dcbrl.learners.base import KeySpace
 
 #: numba's SSA pass warns that variables of the overload bodies it inlines are "not in scope",
 #: an internal pedantic check (it asks for a bug report), not a fault in the compiled code.

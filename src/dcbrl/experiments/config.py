@@ -27,7 +27,7 @@ from pydantic import (
     model_validator,
 )
 
-from dcbrl.comms.channel import ChannelConfig
+from dcbrl.comms.config import ChannelConfig
 from dcbrl.envs.resolve import AnyScenario, load_any_scenario
 from dcbrl.envs.rover.scenario import RoverScenario
 from dcbrl.envs.scenario import ScenarioError

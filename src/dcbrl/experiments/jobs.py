@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl.comms.channel import ChannelConfig
+from dcbrl.comms.config import ChannelConfig
 from dcbrl.envs.resolve import parse_any_scenario
 from dcbrl.experiments.faults import sender_table
 from dcbrl.experiments.loop import TrainResult, train

@@ -28,13 +28,13 @@ from numpy.typing import NDArray
 from dcbrl._jit import compiled_for, ensure_compiled, jit, jit_inline, jit_nogil, type_key
 from dcbrl.arrays import Bool, F, I
 from dcbrl.comms.channel import (
-    ChannelConfig,
     Link,
     deliver_world,
     exchange_world,
     make_link,
     scope_peers,
 )
+from dcbrl.comms.config import ChannelConfig
 from dcbrl.comms.faults import FaultTable, corrupt_world, fault_table, silence_hazards
 from dcbrl.comms.messages import HAZARD
 from dcbrl.envs.grid import step_out
@@ -201,6 +201,26 @@ def evaluate_world(ev: Evaluation, env: Spec, team: TeamState, phase: int, train
     return k
 
 
+@jit
+def flush_world(p: LearnParams, team: TeamState, link: Link, hazard_link: Link, t: int,
+                inbox: Bool, inbox_payload: F, hazard_inbox: Bool,
+                hazard_inbox_payload: F) -> None:
+    """At an episode's end, what is still in flight on both links (due at steps t .. t +
+    delay - 1) is delivered and received in due order, before the end-of-episode work (SPEC 2).
+    Compiled apart and called once an episode: inlined, the training kernel held a second copy
+    of every receiver's rules."""
+    received, payload = inbox[0], inbox_payload[0]
+    hazard_received, hazard_payload = hazard_inbox[0], hazard_inbox_payload[0]
+    learned = p.safety == Safety.LEARNED
+    for k in range(link.delay):
+        heard = deliver_world(link, t + k, inbox, inbox_payload, 0) > 0
+        if learned and deliver_world(hazard_link, t + k, hazard_inbox,
+                                     hazard_inbox_payload, 0) > 0:
+            receive_hazards_world(p, team, hazard_received, hazard_payload)
+        if heard:
+            receive_world(p, team, received, payload)
+
+
 @jit_nogil
 def run_world(p: LearnParams, learner_rng: np.random.Generator,
               channel_rng: np.random.Generator, env: Spec, team: TeamState, link: Link,
@@ -308,13 +328,9 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
                     keys[n, d] = next_keys[n, d]
             continue
         # the episode's end: what is still in flight arrives first (SPEC 2)
-        for k in range(link.delay):
-            heard = deliver_world(link, t + k, inbox, inbox_payload, 0) > 0
-            if learned and deliver_world(hazard_link, t + k, hazard_inbox,
-                                         hazard_inbox_payload, 0) > 0:
-                receive_hazards_world(p, team, hazard_received, hazard_payload)
-            if heard:
-                receive_world(p, team, received, payload)
+        if link.delay > 0:
+            flush_world(p, team, link, hazard_link, t, inbox, inbox_payload, hazard_inbox,
+                        hazard_inbox_payload)
         for n in range(n_agents):
             hits += moved.hit[n]
         cb_size += end_world(p, team, success, at_target, failure, s.returns)

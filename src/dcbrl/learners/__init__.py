@@ -20,7 +20,8 @@ import numpy as np
 from dcbrl.learners.params import ALGORITHMS, LABELS, LearnerParams
 
 if TYPE_CHECKING:
-    from dcbrl.learners.base import KeySpace, Learner, Outgoing
+    from dcbrl.envs.keys import KeySpace
+    from dcbrl.learners.base import Learner, Outgoing
 
 __all__ = ["ALGORITHMS", "CLASSES", "LABELS", "KeySpace", "Learner", "Outgoing", "make_learner",
            "make_params"]
@@ -39,7 +40,11 @@ def __getattr__(name: str) -> Any:
     """`CLASSES` and `base`'s `KeySpace`, `Learner`, `Outgoing`, imported on first use."""
     if name == "CLASSES":
         return classes()
-    if name in ("KeySpace", "Learner", "Outgoing"):
+    if name == "KeySpace":  # (an environment's observation space: `dcbrl.envs.keys`)
+        from dcbrl.envs.keys import KeySpace
+
+        return KeySpace
+    if name in ("Learner", "Outgoing"):
         from dcbrl.learners import base
 
         return getattr(base, name)

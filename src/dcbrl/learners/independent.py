@@ -25,13 +25,14 @@ def act_greedy(q: Table, obs: I, u: F, epsilon: float, actions: I) -> None:
 
 
 @jit_inline
-def act_masked(q: Table, obs: I, acting: Bool, u: F, epsilon: float, allowed: Bool,
-               actions: I, interventions: I) -> None:
-    """`act_greedy` among the moves allowed [N, A] leaves (SPEC 6.3); interventions [1] counts
-    the acting agents' choices the mask changed."""
-    for n in range(obs.shape[0]):
-        actions[n] = choose_safe(q, n, obs[n], epsilon, u[n, 0], u[n, 1], allowed, acting[n],
-                                 interventions)
+def solver_action(q: Table, n: int, o: int, epsilon: float, u_explore: float, u_pick: float,
+                  safe: bool, allowed: Bool, acting: bool, interventions: I) -> int:
+    """Agent n's epsilon-greedy a^p for o^p: among the moves allowed [N, A] leaves when `safe`
+    (SPEC 6.3; interventions [1] counts the acting agents' choices the mask changed), else over
+    every move. The one choice of the independent learners and of DCBRL's solver."""
+    if safe:
+        return choose_safe(q, n, o, epsilon, u_explore, u_pick, allowed, acting, interventions)
+    return choose(q, n, o, epsilon, u_explore, u_pick)
 
 
 @jit_inline

@@ -10,7 +10,7 @@ environment is one world, so B = 1. The mapping from the PettingZoo side to the 
   may have observation spaces of different sizes. ``MultiDiscrete`` (a feature vector, SPEC
   6.5; every agent the same space): the table row is the vector's exact mixed-radix index
   (`dcbrl.envs.features.FeatureLayout.index`: feature 0 least significant, from ``start``), and
-  DCBRL's similarity retrieval reads the vector itself (`learners.base.KeySpace`). ``Box``
+  DCBRL's similarity retrieval reads the vector itself (`envs.keys.KeySpace`). ``Box``
   (continuous; every agent the same shape): DCBRL only, retrieving by similarity over the vector,
   its Q-learning solver on one table row (no state) [ours]; the baselines need a
   `dcbrl.envs.wrappers.TileCodingWrapper` (the tile index as the row). With vector observations
@@ -57,7 +57,8 @@ from pettingzoo import ParallelEnv
 
 from dcbrl.arrays import F32, Bool, F, I
 from dcbrl.cbr.similarity import nearest
-from dcbrl.comms.channel import Channel, ChannelConfig, scope_peers
+from dcbrl.comms.channel import Channel, scope_peers
+from dcbrl.comms.config import ChannelConfig
 from dcbrl.comms.faults import FaultTable, corrupt_world, fault_table, silence_hazards
 from dcbrl.comms.messages import HAZARD
 from dcbrl.envs.grid import GridWorlds, share_targets

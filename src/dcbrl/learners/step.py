@@ -13,7 +13,7 @@ import numpy as np
 from dcbrl._jit import jit, jit_inline
 from dcbrl.arrays import F32, Bool, F, I
 from dcbrl.cbr.cycle import end_episode
-from dcbrl.cbr.reputation import forget_trust, gate_world, judge_cases
+from dcbrl.cbr.reputation import forget_trust, gate_world, judge_cases, judge_entries
 from dcbrl.cbr.share import collect_world
 from dcbrl.cbr.vectors import collect_vectors, end_vectors, learn_vectors
 from dcbrl.learners.base import (
@@ -24,9 +24,9 @@ from dcbrl.learners.base import (
     TeamState,
     Transition,
 )
-from dcbrl.learners.dcbrl import act_cases, act_vectors
-from dcbrl.learners.independent import act_greedy, act_masked, td_update_world
-from dcbrl.learners.tabular import blend_world, judge_entries
+from dcbrl.learners.dcbrl import record_solver_case, reuse_cell, reuse_vector
+from dcbrl.learners.independent import solver_action, td_update_world
+from dcbrl.learners.tabular import blend_world
 
 #: DCBRL's problem solver learns by Q-learning [paper].
 SOLVER_RULE = int(Algorithm.Q)
@@ -68,14 +68,20 @@ def act_world(p: LearnParams, team: TeamState, obs: I, keys: F32, acting: Bool, 
     epsilon = exploration(p, team.episodes[0])
     if p.safety == Safety.LEARNED:
         mask_hazards(p, team, obs, buf.allowed)
-    if p.algorithm == Algorithm.DCBRL and p.similar:
-        act_vectors(p, team, obs, keys, acting, u, epsilon, buf)
-    elif p.algorithm == Algorithm.DCBRL:
-        act_cases(p, team, obs, acting, u, epsilon, buf)
-    elif p.safety != Safety.NONE:
-        act_masked(team.q, obs, acting, u, epsilon, buf.allowed, buf.actions, buf.interventions)
-    else:
-        act_greedy(team.q, obs, u, epsilon, buf.actions)
+    dcbrl, safe = p.algorithm == Algorithm.DCBRL, p.safety != Safety.NONE
+    q, actions, reused = team.q, buf.actions, buf.reused
+    for n in range(obs.shape[0]):
+        o = obs[n]
+        if dcbrl and p.similar:  # steps 1-2: the CB's case first
+            reused[n] = reuse_vector(p, team, n, o, keys, acting[n], u[n, 2], safe, buf)
+        elif dcbrl:
+            reused[n] = reuse_cell(p, team, n, o, acting[n], u[n, 2], safe, buf)
+        if dcbrl and reused[n]:
+            continue
+        actions[n] = solver_action(q, n, o, epsilon, u[n, 0], u[n, 1], safe, buf.allowed,
+                                   acting[n], buf.interventions)
+        if dcbrl and not p.similar and acting[n]:
+            record_solver_case(team, n, o, actions[n])
 
 
 @jit_inline

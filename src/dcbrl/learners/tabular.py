@@ -11,7 +11,6 @@ import numpy as np
 
 from dcbrl._jit import jit, jit_inline
 from dcbrl.arrays import Bool, F, I, Table
-from dcbrl.cbr.reputation import SenderTrust, TrustGate, distrusted
 from dcbrl.learners.consensus import weighted
 
 
@@ -106,35 +105,6 @@ def choose_allowed(q: Table, n: int, o: int, epsilon: float, u_explore: float, u
                 return a
             kth -= 1
     return int(n_actions - 1)
-
-
-@jit_inline
-def judge_entries(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, payload: F,
-                  episode: int) -> None:
-    """The baselines' sender reputation on Q-entries (SPEC 6.4's defence, for MA-QL/LQL/HQL) [ours].
-
-    Each delivered (o, a, Q) is evidence about its sender: it agrees (r + 1) when within
-    gate.tolerance of the receiver's own Q[o, a] before the blend, else disagrees (s + 1); the
-    beta reputation and rule of `dcbrl.cbr.reputation` (mean or bound) then decide whether this
-    delivery is blended (received[s, r] cleared if not). The evidence does not need the blend, so
-    it keeps coming while a sender is distrusted, and an honest one can be trusted again.
-    `episode` (episodes ended) + 1 is recorded as the first distrust, as DCBRL's end_trust does.
-    """
-    if not gate.beta:
-        return
-    for s in range(received.shape[0]):
-        for r in range(received.shape[1]):
-            if not received[s, r]:
-                continue
-            o, a = int(payload[s, 0]), int(payload[s, 1])
-            if abs(payload[s, 2] - q[r, o, a]) <= gate.tolerance:
-                trust.up[r, s] += 1.0
-            else:
-                trust.down[r, s] += 1.0
-            if distrusted(trust, gate, r, s):
-                received[s, r] = False
-                if trust.distrusted_at[r, s] < 0:
-                    trust.distrusted_at[r, s] = episode + 1
 
 
 @jit_inline

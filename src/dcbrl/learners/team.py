@@ -28,10 +28,10 @@ from dcbrl.cbr.similarity import (
 from dcbrl.cbr.vectors import VectorStores, empty_vectors
 from dcbrl.comms.channel import Delivery
 from dcbrl.comms.messages import CASE, Q_VALUE, MessageKind, vector_case
+from dcbrl.envs.keys import KeySpace
 from dcbrl.learners.base import (
     N_UNIFORMS,
     Algorithm,
-    KeySpace,
     Outgoing,
     StepBuffers,
     TeamState,

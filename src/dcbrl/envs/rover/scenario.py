@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from dcbrl._jit import jit
-from dcbrl.comms.channel import ChannelConfig
+from dcbrl.comms.config import ChannelConfig
 from dcbrl.envs.scenario import ScenarioError, preset_names, read_scenario_toml
 from dcbrl.limits import check_channel, describe
 

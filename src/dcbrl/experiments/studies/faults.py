@@ -7,7 +7,7 @@ algorithms train with the first k agents faulty, k / 8 in `fractions`, for every
 `dcbrl.comms.faults` and ``sleeper`` (inverted from episode `SLEEPER_START`), each
 under each of the `defences` (``sender_trust`` "none", "beta", "beta-bound", and DCBRL's
 "beta-agree": on cases for DCBRL, on Q-entries for the baselines,
-`dcbrl.learners.tabular.judge_entries`); plus each algorithm
+`dcbrl.cbr.reputation.judge_entries`); plus each algorithm
 without sharing, to show what honest sharing is worth there. DCBRL learns from `outcome` (SPEC
 6.6: "team", the default, or "own").
 
