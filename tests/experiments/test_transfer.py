@@ -62,7 +62,14 @@ def test_a_carried_team_starts_ahead_and_is_deterministic() -> None:
     assert (carried.records.cb_size[:, 0] > 0).all()  # the carried cases are counted
     again = train(paper, "dcbrl", params, [7, 8, 9], episodes=50, init=trained)
     np.testing.assert_array_equal(carried.records.team_return, again.records.team_return)
-    assert greedy_play(paper, trained).shape == (3,)
+    before = {k: v.copy() for k, v in trained.state().items()}
+    greedy = greedy_play(paper, trained, [0, 1, 2])
+    assert greedy.shape == (3,) and greedy.dtype == bool
+    np.testing.assert_array_equal(greedy, greedy_play(paper, trained, [0, 1, 2]))  # its seeds
+    barely = train(paper, "dcbrl", params, [0, 1, 2], episodes=1).learner
+    assert greedy.sum() >= greedy_play(paper, barely, [0, 1, 2]).sum()
+    for name, arr in before.items():  # the learner is not changed
+        np.testing.assert_array_equal(trained.state()[name], arr)
 
 
 def test_family_maps_differ_by_generator_seed_only() -> None:

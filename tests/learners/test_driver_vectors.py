@@ -16,11 +16,12 @@ from dcbrl.envs.scenario import Scenario
 from dcbrl.experiments.loop import train
 from dcbrl.learners import make_params
 from dcbrl.learners.pettingzoo_driver import (
+    acting_copy,
     evaluate_parallel_env,
-    greedy_actions,
     space_map,
     train_parallel_env,
 )
+from dcbrl.streams import world_generators
 
 EPISODES = 80
 
@@ -119,7 +120,9 @@ def test_dcbrl_learns_a_continuous_world_by_similarity() -> None:
     for name, arr in learner.state().items():
         np.testing.assert_array_equal(arr, before[name], err_msg=name)
     keys = np.array([[[0.05, 0.5], [0.15, 0.5]]], np.float32)
-    assert greedy_actions(learner, np.zeros((1, 2), np.int64), keys=keys).tolist() == [[0, 0]]
+    player = acting_copy(learner, True, world_generators([0], "evaluation"))
+    assert player.act(np.zeros((1, 2), np.int64), np.ones((1, 2), bool), None,
+                      keys).tolist() == [[0, 0]]
 
 
 def test_box_observations_need_dcbrl_or_tile_coding() -> None:

@@ -20,7 +20,7 @@ from dcbrl.learners.io import (
     package_version,
     save_team,
 )
-from dcbrl.learners.pettingzoo_driver import greedy_actions
+from dcbrl.learners.pettingzoo_driver import acting_copy
 
 ALGORITHMS = ["dcbrl", "ma-ql", "ma-lql", "ma-hql"]
 SEEDS = [11, 12]
@@ -103,9 +103,13 @@ def test_loaded_team_acts_like_the_original(algorithm: str, saved: dict[str, Any
     cells = np.arange(paper.n_observations)
     # greedy actions depend on each agent's own observation: cover every observation of each
     pairs = np.concatenate([np.stack([cells, cells], 1), np.stack([cells, cells[::-1]], 1)])
+    # the greedy policy of each, its tie draws the same stream for the loaded team's world 0
+    # and the original's world 1
+    loaded = acting_copy(team.learner, True, [np.random.default_rng(3)])
+    orig = acting_copy(learner, True, [np.random.default_rng(9), np.random.default_rng(3)])
     for pair in pairs:
-        a_loaded = greedy_actions(team.learner, pair[None])
-        a_orig = greedy_actions(learner, np.stack([pair, pair]))[1]  # world 1 of 2
+        a_loaded = loaded.act(pair[None], np.ones((1, 2), bool))
+        a_orig = orig.act(np.stack([pair, pair]), np.ones((2, 2), bool))[1]  # world 1 of 2
         np.testing.assert_array_equal(a_loaded[0], a_orig)
 
 

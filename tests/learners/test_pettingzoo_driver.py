@@ -12,12 +12,12 @@ from pettingzoo.test import parallel_api_test
 
 from dcbrl.comms.config import ChannelConfig
 from dcbrl.learners.pettingzoo_driver import (
-    behaviour_actions,
-    greedy_actions,
+    acting_copy,
     play_episode,
     space_map,
     train_parallel_env,
 )
+from dcbrl.streams import UniformStream
 
 GOAL_REWARD = 10.0
 
@@ -144,12 +144,11 @@ def test_play_episode_does_not_change_the_learner() -> None:
     play_episode(Corridors(), learner)
     for k, v in learner.state().items():
         np.testing.assert_array_equal(v, before[k])
-    obs = np.array([[0, 0]])
-    team: Any = learner  # params are frozen: replaced whole
-    team.params = team.params.model_copy(update={"epsilon": 0.0, "p_cb": 1.0})
-    np.testing.assert_array_equal(
-        behaviour_actions(learner, obs, np.random.default_rng(0)), greedy_actions(learner, obs)
-    )
+    # exploring with epsilon 0 and p_cb 1 is the greedy policy, draw for draw
+    team: Any = learner
+    team.kernel_params = team.kernel_params._replace(epsilon=0.0, epsilon_min=0.0, p_cb=1.0)
+    assert (play_episode(Corridors(), learner, greedy=False, rng=np.random.default_rng(5))
+            == play_episode(Corridors(), learner, rng=np.random.default_rng(5)))
 
 
 def test_the_channel_carries_the_shared_q_values() -> None:
@@ -269,12 +268,20 @@ def test_non_discrete_spaces_are_refused() -> None:
         train_parallel_env(TwoSizes(), "dcbrl", episodes=1)
 
 
-def test_greedy_actions_break_ties_by_the_training_rule_given_draws() -> None:
-    """All-zero Q: without draws the first maximum; with a draw, `choose`'s tie rule."""
+def test_the_greedy_copy_breaks_ties_by_the_training_rule_with_its_own_draws() -> None:
+    """All-zero Q: each agent's greedy action is `choose`'s tie rule with the copy's draws
+    (the kth of the A tied maxima, k = int(u_pick * A)), and the learner is unchanged."""
     learner, _ = train_parallel_env(Corridors(), "ma-ql", episodes=0, seed=0)
+    before = {k: v.copy() for k, v in learner.state().items()}
     obs = np.zeros((1, 2), dtype=np.int64)
-    assert greedy_actions(learner, obs).tolist() == [[0, 0]]
-    assert greedy_actions(learner, obs, np.array([[0.99, 0.5]])).tolist() == [[2, 1]]
+    player = acting_copy(learner, True, [np.random.default_rng(7)])
+    u = UniformStream([np.random.default_rng(7)], player.uniforms.shape).next()
+    n_actions = learner.state()["q"].shape[-1]
+    expected = [[int(u[0, n, 1] * n_actions) for n in range(2)]]
+    assert player.act(obs, np.ones((1, 2), bool)).tolist() == expected
+    assert len({tuple(player.act(obs, np.ones((1, 2), bool))[0]) for _ in range(20)}) > 1
+    for name, arr in before.items():
+        np.testing.assert_array_equal(learner.state()[name], arr)
 
 
 @pytest.mark.parametrize("algorithm", ["dcbrl", "ma-ql"])

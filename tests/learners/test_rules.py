@@ -6,11 +6,12 @@ import math
 
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
 from dcbrl.comms.channel import Delivery
 from dcbrl.learners import consensus, hysteretic, lenient, make_learner, make_params, qlearning
 from dcbrl.learners.base import Learner
-from dcbrl.learners.tabular import epsilon_greedy
+from dcbrl.learners.tabular import choose
 from dcbrl.streams import world_generators
 
 
@@ -178,6 +179,17 @@ def test_blend_shared_keeps_entries_and_worlds_apart() -> None:
 
 
 # ---- epsilon-greedy -----------------------------------------------------------------------------
+
+
+def epsilon_greedy(q_rows: NDArray[np.float64], epsilon: float, u_explore: NDArray[np.float64],
+                   u_pick: NDArray[np.float64]) -> NDArray[np.int64]:
+    """The kernels' `choose` for every row of q_rows [..., A] with the matching draws [...]."""
+    out = np.empty(q_rows.shape[:-1], dtype=np.int64)
+    rows = np.ascontiguousarray(q_rows).reshape(1, -1, q_rows.shape[-1])
+    explore, pick = np.ravel(u_explore), np.ravel(u_pick)
+    for i, idx in enumerate(np.ndindex(*out.shape)):
+        out[idx] = choose(rows, 0, i, epsilon, float(explore[i]), float(pick[i]))
+    return out
 
 
 def test_epsilon_greedy_is_greedy_without_exploration() -> None:

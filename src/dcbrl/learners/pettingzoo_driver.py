@@ -52,11 +52,9 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
 from dcbrl.arrays import F32, Bool, F, I
-from dcbrl.cbr.similarity import nearest
 from dcbrl.comms.channel import Channel, scope_peers
 from dcbrl.comms.config import ChannelConfig
 from dcbrl.comms.faults import FaultTable, corrupt_world, fault_table, silence_hazards
@@ -64,8 +62,7 @@ from dcbrl.comms.messages import HAZARD
 from dcbrl.envs.grid import GridWorlds, share_targets
 from dcbrl.learners import KeySpace, Learner, make_learner, make_params
 from dcbrl.learners.base import Outgoing
-from dcbrl.learners.params import DCBRLParams, LearnerParams
-from dcbrl.learners.tabular import epsilon_greedy
+from dcbrl.learners.params import LearnerParams
 from dcbrl.limits import MAX_AGENT_OBSERVATIONS
 from dcbrl.streams import BLOCK, UniformStream, world_generators
 
@@ -325,9 +322,7 @@ def evaluate_parallel_env(
     nothing is learned, sent or merged: `learner` is unchanged. Episode dicts as in training
     (no messages). The env keeps its own schedule (a `GridWorldParallelEnv` counts these
     episodes towards its phases)."""
-    player = copy.deepcopy(learner)
-    player.kernel_params = player.kernel_params._replace(epsilon=0.0, epsilon_min=0.0, p_cb=1.0)
-    player.uniforms = UniformStream(world_generators([seed], "evaluation"), player.uniforms.shape)
+    player = acting_copy(learner, True, world_generators([seed], "evaluation"))
     m = space_map(env, "dcbrl")
 
     def choose(obs: I, keys: F32 | None, acting: Bool, allowed: Bool | None) -> I:
@@ -496,69 +491,18 @@ def _verdict(info: dict[str, Any]) -> bool | None:
     return None
 
 
-def _rows(arr: NDArray[Any], obs: I) -> NDArray[Any]:
-    """arr[b, n, obs[b, n]] for every world and agent."""
-    b = np.arange(obs.shape[0])[:, None]
-    n = np.arange(obs.shape[1])[None, :]
-    return np.asarray(arr)[b, n, obs]
-
-
-def _case_actions(learner: Learner, obs: I, keys: F32 | None, use: Bool) -> tuple[Bool, I]:
-    """Where `use` [B, N]: whether a CB case is retrieved for the observation, and its action
-    (the slot CB by the row; vector cases by similarity within theta, SPEC 6.5)."""
-    arrays = learner.state()
-    if "cb_present" in arrays:
-        found = _rows(arrays["cb_present"], obs) & use
-        return found, _rows(arrays["cb_action"], obs)
-    vectors = getattr(getattr(learner, "team", None), "vectors", None)
-    if "vcb_present" not in arrays or vectors is None:
-        return np.zeros(obs.shape, bool), np.zeros(obs.shape, np.int64)
-    space = getattr(learner, "key_space", None)
-    if keys is None:
-        if space is None or space.nvec is None:
-            raise ValueError("vector cases need the observations as vectors (keys)")
-        keys = (space.low[None, None, :] + (obs[..., None] // _radix(space.nvec)) % space.nvec)
-    query = np.ascontiguousarray(keys, np.float32)
-    theta = float(learner.kernel_params.theta)
-    found = np.zeros(obs.shape, bool)
-    action = np.zeros(obs.shape, np.int64)
-    for b, n in zip(*np.nonzero(use), strict=True):
-        code = int(obs[b, n]) if vectors.lattice.shape[2] > 0 else -1
-        slot = nearest(vectors.keys[b, n], vectors.present[b, n], vectors.weights[b],
-                       query[b, n], theta, code, vectors.slot_of[b, n], vectors.lattice[b],
-                       int(vectors.ball[b, 0]))[0]
-        if slot >= 0:
-            found[b, n], action[b, n] = True, vectors.action[b, n, slot]
-    return found, action
-
-
-def greedy_actions(learner: Learner, obs: I, u_pick: F | None = None, keys: F32 | None = None
-                   ) -> I:
-    """The greedy policy [B, N]: the CB case's action where one exists (DCBRL; vector cases by
-    similarity over `keys` [B, N, D]), else an action of maximal Q, chosen among tied maxima by
-    the training rule (`tabular.choose`, epsilon 0) with the draws `u_pick` [B, N]. Without
-    draws the draw is 0, which picks the first maximum, so the policy is deterministic (replay;
-    SPEC 6.1's evaluation passes draws of its own stream). The learner is not changed."""
-    arrays = learner.state()
-    zero = np.zeros(obs.shape)
-    pick = zero if u_pick is None else u_pick
-    actions = epsilon_greedy(_rows(arrays["q"], obs).astype(np.float64), 0.0, zero, pick)
-    found, case = _case_actions(learner, obs, keys, np.ones(obs.shape, bool))
-    return np.where(found, case, actions)
-
-
-def behaviour_actions(learner: Learner, obs: I, rng: np.random.Generator,
-                      keys: F32 | None = None) -> I:
-    """The learner's exploring policy [B, N] drawn from `rng`, without changing the learner:
-    with probability p_cb the CB action where a case exists (DCBRL), else epsilon-greedy on Q."""
-    params: LearnerParams = learner.params
-    arrays = learner.state()
-    q = _rows(arrays["q"], obs).astype(np.float64)
-    actions = epsilon_greedy(q, params.epsilon, rng.random(obs.shape), rng.random(obs.shape))
-    if isinstance(params, DCBRLParams):
-        found, case = _case_actions(learner, obs, keys, rng.random(obs.shape) < params.p_cb)
-        actions = np.where(found, case, actions)
-    return actions
+def acting_copy(learner: Learner, greedy: bool,
+                generators: Sequence[np.random.Generator]) -> Learner:
+    """A copy of `learner` that acts through its own `act` (the one action choice: cases, the
+    solver, the safety mask) and leaves `learner` unchanged: greedy (SPEC 6.1: epsilon 0, p_cb
+    1) or exploring with the learner's own parameters; its draws (exploration, ties among
+    maximal Q, p_cb) come from `generators`, one per world."""
+    player = copy.deepcopy(learner)
+    if greedy:
+        player.kernel_params = player.kernel_params._replace(epsilon=0.0, epsilon_min=0.0,
+                                                             p_cb=1.0)
+    player.uniforms = UniformStream(generators, player.uniforms.shape)
+    return player
 
 
 def play_episode(
@@ -571,17 +515,18 @@ def play_episode(
     success_fn: SuccessFn | None = None,
     max_steps: int | None = None,
 ) -> Episode:
-    """Play one episode without learning: `greedy_actions` or (greedy=False) `behaviour_actions`.
+    """Play one episode without learning, the learner's own action choice on a copy
+    (`acting_copy`): greedy, or (greedy=False) exploring as in training; its draws from `rng`,
+    else from `seed`'s "evaluation" stream. The safety mask applies as in training.
 
     Returns the same per-episode dict as `train_parallel_env` (no messages: nothing is sent).
     """
     m = space_map(env, "dcbrl")
-    gen = rng if rng is not None else np.random.default_rng(seed)
+    draws = [rng] if rng is not None else world_generators([seed or 0], "evaluation")
+    player = acting_copy(learner, greedy, draws)
 
     def choose(obs: I, keys: F32 | None, acting: Bool, allowed: Bool | None) -> I:
-        if greedy:  # (without the safety mask: `evaluate_parallel_env` keeps to it)
-            return greedy_actions(learner, obs, keys=keys)
-        return behaviour_actions(learner, obs, gen, keys)
+        return player.act(obs, acting, allowed, keys)
 
     return _play(env, m, choose, seed, success_fn, max_steps)
 

@@ -173,13 +173,3 @@ def _blend_sorted(q: Table, received: Bool, payload: F, w_self: float, alpha2: f
             if count > 0:
                 q[r, o, a] = weighted(float(q[r, o, a]), total / count, w_self, alpha2)
             i = j
-
-
-def epsilon_greedy(q_rows: F, epsilon: float, u_explore: F, u_pick: F) -> I:
-    """`choose` for every row of q_rows [..., A] with the matching draws [...]."""
-    out = np.empty(q_rows.shape[:-1], dtype=np.int64)
-    rows = np.ascontiguousarray(q_rows).reshape(1, -1, q_rows.shape[-1])
-    explore, pick = np.ravel(u_explore), np.ravel(u_pick)
-    for i, idx in enumerate(np.ndindex(*out.shape)):
-        out[idx] = choose(rows, 0, i, epsilon, float(explore[i]), float(pick[i]))
-    return out

@@ -6,11 +6,11 @@ N agents at the lander, 4 targets 8 cells away) with craters of other generator 
 `train_episodes` each), then plays `episodes` episodes on each unseen map twice: ``"carried"``
 (`train(..., init=trained)`: the case bases, Q-tables and, for MA-LQL, temperatures of the
 trained team start every world) and ``"scratch"`` (empty tables). Training success is the mean
-over those first episodes; greedy success is one greedy episode (`greedy_actions`: the case's
-action where one exists, else the first maximal Q; the grid is deterministic, so one episode
-is the policy's outcome) per world on the map, before (``greedy_success_start``) and after
-(``greedy_success``) those episodes. Means and 95 % bootstrap intervals are over seeds, each
-seed's value averaged over the unseen maps.
+over those first episodes; greedy success is one greedy episode per world on the map (SPEC
+6.1: the learner's own action choice on a greedy copy, `pettingzoo_driver.acting_copy`, ties
+among maximal Q drawn from each seed's "evaluation" stream), before
+(``greedy_success_start``) and after (``greedy_success``) those episodes. Means and 95 %
+bootstrap intervals are over seeds, each seed's value averaged over the unseen maps.
 
 The study calls `train` directly (no results store): it does not resume, and a rerun
 recomputes every cell. Writes ``study.json`` (``{"study": "transfer", "rows": [...]}``, the
@@ -48,7 +48,7 @@ from dcbrl.experiments.studies.common import (
 from dcbrl.experiments.studies.team_size import LANDER, MAX_AGENTS, lander_map
 from dcbrl.learners import ALGORITHMS, Learner, make_learner, make_params
 from dcbrl.learners.params import LABELS
-from dcbrl.learners.pettingzoo_driver import greedy_actions
+from dcbrl.learners.pettingzoo_driver import acting_copy
 from dcbrl.streams import world_generators
 
 NAME = "transfer"
@@ -110,9 +110,14 @@ def family_map(maps: Sequence[int], episodes: int, agents: int, observation: str
         raise ConfigError(f"generator seed(s) {list(maps)}: {err}") from None
 
 
-def greedy_play(scenario: Scenario, learner: Learner, episode: int = 0) -> np.ndarray:
-    """[B] success of one greedy episode per world (the learner is not changed)."""
-    n_worlds = next(iter(learner.state().values())).shape[0]
+def greedy_play(scenario: Scenario, learner: Learner, seeds: Sequence[int], episode: int = 0
+                ) -> np.ndarray:
+    """[B] success of one greedy episode per world (SPEC 6.1), each world's seed given: the
+    learner's own action choice on a greedy copy (`acting_copy`: cases, then maximal Q with
+    ties drawn from the seed's "evaluation" stream; the safety mask as in training). The
+    learner is not changed."""
+    n_worlds = len(seeds)
+    player = acting_copy(learner, True, world_generators(seeds, "evaluation"))
     worlds = GridWorlds(scenario, n_worlds)
     worlds.reset()
     worlds.episode[:] = episode
@@ -120,7 +125,8 @@ def greedy_play(scenario: Scenario, learner: Learner, episode: int = 0) -> np.nd
     live = np.ones(n_worlds, dtype=bool)
     success = np.zeros(n_worlds, dtype=bool)
     while live.any():
-        res = worlds.step(greedy_actions(learner, obs), live)
+        acting = live[:, None] & ~worlds.at_target
+        res = worlds.step(player.act(obs, acting, worlds.sensed_mask()), live)
         success |= res.success & live
         live &= ~res.ended
         obs = res.next_obs
@@ -161,7 +167,7 @@ def run(study: TransferStudy, log: Callable[[str], None] | None = None) -> Study
                     start = trained if init == "carried" else None
                     cell = cells.setdefault((algorithm, obs, init), _Cell())
                     if start is not None:
-                        cell.greedy_start.append(greedy_play(sc, start).astype(float))
+                        cell.greedy_start.append(greedy_play(sc, start, seeds).astype(float))
                     t0 = time.perf_counter()
                     res = train(sc, algorithm, params, seeds, init=start)
                     wall = time.perf_counter() - t0
@@ -169,9 +175,9 @@ def run(study: TransferStudy, log: Callable[[str], None] | None = None) -> Study
                     if start is None:  # the greedy policy of empty tables
                         fresh = make_learner(algorithm, params, sc.n_agents, sc.n_observations,
                                              sc.n_actions, world_generators(seeds, "learner"))
-                        cell.greedy_start.append(greedy_play(sc, fresh).astype(float))
+                        cell.greedy_start.append(greedy_play(sc, fresh, seeds).astype(float))
                     cell.success.append(rec.success.mean(axis=1))
-                    cell.greedy.append(greedy_play(sc, res.learner).astype(float))
+                    cell.greedy.append(greedy_play(sc, res.learner, seeds).astype(float))
                     cell.cb_size.append(rec.cb_size[:, -1].astype(float))
                     cell.messages.append(float(rec.messages.mean()) / sc.n_agents)
                     cell.seconds_per_agent_step.append(wall / max(float(rec.steps.sum()), 1.0))
