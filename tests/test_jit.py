@@ -101,6 +101,22 @@ def test_the_cache_key_holds_every_module_the_kernels_load() -> None:
     assert loaded <= key, sorted(loaded - key)
 
 
+def test_the_key_reads_import_statements_not_docstrings() -> None:
+    from dcbrl._jit.cache import _imports
+
+    source = ('"""Use it so:\n\n    from dcbrl.cli import main\n"""\n'
+              "import numpy as np\n"
+              "from dcbrl._jit import (\n    jit,  # a kernel decorator\n    type_key,\n)\n"
+              "def f():\n    import dcbrl.envs.grid as grid, dcbrl.streams\n"
+              "    from dcbrl.learners.params import LABELS as L\n")
+    kernel, names = _imports(source)
+    assert kernel
+    assert {"dcbrl._jit", "dcbrl._jit.jit", "dcbrl._jit.type_key", "dcbrl.envs.grid",
+            "dcbrl.streams", "dcbrl.learners.params.LABELS"} <= names
+    assert not any(n.startswith("dcbrl.cli") for n in names)  # an example in a docstring
+    assert _imports("from dcbrl._jit import PIPELINE, cache_dir\n")[0] is False  # no kernels
+
+
 def test_the_cache_folder_depends_on_the_kernel_sources_not_on_where_they_are(
     tmp_path: Path,
 ) -> None:

@@ -15,11 +15,11 @@ this cache (`KernelCache`): numba's global settings stay as they were for other 
 
 from __future__ import annotations
 
-import ast
 import contextlib
 import functools
 import hashlib
 import os
+import re
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -38,27 +38,38 @@ PACKAGE = Path(__file__).resolve().parent.parent
 _DECORATORS = frozenset({"jit", "jit_inline", "jit_nogil", "ufunc"})
 
 
-def _imports(tree: ast.Module) -> tuple[bool, set[str]]:
-    """Whether a module's syntax tree defines kernels (`_DECORATORS`), and the dcbrl modules
-    (or module attributes) it imports anywhere, in a function too (an overload imports when
-    numba types it); imports under ``if TYPE_CHECKING:`` only name types and are left out."""
-    typing_only = {id(node) for top in ast.walk(tree)
-                   if isinstance(top, ast.If) and "TYPE_CHECKING" in ast.unparse(top.test)
-                   for stmt in top.body for node in ast.walk(stmt)}
+#: A triple-quoted string (docstrings: an example's import there is no import).
+_TRIPLE_QUOTED = re.compile(r"(\"\"\"|\'\'\').*?\1", re.S)
+#: An import statement at a line's start: ``from M import names`` (names in parentheses may span
+#: lines) or ``import M, N``.
+_IMPORT = re.compile(r"^[ \t]*(?:from[ \t]+([\w.]+)[ \t]+import[ \t]*(\([^)]*\)|[^\n]*)"
+                     r"|import[ \t]+([^\n]*))", re.M)
+
+
+def _names(text: str) -> list[str]:
+    """The names of an import list (``a, b as c`` or ``(a,\n b)``), comments dropped."""
+    text = re.sub(r"#[^\n]*", "", text).strip().strip("()")
+    return [part.split()[0] for part in text.split(",") if part.split()]
+
+
+def _imports(source: str) -> tuple[bool, set[str]]:
+    """Whether a module's source defines kernels (it imports numba or one of `_DECORATORS`), and
+    the dcbrl modules (or module attributes) it imports anywhere, in a function too (an overload
+    imports when numba types it). Read from the import statements' text, outside triple-quoted
+    strings: parsing every module took 0.6 s of every process's start."""
     kernel, names = False, set()
-    for node in ast.walk(tree):
-        if id(node) in typing_only:
+    for match in _IMPORT.finditer(_TRIPLE_QUOTED.sub("", source)):
+        module, listed, plain = match.groups()
+        if plain is not None:
+            modules = _names(plain)
+            kernel = kernel or any(m.split(".")[0] == "numba" for m in modules)
+            names.update(modules)
             continue
-        if isinstance(node, ast.Import):
-            for alias in node.names:
-                kernel = kernel or alias.name.split(".")[0] == "numba"
-                names.add(alias.name)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            imported = {alias.name for alias in node.names}
-            kernel = kernel or node.module.split(".")[0] == "numba" or (
-                node.module.startswith("dcbrl._jit") and bool(imported & _DECORATORS))
-            names.add(node.module)
-            names.update(f"{node.module}.{name}" for name in imported)
+        imported = set(_names(listed))
+        kernel = kernel or module.split(".")[0] == "numba" or (
+            module.startswith("dcbrl._jit") and bool(imported & _DECORATORS))
+        names.add(module)
+        names.update(f"{module}.{name}" for name in imported)
     return kernel, {name for name in names if name.split(".")[0] == "dcbrl"}
 
 
@@ -78,7 +89,7 @@ def kernel_sources() -> tuple[Path, ...]:
     their packages' ``__init__``. What is left (the command line, the store, the report, the
     PettingZoo driver, the studies) can change without recompiling a kernel; the import graph
     is read from the sources, so no list is kept by hand."""
-    parsed = {path: _imports(ast.parse(path.read_bytes(), str(path)))
+    parsed = {path: _imports(path.read_text(encoding="utf-8"))
               for path in sorted(PACKAGE.rglob("*.py"))}
     todo = [path for path, (kernel, _) in parsed.items() if kernel]
     found: set[Path] = set()
