@@ -1,8 +1,9 @@
 """The four learners on ``lbforaging`` (Level-Based Foraging) through the adapter and the driver.
 
-Needs the ``lbforaging`` extra (``pip install 'dcbrl[lbforaging]'``). `dcbrl.envs.adapters.
-lbforaging_env` makes the Gymnasium env a PettingZoo ``ParallelEnv`` (success: every food
-collected before the step cap), `dcbrl.envs.wrappers.TileCodingWrapper` codes each agent's Box
+Needs the ``lbforaging`` extra (``pip install 'dcbrl[lbforaging]'``).
+`dcbrl.integration.adapters.lbforaging_env` makes the Gymnasium env a PettingZoo ``ParallelEnv``
+(success: every food collected before the step cap),
+`dcbrl.integration.wrappers.TileCodingWrapper` codes each agent's Box
 o^p: the first food's cell and the agent's own cell (components 0, 1, 3, 4 of lbforaging's
 ``[food x, y, level] * F + [self x, y, level] + [others ...]``), one tile per cell value
 ``-1 .. size - 1`` (exact, one tiling) [ours]. The random policy is measured on the same env.
@@ -27,8 +28,8 @@ LEARNERS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
 
 def make_env(env_id: str) -> Any:
     """The adapted, tile-coded env: one tile per cell value of the food's and the agent's cells."""
-    from dcbrl.envs.adapters import lbforaging_env
-    from dcbrl.envs.wrappers import TileCodingWrapper
+    from dcbrl.integration.adapters import lbforaging_env
+    from dcbrl.integration.wrappers import TileCodingWrapper
 
     env = lbforaging_env(env_id)
     high = env.observation_space(env.possible_agents[0]).high
@@ -76,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         print("this example needs the lbforaging extra: pip install 'dcbrl[lbforaging]'",
               file=sys.stderr)
         return 2
-    from dcbrl.learners.pettingzoo_driver import train_parallel_env
+    from dcbrl.integration.driver import train_parallel_env
 
     env = make_env(args.env)
     rand = random_policy(env, args.random_episodes, seed=10_000)

@@ -1,9 +1,9 @@
 """The four learners on ``dcbrl/Rover-v0`` (``rover-crater``) through the PettingZoo driver.
 
-The interim path of issue 16 item 2 (the compiled rover loop comes later): each rover's Box
-o^p is tile-coded to its position tile by `dcbrl.envs.wrappers.TileCodingWrapper` (components 0
-and 1, 32 x 32 tiles, one tiling: the rows of `dcbrl.envs.rover.tiles.position_coder`, one tile
-per stride), and `dcbrl.learners.pettingzoo_driver.train_parallel_env` trains on it with the
+The interim path of issue 16 item 2 (the compiled rover loop comes later): each rover's Box o^p
+is tile-coded to its position tile by `dcbrl.integration.wrappers.TileCodingWrapper` (components
+0 and 1, 32 x 32 tiles, one tiling: the rows of `dcbrl.envs.rover.tiles.position_coder`, one
+tile per stride), and `dcbrl.integration.driver.train_parallel_env` trains on it with the
 rover's own ``info["success"]`` (every rover at its target). For throughput the same driver runs
 the grid world's 8-agent counterpart ``mars-crater`` (`dcbrl.envs.GridWorldParallelEnv`).
 
@@ -32,7 +32,7 @@ def rover_env(scenario: str) -> Any:
     import math
 
     from dcbrl.envs.rover import RoverParallelEnv
-    from dcbrl.envs.wrappers import TileCodingWrapper
+    from dcbrl.integration.wrappers import TileCodingWrapper
 
     env = RoverParallelEnv(scenario)
     sc = env.scenario
@@ -43,7 +43,7 @@ def rover_env(scenario: str) -> Any:
 def run(env: Any, algorithm: str, episodes: int, seed: int, last: int) -> dict[str, Any]:
     """Train one team; the success and return over the last episodes, and the throughput
     (after an untimed 1-episode run that compiles the learner's kernels)."""
-    from dcbrl.learners.pettingzoo_driver import train_parallel_env
+    from dcbrl.integration.driver import train_parallel_env
 
     train_parallel_env(env, algorithm, None, episodes=1, seed=seed)  # compile first, untimed
     t0 = time.perf_counter()

@@ -1,7 +1,7 @@
 """DCBRL and the tabular baselines on mpe2's ``simple_spread`` (discrete actions), tile-coded.
 
 Needs the ``mpe`` extra (``pip install 'dcbrl[mpe]'``). Trains, for every seed, through
-`dcbrl.learners.pettingzoo_driver.train_parallel_env` on `dcbrl.envs.wrappers.TileCodingWrapper`:
+`dcbrl.integration.driver.train_parallel_env` on `dcbrl.integration.wrappers.TileCodingWrapper`:
 
 - ``dcbrl/never``: DCBRL with ``success_fn`` always False (simple_spread has no success: RETAIN
   then stores nothing and DCBRL is its Q problem solver alone);
@@ -45,7 +45,7 @@ def make_env(args: argparse.Namespace) -> Any:
     """simple_spread with discrete actions, tile-coded: agent i codes landmark i's offset."""
     import mpe2
 
-    from dcbrl.envs.wrappers import TileCodingWrapper
+    from dcbrl.integration.wrappers import TileCodingWrapper
 
     # mpe2 1.2 renamed it v4 (same observations; episodes end the same way by default)
     spread = getattr(mpe2, "simple_spread_v4", None) or mpe2.simple_spread_v3
@@ -109,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         print("simple_spread needs the mpe extra: pip install 'dcbrl[mpe]'", file=sys.stderr)
         return 2
 
-    from dcbrl.learners.pettingzoo_driver import train_parallel_env
+    from dcbrl.integration.driver import train_parallel_env
 
     env = make_env(args)
     rand = random_returns(env, args.random_episodes, seed=10_000)

@@ -99,6 +99,7 @@ LAYERS = (
     ("dcbrl.envs",),
     ("dcbrl.cbr",),
     ("dcbrl.learners",),
+    ("dcbrl.integration",),
     ("dcbrl.experiments", "dcbrl.results"),
     ("dcbrl.cli",),
 )

@@ -92,7 +92,7 @@ def test_the_cache_key_holds_every_module_the_kernels_load() -> None:
     assert {"dcbrl.experiments.loop", "dcbrl.learners.step", "dcbrl.envs.world",
             "dcbrl._jit.passes", "dcbrl.learners.params"} <= key
     assert not {"dcbrl.cli", "dcbrl.experiments.report", "dcbrl.experiments.store",
-                "dcbrl.learners.pettingzoo_driver", "dcbrl.experiments.studies.faults"} & key
+                "dcbrl.integration.driver", "dcbrl.experiments.studies.faults"} & key
     code = ("import importlib, sys\n"
             f"for m in {sorted(key)!r}: importlib.import_module(m)\n"
             "print(' '.join(sorted(m for m in sys.modules if m.startswith('dcbrl'))))")
@@ -127,7 +127,7 @@ def test_the_cache_folder_depends_on_the_kernel_sources_not_on_where_they_are(
     shutil.copytree(PACKAGE, copy / "dcbrl", ignore=shutil.ignore_patterns("__pycache__"))
     assert _python(code, copy, **env) == here  # another checkout: the same cache
     (copy / "dcbrl" / "experiments" / "report.py").write_text("# edited\n", encoding="utf-8")
-    driver = copy / "dcbrl" / "learners" / "pettingzoo_driver.py"
+    driver = copy / "dcbrl" / "integration" / "driver.py"
     driver.write_text(driver.read_text(encoding="utf-8") + "\n# edited\n", encoding="utf-8")
     assert _python(code, copy, **env) == here  # not kernel sources
     loop = copy / "dcbrl" / "experiments" / "loop.py"

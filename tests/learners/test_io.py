@@ -11,6 +11,7 @@ import pytest
 
 from dcbrl.envs.scenario import Scenario, load_scenario, parse_scenario
 from dcbrl.experiments.loop import train
+from dcbrl.integration.driver import acting_copy
 from dcbrl.learners import make_params
 from dcbrl.learners.io import (
     FORMAT_VERSION,
@@ -20,7 +21,6 @@ from dcbrl.learners.io import (
     package_version,
     save_team,
 )
-from dcbrl.learners.pettingzoo_driver import acting_copy
 
 ALGORITHMS = ["dcbrl", "ma-ql", "ma-lql", "ma-hql"]
 SEEDS = [11, 12]

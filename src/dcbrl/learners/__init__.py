@@ -3,7 +3,8 @@
 `base` (algorithm codes, `LearnParams`, `TeamState`, the `Learner` protocol), `step` (the
 per-world step every caller runs), `team` (the teams' step-by-step API), `dcbrl` and
 `independent` (each algorithm's part of the step), `tabular` (Q-table rules), the update rules
-`qlearning`, `hysteretic`, `lenient`, `consensus`, and `params`, `io`, `pettingzoo_driver`.
+`qlearning`, `hysteretic`, `lenient`, `consensus`, and `params`, `io` (the PettingZoo driver is
+`dcbrl.integration.driver`).
 
 The parameters (`params`: pydantic only) are imported with the package; the teams, and with
 them numba and the kernels, on first use of `make_learner`, `CLASSES` or a name of `base`, so

@@ -7,7 +7,7 @@ N agents at the lander, 4 targets 8 cells away) with craters of other generator 
 (`train(..., init=trained)`: the case bases, Q-tables and, for MA-LQL, temperatures of the
 trained team start every world) and ``"scratch"`` (empty tables). Training success is the mean
 over those first episodes; greedy success is one greedy episode per world on the map (SPEC
-6.1: the learner's own action choice on a greedy copy, `pettingzoo_driver.acting_copy`, ties
+6.1: the learner's own action choice on a greedy copy, `integration.driver.acting_copy`, ties
 among maximal Q drawn from each seed's "evaluation" stream), before
 (``greedy_success_start``) and after (``greedy_success``) those episodes. Means and 95 %
 bootstrap intervals are over seeds, each seed's value averaged over the unseen maps.
@@ -46,9 +46,9 @@ from dcbrl.experiments.studies.common import (
     save_figure,
 )
 from dcbrl.experiments.studies.team_size import LANDER, MAX_AGENTS, lander_map
+from dcbrl.integration.driver import acting_copy
 from dcbrl.learners import ALGORITHMS, Learner, make_learner, make_params
 from dcbrl.learners.params import LABELS
-from dcbrl.learners.pettingzoo_driver import acting_copy
 from dcbrl.streams import world_generators
 
 NAME = "transfer"

@@ -11,7 +11,7 @@ from pettingzoo import ParallelEnv
 from pettingzoo.test import parallel_api_test
 
 from dcbrl.comms.config import ChannelConfig
-from dcbrl.learners.pettingzoo_driver import (
+from dcbrl.integration.driver import (
     acting_copy,
     play_episode,
     space_map,
@@ -210,7 +210,7 @@ class Spy:
 def test_leaving_agents_stop_acting_terminated_is_absorbing_truncated_is_not(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    import dcbrl.learners.pettingzoo_driver as driver
+    import dcbrl.integration.driver as driver
 
     spies: list[Spy] = []
     real = driver.make_learner  # type: ignore[attr-defined]
@@ -288,7 +288,7 @@ def test_the_greedy_copy_breaks_ties_by_the_training_rule_with_its_own_draws() -
 def test_greedy_evaluation_leaves_the_learner_unchanged(algorithm: str) -> None:
     """SPEC 6.1 on the PettingZoo side: episodes played greedily by a copy of the learner."""
     from dcbrl.envs import GridWorldParallelEnv
-    from dcbrl.learners.pettingzoo_driver import evaluate_parallel_env
+    from dcbrl.integration.driver import evaluate_parallel_env
 
     env = GridWorldParallelEnv("paper")
     learner, _ = train_parallel_env(env, algorithm, {"safety": "sensed"}, episodes=150, seed=2)

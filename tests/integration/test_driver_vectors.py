@@ -14,13 +14,13 @@ from pettingzoo import ParallelEnv
 from dcbrl.envs import GridWorldParallelEnv, load_scenario
 from dcbrl.envs.scenario import Scenario
 from dcbrl.experiments.loop import train
-from dcbrl.learners import make_params
-from dcbrl.learners.pettingzoo_driver import (
+from dcbrl.integration.driver import (
     acting_copy,
     evaluate_parallel_env,
     space_map,
     train_parallel_env,
 )
+from dcbrl.learners import make_params
 from dcbrl.streams import world_generators
 
 EPISODES = 80

@@ -11,8 +11,8 @@ from pettingzoo import ParallelEnv
 from pettingzoo.test import parallel_api_test
 
 from dcbrl.envs.rover import RoverParallelEnv, TileCoder, position_coder
-from dcbrl.envs.wrappers import TileCodingWrapper
-from dcbrl.learners.pettingzoo_driver import space_map, train_parallel_env
+from dcbrl.integration.driver import space_map, train_parallel_env
+from dcbrl.integration.wrappers import TileCodingWrapper
 
 
 class Drift(ParallelEnv):  # type: ignore[misc]

@@ -9,8 +9,8 @@ import pytest
 from dcbrl.comms.config import ChannelConfig
 from dcbrl.envs import GridWorldParallelEnv, load_scenario
 from dcbrl.experiments.loop import train
+from dcbrl.integration.driver import train_parallel_env
 from dcbrl.learners import ALGORITHMS, make_params
-from dcbrl.learners.pettingzoo_driver import train_parallel_env
 
 EPISODES = 60
 

@@ -12,9 +12,9 @@ import pytest
 from gymnasium import spaces
 from pettingzoo.test import parallel_api_test
 
-from dcbrl.envs.adapters import GymnasiumTeamEnv
-from dcbrl.envs.wrappers import TileCodingWrapper
-from dcbrl.learners.pettingzoo_driver import train_parallel_env
+from dcbrl.integration.adapters import GymnasiumTeamEnv
+from dcbrl.integration.driver import train_parallel_env
+from dcbrl.integration.wrappers import TileCodingWrapper
 
 
 class Meet(gymnasium.Env[Any, Any]):
@@ -91,7 +91,7 @@ def test_driver_learns_meet_through_adapter_and_wrapper() -> None:
 
 def test_lbforaging_through_the_adapter() -> None:
     pytest.importorskip("lbforaging")
-    from dcbrl.envs.adapters import lbforaging_env
+    from dcbrl.integration.adapters import lbforaging_env
 
     env = lbforaging_env("Foraging-5x5-2p-1f-v3")
     parallel_api_test(env, num_cycles=60)

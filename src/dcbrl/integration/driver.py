@@ -13,8 +13,8 @@ environment is one world, so B = 1. The mapping from the PettingZoo side to the 
   DCBRL's similarity retrieval reads the vector itself (`envs.keys.KeySpace`). ``Box``
   (continuous; every agent the same shape): DCBRL only, retrieving by similarity over the vector,
   its Q-learning solver on one table row (no state) [ours]; the baselines need a
-  `dcbrl.envs.wrappers.TileCodingWrapper` (the tile index as the row). With vector observations
-  the default share_scope is "all" (SPEC 6.5, `params.for_vectors`).
+  `dcbrl.integration.wrappers.TileCodingWrapper` (the tile index as the row). With vector
+  observations the default share_scope is "all" (SPEC 6.5, `params.for_vectors`).
 - **actions**: every action space must be ``Discrete`` with the same ``n`` (the learners share one
   action count); learner action k is sent as ``k + space.start`` of that agent's space.
 - **acting**: an agent acts while it is in ``env.agents``. When it leaves (terminated or truncated)
@@ -39,7 +39,7 @@ The learner's methods run the per-world step of `dcbrl.learners.step`, the code 
 `dcbrl.experiments.loop.run_world`, in its step order: act -> env step -> learn -> channel send ->
 deliver -> receive, and `end_episodes` when the episode is over; on `GridWorldParallelEnv` with
 the default arguments the episodes equal `train`'s, bit for bit
-(tests/learners/test_driver_equals_train.py).
+(tests/integration/test_driver_equals_train.py).
 """
 
 
@@ -177,7 +177,7 @@ def _vector_space(agents: tuple[str, ...], obs_spaces: list[Any], algorithm: str
     if algorithm != "dcbrl":
         raise ValueError(
             f"Box observations {first} need DCBRL (similarity retrieval); the tabular baselines "
-            "need a TileCodingWrapper (dcbrl.envs.wrappers) to make them Discrete"
+            "need a TileCodingWrapper (dcbrl.integration.wrappers) to make them Discrete"
         )
     low = np.min([np.asarray(o.low, np.float64).reshape(-1) for o in obs_spaces], axis=0)
     high = np.max([np.asarray(o.high, np.float64).reshape(-1) for o in obs_spaces], axis=0)
