@@ -5,7 +5,7 @@ compiles (with dcbrl's own pipeline, `dcbrl._jit`) a loop of its own over one wo
 the kernel's leaf functions on the same inputs as `train` (paper preset, MA-QL defaults) and
 adds them level by level:
 
-1. the uniforms' block draw, `learners.independent.act_greedy`, `envs.grid.step_world`,
+1. the uniforms' block draw, `learners.independent.solver_action` per agent, `envs.grid.step_world`,
    `envs.grid.observe_world`, `learners.independent.td_update_world` and the (o, a, Q) message;
 2. the channel: `comms.channel.exchange_world` (send, and deliver what is due);
 3. the receivers' blend, `learners.tabular.blend_world`: the whole of MA-QL's step.
@@ -43,7 +43,7 @@ from dcbrl.experiments import loop
 from dcbrl.experiments.loop import copy_row, new_buffers
 from dcbrl.learners import make_learner, make_params
 from dcbrl.learners.base import N_UNIFORMS, Algorithm, Transition, world
-from dcbrl.learners.independent import act_greedy, td_update_world
+from dcbrl.learners.independent import solver_action, td_update_world
 from dcbrl.learners.tabular import blend_world
 from dcbrl.streams import BLOCK, world_generators
 from kernel_timer import KernelTimer
@@ -75,7 +75,9 @@ def steps_loop(p: Any, rng: Any, env: Any, team: Any, link: Any, n_episodes: int
         if t % BLOCK == 0:
             u_block[:] = rng.random((BLOCK, n_agents, N_UNIFORMS))
         copy_row(u_block, t % BLOCK, u)
-        act_greedy(team.q, obs, u, p.epsilon, buf.actions)
+        for n in range(n_agents):  # the baselines' choice without safety, as act_world makes it
+            buf.actions[n] = solver_action(team.q, n, obs[n], p.epsilon, u[n, 0], u[n, 1], False,
+                                           buf.allowed, True, buf.interventions)
         success, failure, truncated = grid.step_world(env, s, buf.actions, phase, moved)
         grid.observe_world(env, s.pos, phase, next_obs)
         for n in range(n_agents):

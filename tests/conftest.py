@@ -33,16 +33,12 @@ def stored_run() -> Callable[[Path], Path]:
 
 
 #: The training kernels most of the suite's modules call (the grid's with a float64 and a
-#: float32 Q-table, the rover's), each compiled (or found in the cache) by a process of its own
-#: before the workers start (`pytest_configure`): three compiles of about equal length.
-_TRAIN = ("from dcbrl.envs.resolve import load_any_scenario\n"
-          "from dcbrl.experiments.loop import train\n"
-          "from dcbrl.learners import make_params\n")
+#: float32 Q-table, the rover's), each compiled (or found in the cache) by a `dcbrl warmup` of
+#: its own before the workers start (`pytest_configure`): three compiles of about equal length.
 SHARED_KERNELS = (
-    _TRAIN + "train(load_any_scenario('paper'), 'dcbrl', make_params('dcbrl'), [0], 1)\n",
-    _TRAIN + "train(load_any_scenario('paper'), 'ma-ql', make_params('ma-ql', "
-             "{'dtype': 'float32'}), [0], 1)\n",
-    _TRAIN + "train(load_any_scenario('rover-crater'), 'dcbrl', make_params('dcbrl'), [0], 1)\n",
+    ["--scenario", "paper", "--algorithms", "dcbrl"],
+    ["--scenario", "paper", "--algorithms", "ma-ql", "--dtype", "float32"],
+    ["--scenario", "rover-crater", "--algorithms", "dcbrl"],
 )
 
 
@@ -52,9 +48,9 @@ def pytest_configure(config: pytest.Config) -> None:
 
     Without it every worker compiles the kernels its first tests need at the same moment, so
     both of two workers compiled the paper's grid kernel (measured: about 120 s each, twice,
-    on a fresh clone). The processes run the library's own `train`, so what they leave in the
-    cache is what the tests would have compiled; a test of the first-run notice or of the cache
-    uses a cache folder of its own. A failure here is left to the tests to report.
+    on a fresh clone). The processes run the command line's own `dcbrl warmup`, so what they
+    leave in the cache is what the tests would have compiled; a test of the first-run notice or
+    of the cache uses a cache folder of its own. A failure here is left to the tests to report.
     ``DCBRL_TEST_NO_PRECOMPILE=1`` skips it."""
     import os
     import subprocess
@@ -64,8 +60,8 @@ def pytest_configure(config: pytest.Config) -> None:
     if (hasattr(config, "workerinput") or not workers or workers == 1
             or os.environ.get("DCBRL_TEST_NO_PRECOMPILE")):
         return
-    procs = [subprocess.Popen([sys.executable, "-W", "ignore", "-c", code],
+    procs = [subprocess.Popen([sys.executable, "-W", "ignore", "-m", "dcbrl.cli", "warmup", *args],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-             for code in SHARED_KERNELS]
+             for args in SHARED_KERNELS]
     for proc in procs:
         proc.wait()

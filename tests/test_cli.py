@@ -235,3 +235,16 @@ def test_export_and_compare_from_the_command_line(
     err = capsys.readouterr().err
     assert "compare.svg: exists and was not written by dcbrl" in err and "Traceback" not in err
     assert sorted(p.name for p in (tmp_path / "d").iterdir()) == ["compare.svg"]
+
+
+def test_warmup_compiles_the_kernel_of_the_given_q_precision(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """One line per kernel; the Q-tables' precision is part of its types (a float32 team's kernel
+    is another one); an unknown precision is refused with exit status 2."""
+    assert main(["warmup", "--scenario", "paper", "--algorithms", "ma-ql",
+                 "--dtype", "float32"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[-1].startswith("dcbrl warmup: paper ma-ql: ")
+    with pytest.raises(SystemExit) as err:
+        main(["warmup", "--dtype", "float16"])
+    assert err.value.code == 2

@@ -103,7 +103,7 @@ def cmd_warmup(args: argparse.Namespace) -> int:
         print(f"dcbrl warmup: unknown algorithm {unknown[0]!r} (one of {', '.join(ALGORITHMS)})",
               file=sys.stderr)
         return 2
-    warm(scenarios, algorithms, say=lambda line: print(line, flush=True))
+    warm(scenarios, algorithms, say=lambda line: print(line, flush=True), dtype=args.dtype)
     return 0
 
 
@@ -386,6 +386,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="preset name or scenario TOML file, repeatable (default: paper)")
     p.add_argument("--algorithms", type=_names("algorithm"), default=None,
                    help="comma-separated algorithms (default: all four)")
+    p.add_argument("--dtype", choices=("float64", "float32"), default="float64",
+                   help="the Q-tables' precision, part of a kernel's types (default: float64)")
     p.set_defaults(func=cmd_warmup)
 
     _add_studies(sub)

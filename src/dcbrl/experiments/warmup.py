@@ -127,9 +127,10 @@ def prepare_jobs(jobs: Sequence[Job], say: Say = _stderr) -> float:
 
 
 def warm(scenarios: Sequence[tuple[str, AnyScenario]], algorithms: Sequence[str],
-         say: Say = _stderr) -> float:
+         say: Say = _stderr, dtype: str = "float64") -> float:
     """Compile (or find in the cache) the training kernels of `scenarios` x `algorithms` ahead,
-    one line per kernel; returns the seconds compiled."""
+    with Q-tables of `dtype` (a kernel's types include it), one line per kernel; returns the
+    seconds compiled."""
     from dcbrl.experiments.loop import train
     from dcbrl.learners import make_params
 
@@ -138,7 +139,7 @@ def warm(scenarios: Sequence[tuple[str, AnyScenario]], algorithms: Sequence[str]
         for algorithm in algorithms:
             def compile_one(announce: Callable[[], None], sc: AnyScenario = scenario,
                             alg: str = algorithm) -> float:
-                return train(sc, alg, make_params(alg), [0], episodes=1,
+                return train(sc, alg, make_params(alg, {"dtype": dtype}), [0], episodes=1,
                              on_compile=announce).compile_seconds
 
             start = time.perf_counter()

@@ -18,13 +18,6 @@ from dcbrl.learners.tabular import allowed_max, choose, choose_safe, row_max
 
 
 @jit_inline
-def act_greedy(q: Table, obs: I, u: F, epsilon: float, actions: I) -> None:
-    """Each agent's epsilon-greedy a^p for its o^p; q [N, O, A], obs [N], u [N, 4] -> actions."""
-    for n in range(obs.shape[0]):
-        actions[n] = choose(q, n, obs[n], epsilon, u[n, 0], u[n, 1])
-
-
-@jit_inline
 def solver_action(q: Table, n: int, o: int, epsilon: float, u_explore: float, u_pick: float,
                   safe: bool, allowed: Bool, acting: bool, interventions: I) -> int:
     """Agent n's epsilon-greedy a^p for o^p: among the moves allowed [N, A] leaves when `safe`
