@@ -12,6 +12,7 @@ from dcbrl.cbr.reputation import (
     OWN,
     TrustGate,
     below_probability,
+    contradicts,
     distrusted,
     empty_trust,
     forget_trust,
@@ -20,6 +21,7 @@ from dcbrl.cbr.reputation import (
     median_reputation,
     reputation,
 )
+from dcbrl.cbr.retain import adopt_case
 from dcbrl.cbr.share import collect_world
 
 RULES = TrustRules(0.1, 0.2, 0.3, 0.5)
@@ -244,3 +246,57 @@ def test_forgetting_fades_every_count() -> None:
     assert (t.up[0, 1], t.down[1, 0]) == (8.0, 6.0)
     forget_trust(t, BOUND._replace(forget=0.5))
     assert (t.up[0, 1], t.down[1, 0]) == (4.0, 3.0)
+
+
+FILTER = AGREE._replace(relative=True, filter=True)
+
+
+def test_contradicts_is_a_change_of_the_receivers_clear_greedy_action() -> None:
+    """Receiver 0's Q[o=0] = [5, 3.5, 0, -3] (clear best 0 at tolerance 1): an entry raising a
+    non-best action to within 1 of 5, or lowering the best to within 1 of 3.5, contradicts it;
+    one that leaves action 0 best by more than 1 does not; a flat row has nothing to contradict."""
+    q = np.zeros((1, 2, 4))
+    q[0, 0] = [5.0, 3.5, 0.0, -3.0]
+    cases = [(1, 4.5, True), (1, 3.9, False), (3, 100.0, True), (0, 4.0, True),
+             (0, 4.6, False), (0, 50.0, False), (2, -50.0, False)]
+    for a, value, expect in cases:
+        assert contradicts(q, 0, 0, a, value, 1.0) is expect, (a, value)
+    assert not any(contradicts(q, 0, 1, a, v, 1.0) for a in range(4) for v in (-9.0, 9.0))
+
+
+def test_beta_filter_refuses_each_case_against_the_clear_preference() -> None:
+    """As beta-agree's test: the case of action 3 at o = 2 counts against sender 2 and, under
+    beta-filter, is not collected (whoever sent it); action 0 agrees and is kept; a case where
+    the receiver has no clear preference is kept and is no evidence."""
+    _, t = _world(3, 3)
+    q = np.zeros((3, 3, 4))
+    q[1, 2] = [5.0, 3.5, 0.0, -3.0]
+    payload = np.array([[2.0, 0, 0.5, 9.0], [0.0, 0, 0.5, 0.0], [2.0, 3, 0.5, 9.0]])
+    for gate, kept in ((AGREE, True), (FILTER, False)):
+        received = np.zeros((3, 3), np.bool_)
+        received[0, 1] = received[2, 1] = True
+        judge_cases(t, gate, q, received, payload)
+        assert received[0, 1] and bool(received[2, 1]) == kept
+    flat = np.array([[0.0, 3, 0.5, 9.0], [0.0, 0, 0.5, 0.0], [0.0, 1, 0.5, 9.0]])
+    received = np.zeros((3, 3), np.bool_)
+    received[0, 1] = received[2, 1] = True
+    judge_cases(t, FILTER, q, received, flat)
+    assert received[0, 1] and received[2, 1]
+    assert (t.up[1, 0], t.down[1, 2]) == (2.0, 2.0)
+
+
+def test_beta_filter_removes_the_cases_merged_from_a_distrusted_sender() -> None:
+    """Agent 0 holds cases from sender 1 (o = 0, 2), sender 2 (o = 1) and its own (o = 3);
+    once it distrusts sender 1 (20 disagreements, no agreement), the episode's end removes
+    sender 1's cases and keeps the others; beta-median (no filter) removes nothing."""
+    for gate, removed in ((FILTER._replace(filter=False), 0), (FILTER, 2)):
+        s, t = _world(3, 4)
+        cb = type(s.cb)(*(x[0] for x in s.cb))
+        for o, sender in ((0, 1), (1, 2), (2, 1), (3, OWN)):
+            adopt_case(cb, o, 1, 10.0, 0.5)
+            t.origin[0, o] = sender
+        t.down[0, 1], t.up[0, 2] = 20.0, 20.0
+        assert end_episode(s, LOST[:1].repeat(3), np.zeros(3), RULES, t, gate) == -removed
+        assert list(s.cb.present[0]) == ([True] * 4 if not removed else [False, True, False,
+                                                                         True])
+        assert t.distrusted_at[0, 1] == 1 and t.distrusted_at[0, 2] == -1

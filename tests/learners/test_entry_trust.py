@@ -9,7 +9,7 @@ from dcbrl.envs.scenario import load_scenario
 from dcbrl.experiments.loop import train
 from dcbrl.learners import make_params
 from dcbrl.learners.base import Algorithm, learn_params
-from dcbrl.learners.params import ALGORITHMS
+from dcbrl.learners.params import ALGORITHMS, value_range, with_value_range
 
 BETA = TrustGate(True, 0.3, tolerance=1.0)
 
@@ -45,6 +45,58 @@ def test_the_parameters_reach_the_kernel_gate() -> None:
     p = learn_params(Algorithm.Q, given)
     assert p.gate == TrustGate(True, 0.4, True, 0.0, 2.5)
     assert not learn_params(Algorithm.Q, ALGORITHMS["ma-ql"]()).gate.beta
+
+
+def test_beta_filter_judges_each_entry_on_its_own() -> None:
+    """Receiver 2's Q[o=1] = [0, 0, 0, 10] (clear best 3), Q[o=0] flat; values allowed in
+    [-120, 100]. Sender 0's (1, 3, 9.5) agrees and is blended; sender 1's (1, 0, 9.8) would
+    make action 0 as good as 3: refused, against it; at the flat row o = 0 an entry in range is
+    blended without evidence, and one of 900 is refused and counts against its sender."""
+    gate = TrustGate(True, 0.3, True, 0.0, 1.0, False, True, 0.75, 1.0, True, -120.0, 100.0)
+    q = np.zeros((3, 2, 4))
+    q[2, 1, 3] = 10.0
+    received = np.zeros((3, 3), np.bool_)
+    received[0, 2] = received[1, 2] = True
+    t = _trust(3)
+    judge_entries(t, gate, q, received, np.array([[1.0, 3.0, 9.5], [1.0, 0.0, 9.8],
+                                                  [0.0, 0.0, 0.0]]), 0)
+    assert received[0, 2] and not received[1, 2]
+    assert (t.up[2, 0], t.down[2, 0], t.up[2, 1], t.down[2, 1]) == (1.0, 0.0, 0.0, 1.0)
+    received[0, 2] = received[1, 2] = True
+    judge_entries(t, gate, q, received, np.array([[0.0, 2.0, 50.0], [0.0, 1.0, 900.0],
+                                                  [0.0, 0.0, 0.0]]), 0)
+    assert received[0, 2] and not received[1, 2]
+    assert (t.up[2, 0], t.down[2, 0], t.up[2, 1], t.down[2, 1]) == (1.0, 0.0, 0.0, 2.0)
+
+
+def test_the_value_range_is_what_the_rewards_allow() -> None:
+    """Defaults (obstacle -100, target 100, step -1) at gamma 0.95: a return is at least 20
+    steps' worth of -1 (1 / (1 - gamma)) then -100, at most 100; a positive step reward lifts
+    the top. beta-filter baselines get it from the scenario unless given; others never."""
+    paper = load_scenario("paper")
+    assert value_range(paper.rewards, 0.95) == (-120.0, 100.0)
+    up = paper.rewards.model_copy(update={"step": 2.0})
+    assert value_range(up, 0.5) == (-100.0, 104.0)
+    filt = make_params("ma-ql", {"sender_trust": "beta-filter"})
+    assert with_value_range(filt, paper.rewards).sender_trust_values == (-120.0, 100.0)
+    given = make_params("ma-ql", {"sender_trust": "beta-filter", "sender_trust_values": [-5, 5]})
+    assert with_value_range(given, paper.rewards).sender_trust_values == (-5.0, 5.0)
+    assert with_value_range(filt, None).sender_trust_values is None
+    for other in (make_params("ma-ql", {"sender_trust": "beta-median"}), make_params("dcbrl")):
+        assert with_value_range(other, paper.rewards) == other
+    gate = learn_params(Algorithm.Q, with_value_range(filt, paper.rewards)).gate
+    assert gate.filter and gate.relative and (gate.value_lo, gate.value_hi) == (-120.0, 100.0)
+    assert learn_params(Algorithm.DCBRL, make_params("dcbrl", {"sender_trust": "beta-filter"})
+                        ).gate.filter
+
+
+def test_sender_trust_values_must_be_an_ordered_pair() -> None:
+    import pytest
+    from pydantic import ValidationError
+
+    for bad in ([5, -5], [0, 1e300], [1], "wide"):
+        with pytest.raises(ValidationError, match="sender_trust_values"):
+            make_params("ma-ql", {"sender_trust_values": bad})
 
 
 def test_an_inflated_liar_is_distrusted_and_the_defence_is_deterministic() -> None:

@@ -3,11 +3,13 @@
 At a world's episode end, for every agent and every slot the episode touched (a case used, made
 or received): REVISE the used case (`revise`), RETAIN the TCB case on success (`retain`), merge
 the TCB_others case after a success (`retain.adopt_case`; after every episode with merge_shared
-"always"), remove the case if its tv fell below trust_min; then
-the episode's stores are emptied. A stored case elsewhere keeps its tv, which passed the removal
-test when it last changed, so visiting only the touched slots gives the same CB. The slots are
-the stores' `Touched` list, visited in increasing order as a full scan would (the sender
-reputation read by a merge depends on the REVISE credits of the slots before it).
+"always"), remove the case if its tv fell below trust_min; then the episode's stores are
+emptied. A stored case elsewhere keeps its tv, which passed the removal test when it last
+changed, so visiting only the touched slots gives the same CB. The slots are the stores'
+`Touched` list, visited in increasing order as a full scan would (the sender reputation read by
+a merge depends on the REVISE credits of the slots before it). Under the "beta-filter" defence
+(SPEC 6.4) the cases an agent merged from a sender it now distrusts then leave its CB, wherever
+they are (`reputation.purge_distrusted`).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from dcbrl.cbr.reputation import (  # sender trust (SPEC 6.4)
     credit_sender,
     end_trust,
     merge_received,
+    purge_distrusted,
     retain_own,
 )
 from dcbrl.cbr.retain import forget_case
@@ -65,5 +68,6 @@ def end_episode(stores: CaseStores, outcome: Bool, returns: F, rules: TrustRules
                                          others.er[n, o], rules.tv0)
             change -= forget_case(cb, o, rules.trust_min)  # 8. removal
             used[o] = tcb.present[n, o] = others.present[n, o] = False  # the stores emptied
+        change -= purge_distrusted(trust, gate, cb, n)  # SPEC 6.4, beta-filter: a liar's cases go
     end_trust(trust, gate)  # SPEC 6.4: who fell below sender_trust_min
     return change

@@ -35,6 +35,17 @@ Two rules decide "below the threshold" (`distrusted`):
   all its senders. A liar is judged against what the receiver's honest majority earns, not
   against a fixed 0.3 that an honest sender may fall below early or a liar may stay above.
 
+- ``beta-filter`` [ours, after the robust aggregation of Byzantine-robust federated learning
+  (Yin et al. 2018), which refuses an outlying value per coordinate rather than per sender]:
+  beta-median's reputation, and each delivery judged on its own before it is taken in, whoever
+  sent it. A delivery that contradicts the receiver's clear preference at o (`contradicts`: a
+  case whose action is not the receiver's clear greedy action; a Q-entry that, written into the
+  receiver's row, would change or remove its clear greedy action) is refused, and is evidence
+  against its sender; a Q-entry outside the values the scenario's rewards allow
+  (`TrustGate.value_lo`, `value_hi`) is refused and is evidence against its sender. When a
+  receiver comes to distrust a sender, the cases it merged from that sender leave its CB
+  (`purge_distrusted`): what a liar said before it was caught does not stay.
+
 `TrustGate.forget` is the beta reputation's forgetting factor [lit: Josang and Ismail 2002]:
 after each episode every count is multiplied by it, so old evidence fades (a sleeper's honest
 past stops shielding its lies); the bound rule then reads the counts rounded down.
@@ -81,6 +92,12 @@ class TrustGate(NamedTuple):
     ratio: float = 0.75
     #: the forgetting factor of the counts, per episode (1: none) [lit: Josang and Ismail 2002]
     forget: float = 1.0
+    #: "beta-filter": a delivery contradicting the receiver's clear preference, or a Q-entry
+    #: outside [value_lo, value_hi], is refused whoever sent it; a distrusted sender's merged
+    #: cases leave the CB [ours]
+    filter: bool = False
+    value_lo: float = -math.inf  #: the least Q-value the rewards allow (`value_range`)
+    value_hi: float = math.inf  #: the largest Q-value the rewards allow
 
 
 class SenderTrust(NamedTuple):
@@ -224,13 +241,30 @@ def clear_greedy(q: Table, r: int, o: int, tolerance: float) -> int:
 
 
 @jit_inline
+def contradicts(q: Table, r: int, o: int, a: int, value: float, tolerance: float) -> bool:
+    """Whether writing `value` into receiver r's Q[o, a] (q [N, O, A]) would change or remove its
+    clear greedy action at o ("beta-filter"): the entry claims a non-best action is about as good
+    as the clear best, or the best no better than another. No clear preference: False."""
+    best = clear_greedy(q, r, o, tolerance)
+    if best < 0:
+        return False
+    top = value if a == best else float(q[r, o, best])
+    for b in range(q.shape[2]):
+        v = value if b == a else float(q[r, o, b])
+        if b != best and v >= top - tolerance:
+            return True
+    return False
+
+
+@jit_inline
 def judge_cases(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, payload: F
                 ) -> None:
     """"beta-agree": each delivered case <o, a, ...> (payload [N_sender, 4]) is evidence about its
     sender where the receiver's own Q[o, :] (q [N, O, A]) has a clear greedy action, its best
     more than gate.tolerance above every other: r if a is that action, else s. A row without
     a clear preference (flat before any experience of o, or close values while Q is still
-    small) is no evidence."""
+    small) is no evidence. With "beta-filter" a case that disagrees is also refused (received[s,
+    r] cleared), whoever sent it."""
     if not gate.agree:
         return
     for s in range(received.shape[0]):
@@ -241,6 +275,8 @@ def judge_cases(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, p
             best = clear_greedy(q, r, o, gate.tolerance)
             if best >= 0:
                 count_evidence(trust, r, s, a == best)
+                if gate.filter and a != best:
+                    received[s, r] = False
 
 
 @jit_inline
@@ -254,6 +290,11 @@ def judge_entries(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool,
     delivery is blended (received[s, r] cleared if not). The evidence does not need the blend, so
     it keeps coming while a sender is distrusted, and an honest one can be trusted again.
     `episode` (episodes ended) + 1 is recorded as the first distrust, as DCBRL's end_trust does.
+
+    With "beta-filter" the evidence and the blend are the entry's own: outside [gate.value_lo,
+    gate.value_hi] or contradicting the receiver's clear preference at o (`contradicts`) it
+    disagrees and is refused, whoever sent it; else it agrees where the receiver's row has a
+    clear greedy action and is no evidence where it has none (as DCBRL's `judge_cases`).
     """
     if not gate.beta:
         return
@@ -261,9 +302,16 @@ def judge_entries(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool,
         for r in range(received.shape[1]):
             if not received[s, r]:
                 continue
-            o, a = int(payload[s, 0]), int(payload[s, 1])
-            count_evidence(trust, r, s, abs(payload[s, 2] - q[r, o, a]) <= gate.tolerance)
-            if distrusted(trust, gate, r, s):
+            o, a, value = int(payload[s, 0]), int(payload[s, 1]), float(payload[s, 2])
+            if not gate.filter:
+                count_evidence(trust, r, s, abs(value - q[r, o, a]) <= gate.tolerance)
+            elif not gate.value_lo <= value <= gate.value_hi or contradicts(
+                    q, r, o, a, value, gate.tolerance):
+                count_evidence(trust, r, s, False)
+                received[s, r] = False
+            elif clear_greedy(q, r, o, gate.tolerance) >= 0:
+                count_evidence(trust, r, s, True)
+            if distrusted(trust, gate, r, s):  # (recorded even for a refused entry)
                 received[s, r] = False
                 if trust.distrusted_at[r, s] < 0:
                     trust.distrusted_at[r, s] = episode + 1
@@ -328,6 +376,35 @@ def merge_received(trust: SenderTrust | None, gate: TrustGate | None, cb: CaseBa
     if better(cb.present[o], cb.er[o], er):
         trust.origin[n, o] = s
     return adopt_case(cb, o, action, er, tv)
+
+
+@jit_inline
+def distrusted_row(trust: SenderTrust, gate: TrustGate, r: int) -> Bool:
+    """[N_sender] whether receiver r distrusts each sender (itself: False), by `distrusted`."""
+    n = trust.up.shape[1]
+    out = np.zeros(n, np.bool_)
+    for s in range(n):
+        out[s] = s != r and distrusted(trust, gate, r, s)
+    return out
+
+
+@jit_inline
+def purge_distrusted(trust: SenderTrust | None, gate: TrustGate | None, cb: CaseBase, n: int
+                     ) -> int:
+    """"beta-filter", at an episode's end: agent n's CB cases merged from a sender it now
+    distrusts are removed (what a liar said before it was caught does not stay); returns how
+    many. Nothing under the other rules."""
+    if trust is None or gate is None or not gate.filter:
+        return 0
+    bad = distrusted_row(trust, gate, n)
+    removed = 0
+    for o in range(cb.present.shape[0]):
+        s = trust.origin[n, o]
+        if cb.present[o] and s >= 0 and bad[s]:
+            cb.present[o] = False
+            trust.origin[n, o] = OWN
+            removed += 1
+    return removed
 
 
 @jit_inline

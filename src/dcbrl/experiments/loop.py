@@ -71,7 +71,7 @@ from dcbrl.learners.base import (
     world,
 )
 from dcbrl.learners.io import carry_state
-from dcbrl.learners.params import LearnerParams
+from dcbrl.learners.params import LearnerParams, with_value_range
 from dcbrl.learners.step import (
     act_world,
     end_world,
@@ -392,6 +392,7 @@ def train(
     n_episodes = episodes if episodes is not None else scenario.total_episodes
     cfg = channel or scenario.channel or ChannelConfig()  # the scenario's own, as `dcbrl run`
     env = world_spec(scenario)  # the scenario's lookup tables
+    params = with_value_range(params, scenario.rewards)  # beta-filter's bound (SPEC 6.4)
     learner = make_learner(algorithm, params, n_agents, n_observations(scenario),
                            scenario.n_actions, world_generators(seeds, "learner"),
                            key_space(scenario))

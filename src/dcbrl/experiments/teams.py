@@ -22,6 +22,7 @@ def team_saver(plan: Plan, out_dir: Path) -> Callable[[Job, int, JobResult], Non
     """A callback for `run_plan` that writes each returned team with `dcbrl.learners.io`."""
     from dcbrl.learners import make_learner, make_params
     from dcbrl.learners.io import save_team
+    from dcbrl.learners.params import with_value_range
     from dcbrl.streams import world_generators
 
     sc = plan.scenario
@@ -29,7 +30,7 @@ def team_saver(plan: Plan, out_dir: Path) -> Callable[[Job, int, JobResult], Non
     def save(job: Job, seed: int, result: JobResult) -> None:
         """Rebuild a one-world team from the job's arrays and write it."""
         assert isinstance(sc, Scenario), "config.plan refuses save_teams on rover scenarios"
-        params = make_params(job.algorithm, job.params)
+        params = with_value_range(make_params(job.algorithm, job.params), sc.rewards)  # as train
         team = make_learner(job.algorithm, params, sc.n_agents, sc.n_observations, sc.n_actions,
                             world_generators([seed], "learner"))
         team.load_state({k: v[None] for k, v in result.teams[seed].items()})

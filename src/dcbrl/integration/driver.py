@@ -62,7 +62,7 @@ from dcbrl.comms.messages import HAZARD
 from dcbrl.envs.grid import GridWorlds, share_targets
 from dcbrl.learners import KeySpace, Learner, make_learner, make_params
 from dcbrl.learners.base import Outgoing
-from dcbrl.learners.params import LearnerParams
+from dcbrl.learners.params import LearnerParams, with_value_range
 from dcbrl.limits import MAX_AGENT_OBSERVATIONS
 from dcbrl.streams import BLOCK, UniformStream, world_generators
 
@@ -261,6 +261,7 @@ def train_parallel_env(
     """
     m = space_map(env, algorithm)
     p = params if isinstance(params, LearnerParams) else make_params(algorithm, params)
+    p = with_value_range(p, _rewards(env))  # beta-filter's bound, where the env is dcbrl's
     learner = make_learner(
         algorithm, p, m.n_agents, m.n_obs, m.n_actions, world_generators([seed], "learner"),
         m.keys,
@@ -330,6 +331,14 @@ def evaluate_parallel_env(
 
     return [_play(env, m, choose, seed if e == 0 else None, success_fn, max_steps)
             for e in range(episodes)]
+
+
+def _rewards(env: ParallelEnv) -> Any:
+    """The `Rewards` of a dcbrl env's scenario (grid or rover), None for a foreign env."""
+    inner = getattr(env, "unwrapped", env)
+    scenario = getattr(inner, "scenario", None) or getattr(getattr(inner, "core", None),
+                                                           "scenario", None)
+    return getattr(scenario, "rewards", None)
 
 
 def _grid(env: ParallelEnv) -> GridWorlds | None:

@@ -10,6 +10,7 @@ to `LearnParams` and one line to `learn_params`; adding a learned array is one f
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any, NamedTuple, Protocol, TypeVar
@@ -112,19 +113,25 @@ def uses_vectors(p: LearnerParams, keys: KeySpace | None, n_obs: int) -> bool:
     return wanted or not keys.discrete
 
 
+#: the defences whose threshold is relative to the median reputation of the receiver's senders
+RELATIVE = ("beta-median", "beta-filter")
+
+
 def learn_params(algorithm: Algorithm, p: LearnerParams, similar: bool = False) -> LearnParams:
     """The kernel's parameters of `algorithm` from its validated `LearnerParams`; `similar`:
     DCBRL retrieves by similarity over vector cases (`uses_vectors`)."""
     out = LearnParams(int(algorithm), p.epsilon, p.alpha, p.gamma, p.epsilon_decay,
                       p.epsilon_min, int(SAFETY[p.safety]), p.hazard_ttl)
     if isinstance(p, QParams):
+        values = p.sender_trust_values or (-math.inf, math.inf)
         out = out._replace(share=p.share, w_self=self_weight(p.alpha1, p.consensus),
                            alpha2=p.alpha2,
                            gate=TrustGate(p.sender_trust != "none", p.sender_trust_min,
-                                          p.sender_trust in ("beta-bound", "beta-median"), 0.0,
+                                          p.sender_trust in RELATIVE + ("beta-bound",), 0.0,
                                           p.sender_trust_tolerance, False,
-                                          p.sender_trust == "beta-median",
-                                          p.sender_trust_ratio, p.sender_trust_forget))
+                                          p.sender_trust in RELATIVE,
+                                          p.sender_trust_ratio, p.sender_trust_forget,
+                                          p.sender_trust == "beta-filter", *values))
     if isinstance(p, HystereticParams):
         out = out._replace(beta=p.beta)
     if isinstance(p, LenientParams):
@@ -135,12 +142,13 @@ def learn_params(algorithm: Algorithm, p: LearnerParams, similar: bool = False) 
                            trust=TrustRules(p.trust_up, p.trust_down, p.trust_min, p.tv0,
                                             p.merge_shared == "always", p.outcome == "own"),
                            gate=TrustGate(p.sender_trust != "none", p.sender_trust_min,
-                                          p.sender_trust in ("beta-bound", "beta-agree",
-                                                             "beta-median"),
+                                          p.sender_trust in RELATIVE + ("beta-bound",
+                                                                        "beta-agree"),
                                           p.trust_min, p.sender_trust_tolerance,
-                                          p.sender_trust in ("beta-agree", "beta-median"),
-                                          p.sender_trust == "beta-median",
-                                          p.sender_trust_ratio, p.sender_trust_forget),
+                                          p.sender_trust in RELATIVE + ("beta-agree",),
+                                          p.sender_trust in RELATIVE,
+                                          p.sender_trust_ratio, p.sender_trust_forget,
+                                          p.sender_trust == "beta-filter"),
                            similar=similar, theta=p.theta)
     return out
 

@@ -72,11 +72,18 @@ class QParams(LearnerParams):
         description="blend alpha1*Q_self + alpha2*Q_shared [ours], or the paper's printed "
         "(1-alpha1)*Q_self + alpha2*Q_shared",
     )
-    sender_trust: Literal["none", "beta", "beta-bound", "beta-median"] = Field(
+    sender_trust: Literal["none", "beta", "beta-bound", "beta-median", "beta-filter"] = Field(
         "none", description="blend a shared entry only while its sender's beta reputation (r: "
         "entries within sender_trust_tolerance of the own Q, s: others) passes [ours, SPEC 6.4]; "
         "beta-median: beta-bound against sender_trust_ratio times the median reputation of "
-        "the receiver's senders [ours]"
+        "the receiver's senders [ours]; beta-filter: beta-median, and an entry that contradicts "
+        "the own clear greedy action or lies outside sender_trust_values is refused and "
+        "counts against its sender [ours; lit: Yin et al. 2018, robust aggregation]"
+    )
+    sender_trust_values: tuple[float, float] | None = Field(
+        None, description="beta-filter: the least and largest Q-value the rewards allow; none: "
+        "from the scenario's rewards and gamma where a scenario is known (`value_range`), "
+        "else no bound [ours]"
     )
     sender_trust_min: float = Field(
         0.3, ge=0, le=1, description="with beta: no entry blended from a sender below [ours]"
@@ -85,6 +92,39 @@ class QParams(LearnerParams):
         1.0, ge=0, le=MAX_PARAMETER, description="a shared Q this close to the own agrees "
         "[ours: one step's reward]"
     )
+
+    @field_validator("sender_trust_values")
+    @classmethod
+    def _values_ordered(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
+        if v is not None and not (-MAX_PARAMETER <= v[0] <= v[1] <= MAX_PARAMETER):
+            raise ValueError(f"sender_trust_values must be [least, largest] with least <= "
+                             f"largest, both within +-{MAX_PARAMETER:g}; got {list(v)}")
+        return v
+
+
+def value_range(rewards: Any, gamma: float) -> tuple[float, float]:
+    """The least and largest Q-value a scenario's rewards allow (`sender_trust_values`) [ours].
+
+    An agent's return is a discounted sum of step rewards ending, at most once, in the target's
+    or an obstacle's reward (each ends its acting), so every Q-value, learned or blended from
+    honest values, lies within min(0, r_step) / (1 - gamma) + min(0, r_target, r_obstacle) and
+    the same with max. `rewards`: a scenario's `Rewards` (the rover's names the hazard `crater`).
+    """
+    step = float(rewards.step)
+    ends = (0.0, float(rewards.target), float(getattr(rewards, "obstacle",
+                                                      getattr(rewards, "crater", 0.0))))
+    horizon = 1.0 / (1.0 - gamma) if gamma < 1.0 else float(MAX_PARAMETER)
+    return (min(0.0, step) * horizon + min(ends), max(0.0, step) * horizon + max(ends))
+
+
+def with_value_range(params: LearnerParams, rewards: Any) -> LearnerParams:
+    """`params`, with a beta-filter baseline's unset `sender_trust_values` from `rewards` (a
+    scenario's `Rewards`; None, a foreign env's: left unset, no bound)."""
+    if (rewards is not None and isinstance(params, QParams) and params.sender_trust == "beta-filter"
+            and params.sender_trust_values is None):
+        return params.model_copy(update={"sender_trust_values": value_range(rewards,
+                                                                            params.gamma)})
+    return params
 
 
 class HystereticParams(QParams):
@@ -137,13 +177,16 @@ class DCBRLParams(LearnerParams):
         "team", description="REVISE, RETAIN and the merge use the team's success [paper], or "
         "the agent's own: at its target and no obstacle hit [ours, SPEC 6.6]"
     )
-    sender_trust: Literal["none", "beta", "beta-bound", "beta-agree", "beta-median"] = Field(
+    sender_trust: Literal["none", "beta", "beta-bound", "beta-agree", "beta-median",
+                          "beta-filter"] = Field(
         "none", description="adopt received cases by the sender's beta reputation (r + 1) / "
         "(r + s + 2), tv0 = reputation [SPEC 6.4; lit: Josang and Ismail 2002]; beta-bound: "
         "distrust only when P(rate < sender_trust_min) >= 0.95 [ours; lit: TRAVOS]; "
         "beta-agree: beta-bound, and each received case is evidence by its action's agreement "
         "with the own Q [ours]; beta-median: beta-agree against sender_trust_ratio times the "
-        "median reputation of the receiver's senders [ours]"
+        "median reputation of the receiver's senders [ours]; beta-filter: beta-median, a case "
+        "contradicting the own clear greedy action is refused, and a distrusted sender's merged "
+        "cases leave the CB [ours; lit: Yin et al. 2018, robust aggregation]"
     )
     sender_trust_min: float = Field(
         0.3, ge=0, le=1, description="with beta: no case adopted from a sender below [SPEC 6.4]"

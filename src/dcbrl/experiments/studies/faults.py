@@ -62,7 +62,7 @@ from dcbrl.learners.params import LABELS
 #: The four algorithms, in the paper's order.
 ALGORITHMS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
 #: The defences (`sender_trust`): DCBRL's on cases, the baselines' on Q-entries (docs/faults.md).
-DEFENCES = ("none", "beta", "beta-bound", "beta-agree", "beta-median")
+DEFENCES = ("none", "beta", "beta-bound", "beta-agree", "beta-median", "beta-filter")
 #: DCBRL's only: the baselines' Q-entry reputation already judges by agreement.
 CASE_ONLY = ("beta-agree",)
 #: The paper's 5 x 5 map, phase 1, with 8 agents on the top rows and one shared target [ours].
