@@ -15,7 +15,6 @@ from __future__ import annotations
 from dcbrl._jit import jit_inline
 from dcbrl.arrays import F32
 from dcbrl.cbr.case_base import touch
-from dcbrl.cbr.reputation import OWN
 from dcbrl.cbr.retrieve import retrieve_case
 from dcbrl.cbr.reuse import reuse_case
 from dcbrl.cbr.vectors import case_message, retrieve_vector, set_query
@@ -70,14 +69,3 @@ def reuse_vector(p: LearnParams, team: TeamState, n: int, o: int, keys: F32, act
     buf.actions[n] = vs.action[n, slot]
     case_message(vs, n, slot, buf.message[n])
     return True
-
-
-@jit_inline
-def first_hand(p: LearnParams, team: TeamState, n: int, o: int) -> bool:
-    """Whether the case agent n reused at o^p = o is its own (RETAIN), not merged from a
-    teammate. Under "beta-filter" (SPEC 6.4) only first-hand cases are sent [ours]: a receiver's
-    reputation of a sender then judges what that sender found, and a lie an honest agent
-    adopted is not repeated in its name (with the paper's broadcast every agent hears the
-    finder itself)."""
-    slot = team.vectors.slot[n] if p.similar else o
-    return bool(team.trust.origin[n, slot] == OWN)

@@ -24,7 +24,7 @@ from dcbrl.learners.base import (
     TeamState,
     Transition,
 )
-from dcbrl.learners.dcbrl import first_hand, record_solver_case, reuse_cell, reuse_vector
+from dcbrl.learners.dcbrl import record_solver_case, reuse_cell, reuse_vector
 from dcbrl.learners.independent import solver_action, td_update_world
 from dcbrl.learners.tabular import blend_world
 
@@ -112,8 +112,7 @@ def learn_world(p: LearnParams, team: TeamState, tr: Transition, acting: Bool, u
         learn_vectors(team.vectors, acting, reused, actions, obs)
     for n in range(acting.shape[0]):
         if dcbrl:
-            send[n] = acting[n] and reused[n] and p.share_cases and (
-                not p.gate.filter or first_hand(p, team, n, obs[n]))  # SPEC 6.4: no hearsay
+            send[n] = acting[n] and reused[n] and p.share_cases
         else:
             send[n] = acting[n] and p.share
             if acting[n]:
