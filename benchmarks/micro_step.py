@@ -40,9 +40,9 @@ from dcbrl.envs import grid
 from dcbrl.envs.scenario import load_scenario
 from dcbrl.envs.world import key_space, n_observations, world_spec
 from dcbrl.experiments import loop
-from dcbrl.experiments.loop import copy_row, new_buffers
+from dcbrl.experiments.loop import copy_row
 from dcbrl.learners import make_learner, make_params
-from dcbrl.learners.base import N_UNIFORMS, Algorithm, Transition, world
+from dcbrl.learners.base import N_UNIFORMS, Algorithm, Transition, new_buffers, world
 from dcbrl.learners.independent import solver_action, td_update_world
 from dcbrl.learners.tabular import blend_world
 from dcbrl.streams import BLOCK, world_generators

@@ -114,3 +114,42 @@ def test_an_inflated_liar_is_distrusted_and_the_defence_is_deterministic() -> No
     np.testing.assert_array_equal(a.learner.team.q, b.learner.team.q)
     undefended = train(paper, "ma-ql", make_params("ma-ql", {}), [0, 1], 200, faults=faults)
     assert np.abs(undefended.learner.team.q[:, 1]).max() > 100
+
+
+def _held_from_distrusted(run) -> tuple[int, int]:
+    """(cases merged from a sender the holder now distrusts, cases merged from any sender)."""
+    from dcbrl.cbr.reputation import distrusted
+
+    team, gate = run.learner.team, run.learner.kernel_params.gate
+    bad = merged = 0
+    for b in range(team.q.shape[0]):
+        trust = type(team.trust)(*(x[b] for x in team.trust))
+        for r in range(team.q.shape[1]):
+            for o in np.flatnonzero(team.cases.cb.present[b, r]):
+                s = int(trust.origin[r, o])
+                merged += s >= 0
+                bad += s >= 0 and distrusted(trust, gate, r, s)
+    return bad, merged
+
+
+def test_beta_filter_refuses_every_inflated_entry_and_keeps_no_case_of_the_distrusted() -> None:
+    """The compiled loop under beta-filter: on the paper's map an inflated liar's Q + 1000 is
+    outside [-120, 100], so the receiver's table never leaves the rewards' range (beta lets the
+    first ones in, see above); on the faults study's 8-agent map with an inverted DCBRL liar,
+    no agent ends holding a case merged from a sender it distrusts, where beta-median (the same
+    judgement, no purge) leaves some (forget 1: the judgement the last purge made)."""
+    from dcbrl.experiments.studies.faults import paper_8
+
+    paper = load_scenario("paper")
+    ql = train(paper, "ma-ql", make_params("ma-ql", {"sender_trust": "beta-filter"}), [0, 1],
+               200, faults=[((0,), "inflated", 0)])
+    q = ql.learner.team.q[:, 1]
+    assert q.min() >= -120.0 and q.max() <= 100.0
+    assert (ql.learner.team.trust.distrusted_at[:, 1, 0] >= 1).all()
+    held = {}
+    for defence in ("beta-median", "beta-filter"):
+        params = make_params("dcbrl", {"sender_trust": defence, "merge_shared": "always"})
+        held[defence] = _held_from_distrusted(
+            train(paper_8(300), "dcbrl", params, [0, 1], 300, faults=[((0,), "inverted", 0)]))
+    assert held["beta-filter"][0] == 0 and held["beta-filter"][1] > 0
+    assert held["beta-median"][0] > 0, held

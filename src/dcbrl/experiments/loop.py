@@ -65,9 +65,9 @@ from dcbrl.learners.base import (
     Algorithm,
     LearnParams,
     Safety,
-    StepBuffers,
     TeamState,
     Transition,
+    new_buffers,
     world,
 )
 from dcbrl.learners.io import carry_state
@@ -124,17 +124,6 @@ class TrainResult:
     learner: Learner
     evaluations: EvalRecords | None = None
     compile_seconds: float = 0.0  #: spent compiling the kernel (0: it was in the cache)
-
-
-@jit
-def new_buffers(n_agents: int, n_actions: int, fields: int) -> StepBuffers:
-    """Zeroed step buffers of one world (every move allowed)."""
-    return StepBuffers(np.zeros(n_agents, np.int64), np.zeros(n_agents, np.bool_),
-                       np.zeros(n_agents, np.bool_), np.zeros(n_agents),
-                       np.zeros(n_agents, np.bool_), np.zeros((n_agents, fields)),
-                       np.ones((n_agents, n_actions), np.bool_),
-                       np.ones((n_agents, n_actions), np.bool_), np.zeros(n_agents, np.bool_),
-                       np.zeros((n_agents, 2)), np.zeros(1, np.int64))
 
 
 @jit_inline

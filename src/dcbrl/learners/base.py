@@ -18,6 +18,7 @@ from typing import Any, NamedTuple, Protocol, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from dcbrl._jit import jit
 from dcbrl.arrays import F32, Bool, F, I, Table
 from dcbrl.cbr.case_base import CaseStores
 from dcbrl.cbr.cycle import TrustRules
@@ -192,6 +193,25 @@ class StepBuffers(NamedTuple):
     hazard_send: Bool  #: who broadcasts a new hazard this step (safety "learned")
     hazard_message: F  #: [N, 2] the new hazard (o, a) (`comms.messages.HAZARD`)
     interventions: I  #: [1] choices the mask changed this episode
+
+
+@jit
+def new_buffers(n_agents: int, n_actions: int, fields: int) -> StepBuffers:
+    """Zeroed step buffers of one world (every move allowed): the one builder, called by the
+    compiled loop per world and by `batch_buffers` for a learner's B worlds."""
+    return StepBuffers(np.zeros(n_agents, np.int64), np.zeros(n_agents, np.bool_),
+                       np.zeros(n_agents, np.bool_), np.zeros(n_agents),
+                       np.zeros(n_agents, np.bool_), np.zeros((n_agents, fields)),
+                       np.ones((n_agents, n_actions), np.bool_),
+                       np.ones((n_agents, n_actions), np.bool_), np.zeros(n_agents, np.bool_),
+                       np.zeros((n_agents, 2)), np.zeros(1, np.int64))
+
+
+def batch_buffers(n_worlds: int, n_agents: int, n_actions: int, fields: int) -> StepBuffers:
+    """[B, N, ...] step buffers of a learner's B worlds: `new_buffers`' arrays (run as Python:
+    nothing to compile for the step-by-step API), one copy per world."""
+    one = getattr(new_buffers, "py_func", new_buffers)(n_agents, n_actions, fields)
+    return StepBuffers(*(np.repeat(x[None], n_worlds, axis=0) for x in one))
 
 
 #: `LearnerParams.safety` by name.

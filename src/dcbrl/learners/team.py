@@ -36,6 +36,7 @@ from dcbrl.learners.base import (
     StepBuffers,
     TeamState,
     Transition,
+    batch_buffers,
     learn_params,
     uses_vectors,
     world,
@@ -132,14 +133,7 @@ class Team:
         self.uniforms = UniformStream(generators, (n_agents, N_UNIFORMS))
         self._u = np.zeros((b, n_agents, N_UNIFORMS))
         self._no_keys = np.zeros((n_agents, 0), np.float32)  # observations without a vector
-        self._buf = StepBuffers(np.zeros((b, n_agents), np.int64), np.zeros((b, n_agents), bool),
-                                np.zeros((b, n_agents), bool), np.zeros((b, n_agents)),
-                                np.zeros((b, n_agents), bool),
-                                np.zeros((b, n_agents, len(self.message.fields))),
-                                np.ones((b, n_agents, n_actions), bool),
-                                np.ones((b, n_agents, n_actions), bool),
-                                np.zeros((b, n_agents), bool), np.zeros((b, n_agents, 2)),
-                                np.zeros((b, 1), np.int64))
+        self._buf = batch_buffers(b, n_agents, n_actions, len(self.message.fields))
 
     # Each world's views of the state and the buffers, made once, on the step-by-step API's
     # first use (`train` slices the team itself; their arrays are only written, never
