@@ -64,7 +64,7 @@ from pydantic import (
     model_validator,
 )
 
-from dcbrl.comms.config import ChannelConfig
+from dcbrl.comms.config import ChannelConfig, strict_channel
 from dcbrl.envs.features import DEFAULT_MAX_DISTANCE, FeatureLayout
 from dcbrl.envs.generate import Generator, generate_obstacles
 from dcbrl.errors import InputError
@@ -76,7 +76,6 @@ from dcbrl.limits import (
     MAX_REWARD,
     MAX_SIDE,
     MAX_STEPS,
-    check_channel,
     describe,
     read_text_file,
 )
@@ -201,13 +200,8 @@ class Scenario(_Model):
     #: ``[channel]`` keys override it.
     channel: ChannelConfig | None = None
 
-    @model_validator(mode="before")
-    @classmethod
-    def _strict_channel(cls, data: Any) -> Any:
-        """The channel fields strictly and within the limits (`dcbrl.limits.check_channel`)."""
-        if isinstance(data, dict):
-            check_channel(data.get("channel"))
-        return data
+    #: The channel table strictly within its limits, before pydantic's own checks.
+    _strict_channel = strict_channel()
 
     @model_serializer(mode="wrap")
     def _drop_defaults(

@@ -24,10 +24,9 @@ from pydantic import (
     PlainValidator,
     ValidationError,
     field_validator,
-    model_validator,
 )
 
-from dcbrl.comms.config import ChannelConfig
+from dcbrl.comms.config import ChannelConfig, strict_channel
 from dcbrl.envs.resolve import AnyScenario, load_any_scenario
 from dcbrl.envs.rover.scenario import RoverScenario
 from dcbrl.envs.scenario import ScenarioError
@@ -42,7 +41,6 @@ from dcbrl.limits import (
     MAX_SEED,
     MAX_SEEDS,
     MAX_VARIANTS,
-    check_channel,
     check_path_text,
     describe,
     read_text_file,
@@ -152,13 +150,8 @@ class ExperimentConfig(BaseModel):
                 raise ValueError(f"unknown algorithm {name!r} (known: {', '.join(ALGORITHMS)})")
         return v
 
-    @model_validator(mode="before")
-    @classmethod
-    def _strict_channel(cls, data: Any) -> Any:
-        """Every channel value (each element of a sweep list) strictly within its limits."""
-        if isinstance(data, dict):
-            check_channel(data.get("channel"), sweep=True, unknown="unknown parameter")
-        return data
+    #: Every channel value (each element of a sweep list) strictly within its limits.
+    _strict_channel = strict_channel(sweep=True, unknown="unknown parameter")
 
     @property
     def evaluation(self) -> EvalSchedule | None:

@@ -23,9 +23,9 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from dcbrl._jit import jit
-from dcbrl.comms.config import ChannelConfig
+from dcbrl.comms.config import ChannelConfig, strict_channel
 from dcbrl.envs.scenario import ScenarioError, preset_names, read_scenario_toml
-from dcbrl.limits import check_channel, describe
+from dcbrl.limits import describe
 
 #: Documented limits (docs/rover.md) [ours]: they bound the kernels' arrays and validation time.
 MAX_ROVERS = 64
@@ -145,13 +145,8 @@ class RoverScenario(_Model):
     #: ``range`` is measured between the rovers' unit cells (`dcbrl.envs.rover.kernels`).
     channel: ChannelConfig | None = None
 
-    @model_validator(mode="before")
-    @classmethod
-    def _strict_channel(cls, data: Any) -> Any:
-        """The channel fields strictly and within the limits (`dcbrl.limits.check_channel`)."""
-        if isinstance(data, dict):
-            check_channel(data.get("channel"))
-        return data
+    #: The channel table strictly within its limits, before pydantic's own checks.
+    _strict_channel = strict_channel()
 
     def __eq__(self, other: object) -> bool:
         """Equal when every field is (the cached arrays are not compared)."""
