@@ -1,4 +1,5 @@
-"""The rover world as a PettingZoo ``ParallelEnv``: a façade over `RoverWorlds` with B = 1.
+"""The rover world as a PettingZoo ``ParallelEnv``: a façade over `RoverWorlds` with B = 1, on the
+plumbing it shares with the grid façade (`dcbrl.envs.parallel_base.ParallelFacade`).
 
 - Agents are ``rover_0 .. rover_{N-1}``; observations are float32 vectors in
   ``Box(OBS_LOW, OBS_HIGH)`` (`dcbrl.envs.rover.dynamics` gives the layout), actions
@@ -19,23 +20,20 @@
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
-from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from dcbrl import register_envs
-from dcbrl.envs.pettingzoo_env import next_episode
+from dcbrl.envs.parallel_base import ParallelFacade
 from dcbrl.envs.rover.dynamics import (
     N_HEADINGS,
     OBS_HIGH,
     OBS_LOW,
-    RoverStepResult,
     RoverWorlds,
     in_hazard,
     world_rngs,
@@ -54,7 +52,7 @@ _ROVER_DONE = (250, 250, 250)
 _GLYPHS = "0123456789abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ@$"
 
 
-class RoverParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo ships no types
+class RoverParallelEnv(ParallelFacade[RoverScenario, RoverWorlds]):
     """The continuous-state rover world of one scenario for PettingZoo's parallel API."""
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -62,157 +60,38 @@ class RoverParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo ships n
         "render_modes": ["ansi", "rgb_array", "human"],
         "is_parallelizable": True,
     }
+    render_each_step = True
 
     def __init__(
         self, scenario: str | Path | RoverScenario = "rover-crater",
         render_mode: str | None = None,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode {render_mode!r} is not supported; "
-                f"use one of {self.metadata['render_modes']} or None"
-            )
-        self.scenario = (
-            scenario if isinstance(scenario, RoverScenario) else load_rover_scenario(scenario)
-        )
-        self.render_mode = render_mode
-        self.core = RoverWorlds(self.scenario, 1, rngs=[np.random.default_rng()])
-        self.possible_agents: list[str] = [f"rover_{i}" for i in range(self.scenario.n_agents)]
-        self._index = {name: i for i, name in enumerate(self.possible_agents)}
-        low, high = OBS_LOW.astype(np.float32), OBS_HIGH.astype(np.float32)
-        self._observation_spaces = {
-            a: spaces.Box(low, high, dtype=np.float32) for a in self.possible_agents
-        }
-        self._action_spaces = {a: spaces.Discrete(N_HEADINGS) for a in self.possible_agents}
-        self.agents: list[str] = []
-        self._started = False
-        self._ended = False
-        self.core.reset()
+        self.check_render_mode(render_mode)
+        sc = scenario if isinstance(scenario, RoverScenario) else load_rover_scenario(scenario)
+        core = RoverWorlds(sc, 1, rngs=[np.random.default_rng()])
+        super().__init__(sc, core, render_mode, "rover", N_HEADINGS)
 
-    # ---- spaces (the same object on every call, so that seeding them works) ---------------------
-    def observation_space(self, agent: str) -> spaces.Box:
-        """Box of 12 floats: position, 8 ranges, bearing and distance to the target."""
-        return self._observation_spaces[agent]
-
-    def action_space(self, agent: str) -> spaces.Discrete:
-        """Discrete(8): heading k * 45 degrees counter-clockwise from east."""
-        return self._action_spaces[agent]
-
-    # ---- episode state -----------------------------------------------------------------------
-    @property
-    def episode(self) -> int:
-        """Index (0-based) of the current episode; it selects the storm phase."""
-        return int(self.core.episode[0])
-
-    @property
-    def phase(self) -> int:
-        """Storm phase (0-based) of the current episode."""
-        return int(self.core.phase[0])
+    def _observation_space(self) -> spaces.Box:
+        """Box of 12 floats: position, 8 ranges, bearing and distance to the target; actions
+        are Discrete(8), heading k * 45 degrees counter-clockwise from east."""
+        return spaces.Box(OBS_LOW.astype(np.float32), OBS_HIGH.astype(np.float32),
+                          dtype=np.float32)
 
     @property
     def positions(self) -> NDArray[np.float64]:
         """[N, 2] position of every rover, including those already at their target."""
         return np.array(self.core.pos[0], dtype=np.float64)
 
-    def _observations(self, agents: list[str]) -> dict[str, NDArray[np.float32]]:
-        obs = self.core.observe()[0].astype(np.float32)
-        return {a: obs[self._index[a]] for a in agents}
+    def _observations(self, raw: NDArray[Any]) -> NDArray[np.float32]:
+        """The core's observations [N, 12] as float32 (row i is rover i's)."""
+        return raw.astype(np.float32)
 
-    def reset(
-        self, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[dict[str, NDArray[np.float32]], dict[str, dict[str, Any]]]:
-        """Start an episode (the next one after an ended episode; see the module docstring)."""
-        if seed is not None:
-            self.core.rngs = world_rngs(seed, 1)
-            for i, agent in enumerate(self.possible_agents):
-                self._action_spaces[agent].seed(seed + i)
-                self._observation_spaces[agent].seed(seed + i)
-        episode = self._next_episode(options or {})
-        self.core.episode[0] = episode
-        self.core.reset_worlds(np.ones(1, dtype=bool), advance=False)
-        self._started = True
-        self._ended = False
-        self.agents = self.possible_agents[:]
-        infos = {a: {"episode": episode, "phase": self.phase} for a in self.agents}
-        if self.render_mode == "human":
-            self.render()
-        return self._observations(self.agents), infos
-
-    def _next_episode(self, options: dict[str, Any]) -> int:
-        """The episode index a reset starts, from the options or the counter."""
-        return next_episode(options, self.scenario.phase_starts, self._started, self._ended,
-                            self.episode)
-
-    def step(
-        self, actions: dict[str, Any]
-    ) -> tuple[
-        dict[str, NDArray[np.float32]],
-        dict[str, float],
-        dict[str, bool],
-        dict[str, bool],
-        dict[str, dict[str, Any]],
-    ]:
-        """Move every live rover along its heading; dicts are keyed by the rovers live before.
-
-        Every live rover needs an action; actions for rovers no longer live are ignored.
-        """
-        if not self.agents:
-            raise RuntimeError("step() called with no live agents: call reset() first")
-        acts = np.zeros((1, self.scenario.n_agents), dtype=np.int64)
-        for agent in self.agents:
-            if agent not in actions or actions[agent] is None:
-                raise ValueError(f"no action for live agent {agent!r}")
-            a = actions[agent]
-            if isinstance(a, bool) or not isinstance(a, int | np.integer) or not 0 <= a < 8:
-                raise ValueError(f"action for {agent!r} must be an integer in 0..7")
-            acts[0, self._index[agent]] = int(a)
-        res = self.core.step(acts)
-        live = self.agents
-        obs = res.next_obs[0].astype(np.float32)
-        observations, rewards, terminations, truncations, infos = {}, {}, {}, {}, {}
-        for agent in live:
-            i = self._index[agent]
-            observations[agent] = obs[i]
-            rewards[agent] = float(res.rewards[0, i])
-            terminations[agent] = bool(res.absorbing[0, i])
-            truncations[agent] = bool(res.truncated[0]) and not terminations[agent]
-            infos[agent] = self._step_info(res, i)
-        self._ended = bool(res.ended[0])
-        self.agents = [
-            a for a in live if not (terminations[a] or truncations[a]) and not self._ended
-        ]
-        if self.render_mode == "human":
-            self.render()
-        return observations, rewards, terminations, truncations, infos
-
-    def _step_info(self, res: RoverStepResult, i: int) -> dict[str, Any]:
-        """What a learner or a logger wants to know about rover i's step and the team's outcome."""
-        return {
-            "episode": self.episode,
-            "phase": self.phase,
-            "step": int(self.core.t[0]),
-            "hit_obstacle": bool(res.hit[0, i]),
-            "at_target": bool(self.core.at_target[0, i]),
-            "return": float(self.core.returns[0, i]),
-            "success": bool(res.success[0]),
-            "failure": bool(res.failure[0]),
-            "truncated": bool(res.truncated[0]),
-        }
+    def _seed(self, seed: int) -> None:
+        """The slip-noise Generator (``world_rngs(seed, 1)[0]``) and the spaces."""
+        self.core.rngs = world_rngs(seed, 1)
+        super()._seed(seed)
 
     # ---- rendering ---------------------------------------------------------------------------
-    def render(self) -> str | NDArray[np.uint8] | None:
-        """``ansi``: a character map; ``rgb_array``: an image; ``human``: the map printed."""
-        if self.render_mode is None:
-            warnings.warn("render() called with render_mode=None", stacklevel=2)
-            return None
-        if self.render_mode == "rgb_array":
-            return self.rgb_frame()
-        frame = self.ansi_frame()
-        if self.render_mode == "human":
-            print(frame + "\n")
-            return None
-        return frame
-
     def _hazard_map(self, cols: int, rows: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
         """[rows, cols] which sample points (cell centres, row 0 at the north edge) are in a
         crater, and which in the storm band, in the current phase."""
@@ -277,9 +156,6 @@ class RoverParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo ships n
             colour = _ROVER_DONE if self.core.at_target[0, i] else _ROVER
             img[max(r - half, 0) : r + half + 1, max(c - half, 0) : c + half + 1] = colour
         return img
-
-    def close(self) -> None:
-        """Nothing to release: rendering opens no window."""
 
 
 def rover_env(**kwargs: Any) -> Any:
