@@ -180,40 +180,37 @@ def _print_study(outcome: Any) -> int:
 def cmd_study_channel(args: argparse.Namespace) -> int:
     from dcbrl.experiments.studies import channel
 
-    study = channel.ChannelStudy(
-        **_given(args, ["scenario", "seeds", "episodes", "delays", "drops"]))
+    study = channel.ChannelStudy.parse(
+        _given(args, ["scenario", "seeds", "episodes", "delays", "drops"]))
     return _print_study(channel.run(study, _execution(args)))
 
 
 def cmd_study_team_size(args: argparse.Namespace) -> int:
     from dcbrl.experiments.studies import team_size
 
-    study = team_size.TeamSizeStudy(
-        **_given(args, ["sizes", "scenario", "seeds", "episodes"]))
+    study = team_size.TeamSizeStudy.parse(
+        _given(args, ["sizes", "scenario", "seeds", "episodes"]))
     return _print_study(team_size.run(study, _execution(args)))
 
 
 def cmd_study_safety(args: argparse.Namespace) -> int:
     from dcbrl.experiments.studies import safety
 
-    study = safety.SafetyStudy(**_given(args, [
+    study = safety.SafetyStudy.parse(_given(args, [
         "maps", "sizes", "variants", "algorithms", "seeds", "episodes", "eval_every",
         "eval_episodes"]))
     return _print_study(safety.run(study, _execution(args)))
 
 
 def cmd_study_faults(args: argparse.Namespace) -> int:
-    import dataclasses
-
     from dcbrl.experiments.studies import faults
 
     given = _given(args, ["seeds", "episodes", "fractions", "kinds", "defences", "outcome",
                            "map", "safety", "merge_shared", "forget"])
     if args.quick:  # the quick preset, then what was given
-        base = faults.FaultsStudy.quick(given.get("out", faults.FaultsStudy.out))
-        study = dataclasses.replace(base, **given)
-    else:
-        study = faults.FaultsStudy(**given)
+        base = faults.FaultsStudy.quick(given.get("out", faults.FaultsStudy().out))
+        given = {**dict(base), **given}
+    study = faults.FaultsStudy.parse(given)
     return _print_study(faults.run(study, _execution(args)))
 
 
@@ -520,7 +517,7 @@ def _add_studies(sub: Any) -> None:
         from dcbrl.experiments.studies import transfer
 
         names = ["train_maps", "test_maps", "train_episodes", "episodes", "seeds", "agents"]
-        study = transfer.TransferStudy(**_given(args, names))
+        study = transfer.TransferStudy.parse(_given(args, names))
         return _print_study(transfer.run(study, lambda line: print(line, file=sys.stderr)))
 
     q.set_defaults(func=cmd_study_transfer)

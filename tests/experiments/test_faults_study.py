@@ -190,9 +190,9 @@ def test_the_study_runs_on_a_preset_with_safe_actions_and_sleepers(tmp_path: Pat
     assert (paper.learner_safety, paper.dcbrl_outcome, paper.dcbrl_merge) == (
         "none", "team", "on-success")
     with pytest.raises(ConfigError, match="unknown map 'moon'"):
-        FaultsStudy(map="moon")
+        FaultsStudy.parse({"map": "moon"})
     with pytest.raises(ConfigError, match="unknown fault kind 'nap'"):
-        FaultsStudy(kinds=("nap",))
+        FaultsStudy.parse({"kinds": ("nap",)})
 
 
 def test_a_sleepers_catches_count_from_its_turn() -> None:

@@ -117,8 +117,9 @@ def test_bad_options_exit_2_before_anything_is_written(
 
 def test_the_settings_refuse_unknown_and_repeated_values() -> None:
     with pytest.raises(ConfigError, match="unknown 'moon'"):
-        safety.SafetyStudy(maps=("moon",))
+        safety.SafetyStudy.parse({"maps": ("moon",)})
     with pytest.raises(ConfigError, match="repeated"):
-        safety.SafetyStudy(variants=("paper", "paper"))
+        safety.SafetyStudy.parse({"variants": ("paper", "paper")})
     with pytest.raises(ConfigError, match="team size 65"):
-        safety.SafetyStudy(sizes=(65,))
+        safety.SafetyStudy.parse({"sizes": (65,)})
+    safety.SafetyStudy(maps=("lander-32",), sizes=(65,))  # sizes only count with team-size maps

@@ -206,3 +206,32 @@ def test_the_help_states_the_studies_defaults(capsys: pytest.CaptureFixture[str]
         text = " ".join(capsys.readouterr().out.split())
         for needle in expected:
             assert needle in text, needle
+
+
+def test_study_settings_are_pydantic_models_with_clear_errors() -> None:
+    """Every study's settings: frozen, strict, unknown names refused; `parse` (the command
+    line's way in) names the field of each problem in a ConfigError."""
+    from pydantic import ValidationError
+
+    from dcbrl.experiments.config import ConfigError
+    from dcbrl.experiments.studies.channel import ChannelStudy
+    from dcbrl.experiments.studies.faults import FaultsStudy
+    from dcbrl.experiments.studies.team_size import TeamSizeStudy
+
+    study = ChannelStudy.parse({"delays": (0, 3), "drops": (0, 0.5), "out": "x"})
+    assert study.drops == (0.0, 0.5) and study.out == Path("x")
+    with pytest.raises(ValidationError):
+        study.seeds = 3  # type: ignore[misc]
+    for cls, values, message in [
+        (ChannelStudy, {"seeds": True}, "seeds: Input should be a valid integer, got True"),
+        (ChannelStudy, {"delays": (1, 1)}, "delays: a value is repeated (1, 1)"),
+        (ChannelStudy, {"delays": ()}, "delays: give at least one value"),
+        (ChannelStudy, {"delay": (1,)}, "delay: unknown setting"),
+        (TeamSizeStudy, {"sizes": (2, 2)}, "sizes: a team size is repeated (2, 2)"),
+        (FaultsStudy, {"fractions": (0.25,)}, "fractions must include 0"),
+        (FaultsStudy, {"outcome": "mine"}, "outcome: Input should be 'team' or 'own'"),
+        (FaultsStudy, {"forget": 0.0}, "forget: Input should be greater than 0"),
+    ]:
+        with pytest.raises(ConfigError) as err:
+            cls.parse(values)
+        assert str(err.value).startswith(message), str(err.value)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from dcbrl.cli import main
 from dcbrl.envs.scenario import load_scenario, parse_scenario
@@ -83,14 +84,16 @@ def test_family_maps_differ_by_generator_seed_only() -> None:
 
 def test_study_settings_are_checked() -> None:
     with pytest.raises(ConfigError, match="also training maps"):
-        TransferStudy(train_maps=(1, 2), test_maps=(2,))
+        TransferStudy.parse({"train_maps": (1, 2), "test_maps": (2,)})
     with pytest.raises(ConfigError, match="repeated"):
-        TransferStudy(train_maps=(1, 1))
+        TransferStudy.parse({"train_maps": (1, 1)})
     with pytest.raises(ConfigError, match="episodes"):
-        TransferStudy(episodes=0)
-    with pytest.raises(ConfigError, match="algorithms"):
-        TransferStudy(algorithms=("ppo",))
+        TransferStudy.parse({"episodes": 0})
+    with pytest.raises(ConfigError, match="algorithms: unknown 'ppo'"):
+        TransferStudy.parse({"algorithms": ("ppo",)})
     with pytest.raises(ConfigError, match="agents"):
+        TransferStudy.parse({"agents": 65})
+    with pytest.raises(ValidationError, match="agents"):  # the model itself, as pydantic's
         TransferStudy(agents=65)
 
 

@@ -12,11 +12,12 @@ delay, drop); ``study.json`` one row per (algorithm, delay, drop).
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 from matplotlib import pyplot as plt
+from pydantic import Field, field_validator
 
 from dcbrl.experiments import stats
 from dcbrl.experiments.config import ConfigError, ExperimentConfig
@@ -25,9 +26,12 @@ from dcbrl.experiments.report import Results, SummaryRow, load_results, summary_
 from dcbrl.experiments.runner import Execution, run_experiment
 from dcbrl.experiments.store import FILENAME
 from dcbrl.experiments.studies.common import (
+    Folder,
     StudyOutcome,
+    StudySettings,
     algorithm_order,
     colors,
+    distinct,
     errorbar,
     format_interval,
     markdown_table,
@@ -37,41 +41,26 @@ from dcbrl.experiments.studies.common import (
 )
 from dcbrl.learners import ALGORITHMS
 from dcbrl.learners.params import LABELS
+from dcbrl.limits import MAX_DELAY, MAX_EPISODES, MAX_SEEDS
 
 NAME = "channel"
 
 
-@dataclass(frozen=True)
-class ChannelStudy:
+class ChannelStudy(StudySettings):
     """The study's settings: scenario (preset or TOML), seeds per variant, the grid's axes."""
 
     scenario: str = "paper"
-    seeds: int = 10
-    episodes: int | None = None  # None: the scenario's phases summed
-    delays: tuple[int, ...] = (0, 1, 2, 5, 10)
-    drops: tuple[float, ...] = (0.0, 0.1, 0.3, 0.5)
-    out: Path = Path("results/study-channel")
+    seeds: Annotated[int, Field(ge=1, le=MAX_SEEDS)] = 10
+    #: None: the scenario's phases summed
+    episodes: Annotated[int, Field(ge=1, le=MAX_EPISODES)] | None = None
+    delays: tuple[Annotated[int, Field(ge=0, le=MAX_DELAY)], ...] = (0, 1, 2, 5, 10)
+    drops: tuple[Annotated[float, Field(ge=0.0, le=1.0)], ...] = (0.0, 0.1, 0.3, 0.5)
+    out: Folder = Path("results/study-channel")
 
-    def __post_init__(self) -> None:
-        if self.seeds < 1:
-            raise ConfigError(f"seeds: {self.seeds} must be positive")
-        if self.episodes is not None and self.episodes < 1:
-            raise ConfigError(f"episodes: {self.episodes} must be positive")
-        _distinct("delays", self.delays)
-        _distinct("drops", self.drops)
-        for d in self.delays:
-            if d < 0:
-                raise ConfigError(f"delays: {d} must be >= 0")
-        for p in self.drops:
-            if not (math.isfinite(p) and 0.0 <= p <= 1.0):
-                raise ConfigError(f"drops: {p} must be in [0, 1]")
-
-
-def _distinct(what: str, values: tuple[float, ...]) -> None:
-    if not values:
-        raise ConfigError(f"{what}: give at least one value")
-    if len(set(values)) != len(values):
-        raise ConfigError(f"{what}: a value is repeated ({', '.join(map(str, values))})")
+    @field_validator("delays", "drops")
+    @classmethod
+    def _distinct(cls, values: tuple[float, ...]) -> tuple[float, ...]:
+        return distinct(values)
 
 
 def run(study: ChannelStudy, execution: Execution) -> StudyOutcome:

@@ -1,4 +1,5 @@
-"""What every study shares: its typed outcome, the rows of ``study.json``, tables and error bars.
+"""What every study shares: its settings' base, its typed outcome, the rows of ``study.json``,
+tables and error bars.
 
 Markdown tables, interval formatting, colours and figure saving are the report's and the
 figures' own functions (`report.markdown_table`, `report.format_interval`, `plots.colors`,
@@ -10,14 +11,14 @@ from __future__ import annotations
 import json
 import math
 import sqlite3
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Self, TypeVar
 from urllib.parse import quote
 
 import numpy as np
-from pydantic import ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from dcbrl.experiments import stats
 from dcbrl.experiments.config import ConfigError, ExperimentConfig
@@ -29,9 +30,55 @@ from dcbrl.learners.params import LABELS
 from dcbrl.limits import describe
 from dcbrl.results import Scalar
 
-__all__ = ["StudyOutcome", "StudyRow", "algorithm_order", "check_params", "colors", "errorbar",
-           "format_interval", "greedy_success", "markdown_table", "save_figure", "study_row",
-           "write_if_changed", "write_study_json"]
+__all__ = ["Folder", "StudyOutcome", "StudyRow", "StudySettings", "algorithm_order",
+           "check_params", "colors", "distinct", "errorbar", "format_interval", "greedy_success",
+           "markdown_table", "one_of", "save_figure", "study_row", "write_if_changed",
+           "write_study_json"]
+
+T = TypeVar("T")
+
+#: An output folder: a Path, or text taken as one.
+Folder = Annotated[Path, Field(strict=False)]
+
+
+class StudySettings(BaseModel):
+    """A study's settings, validated as the package's other models are (frozen, unknown names
+    refused, strict types, finite numbers); `parse` reports a bad value as a ConfigError."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+
+    @classmethod
+    def parse(cls, values: Mapping[str, Any]) -> Self:
+        """The settings from `values` (the command line's options); a bad one raises ConfigError
+        naming it, one line per problem (`dcbrl.limits.describe`)."""
+        try:
+            return cls.model_validate(dict(values))
+        except ValidationError as err:
+            raise ConfigError(describe(err, unknown="unknown setting")) from None
+
+
+def distinct(values: tuple[T, ...], what: str = "value") -> tuple[T, ...]:
+    """`values` when there is at least one and none repeats (for a field validator)."""
+    if not values:
+        raise ValueError(f"give at least one {what}")
+    if len(set(values)) != len(values):
+        raise ValueError(f"a {what} is repeated ({', '.join(map(str, values))})")
+    return values
+
+
+def one_of(values: tuple[str, ...], known: Sequence[str], noun: str = "",
+           repeats: bool = False) -> tuple[str, ...]:
+    """`values` when there is at least one, each is `known` and (unless `repeats`) none is
+    repeated (for a field validator); `noun` names a value in the message."""
+    if not values:
+        raise ValueError(f"give at least one of {', '.join(known)}")
+    if not repeats and len(set(values)) != len(values):
+        raise ValueError(f"a value is repeated ({', '.join(values)})")
+    for name in values:
+        if name not in known:
+            raise ValueError(f"unknown {noun}{' ' if noun else ''}{name!r} "
+                             f"(known: {', '.join(known)})")
+    return values
 
 
 def check_params(cells: Iterable[tuple[str, ExperimentConfig]]) -> None:

@@ -33,11 +33,12 @@ import sqlite3
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 from urllib.parse import quote
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import Field, field_validator, model_validator
 
 from dcbrl.comms.faults import KINDS
 from dcbrl.envs.generate import scenario_toml
@@ -48,16 +49,20 @@ from dcbrl.experiments.report import ReportError, load_results
 from dcbrl.experiments.runner import Execution, run_experiment
 from dcbrl.experiments.store import FILENAME
 from dcbrl.experiments.studies.common import (
+    Folder,
     StudyOutcome,
+    StudySettings,
     algorithm_order,
     check_params,
     colors,
     markdown_table,
+    one_of,
     save_figure,
     study_row,
     write_if_changed,
 )
 from dcbrl.learners.params import LABELS
+from dcbrl.limits import MAX_EPISODES, MAX_SEEDS
 
 #: The four algorithms, in the paper's order.
 ALGORITHMS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
@@ -92,65 +97,68 @@ def paper_8(episodes: int) -> Scenario:
     return Scenario.model_validate(paper_8_data(episodes))
 
 
-@dataclass(frozen=True)
-class FaultsStudy:
+class FaultsStudy(StudySettings):
     """The study's settings (the CLI's defaults)."""
 
-    seeds: int = 20
-    episodes: int = 1000
+    seeds: Annotated[int, Field(ge=1, le=MAX_SEEDS)] = 20
+    episodes: Annotated[int, Field(ge=1, le=MAX_EPISODES)] = 1000
     fractions: tuple[float, ...] = (0.0, 1 / 8, 1 / 4, 1 / 2)
     kinds: tuple[str, ...] = KINDS[1:]
     #: the study's map (`MAPS`); its learners' `safety` (default: "none" on paper-8, "sensed"
     #: on the presets, where crashing is the rule without it, docs/planetary.md)
     map: str = "paper-8"
-    safety: str | None = None
+    safety: Literal["none", "sensed", "learned"] | None = None
     algorithms: tuple[str, ...] = ALGORITHMS
-    sender_trust_min: float = 0.3
+    sender_trust_min: Annotated[float, Field(ge=0, le=1)] = 0.3
     #: the reputation's forgetting factor per episode (`sender_trust_forget`; 1: never)
-    forget: float = 1.0
+    forget: Annotated[float, Field(gt=0, le=1)] = 1.0
     defences: tuple[str, ...] = DEFENCES
     #: DCBRL's `outcome` and `merge_shared` (default: the paper's "team" and "on-success" on
     #: paper-8; on the presets "own" and "always", under which its sharing pays there)
-    outcome: str | None = None
-    merge_shared: str | None = None
-    out: Path = Path("results/study-faults")
+    outcome: Literal["team", "own"] | None = None
+    merge_shared: Literal["on-success", "always"] | None = None
+    out: Folder = Path("results/study-faults")
 
-    def __post_init__(self) -> None:
-        if self.seeds < 1 or self.episodes < 1:
-            raise ConfigError("seeds and episodes must be positive")
-        if not self.fractions or not self.kinds or not self.algorithms:
-            raise ConfigError("give at least one faulty fraction, kind and algorithm")
-        for f in self.fractions:
+    @field_validator("fractions")
+    @classmethod
+    def _fractions(cls, fractions: tuple[float, ...]) -> tuple[float, ...]:
+        if not fractions:
+            raise ValueError("give at least one faulty fraction")
+        for f in fractions:
             if not 0 <= f <= 1 or abs(f * len(STARTS) - round(f * len(STARTS))) > 1e-9:
-                raise ConfigError(f"faulty fraction {f}: must be k / {len(STARTS)}, k = 0..8")
-        for k in self.kinds:
-            if k not in STUDY_KINDS:
-                raise ConfigError(f"unknown fault kind {k!r} (known: {', '.join(STUDY_KINDS)})")
-        if self.map not in MAPS:
-            raise ConfigError(f"unknown map {self.map!r} (known: {', '.join(MAPS)})")
-        if self.safety not in (None, "none", "sensed", "learned"):
-            raise ConfigError(f"safety {self.safety!r}: must be none, sensed or learned")
-        for a in self.algorithms:
-            if a not in ALGORITHMS:
-                raise ConfigError(f"unknown algorithm {a!r} (known: {', '.join(ALGORITHMS)})")
-        for d in self.defences:
-            if d not in DEFENCES:
-                raise ConfigError(f"unknown defence {d!r} (known: {', '.join(DEFENCES)})")
-        if "none" not in self.defences:
-            raise ConfigError("defences must include none: every loss is measured against the "
-                              "honest team without a defence")
-        if 0 not in self.fractions:
-            raise ConfigError("fractions must include 0: every loss is measured against the "
-                              "honest team (no faulty agent)")
-        if self.outcome not in (None, "team", "own"):
-            raise ConfigError(f"outcome {self.outcome!r}: must be team or own")
-        if self.merge_shared not in (None, "on-success", "always"):
-            raise ConfigError(f"merge_shared {self.merge_shared!r}: must be on-success or always")
-        if not 0 < self.forget <= 1:
-            raise ConfigError(f"forget {self.forget} must be in (0, 1]")
-        if not 0 <= self.sender_trust_min <= 1:
-            raise ConfigError(f"sender_trust_min {self.sender_trust_min} must be in [0, 1]")
+                raise ValueError(f"faulty fraction {f}: must be k / {len(STARTS)}, k = 0..8")
+        return fractions
 
+    @field_validator("kinds")
+    @classmethod
+    def _kinds(cls, kinds: tuple[str, ...]) -> tuple[str, ...]:
+        return one_of(kinds, STUDY_KINDS, "fault kind", repeats=True)
+
+    @field_validator("map")
+    @classmethod
+    def _map(cls, name: str) -> str:
+        return one_of((name,), MAPS, "map")[0]
+
+    @field_validator("algorithms")
+    @classmethod
+    def _algorithms(cls, algorithms: tuple[str, ...]) -> tuple[str, ...]:
+        return one_of(algorithms, ALGORITHMS, "algorithm", repeats=True)
+
+    @field_validator("defences")
+    @classmethod
+    def _defences(cls, defences: tuple[str, ...]) -> tuple[str, ...]:
+        return one_of(defences, DEFENCES, "defence", repeats=True)
+
+    @model_validator(mode="after")
+    def _baselines(self) -> FaultsStudy:
+        """The honest team without a defence is run: every loss is measured against it."""
+        if "none" not in self.defences:
+            raise ValueError("defences must include none: every loss is measured against the "
+                             "honest team without a defence")
+        if 0 not in self.fractions:
+            raise ValueError("fractions must include 0: every loss is measured against the "
+                             "honest team (no faulty agent)")
+        return self
 
     @property
     def learner_safety(self) -> str:

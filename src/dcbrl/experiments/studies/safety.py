@@ -16,23 +16,32 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 from matplotlib import pyplot as plt
+from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from dcbrl.envs.generate import scenario_toml, with_team_size
 from dcbrl.envs.scenario import ScenarioError, load_scenario, parse_scenario
-from dcbrl.experiments.config import ConfigError, ExperimentConfig, parse_config
+from dcbrl.experiments.config import (
+    MAX_EVAL_EPISODES,
+    ConfigError,
+    ExperimentConfig,
+    parse_config,
+)
 from dcbrl.experiments.report import load_results
 from dcbrl.experiments.runner import Execution, run_experiment
 from dcbrl.experiments.store import FILENAME
 from dcbrl.experiments.studies.common import (
+    Folder,
     StudyOutcome,
     StudyRow,
+    StudySettings,
     algorithm_order,
     check_params,
     colors,
     markdown_table,
+    one_of,
     save_figure,
     study_row,
     write_if_changed,
@@ -41,6 +50,7 @@ from dcbrl.experiments.studies.common import (
 from dcbrl.experiments.studies.team_size import LANDER, LANDER_EPISODES, lander_map
 from dcbrl.learners import ALGORITHMS
 from dcbrl.learners.params import LABELS
+from dcbrl.limits import MAX_EPISODES, MAX_SEEDS
 
 NAME = "safety"
 #: The maps: two presets and the team-size maps (one per N of `SafetyStudy.sizes`).
@@ -86,8 +96,7 @@ def variant_params(variant: str, algorithm: str) -> dict[str, Any] | None:
     return values
 
 
-@dataclass(frozen=True)
-class SafetyStudy:
+class SafetyStudy(StudySettings):
     """The study's settings; `episodes` None means each map's own (lander maps 2000,
     mars-crater its 4 phases of 1000)."""
 
@@ -95,33 +104,28 @@ class SafetyStudy:
     sizes: tuple[int, ...] = (2, 4, 8, 16, 32, 64)
     variants: tuple[str, ...] = tuple(VARIANTS)
     algorithms: tuple[str, ...] = tuple(ALGORITHMS)
-    seeds: int = 5
-    episodes: int | None = None
-    eval_every: int = 100
-    eval_episodes: int = 5
-    out: Path = Path("results/study-safety")
+    seeds: Annotated[int, Field(ge=1, le=MAX_SEEDS)] = 5
+    episodes: Annotated[int, Field(ge=1, le=MAX_EPISODES)] | None = None
+    eval_every: Annotated[int, Field(ge=1, le=MAX_EPISODES)] = 100
+    eval_episodes: Annotated[int, Field(ge=0, le=MAX_EVAL_EPISODES)] = 5
+    out: Folder = Path("results/study-safety")
 
-    def __post_init__(self) -> None:
-        for what, given, known in (("maps", self.maps, MAPS),
-                                   ("variants", self.variants, tuple(VARIANTS)),
-                                   ("algorithms", self.algorithms, tuple(ALGORITHMS))):
-            if not given:
-                raise ConfigError(f"{what}: give at least one of {', '.join(known)}")
-            if len(set(given)) != len(given):
-                raise ConfigError(f"{what}: a value is repeated ({', '.join(given)})")
-            for name in given:
-                if name not in known:
-                    raise ConfigError(f"{what}: unknown {name!r} (known: {', '.join(known)})")
+    @field_validator("maps", "variants", "algorithms")
+    @classmethod
+    def _known(cls, given: tuple[str, ...], info: ValidationInfo) -> tuple[str, ...]:
+        known = {"maps": MAPS, "variants": tuple(VARIANTS), "algorithms": tuple(ALGORITHMS)}
+        return one_of(given, known[str(info.field_name)])
+
+    @model_validator(mode="after")
+    def _team_sizes(self) -> SafetyStudy:
+        """The team sizes, checked only when the team-size maps are run."""
         if TEAM_SIZE in self.maps:
             if not self.sizes or len(set(self.sizes)) != len(self.sizes):
-                raise ConfigError(f"sizes: give distinct team sizes ({self.sizes})")
+                raise ValueError(f"sizes: give distinct team sizes ({self.sizes})")
             for n in self.sizes:
                 if not 1 <= n <= MAX_AGENTS:
-                    raise ConfigError(f"sizes: team size {n} must be in 1..{MAX_AGENTS}")
-        if self.seeds < 1:
-            raise ConfigError(f"seeds: {self.seeds} must be positive")
-        if self.episodes is not None and self.episodes < 1:
-            raise ConfigError(f"episodes: {self.episodes} must be positive")
+                    raise ValueError(f"sizes: team size {n} must be in 1..{MAX_AGENTS}")
+        return self
 
 
 @dataclass(frozen=True)

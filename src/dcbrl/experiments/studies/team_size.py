@@ -11,10 +11,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 from matplotlib import pyplot as plt
+from pydantic import Field, field_validator
 
 from dcbrl.envs.generate import scenario_toml, with_team_size
 from dcbrl.envs.scenario import ScenarioError, load_scenario, parse_scenario
@@ -24,10 +25,13 @@ from dcbrl.experiments.report import load_results, summary_rows
 from dcbrl.experiments.runner import Execution, run_experiment
 from dcbrl.experiments.store import FILENAME
 from dcbrl.experiments.studies.common import (
+    Folder,
     StudyOutcome,
     StudyRow,
+    StudySettings,
     algorithm_order,
     colors,
+    distinct,
     errorbar,
     format_interval,
     markdown_table,
@@ -38,6 +42,7 @@ from dcbrl.experiments.studies.common import (
 )
 from dcbrl.learners import ALGORITHMS
 from dcbrl.learners.params import LABELS
+from dcbrl.limits import MAX_EPISODES, MAX_SEEDS
 
 NAME = "team-size"
 #: Largest team size accepted (the documented limit of 64 agents).
@@ -50,28 +55,20 @@ TARGET_DISTANCE = 8
 LANDER_EPISODES = 2000
 
 
-@dataclass(frozen=True)
-class TeamSizeStudy:
+class TeamSizeStudy(StudySettings):
     """The study's settings; `scenario` None means the built-in 32 x 32 lander map."""
 
-    sizes: tuple[int, ...] = (2, 4, 8, 16, 32, 64)
+    sizes: tuple[Annotated[int, Field(ge=1, le=MAX_AGENTS)], ...] = (2, 4, 8, 16, 32, 64)
     scenario: str | None = None
-    seeds: int = 5
-    episodes: int | None = None  # None: LANDER_EPISODES, or the scenario's phases summed
-    out: Path = Path("results/study-team-size")
+    seeds: Annotated[int, Field(ge=1, le=MAX_SEEDS)] = 5
+    #: None: LANDER_EPISODES, or the scenario's phases summed
+    episodes: Annotated[int, Field(ge=1, le=MAX_EPISODES)] | None = None
+    out: Folder = Path("results/study-team-size")
 
-    def __post_init__(self) -> None:
-        if not self.sizes:
-            raise ConfigError("sizes: give at least one team size")
-        if len(set(self.sizes)) != len(self.sizes):
-            raise ConfigError(f"sizes: a team size is repeated ({self.sizes})")
-        for n in self.sizes:
-            if not 1 <= n <= MAX_AGENTS:
-                raise ConfigError(f"sizes: team size {n} must be in 1..{MAX_AGENTS}")
-        if self.seeds < 1:
-            raise ConfigError(f"seeds: {self.seeds} must be positive")
-        if self.episodes is not None and self.episodes < 1:
-            raise ConfigError(f"episodes: {self.episodes} must be positive")
+    @field_validator("sizes")
+    @classmethod
+    def _distinct(cls, sizes: tuple[int, ...]) -> tuple[int, ...]:
+        return distinct(sizes, "team size")
 
 
 def lander_map(episodes: int) -> dict[str, Any]:

@@ -25,10 +25,11 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 from matplotlib import pyplot as plt
+from pydantic import Field, field_validator, model_validator
 
 from dcbrl.envs.generate import with_team_size
 from dcbrl.envs.grid import GridWorlds
@@ -37,12 +38,16 @@ from dcbrl.experiments import stats
 from dcbrl.experiments.config import ConfigError
 from dcbrl.experiments.loop import train
 from dcbrl.experiments.studies.common import (
+    Folder,
     StudyOutcome,
     StudyRow,
+    StudySettings,
     algorithm_order,
     colors,
+    distinct,
     format_interval,
     markdown_table,
+    one_of,
     save_figure,
 )
 from dcbrl.experiments.studies.team_size import LANDER, MAX_AGENTS, lander_map
@@ -58,43 +63,41 @@ INITS = ("carried", "scratch")
 DENSITY, CRATER_RADIUS = 0.08, 1
 
 
-@dataclass(frozen=True)
-class TransferStudy:
+class TransferStudy(StudySettings):
     """The study's settings: generator seeds of the training and the unseen maps, episodes."""
 
-    train_maps: tuple[int, ...] = (11, 12, 13, 14)
-    test_maps: tuple[int, ...] = (101, 102, 103)
-    train_episodes: int = 500  # per training map
-    episodes: int = 200  # on each unseen map
-    seeds: int = 5
-    agents: int = 8
+    train_maps: tuple[Annotated[int, Field(ge=0)], ...] = (11, 12, 13, 14)
+    test_maps: tuple[Annotated[int, Field(ge=0)], ...] = (101, 102, 103)
+    train_episodes: Annotated[int, Field(ge=1)] = 500  # per training map
+    episodes: Annotated[int, Field(ge=1)] = 200  # on each unseen map
+    seeds: Annotated[int, Field(ge=1)] = 5
+    agents: Annotated[int, Field(ge=1, le=MAX_AGENTS)] = 8
     algorithms: tuple[str, ...] = tuple(ALGORITHMS)
     observations: tuple[str, ...] = OBSERVATIONS
-    out: Path = Path("results/study-transfer")
+    out: Folder = Path("results/study-transfer")
 
-    def __post_init__(self) -> None:
-        for what, maps in (("train_maps", self.train_maps), ("test_maps", self.test_maps)):
-            if not maps:
-                raise ConfigError(f"{what}: give at least one generator seed")
-            if len(set(maps)) != len(maps):
-                raise ConfigError(f"{what}: a generator seed is repeated ({maps})")
-            if any(s < 0 for s in maps):
-                raise ConfigError(f"{what}: generator seeds must be >= 0 ({maps})")
+    @field_validator("train_maps", "test_maps")
+    @classmethod
+    def _distinct(cls, maps: tuple[int, ...]) -> tuple[int, ...]:
+        return distinct(maps, "generator seed")
+
+    @field_validator("algorithms")
+    @classmethod
+    def _algorithms(cls, algorithms: tuple[str, ...]) -> tuple[str, ...]:
+        return one_of(algorithms, tuple(ALGORITHMS), repeats=True)
+
+    @field_validator("observations")
+    @classmethod
+    def _observations(cls, observations: tuple[str, ...]) -> tuple[str, ...]:
+        return one_of(observations, OBSERVATIONS, repeats=True)
+
+    @model_validator(mode="after")
+    def _unseen(self) -> TransferStudy:
+        """No test map is also a training map."""
         seen = set(self.train_maps) & set(self.test_maps)
         if seen:
-            raise ConfigError(f"test_maps: {sorted(seen)} are also training maps (not unseen)")
-        for what, n in (("train_episodes", self.train_episodes), ("episodes", self.episodes),
-                        ("seeds", self.seeds)):
-            if n < 1:
-                raise ConfigError(f"{what}: {n} must be positive")
-        if not 1 <= self.agents <= MAX_AGENTS:
-            raise ConfigError(f"agents: {self.agents} must be in 1..{MAX_AGENTS}")
-        unknown = [a for a in self.algorithms if a not in ALGORITHMS]
-        if unknown or not self.algorithms:
-            raise ConfigError(f"algorithms: {unknown or 'none'} (known: {', '.join(ALGORITHMS)})")
-        bad = [o for o in self.observations if o not in OBSERVATIONS]
-        if bad or not self.observations:
-            raise ConfigError(f"observations: {bad or 'none'} (known: {', '.join(OBSERVATIONS)})")
+            raise ValueError(f"test_maps: {sorted(seen)} are also training maps (not unseen)")
+        return self
 
 
 def family_map(maps: Sequence[int], episodes: int, agents: int, observation: str) -> Scenario:
