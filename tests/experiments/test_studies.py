@@ -145,7 +145,7 @@ def test_team_size_on_another_scenario(tmp_path: Path) -> None:
 def test_bad_options_exit_2(
     argv: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """Refused by argparse (SystemExit 2) or by the study's dataclass (ConfigError, exit 2)."""
+    """Refused by argparse (SystemExit 2) or by the study's settings model (ConfigError, exit 2)."""
     try:
         code = main([*argv, "--out", str(tmp_path / "out")] if argv[1] != "unknown" else argv)
     except SystemExit as exc:
