@@ -69,19 +69,19 @@ def test_describe_faults() -> None:
 def test_a_small_study_writes_its_rows(tmp_path: Path) -> None:
     study = FaultsStudy.quick(tmp_path / "s")
     out = run(study)
-    assert sum(o.summary.stored for o in out.experiments) == 2 * (1 + 10) + 2 * (1 + 8)
+    assert sum(o.summary.stored for o in out.experiments) == 2 * (1 + 12) + 2 * (1 + 10)
     data = json.loads((tmp_path / "s" / "study.json").read_text())
     assert data["study"] == "faults"
     rows = data["rows"]
-    # per algorithm: no sharing, then (defence x fractions): dcbrl 5 x 2, ma-ql 4 x 2
-    assert len(rows) == (1 + 10) + (1 + 8)
+    # per algorithm: no sharing, then (defence x fractions): dcbrl 6 x 2, ma-ql 5 x 2
+    assert len(rows) == (1 + 12) + (1 + 10)
     for r in rows:
         assert {"faulty_fraction", "kind", "defence", "success", "greedy_success", "success_ci",
                 "seeds"} <= set(r)
         assert r["success_ci"][0] <= r["success"] <= r["success_ci"][1]
     liars = [r for r in rows if r["algorithm"] == "dcbrl" and r["faulty_fraction"] == 0.25]
     assert {r["defence"] for r in liars} == {"none", "beta", "beta-bound", "beta-agree",
-                                             "beta-median"}
+                                             "beta-median", "beta-filter"}
     assert all(r["faulty_agents"] == [0, 1] and 0 <= r["faulty_case_share"] <= 1 for r in liars)
     for r in liars:  # SPEC 6.4's metrics: shares in [0, 1], the by-all share within the pairs'
         for key in ("liar_pairs_distrusted", "liar_pairs_distrusted_within_100",
