@@ -20,6 +20,7 @@ from dcbrl.cbr.case_base import (
     touched_slots,
 )
 from dcbrl.cbr.cycle import TrustRules, end_episode
+from dcbrl.cbr.reputation import OWN, TrustGate, empty_trust
 from dcbrl.cbr.retain import adopt_case, forget_case
 from dcbrl.cbr.retrieve import retrieve_case
 from dcbrl.cbr.reuse import reuse_case
@@ -27,13 +28,14 @@ from dcbrl.cbr.share import collect_world
 from dcbrl.comms.messages import CASE
 
 RULES = TrustRules(trust_up=0.1, trust_down=0.2, trust_min=0.3, tv0=0.5)
+NO_DEFENCE = TrustGate(False, 0.3)  # sender_trust "none"
 
 
 def stores(n: int, o: int, cb: Sequence[tuple[int, int, int, float, float]] = ()
            ) -> CaseStores:
-    """One world's stores of n agents and o observations, the CB holding (agent, obs, a, tv, er),
-    without the touched list: the tests set the flags by hand, and every slot is scanned."""
-    s = empty_stores((n, o))._replace(touched=None)
+    """One world's stores of n agents and o observations (with their touched list), the CB
+    holding (agent, obs, a, tv, er)."""
+    s = empty_stores((n, o))
     for k, obs, act, tv, er in cb:
         s.cb.present[k, obs] = True
         s.cb.action[k, obs] = act
@@ -44,6 +46,18 @@ def stores(n: int, o: int, cb: Sequence[tuple[int, int, int, float, float]] = ()
 
 def agent(cb: CaseBase, k: int) -> CaseBase:
     return CaseBase(cb.present[k], cb.action[k], cb.tv[k], cb.er[k])
+
+
+def end(s: CaseStores, outcome: np.ndarray, returns: np.ndarray, rules: TrustRules = RULES
+        ) -> int:
+    """`end_episode` on stores whose flags (used, TCB, TCB_others) the test set by hand: each
+    flagged slot is listed as touched first, as every write of the step does (`touch`); a fresh
+    sender trust (every case OWN) and no defence."""
+    for n, o in np.argwhere(s.used | s.tcb.present | s.others.present):
+        touch(s.touched, int(n), int(o))
+    n_agents, n_slots = s.cb.present.shape
+    return end_episode(s, outcome, returns, rules, empty_trust((), n_agents, n_slots),
+                       NO_DEFENCE)
 
 
 def test_retrieve_is_an_exact_match_on_the_observation() -> None:
@@ -98,13 +112,13 @@ def test_revise_moves_trust_of_used_cases_by_outcome_and_clips() -> None:
     """Success: tv + 0.1 (at most 1), er = return; failure: tv - 0.2 (at least 0), er kept."""
     won = stores(1, 4, [(0, 0, 0, 0.5, 10.0), (0, 1, 0, 0.95, 10.0), (0, 2, 0, 0.5, 10.0)])
     won.used[0, [0, 1]] = True  # case 2 is stored but not used
-    assert end_episode(won, outcome(1, True), np.array([77.0]), RULES) == 0
+    assert end(won, outcome(1, True), np.array([77.0]), RULES) == 0
     assert won.cb.tv[0, :3] == pytest.approx([0.6, 1.0, 0.5])
     assert won.cb.er[0, :3].tolist() == [77.0, 77.0, 10.0]
     lost = stores(1, 4, [(0, 0, 0, 0.6, 10.0), (0, 1, 0, 0.1, 10.0)])
     lost.used[0, [0, 1]] = True
     # 0.6 - 0.2 = 0.4 stays; max(0, 0.1 - 0.2) = 0 < trust_min: removed; er unchanged
-    assert end_episode(lost, outcome(1, False), np.array([-103.0]), RULES) == -1
+    assert end(lost, outcome(1, False), np.array([-103.0]), RULES) == -1
     assert lost.cb.tv[0, :2] == pytest.approx([0.4, 0.0])
     assert lost.cb.present[0, :2].tolist() == [True, False]
     assert lost.cb.er[0, 0] == 10.0
@@ -116,7 +130,7 @@ def test_retain_stores_tcb_cases_only_after_success() -> None:
         s = stores(2, 3)
         s.tcb.present[0, 1], s.tcb.action[0, 1] = True, 2
         s.tcb.present[1, 2], s.tcb.action[1, 2] = True, 3
-        assert end_episode(s, outcome(2, success), np.array([95.0, 90.0]), RULES) == grown
+        assert end(s, outcome(2, success), np.array([95.0, 90.0]), RULES) == grown
         assert size(CaseBase(*(x[None] for x in s.cb))).tolist() == [grown]
         if success:
             assert (s.cb.action[0, 1], s.cb.er[0, 1], s.cb.tv[0, 1]) == (2, 95.0, 0.5)
@@ -130,7 +144,7 @@ def test_received_cases_are_merged_with_tv0_after_a_success_only() -> None:
     for success, grown in ((True, 1), (False, 0)):
         s = stores(1, 3)
         s.others.present[0, 2], s.others.action[0, 2], s.others.er[0, 2] = True, 1, 60.0
-        assert end_episode(s, outcome(1, success), np.array([-100.0]),
+        assert end(s, outcome(1, success), np.array([-100.0]),
                            RULES._replace(tv0=0.35)) == grown
         if success:
             assert (s.cb.action[0, 2], s.cb.tv[0, 2], s.cb.er[0, 2]) == (1, 0.35, 60.0)
@@ -142,7 +156,7 @@ def test_merge_always_merges_received_cases_after_a_failure_too() -> None:
     s = stores(1, 3)
     s.others.present[0, 2], s.others.action[0, 2], s.others.er[0, 2] = True, 1, 60.0
     rules = RULES._replace(tv0=0.35, merge_always=True)
-    assert end_episode(s, outcome(1, False), np.array([-100.0]), rules) == 1
+    assert end(s, outcome(1, False), np.array([-100.0]), rules) == 1
     assert (s.cb.action[0, 2], s.cb.tv[0, 2], s.cb.er[0, 2]) == (1, 0.35, 60.0)
 
 
@@ -151,7 +165,7 @@ def test_each_agent_learns_from_its_own_outcome() -> None:
     TCB case, agent 1 failed and retains nothing."""
     s = stores(2, 3)
     s.tcb.present[:, 1], s.tcb.action[:, 1] = True, 2
-    assert end_episode(s, np.array([True, False]), np.array([95.0, -5.0]), RULES) == 1
+    assert end(s, np.array([True, False]), np.array([95.0, -5.0]), RULES) == 1
     assert s.cb.present[:, 1].tolist() == [True, False]
 
 
@@ -161,7 +175,7 @@ def test_a_used_case_revised_and_replaced_in_one_episode() -> None:
     s = stores(1, 2, ((0, 1, 0, 0.4, 10.0),))
     s.used[0, 1] = True
     s.tcb.present[0, 1], s.tcb.action[0, 1] = True, 3
-    end_episode(s, outcome(1, True), np.array([50.0]), RULES)
+    end(s, outcome(1, True), np.array([50.0]), RULES)
     # REVISE set er = 50 (tv 0.5); the TCB case's er 50 is not higher: the revised case stays
     assert (s.cb.action[0, 1], s.cb.er[0, 1]) == (0, 50.0)
     assert s.cb.tv[0, 1] == pytest.approx(0.5)
@@ -175,7 +189,8 @@ def _deliver(s: CaseStores, n: int, sends: list[tuple[int, int, int, float]]) ->
     for snd, r, act, er in sends:
         received[snd, r] = True
         payload[snd] = (2, act, 0.5, er)
-    collect_world(s.others, received, payload)
+    sender = np.full(s.others.present.shape, OWN, np.int16)  # (`reputation.SenderTrust`)
+    collect_world(s.others, received, payload, sender, s.touched)
 
 
 def test_collect_keeps_the_higher_er_per_observation() -> None:
@@ -204,22 +219,23 @@ def test_collect_goes_to_each_receiver_that_got_it() -> None:
     s = stores(3, 4)
     _deliver(s, 3, [(0, 1, 1, 10.0), (0, 2, 1, 10.0)])
     assert np.argwhere(s.others.present).tolist() == [[1, 2], [2, 2]]
+    assert s.touched is not None  # and listed for the episode's end
+    assert np.argwhere(s.touched.listed).tolist() == [[1, 2], [2, 2]]
 
 
 # ---- the touched list: the episode's end visits the touched slots only ---------------------------
 def test_touched_list_gives_the_full_scans_result() -> None:
     """Random episodes of marks through `touch` (used, TCB, TCB_others): end_episode over the
     touched list leaves the same CB and change as over every slot, and empties the list."""
-    from dcbrl.cbr.case_base import touch
-
     rng = np.random.default_rng(5)
-    listed, scanned = empty_stores((3, 40)), empty_stores((3, 40))._replace(touched=None)
+    listed, scanned = empty_stores((3, 40)), empty_stores((3, 40))
+    trusts = [empty_trust((), 3, 40) for _ in range(2)]
     for episode in range(30):
         for _ in range(25):
             n, o, kind = int(rng.integers(3)), int(rng.integers(40)), int(rng.integers(3))
             a, er = int(rng.integers(4)), float(rng.normal(50, 20))
+            touch(listed.touched, n, o)
             for s in (listed, scanned):
-                touch(s.touched, n, o)
                 if kind == 0 and s.cb.present[n, o]:
                     s.used[n, o] = True
                 elif kind == 1:
@@ -229,7 +245,11 @@ def test_touched_list_gives_the_full_scans_result() -> None:
                     s.others.er[n, o] = er
         won = rng.random(3) < 0.6
         returns = rng.normal(50, 30, 3)
-        changes = [end_episode(s, won, returns, RULES) for s in (listed, scanned)]
+        for n in range(3):  # the scan: every slot listed
+            for o in range(40):
+                touch(scanned.touched, n, o)
+        changes = [end_episode(s, won, returns, RULES, t, NO_DEFENCE)
+                   for s, t in zip((listed, scanned), trusts, strict=True)]
         assert changes[0] == changes[1], episode
         for x, y in zip(listed.cb, scanned.cb, strict=True):
             np.testing.assert_array_equal(x, y)
@@ -255,4 +275,3 @@ def test_touched_slots_come_sorted_and_the_list_emptied(k: int) -> None:
     assert out.dtype == np.int64 and list(out) == sorted(int(o) for o in order)
     assert touched.filled[1] == 0 and not touched.listed[1].any()
     assert touched.filled[0] == 1 and touched.listed[0, 5]
-    assert list(touched_slots(None, 0, 4)) == [0, 1, 2, 3]

@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dcbrl.cbr.case_base import empty_stores
+from dcbrl.cbr.case_base import CaseStores, empty_stores, touch
 from dcbrl.cbr.cycle import TrustRules, end_episode
 from dcbrl.cbr.reputation import (
     CONFIDENCE,
     OWN,
+    SenderTrust,
     TrustGate,
     below_probability,
     contradicts,
@@ -23,6 +24,7 @@ from dcbrl.cbr.reputation import (
 )
 from dcbrl.cbr.retain import adopt_case
 from dcbrl.cbr.share import collect_world
+from dcbrl.learners.base import world
 
 RULES = TrustRules(0.1, 0.2, 0.3, 0.5)
 BETA = TrustGate(True, 0.3)
@@ -32,11 +34,18 @@ NONE = TrustGate(False, 0.3)
 WON, LOST = np.array([True, True]), np.array([False, False])  # both agents' outcome
 
 
-def _world(n: int = 2, o: int = 3):
-    s = empty_stores((1, n, o))
-    t = empty_trust((1,), n, o)
-    first = lambda tree: type(tree)(*(x[0] for x in tree))  # noqa: E731
-    return type(s)(first(s.cb), s.used[0], first(s.tcb), first(s.others)), first(t)
+def _world(n: int = 2, o: int = 3) -> tuple[CaseStores, SenderTrust]:
+    """One world's case stores (with their touched list) and sender trust, as a learner's."""
+    return world(empty_stores((1, n, o)), 0), world(empty_trust((1,), n, o), 0)
+
+
+def end(s: CaseStores, outcome: np.ndarray, returns: np.ndarray, rules: TrustRules,
+        t: SenderTrust, gate: TrustGate) -> int:
+    """`end_episode` on stores whose flags (used, TCB, TCB_others) the test set by hand: each
+    flagged slot is listed as touched first, as every write of the step does (`touch`)."""
+    for n, o in np.argwhere(s.used | s.tcb.present | s.others.present):
+        touch(s.touched, int(n), int(o))
+    return end_episode(s, outcome, returns, rules, t, gate)
 
 
 def test_reputation_is_r_plus_one_over_r_plus_s_plus_two() -> None:
@@ -53,10 +62,10 @@ def test_revise_credits_the_sender_of_the_used_case() -> None:
     s.cb.present[0, 1], s.cb.action[0, 1], s.cb.er[0, 1] = True, 2, 50.0
     t.origin[0, 1] = 1  # agent 0's case for o = 1 came from agent 1
     s.used[0, 1] = True
-    end_episode(s, WON, np.array([60.0, 60.0]), RULES, t, NONE)
+    end(s, WON, np.array([60.0, 60.0]), RULES, t, NONE)
     assert (t.up[0, 1], t.down[0, 1]) == (1.0, 0.0)
     s.used[0, 1] = True
-    end_episode(s, LOST, np.array([-100.0, -100.0]), RULES, t, NONE)
+    end(s, LOST, np.array([-100.0, -100.0]), RULES, t, NONE)
     assert (t.up[0, 1], t.down[0, 1]) == (1.0, 1.0)
     assert t.up.sum() + t.down.sum() == 2.0  # nobody else credited
     assert t.episodes[0] == 2
@@ -69,7 +78,7 @@ def test_revise_credits_each_agents_own_outcome() -> None:
         s.cb.present[n, 1], s.cb.er[n, 1] = True, 50.0
         t.origin[n, 1] = 1 - n  # each agent's case came from the other
         s.used[n, 1] = True
-    end_episode(s, np.array([True, False]), np.array([60.0, -100.0]),
+    end(s, np.array([True, False]), np.array([60.0, -100.0]),
                 RULES._replace(own_outcome=True), t, NONE)
     assert (t.up[0, 1], t.down[0, 1]) == (1.0, 0.0)  # agent 0 reached its target
     assert (t.up[1, 0], t.down[1, 0]) == (0.0, 1.0)  # agent 1 did not
@@ -81,7 +90,7 @@ def test_failure_merges_nothing_unless_merge_always() -> None:
         s, t = _world()
         s.others.present[0, 0], s.others.er[0, 0] = True, 40.0
         t.others_from[0, 0] = 1
-        assert end_episode(s, LOST, np.array([-1.0, -1.0]), rules, t, BETA) == grown
+        assert end(s, LOST, np.array([-1.0, -1.0]), rules, t, BETA) == grown
         assert t.origin[0, 0] == (1 if grown else OWN)
 
 
@@ -89,10 +98,10 @@ def test_own_cases_credit_nobody_and_retain_marks_own() -> None:
     s, t = _world()
     s.tcb.present[1, 2], s.tcb.action[1, 2] = True, 3
     t.origin[1, 2] = 0  # a stale origin is overwritten by RETAIN
-    end_episode(s, WON, np.array([70.0, 70.0]), RULES, t, NONE)
+    end(s, WON, np.array([70.0, 70.0]), RULES, t, NONE)
     assert s.cb.present[1, 2] and t.origin[1, 2] == OWN
     s.used[1, 2] = True
-    end_episode(s, LOST, np.array([-100.0, -100.0]), RULES, t, NONE)
+    end(s, LOST, np.array([-100.0, -100.0]), RULES, t, NONE)
     assert t.up.sum() + t.down.sum() == 0.0
 
 
@@ -102,13 +111,13 @@ def test_merge_records_origin_and_beta_sets_tv0_and_gates() -> None:
         t.up[0, 1] = 2.0  # reputation of 1 at 0: 3 / 4
         s.others.present[0, 0], s.others.action[0, 0], s.others.er[0, 0] = True, 1, 40.0
         t.others_from[0, 0] = 1
-        assert end_episode(s, WON, np.array([-1.0, -1.0]), RULES, t, gate) == 1
+        assert end(s, WON, np.array([-1.0, -1.0]), RULES, t, gate) == 1
         assert t.origin[0, 0] == 1 and s.cb.tv[0, 0] == expect_tv
     s, t = _world()
     t.down[0, 1] = 3.0  # reputation 1 / 5 = 0.2 < 0.3
     s.others.present[0, 0], s.others.er[0, 0] = True, 40.0
     t.others_from[0, 0] = 1
-    assert end_episode(s, WON, np.array([-1.0, -1.0]), RULES, t, BETA) == 0
+    assert end(s, WON, np.array([-1.0, -1.0]), RULES, t, BETA) == 0
     assert not s.cb.present[0, 0]
     assert t.distrusted_at[0, 1] == 1 and t.distrusted_at[1, 0] == -1
 
@@ -124,7 +133,7 @@ def test_gate_drops_distrusted_senders_and_collect_names_the_sender() -> None:
     np.testing.assert_array_equal(none, received)
     gate_world(t, BETA, received)
     assert not received[0, 2] and received[0, 1] and received[1, 2]
-    collect_world(s.others, received, payload, t.others_from)
+    collect_world(s.others, received, payload, t.others_from, s.touched)
     assert t.others_from[1, 1] == 0  # agent 1 keeps sender 0's case for o = 1 (higher er)
     assert t.others_from[2, 1] == 1  # agent 2 refused sender 0: sender 1's case
     assert s.others.action[2, 1] == 1
@@ -188,12 +197,12 @@ def test_the_bound_rule_gates_and_records_by_its_own_judgement() -> None:
     t.down[0, 1] = 3.0
     s.others.present[0, 0], s.others.er[0, 0] = True, 40.0
     t.others_from[0, 0] = 1
-    assert end_episode(s, WON, np.array([-1.0, -1.0]), RULES, t, BOUND) == 1
+    assert end(s, WON, np.array([-1.0, -1.0]), RULES, t, BOUND) == 1
     assert s.cb.tv[0, 0] == pytest.approx(0.3) and t.distrusted_at[0, 1] == -1
     t.down[0, 1] = 9.0
     s.others.present[0, 2], s.others.er[0, 2] = True, 40.0
     t.others_from[0, 2] = 1
-    assert end_episode(s, WON, np.array([-1.0, -1.0]), RULES, t, BOUND) == 0  # refused
+    assert end(s, WON, np.array([-1.0, -1.0]), RULES, t, BOUND) == 0  # refused
     assert t.distrusted_at[0, 1] == 2
 
 
@@ -296,7 +305,7 @@ def test_beta_filter_removes_the_cases_merged_from_a_distrusted_sender() -> None
             adopt_case(cb, o, 1, 10.0, 0.5)
             t.origin[0, o] = sender
         t.down[0, 1], t.up[0, 2] = 20.0, 20.0
-        assert end_episode(s, LOST[:1].repeat(3), np.zeros(3), RULES, t, gate) == -removed
+        assert end(s, LOST[:1].repeat(3), np.zeros(3), RULES, t, gate) == -removed
         assert list(s.cb.present[0]) == ([True] * 4 if not removed else [False, True, False,
                                                                          True])
         assert t.distrusted_at[0, 1] == 1 and t.distrusted_at[0, 2] == -1

@@ -45,7 +45,7 @@ class TrustRules(NamedTuple):
 
 @jit
 def end_episode(stores: CaseStores, outcome: Bool, returns: F, rules: TrustRules,
-                trust: SenderTrust | None = None, gate: TrustGate | None = None) -> int:
+                trust: SenderTrust, gate: TrustGate) -> int:
     """Steps 5-8 for one world's agents (stores [N, O], returns [N]); outcome [N] is the success
     each agent learns from (`learners.step.end_world`); trust and gate, the sender reputation
     (SPEC 6.4), credited with that same outcome. Returns the change in stored cases."""

@@ -329,20 +329,18 @@ def gate_world(trust: SenderTrust, gate: TrustGate, received: Bool) -> None:
 
 
 @jit_inline
-def credit_sender(trust: SenderTrust | None, n: int, o: int, success: bool) -> None:
+def credit_sender(trust: SenderTrust, n: int, o: int, success: bool) -> None:
     """REVISE of agent n's used case o: count the outcome against the case's sender."""
-    if trust is None:
-        return
     s = trust.origin[n, o]
     if s >= 0:
         count_evidence(trust, n, s, success)
 
 
 @jit_inline
-def retain_own(trust: SenderTrust | None, cb: CaseBase, n: int, o: int, action: int,
+def retain_own(trust: SenderTrust, cb: CaseBase, n: int, o: int, action: int,
                er: float, tv0: float) -> int:
     """RETAIN agent n's own case (`adopt_case`), marking the slot OWN when adopted."""
-    if trust is not None and better(cb.present[o], cb.er[o], er):
+    if better(cb.present[o], cb.er[o], er):
         trust.origin[n, o] = OWN
     return adopt_case(cb, o, action, er, tv0)
 
@@ -361,14 +359,12 @@ def merge_trust(trust: SenderTrust, gate: TrustGate, n: int, s: int, tv0: float)
 
 
 @jit_inline
-def merge_received(trust: SenderTrust | None, gate: TrustGate | None, cb: CaseBase, n: int,
+def merge_received(trust: SenderTrust, gate: TrustGate, cb: CaseBase, n: int,
                    o: int, action: int, er: float, tv0: float) -> int:
     """Merge agent n's TCB_others case o (`adopt_case`), recording its sender as the origin.
 
     With the beta defence: refused while the sender is below trust_min, else tv0 = reputation.
     """
-    if trust is None or gate is None:
-        return adopt_case(cb, o, action, er, tv0)
     s = int(trust.others_from[n, o])
     tv = merge_trust(trust, gate, n, s, tv0)
     if tv < 0.0:
@@ -389,12 +385,11 @@ def distrusted_row(trust: SenderTrust, gate: TrustGate, r: int) -> Bool:
 
 
 @jit_inline
-def purge_distrusted(trust: SenderTrust | None, gate: TrustGate | None, cb: CaseBase, n: int
-                     ) -> int:
+def purge_distrusted(trust: SenderTrust, gate: TrustGate, cb: CaseBase, n: int) -> int:
     """"beta-filter", at an episode's end: agent n's CB cases merged from a sender it now
     distrusts are removed (what a liar said before it was caught does not stay); returns how
     many. Nothing under the other rules."""
-    if trust is None or gate is None or not gate.filter:
+    if not gate.filter:
         return 0
     bad = distrusted_row(trust, gate, n)
     removed = 0
@@ -420,11 +415,9 @@ def forget_trust(trust: SenderTrust, gate: TrustGate) -> None:
 
 
 @jit_inline
-def end_trust(trust: SenderTrust | None, gate: TrustGate | None) -> None:
+def end_trust(trust: SenderTrust, gate: TrustGate) -> None:
     """After an episode's REVISE: count it, and note who first fell below the threshold (by the
     gate's rule; under "none" by the mean, as "beta" would)."""
-    if trust is None or gate is None:
-        return
     trust.episodes[0] += 1
     n = trust.up.shape[0]
     for r in range(n):

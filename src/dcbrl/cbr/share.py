@@ -16,9 +16,8 @@ from dcbrl.cbr.retain import better
 
 
 @jit_inline
-def collect_world(others: Received, received: Bool, payload: F,
-                  sender: NDArray[np.int16] | None = None, touched: Touched | None = None
-                  ) -> None:
+def collect_world(others: Received, received: Bool, payload: F, sender: NDArray[np.int16],
+                  touched: Touched | None) -> None:
     """One world's delivery: received [N_sender, N_receiver], payload [N, 4] = <o, a, tv, er>,
     into the receivers' TCB_others [N, O]; `sender` [N, O] records who sent each (SPEC 6.4);
     `touched`, the stores' list of touched slots (`case_base.touch`)."""
@@ -43,5 +42,4 @@ def collect_world(others: Received, received: Bool, payload: F,
                 present[r, o] = True
                 action[r, o] = int(payload[s, 1])
                 er[r, o] = payload[s, 3]
-                if sender is not None:
-                    sender[r, o] = s
+                sender[r, o] = s

@@ -48,14 +48,11 @@ Without the index (continuous vectors): brute force. `benchmarks/retrieval.py` m
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
-
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from dcbrl._jit import jit, jit_inline
-from dcbrl.cbr import INITIAL_TRUST
 from dcbrl.cbr.retain import TRUST_TOLERANCE  # (slack in trust comparisons, defined once)
 from dcbrl.comms.messages import vector_case
 
@@ -70,7 +67,7 @@ BoolArray = NDArray[np.bool_]
 #: rounding. Keys of discrete features differ by at least the smallest weight, far above it.
 THETA_SLACK = 1e-5
 
-#: Outcomes of `adopt_vector`.
+#: Outcomes of `adopt_at`.
 KEPT, INSERTED, REPLACED, EVICTED = 0, 1, 2, 3
 
 
@@ -391,7 +388,13 @@ def adopt_at(
     weights: KeyArray, theta: float, key: KeyArray, key_code: int, a: int, reward: float,
     tv0: float,
 ) -> tuple[int, int]:
-    """`adopt_vector`, and the slot the candidate went to (-1 when KEPT)."""
+    """Adopt one candidate case <key, a, er = reward> with trust tv0 (RETAIN, merge).
+
+    Within theta of a retained case it replaces the nearest one where its er is higher (else the
+    CB is unchanged); with none within theta it is a new case. Returns (outcome, slot): KEPT,
+    REPLACED, INSERTED or EVICTED (inserted over a forgotten case), and the slot the candidate
+    went to (-1 when KEPT).
+    """
     slot, _ = nearest(keys, present, weights, key, theta, key_code, slot_of, lattice, ball)
     if slot >= 0:
         if not reward > er[slot]:
@@ -402,115 +405,3 @@ def adopt_at(
     slot, evicted = insert_case(keys, action, tv, er, uses, present, code, slot_of, key,
                                 key_code, a, tv0, reward)
     return (EVICTED if evicted else INSERTED), slot
-
-
-@jit
-def adopt_vector(
-    keys: KeyArray, action: IntArray, tv: FloatArray, er: FloatArray, uses: IntArray,
-    present: BoolArray, code: IntArray, slot_of: SlotArray, lattice: IntArray, ball: int,
-    weights: KeyArray, theta: float, key: KeyArray, key_code: int, a: int, reward: float,
-    tv0: float,
-) -> int:
-    """Adopt one candidate case <key, a, er = reward> with trust tv0 (RETAIN, merge).
-
-    Within theta of a retained case it replaces the nearest one where its er is higher (else the
-    CB is unchanged); with none within theta it is a new case. Returns KEPT, REPLACED, INSERTED
-    or EVICTED (inserted over a forgotten case).
-    """
-    return adopt_at(keys, action, tv, er, uses, present, code, slot_of, lattice, ball, weights,
-                    theta, key, key_code, a, reward, tv0)[0]
-
-
-@jit_inline
-def reuse_vector(action: IntArray, tv: FloatArray, er: FloatArray, uses: IntArray,
-                 used: BoolArray, code: IntArray, slot: int, message: FloatArray) -> int:
-    """REUSE the retrieved case in `slot`: mark it used this episode (for REVISE), count the
-    use (the forgetting order), write a^c = <o, a, tv, er> into message [4] with o the key's
-    exact code (`comms.messages.CASE`; -1 for a continuous key, whose message carries the
-    vector: `case_message_bytes`), and return its action."""
-    used[slot] = True
-    uses[slot] += 1
-    message[0] = code[slot]
-    message[1] = action[slot]
-    message[2] = tv[slot]
-    message[3] = er[slot]
-    return int(action[slot])
-
-
-@jit
-def forget_untrusted(present: BoolArray, tv: FloatArray, code: IntArray, slot_of: SlotArray,
-                     trust_min: float) -> int:
-    """Removal [paper]: delete the cases with tv below trust_min; returns how many."""
-    removed = 0
-    for c in range(present.shape[0]):
-        if present[c] and tv[c] < trust_min - TRUST_TOLERANCE:
-            remove_case(present, code, slot_of, c)
-            removed += 1
-    return removed
-
-
-# ---- the stores of B worlds x N agents -------------------------------------------------------
-@dataclass
-class VectorCases:
-    """Vector case bases of B worlds x N agents, C slots each: keys [B, N, D, C] (feature-major,
-    see the module docstring), the rest [B, N, C], and the exact-code index slot_of [B, N, size]
-    (size 0: none)."""
-
-    keys: KeyArray
-    action: IntArray
-    tv: FloatArray
-    er: FloatArray
-    uses: IntArray
-    present: BoolArray
-    code: IntArray
-    slot_of: SlotArray
-
-    @classmethod
-    def empty(cls, n_worlds: int, n_agents: int, capacity: int, n_features: int,
-              index_size: int = 0) -> VectorCases:
-        """Empty stores of `capacity` (cb_capacity) slots; index_size > 0 adds the exact-code
-        index over codes range(index_size) (`FeatureLayout.size`)."""
-        if capacity < 1:
-            raise ValueError(f"cb_capacity must be >= 1, got {capacity}")
-        shape = (n_worlds, n_agents, capacity)
-        return cls(
-            keys=np.zeros((n_worlds, n_agents, n_features, capacity), dtype=np.float32),
-            action=np.zeros(shape, dtype=np.int64),
-            tv=np.full(shape, INITIAL_TRUST),
-            er=np.full(shape, np.nan),
-            uses=np.zeros(shape, dtype=np.int64),
-            present=np.zeros(shape, dtype=bool),
-            code=np.full(shape, -1, dtype=np.int64),
-            slot_of=np.full((n_worlds, n_agents, index_size), -1, dtype=np.int32),
-        )
-
-    @property
-    def capacity(self) -> int:
-        return int(self.present.shape[2])
-
-    def size(self) -> IntArray:
-        """[B] cases held over the team."""
-        size: IntArray = self.present.sum(axis=(1, 2)).astype(np.int64)
-        return size
-
-    def agent(self, w: int, n: int) -> tuple[NDArray[np.generic], ...]:
-        """One agent's arrays, in the argument order of the per-agent kernels."""
-        return tuple(getattr(self, f.name)[w, n] for f in fields(self))
-
-    def retrieve(self, queries: KeyArray, codes: IntArray, weights: KeyArray, theta: float,
-                 lattice: IntArray = NO_LATTICE, ball: int = 0
-                 ) -> tuple[BoolArray, IntArray, IntArray]:
-        """RETRIEVE for every agent: queries [B, N, D], codes [B, N] (-1: none) ->
-        (found [B, N], action [B, N], slot [B, N], -1 where none)."""
-        w32 = check_weights(weights, self.keys.shape[2])
-        q = np.ascontiguousarray(queries, dtype=np.float32)
-        n_worlds, n_agents = int(self.present.shape[0]), int(self.present.shape[1])
-        slots = np.full((n_worlds, n_agents), -1, dtype=np.int64)
-        for w, n in np.ndindex(n_worlds, n_agents):
-            slots[w, n] = nearest(self.keys[w, n], self.present[w, n], w32, q[w, n], float(theta),
-                                  int(codes[w, n]), self.slot_of[w, n], lattice, ball)[0]
-        found = slots >= 0
-        b = np.arange(n_worlds)[:, None]
-        n_idx = np.arange(n_agents)[None, :]
-        action = np.where(found, self.action[b, n_idx, np.maximum(slots, 0)], -1)
-        return found, action, slots
