@@ -271,7 +271,7 @@ def test_touched_slots_come_sorted_and_the_list_emptied(k: int) -> None:
     for o in [*order, *order[: k // 2]]:  # touched again: listed once
         touch(touched, 1, int(o))
     touch(touched, 0, 5)
-    out = touched_slots(touched, 1, n_slots)
+    out = touched_slots(touched, 1)
     assert out.dtype == np.int64 and list(out) == sorted(int(o) for o in order)
     assert touched.filled[1] == 0 and not touched.listed[1].any()
     assert touched.filled[0] == 1 and touched.listed[0, 5]

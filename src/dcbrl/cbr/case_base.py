@@ -9,8 +9,7 @@ of arrays [..., O]: [B, N, O] in a learner, [N, O] for one world in the kernels 
 
 `Touched` lists, per agent, the slots the episode touched (used, TCB, TCB_others), so that the
 episode's end (`cbr.cycle.end_episode`) visits those slots only: O(touched), not O(O). Every
-write of those stores goes through `touch`. Stores built without it (``touched = None``) are
-scanned whole, for tests that set the stores' flags by hand.
+write of those stores goes through `touch`.
 """
 
 from __future__ import annotations
@@ -60,13 +59,13 @@ class Touched(NamedTuple):
 
 class CaseStores(NamedTuple):
     """One agent team's case stores: CB, the CB cases used this episode, TCB and TCB_others,
-    and the list of the slots touched (None: the end of the episode scans every slot)."""
+    and the list of the slots touched this episode."""
 
     cb: CaseBase
     used: Bool
     tcb: NewCases
     others: Received
-    touched: Touched | None = None
+    touched: Touched
 
 
 def empty_stores(shape: tuple[int, ...]) -> CaseStores:
@@ -84,10 +83,8 @@ def empty_stores(shape: tuple[int, ...]) -> CaseStores:
 
 
 @jit_inline
-def touch(touched: Touched | None, n: int, o: int) -> None:
-    """List agent n's slot o as touched this episode (once); nothing without a list."""
-    if touched is None:
-        return
+def touch(touched: Touched, n: int, o: int) -> None:
+    """List agent n's slot o as touched this episode (once)."""
     if not touched.listed[n, o]:
         touched.listed[n, o] = True
         touched.slots[n, touched.filled[n]] = o
@@ -101,11 +98,9 @@ INSERTION_MAX = 32
 
 
 @jit
-def touched_slots(touched: Touched | None, n: int, n_slots: int) -> NDArray[np.int64]:
+def touched_slots(touched: Touched, n: int) -> NDArray[np.int64]:
     """Agent n's touched slots in increasing order (the order a full scan visits them), and the
-    list emptied; without a list, every slot."""
-    if touched is None:
-        return np.arange(n_slots)
+    list emptied."""
     k = touched.filled[n]
     out = touched.slots[n, :k].astype(np.int64)
     if k > INSERTION_MAX:

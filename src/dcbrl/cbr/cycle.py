@@ -55,7 +55,7 @@ def end_episode(stores: CaseStores, outcome: Bool, returns: F, rules: TrustRules
         merge = success or rules.merge_always
         cb = CaseBase(stores.cb.present[n], stores.cb.action[n], stores.cb.tv[n], stores.cb.er[n])
         used, tcb, others = stores.used[n], stores.tcb, stores.others
-        for o in touched_slots(stores.touched, n, cb.present.shape[0]):
+        for o in touched_slots(stores.touched, n):
             if not (used[o] or tcb.present[n, o] or others.present[n, o]):
                 continue
             if used[o]:  # 5. REVISE

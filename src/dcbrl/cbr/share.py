@@ -17,7 +17,7 @@ from dcbrl.cbr.retain import better
 
 @jit_inline
 def collect_world(others: Received, received: Bool, payload: F, sender: NDArray[np.int16],
-                  touched: Touched | None) -> None:
+                  touched: Touched) -> None:
     """One world's delivery: received [N_sender, N_receiver], payload [N, 4] = <o, a, tv, er>,
     into the receivers' TCB_others [N, O]; `sender` [N, O] records who sent each (SPEC 6.4);
     `touched`, the stores' list of touched slots (`case_base.touch`)."""
