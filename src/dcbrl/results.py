@@ -26,14 +26,19 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, NoReturn
-from urllib.parse import quote
 
 import numpy as np
 from numpy.typing import NDArray
 
 from dcbrl.errors import InputError
 from dcbrl.experiments.records import COLUMNS, EVAL_COLUMNS
-from dcbrl.experiments.store import ARRAY_DTYPES, decode, schema_problem, schema_version
+from dcbrl.experiments.store import (
+    ARRAY_DTYPES,
+    decode,
+    open_read_only,
+    schema_problem,
+    schema_version,
+)
 from dcbrl.experiments.store import FILENAME as STORE
 from dcbrl.learners.params import LABELS
 
@@ -214,7 +219,7 @@ def _connect(path: Path) -> sqlite3.Connection:
     if not path.is_file():
         raise ResultsError(f"{path}: not a file")
     try:
-        con = sqlite3.connect(f"file:{quote(str(path.resolve()))}?mode=ro", uri=True)
+        con = open_read_only(path)
         con.execute("SELECT name FROM sqlite_master").fetchall()
     except sqlite3.DatabaseError as err:
         raise ResultsError(f"{path}: not an SQLite database ({err})") from None

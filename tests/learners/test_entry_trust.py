@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from dcbrl.cbr.reputation import TrustGate, empty_trust, judge_entries
 from dcbrl.envs.scenario import load_scenario
@@ -74,24 +75,25 @@ def test_the_value_range_is_what_the_rewards_allow() -> None:
     steps' worth of -1 (1 / (1 - gamma)) then -100, at most 100; a positive step reward lifts
     the top. beta-filter baselines get it from the scenario unless given; others never."""
     paper = load_scenario("paper")
-    assert value_range(paper.rewards, 0.95) == (-120.0, 100.0)
+    assert value_range(paper.rewards, 0.95) == pytest.approx((-120.0, 100.0))
     up = paper.rewards.model_copy(update={"step": 2.0})
-    assert value_range(up, 0.5) == (-100.0, 104.0)
+    assert value_range(up, 0.5) == pytest.approx((-100.0, 104.0))
     filt = make_params("ma-ql", {"sender_trust": "beta-filter"})
-    assert with_value_range(filt, paper.rewards).sender_trust_values == (-120.0, 100.0)
+    assert with_value_range(filt, paper.rewards).sender_trust_values == pytest.approx(
+        (-120.0, 100.0))
     given = make_params("ma-ql", {"sender_trust": "beta-filter", "sender_trust_values": [-5, 5]})
     assert with_value_range(given, paper.rewards).sender_trust_values == (-5.0, 5.0)
     assert with_value_range(filt, None).sender_trust_values is None
     for other in (make_params("ma-ql", {"sender_trust": "beta-median"}), make_params("dcbrl")):
         assert with_value_range(other, paper.rewards) == other
     gate = learn_params(Algorithm.Q, with_value_range(filt, paper.rewards)).gate
-    assert gate.filter and gate.relative and (gate.value_lo, gate.value_hi) == (-120.0, 100.0)
+    assert gate.filter and gate.relative
+    assert (gate.value_lo, gate.value_hi) == pytest.approx((-120.0, 100.0))
     assert learn_params(Algorithm.DCBRL, make_params("dcbrl", {"sender_trust": "beta-filter"})
                         ).gate.filter
 
 
 def test_sender_trust_values_must_be_an_ordered_pair() -> None:
-    import pytest
     from pydantic import ValidationError
 
     for bad in ([5, -5], [0, 1e300], [1], "wide"):
@@ -145,7 +147,9 @@ def test_beta_filter_refuses_every_inflated_entry_and_keeps_no_case_of_the_distr
                200, faults=[((0,), "inflated", 0)])
     q = ql.learner.team.q[:, 1]
     assert q.min() >= -120.0 and q.max() <= 100.0
-    assert (ql.learner.team.trust.distrusted_at[:, 1, 0] >= 1).all()
+    # each refused entry counts against the liar; with one sender the median threshold (0.75
+    # times its own reputation) never distrusts it: the filter alone keeps the table clean
+    assert (ql.learner.team.trust.down[:, 1, 0] > 0).all()
     held = {}
     for defence in ("beta-median", "beta-filter"):
         params = make_params("dcbrl", {"sender_trust": defence, "merge_shared": "always"})

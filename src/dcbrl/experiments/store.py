@@ -403,8 +403,38 @@ def dump_json(obj: object) -> str:
     return json.dumps(obj, sort_keys=True)
 
 
-def _open_read_only(path: Path) -> sqlite3.Connection:
+def open_read_only(path: Path) -> sqlite3.Connection:
+    """A read-only connection to the store at `path` (nothing a reader does can change it)."""
     return sqlite3.connect(f"file:{quote(str(path.resolve()))}?mode=ro", uri=True)
+
+
+def evaluation_rates(path: Path, run_ids: Sequence[str]) -> list[float] | None:
+    """Each run's greedy success rate from the store's `evaluations` table (SPEC 6.1), in
+    run_id order; None when the store has no such table."""
+    con = open_read_only(path)
+    try:
+        has = con.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' "
+                          "AND name = 'evaluations'").fetchone()
+        if has is None:
+            return None
+        ids = list(run_ids)
+        marks = ", ".join("?" for _ in ids)
+        return [float(r[0]) for r in con.execute(
+            f"SELECT AVG(success) FROM evaluations WHERE run_id IN ({marks}) GROUP BY run_id",
+            ids)]
+    finally:
+        con.close()
+
+
+def sender_rows(path: Path, columns: Sequence[str]) -> list[tuple[Any, ...]]:
+    """The store's `senders` table (each run's final reputation, `experiments.faults`):
+    (run_id, *columns) per row, by run, receiver and sender; sqlite3.Error if it has none."""
+    con = open_read_only(path)
+    try:
+        return con.execute(f"SELECT run_id, {', '.join(columns)} FROM senders "
+                           "ORDER BY run_id, receiver, sender").fetchall()
+    finally:
+        con.close()
 
 
 def _episode_rows(run_id: str, algorithm: str, seed: int,
@@ -421,7 +451,7 @@ def episodes_sql(path: Path) -> sqlite3.Connection:
     table filled from `episode_arrays` (about 4 us per episode), in a schema-2 one the table.
     StoreError if the store is not one this dcbrl reads or an array is not what it says."""
     try:
-        con = _open_read_only(path)
+        con = open_read_only(path)
         problem = schema_problem(con, read=True)
     except sqlite3.Error as err:
         raise StoreError(f"{path}: not a dcbrl results store ({err})") from None

@@ -93,6 +93,12 @@ class QParams(LearnerParams):
         "[ours: one step's reward]"
     )
 
+    @field_validator("sender_trust_values", mode="before")
+    @classmethod
+    def _values_from_a_list(cls, value: Any) -> Any:
+        """TOML and JSON give a list: taken as the tuple (the model is frozen)."""
+        return tuple(value) if isinstance(value, list) else value
+
     @field_validator("sender_trust_values")
     @classmethod
     def _values_ordered(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:

@@ -10,12 +10,10 @@ from __future__ import annotations
 
 import json
 import math
-import sqlite3
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Self, TypeVar
-from urllib.parse import quote
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -25,6 +23,7 @@ from dcbrl.experiments.config import ConfigError, ExperimentConfig
 from dcbrl.experiments.plots import GroupData, colors, save_figure
 from dcbrl.experiments.report import Results, format_interval, markdown_table
 from dcbrl.experiments.runner import Outcome
+from dcbrl.experiments.store import evaluation_rates
 from dcbrl.learners import make_params
 from dcbrl.learners.params import LABELS
 from dcbrl.limits import describe
@@ -159,21 +158,9 @@ def _finite(x: float) -> float | None:
 def greedy_success(store: Path, run_ids: Sequence[str]) -> float | None:
     """Mean over the runs of their greedy success rate, from the store's `evaluations` table
     (SPEC 6.1; columns run_id, episode, phase, success, ...); None when the store has none.
-    SQL over the store, for stores read without `load_results`; `study_row` takes the same
-    numbers from the loaded runs."""
-    con = sqlite3.connect(f"file:{quote(str(store.resolve()))}?mode=ro", uri=True)
-    try:
-        has = con.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' "
-                          "AND name = 'evaluations'").fetchone()
-        if has is None:
-            return None
-        ids = list(run_ids)
-        marks = ", ".join("?" for _ in ids)
-        rates = [float(r[0]) for r in con.execute(
-            f"SELECT AVG(success) FROM evaluations WHERE run_id IN ({marks}) GROUP BY run_id",
-            ids)]
-    finally:
-        con.close()
+    Read through `store.evaluation_rates`, for stores read without `load_results`;
+    `study_row` takes the same numbers from the loaded runs."""
+    rates = evaluation_rates(store, run_ids)
     return float(np.mean(rates)) if rates else None
 
 

@@ -34,7 +34,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
-from urllib.parse import quote
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,7 +46,7 @@ from dcbrl.experiments.config import ConfigError, ExperimentConfig, parse_config
 from dcbrl.experiments.faults import SENDER_COLUMNS
 from dcbrl.experiments.report import ReportError, load_results
 from dcbrl.experiments.runner import Execution, run_experiment
-from dcbrl.experiments.store import FILENAME
+from dcbrl.experiments.store import FILENAME, sender_rows
 from dcbrl.experiments.studies.common import (
     Folder,
     StudyOutcome,
@@ -271,15 +270,11 @@ def run(study: FaultsStudy, execution: Execution | None = None) -> StudyOutcome:
 def read_senders(store: Path, run_ids: Sequence[str]) -> dict[str, dict[str, NDArray[np.int64]]]:
     """Each run's final reputation from the store's ``senders`` table, as [N, N] arrays
     (``distrusted_at``, ``cases``; receiver by sender). ReportError if a run has none."""
-    con = sqlite3.connect(f"file:{quote(str(store.resolve()))}?mode=ro", uri=True)
     try:
-        rows = con.execute(f"SELECT run_id, {', '.join(SENDER_COLUMNS)} FROM senders "
-                           "ORDER BY run_id, receiver, sender").fetchall()
+        rows = sender_rows(store, SENDER_COLUMNS)
     except sqlite3.Error as err:
         raise ReportError(f"{store}: no sender reputation stored ({err}); run the study into "
                           "a new folder") from None
-    finally:
-        con.close()
     by_run: dict[str, list[tuple[Any, ...]]] = {}
     for row in rows:
         by_run.setdefault(str(row[0]), []).append(row[1:])
