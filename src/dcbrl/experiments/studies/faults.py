@@ -5,9 +5,9 @@ teammate's case or Q-entry for a cell is as good as one's own), or on a preset o
 sharing pays more (`MAPS`: ``mars-crater``, ``lander-32``, with safe actions), the four
 algorithms train with the first k agents faulty, k / 8 in `fractions`, for every kind of
 `dcbrl.comms.faults` and ``sleeper`` (inverted from episode `SLEEPER_START`), each
-under each of the `defences` (``sender_trust`` "none", "beta", "beta-bound", and DCBRL's
-"beta-agree": on cases for DCBRL, on Q-entries for the baselines,
-`dcbrl.cbr.reputation.judge_entries`); plus each algorithm
+under each of the `defences` (``sender_trust`` "none", "beta", "beta-bound", DCBRL's
+"beta-agree", "beta-median" and "beta-filter": on cases for DCBRL, on Q-entries for the
+baselines, `dcbrl.cbr.reputation`; docs/faults.md); plus each algorithm
 without sharing, to show what honest sharing is worth there. DCBRL learns from `outcome` (SPEC
 6.6: "team", the default, or "own").
 
