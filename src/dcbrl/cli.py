@@ -205,8 +205,8 @@ def cmd_study_safety(args: argparse.Namespace) -> int:
 def cmd_study_faults(args: argparse.Namespace) -> int:
     from dcbrl.experiments.studies import faults
 
-    given = _given(args, ["seeds", "episodes", "fractions", "kinds", "defences", "outcome",
-                           "map", "safety", "merge_shared", "forget"])
+    given = _given(args, ["seeds", "first_seed", "episodes", "fractions", "kinds", "defences",
+                           "outcome", "map", "safety", "merge_shared", "forget"])
     if args.quick:  # the quick preset, then what was given
         base = faults.FaultsStudy.quick(given.get("out", faults.FaultsStudy().out))
         given = {**dict(base), **given}
@@ -528,6 +528,8 @@ def _add_studies(sub: Any) -> None:
                         "agents faulty, every fault kind, DCBRL under each sender_trust defence; "
                         "see docs/faults.md.")
     q.add_argument("--seeds", type=_positive, help="seeds per cell (default 20)")
+    q.add_argument("--first-seed", dest="first_seed", type=int,
+                   help="the first seed (default 0): a second set of seeds for the same cells")
     q.add_argument("--episodes", type=_positive, help="episodes per run (default 1000)")
     q.add_argument("--fractions", type=_numbers(float, "fraction"),
                    help="comma-separated faulty fractions k/8 (default 0,0.125,0.25,0.5)")

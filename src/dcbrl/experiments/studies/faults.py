@@ -61,7 +61,7 @@ from dcbrl.experiments.studies.common import (
     write_if_changed,
 )
 from dcbrl.learners.params import LABELS
-from dcbrl.limits import MAX_EPISODES, MAX_SEEDS
+from dcbrl.limits import MAX_EPISODES, MAX_SEED, MAX_SEEDS
 
 #: The four algorithms, in the paper's order.
 ALGORITHMS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
@@ -100,6 +100,9 @@ class FaultsStudy(StudySettings):
     """The study's settings (the CLI's defaults)."""
 
     seeds: Annotated[int, Field(ge=1, le=MAX_SEEDS)] = 20
+    #: the first seed: seeds first_seed .. first_seed + seeds - 1 (a second set of seeds, to
+    #: see how much a result owes to the first 20)
+    first_seed: Annotated[int, Field(ge=0, le=MAX_SEED - MAX_SEEDS)] = 0
     episodes: Annotated[int, Field(ge=1, le=MAX_EPISODES)] = 1000
     fractions: tuple[float, ...] = (0.0, 1 / 8, 1 / 4, 1 / 2)
     kinds: tuple[str, ...] = KINDS[1:]
@@ -241,7 +244,9 @@ def experiments(study: FaultsStudy) -> list[_Experiment]:
         folder = study.out / name
         config = parse_config({
             "name": f"study-faults {name}", "scenario": _scenario(study),
-            "seeds": study.seeds, "episodes": study.episodes, "out": str(folder),
+            "seeds": (study.seeds if study.first_seed == 0  # a count: the identity as before
+                      else list(range(study.first_seed, study.first_seed + study.seeds))),
+            "episodes": study.episodes, "out": str(folder),
             "save_teams": 0, "eval_episodes": 0, "chunk": study.seeds,
             "algorithms": algorithms,
             "faults": [_fault(liars, kind)] if liars else [],
@@ -419,7 +424,8 @@ def markdown(study: FaultsStudy, rows: Sequence[dict[str, Any]]) -> str:
              ("Map `paper-8` (5 x 5, the paper's phase-1 wall, 8 agents, one target), "
               if study.map == "paper-8" else f"Map `{study.map}` (the preset, 8 agents), ")
              + f"safety `{study.learner_safety}`, "
-             f"{study.episodes} episodes, {study.seeds} seeds; the first k of 8 agents faulty "
+             f"{study.episodes} episodes, {study.seeds} seeds (from seed {study.first_seed}); "
+             "the first k of 8 agents faulty "
              f"from episode 0 (a sleeper from episode {SLEEPER_START}, then inverted; its "
              f"catches counted from then); `sender_trust_min` = {study.sender_trust_min}; "
              f"DCBRL's `outcome` = {study.dcbrl_outcome}, `merge_shared` = "
