@@ -204,3 +204,17 @@ def test_a_sleepers_catches_count_from_its_turn() -> None:
     assert m["liar_pairs_distrusted"] == 0.5 and m["liar_pairs_distrusted_within_100"] == 0.5
     assert m["episodes_to_distrust_median"] == 50.0
     assert trust_metrics(at, None, [0])["liar_pairs_distrusted"] == 1.0  # a liar from 0
+
+
+def test_first_seed_runs_the_same_cells_on_other_seeds(tmp_path: Path) -> None:
+    """--first-seed 100: every cell's config lists seeds 100.. (another set of the same cells);
+    the default keeps the count, so the experiments' identities are those of before."""
+    from dcbrl.experiments.studies.faults import experiments
+
+    base = dict(seeds=2, episodes=40, fractions=(0.0, 0.25), kinds=("inverted",),
+                algorithms=("dcbrl",), defences=("none",), out=tmp_path / "s")
+    later = experiments(FaultsStudy.parse({**base, "first_seed": 100}))
+    assert {tuple(e.config.seeds) for e in later} == {(100, 101)}
+    assert {e.config.seeds for e in experiments(FaultsStudy.parse(base))} == {2}
+    with pytest.raises(ConfigError, match="first_seed"):
+        FaultsStudy.parse({**base, "first_seed": -1})
