@@ -19,7 +19,6 @@ from dcbrl.cbr.similarity import (
     REPLACED,
     adopt_at,
     ball_size,
-    case_message_bytes,
     check_weights,
     insert_case,
     lattice_of,
@@ -290,8 +289,12 @@ def test_retrieve_in_each_world_and_agent_and_input_checks() -> None:
 
 
 def test_case_message_bytes() -> None:
-    assert case_message_bytes(11, exact_code=True) == 13   # as the cell CASE message
-    assert case_message_bytes(10, exact_code=False) == 49  # 10 float32 + 1 + 4 + 4
+    """A vector case's size on the link (`comms.messages.vector_case`): its exact code (4 bytes)
+    or its D float32 values, then a (1), tv and er (4 each)."""
+    from dcbrl.comms.messages import vector_case
+
+    assert vector_case(11, True).size_bytes == 13   # as the cell CASE message
+    assert vector_case(10, False).size_bytes == 49  # 10 float32 + 1 + 4 + 4
 
 
 def test_reuse_marks_counts_and_writes_the_code() -> None:

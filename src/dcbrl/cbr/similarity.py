@@ -54,7 +54,6 @@ from numpy.typing import NDArray
 
 from dcbrl._jit import jit, jit_inline
 from dcbrl.cbr.retain import TRUST_TOLERANCE  # (slack in trust comparisons, defined once)
-from dcbrl.comms.messages import vector_case
 
 KeyArray = NDArray[np.float32]
 IntArray = NDArray[np.int64]
@@ -69,13 +68,6 @@ THETA_SLACK = 1e-5
 
 #: Outcomes of `adopt_at`.
 KEPT, INSERTED, REPLACED, EVICTED = 0, 1, 2, 3
-
-
-def case_message_bytes(n_features: int, exact_code: bool) -> int:
-    """Size on the link of a vector case message <o, a, tv, er> (`comms.messages.vector_case`):
-    o as its exact code (uint32, 4 bytes; it determines the feature vector) or as D float32
-    values, then a (uint8), tv and er (float32 each)."""
-    return vector_case(n_features, exact_code).size_bytes
 
 
 def range_weights(low: NDArray[np.floating] | NDArray[np.integer],

@@ -28,8 +28,8 @@ BOOTSTRAP_SEED = 20240601
 LEVEL = 0.95
 #: Default smoothing window of the learning curves, in episodes.
 WINDOW = 50
-#: Fraction of a run's last episodes over which `success_last` is measured (issue 11 states its
-#: targets over the last 500 of 2000 episodes).
+#: Fraction of a run's last episodes over which `success_last` is measured (the last 500 of 2000
+#: episodes, say).
 LAST_FRACTION = 0.25
 #: Per-episode counts beyond the paper's, reported as means per episode when the records hold
 #: them: obstacle hits, and choices the safety mask changed (SPEC 6.3).

@@ -1,4 +1,4 @@
-"""The continuous-state rover world (issue 16, docs/rover.md): scenarios, the batched compiled
+"""The continuous-state rover world (docs/rover.md): scenarios, the batched compiled
 core, tile coding for tabular learners, and the PettingZoo façade ``dcbrl/Rover-v0``.
 
 ``import dcbrl`` registers `dcbrl/Rover-v0` with PettingZoo (lazily); `register_rover` does it now.

@@ -184,7 +184,7 @@ class RoverWorlds:
 
 def safe_headings(obs: FloatArray, stride: float, sensor_range: float) -> BoolArray:
     """[..., 8] headings whose range-finder reading in o^p [..., OBS_DIM] is longer than one
-    stride (the ``sensed`` safety option, issue 16): a slip-free stride along them enters no
+    stride (the ``sensed`` safety option, SPEC 6.3): a slip-free stride along them enters no
     hazard (unless clipping at the plane's edge moves it off the ray). With slip this is a
     filter, not a guarantee."""
     ranges = np.asarray(obs)[..., 2 : 2 + N_RAYS] * sensor_range

@@ -177,7 +177,7 @@ def observe_state(env: RoverSpec, s: RoverState, phase: int, obs: I, keys: F32) 
 
 @jit_inline
 def sensed_mask_state(env: RoverSpec, s: RoverState, phase: int, allowed: Bool) -> None:
-    """Safety "sensed" (issue 16): allowed [N, 8] is False for each heading whose range finder
+    """Safety "sensed" (SPEC 6.3): allowed [N, 8] is False for each heading whose range finder
     in o^p (s.vec) reads at most one stride, and for one whose slip-free stride, clipped to the
     plane, ends in a hazard all the same [ours]: a stride the plane's edge slides off its ray, or
     a ray that grazes a hazard's corner or closed edge (a tie in float arithmetic), or ends within

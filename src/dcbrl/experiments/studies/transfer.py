@@ -1,4 +1,4 @@
-"""``dcbrl study transfer``: does a trained team carry to unseen maps (issue 14, SPEC 6.5)?
+"""``dcbrl study transfer``: does a trained team carry to unseen maps (SPEC 6.5)?
 
 Maps of one generator family: the team-size study's 32 x 32 lander map (`team_size.lander_map`,
 N agents at the lander, 4 targets 8 cells away) with craters of other generator seeds. Each
