@@ -33,10 +33,13 @@ from pathlib import Path
 from dcbrl.experiments.lock import writer_lock
 with writer_lock(Path(sys.argv[1]), "dcbrl run held.toml"):
     if sys.argv[2:] == ["fork"]:
+        r, w = os.pipe()
         child = os.fork()
-        if child == 0:
+        if child == 0:  # past fork's after-in-child hooks (the lock's descriptor closed): say so
+            os.write(w, b"x")
             time.sleep(600)
             os._exit(0)
+        os.read(r, 1)  # (without it the test could race the child to the lock under load)
         print(child, flush=True)
     print("ready", flush=True)
     time.sleep(600)
