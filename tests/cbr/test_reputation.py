@@ -13,6 +13,7 @@ from dcbrl.cbr.reputation import (
     SenderTrust,
     TrustGate,
     below_probability,
+    clear_greedy,
     contradicts,
     distrusted,
     empty_trust,
@@ -269,8 +270,10 @@ def test_contradicts_is_a_change_of_the_receivers_clear_greedy_action() -> None:
     cases = [(1, 4.5, True), (1, 3.9, False), (3, 100.0, True), (0, 4.0, True),
              (0, 4.6, False), (0, 50.0, False), (2, -50.0, False)]
     for a, value, expect in cases:
-        assert contradicts(q, 0, 0, a, value, 1.0) is expect, (a, value)
-    assert not any(contradicts(q, 0, 1, a, v, 1.0) for a in range(4) for v in (-9.0, 9.0))
+        best = clear_greedy(q, 0, 0, 1.0)
+        assert contradicts(q, 0, 0, a, value, best, 1.0) is expect, (a, value)
+    flat = clear_greedy(q, 0, 1, 1.0)
+    assert not any(contradicts(q, 0, 1, a, v, flat, 1.0) for a in range(4) for v in (-9.0, 9.0))
 
 
 def test_beta_filter_refuses_each_case_against_the_clear_preference() -> None:

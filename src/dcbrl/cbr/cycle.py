@@ -9,7 +9,7 @@ changed, so visiting only the touched slots gives the same CB. The slots are the
 `Touched` list, visited in increasing order as a full scan would (the sender reputation read by
 a merge depends on the REVISE credits of the slots before it). Under the "beta-filter" defence
 (SPEC 6.4) the cases an agent merged from a sender it now distrusts then leave its CB, wherever
-they are (`reputation.purge_distrusted`).
+they are (`reputation.distrusted_cases`).
 """
 
 from __future__ import annotations
@@ -23,9 +23,9 @@ from dcbrl.cbr.reputation import (  # sender trust (SPEC 6.4)
     SenderTrust,
     TrustGate,
     credit_sender,
+    distrusted_cases,
     end_trust,
     merge_received,
-    purge_distrusted,
     retain_own,
 )
 from dcbrl.cbr.retain import forget_case
@@ -68,6 +68,11 @@ def end_episode(stores: CaseStores, outcome: Bool, returns: F, rules: TrustRules
                                          others.er[n, o], rules.tv0)
             change -= forget_case(cb, o, rules.trust_min)  # 8. removal
             used[o] = tcb.present[n, o] = others.present[n, o] = False  # the stores emptied
-        change -= purge_distrusted(trust, gate, cb, n)  # SPEC 6.4, beta-filter: a liar's cases go
+        if gate.filter:  # SPEC 6.4, beta-filter: the cases of a distrusted sender go
+            gone = distrusted_cases(trust, gate, n, cb.present)
+            for o in range(gone.shape[0]):
+                if gone[o]:
+                    cb.present[o] = False
+                    change -= 1
     end_trust(trust, gate)  # SPEC 6.4: who fell below sender_trust_min
     return change

@@ -44,7 +44,7 @@ Two rules decide "below the threshold" (`distrusted`):
   against its sender; a Q-entry outside the values the scenario's rewards allow
   (`TrustGate.value_lo`, `value_hi`) is refused and is evidence against its sender. When a
   receiver comes to distrust a sender, the cases it merged from that sender leave its CB
-  (`purge_distrusted`): what a liar said before it was caught does not stay.
+  (`distrusted_cases`): what a liar said before it was caught does not stay.
 
 `TrustGate.forget` is the beta reputation's forgetting factor [lit: Josang and Ismail 2002]:
 after each episode every count is multiplied by it, so old evidence fades (a sleeper's honest
@@ -241,11 +241,12 @@ def clear_greedy(q: Table, r: int, o: int, tolerance: float) -> int:
 
 
 @jit_inline
-def contradicts(q: Table, r: int, o: int, a: int, value: float, tolerance: float) -> bool:
+def contradicts(q: Table, r: int, o: int, a: int, value: float, best: int, tolerance: float
+                ) -> bool:
     """Whether writing `value` into receiver r's Q[o, a] (q [N, O, A]) would change or remove its
-    clear greedy action at o ("beta-filter"): the entry claims a non-best action is about as good
-    as the clear best, or the best no better than another. No clear preference: False."""
-    best = clear_greedy(q, r, o, tolerance)
+    clear greedy action `best` at o (`clear_greedy`; "beta-filter"): the entry claims a
+    non-best action is about as good as the best, or the best no better than another. No clear
+    preference (best < 0): False."""
     if best < 0:
         return False
     top = value if a == best else float(q[r, o, best])
@@ -305,12 +306,14 @@ def judge_entries(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool,
             o, a, value = int(payload[s, 0]), int(payload[s, 1]), float(payload[s, 2])
             if not gate.filter:
                 count_evidence(trust, r, s, abs(value - q[r, o, a]) <= gate.tolerance)
-            elif not gate.value_lo <= value <= gate.value_hi or contradicts(
-                    q, r, o, a, value, gate.tolerance):
-                count_evidence(trust, r, s, False)
-                received[s, r] = False
-            elif clear_greedy(q, r, o, gate.tolerance) >= 0:
-                count_evidence(trust, r, s, True)
+            else:
+                best = clear_greedy(q, r, o, gate.tolerance)
+                if not gate.value_lo <= value <= gate.value_hi or contradicts(
+                        q, r, o, a, value, best, gate.tolerance):
+                    count_evidence(trust, r, s, False)
+                    received[s, r] = False
+                elif best >= 0:
+                    count_evidence(trust, r, s, True)
             if distrusted(trust, gate, r, s):  # (recorded even for a refused entry)
                 received[s, r] = False
                 if trust.distrusted_at[r, s] < 0:
@@ -375,31 +378,21 @@ def merge_received(trust: SenderTrust, gate: TrustGate, cb: CaseBase, n: int,
 
 
 @jit_inline
-def distrusted_row(trust: SenderTrust, gate: TrustGate, r: int) -> Bool:
-    """[N_sender] whether receiver r distrusts each sender (itself: False), by `distrusted`."""
-    n = trust.up.shape[1]
-    out = np.zeros(n, np.bool_)
-    for s in range(n):
-        out[s] = s != r and distrusted(trust, gate, r, s)
-    return out
-
-
-@jit_inline
-def purge_distrusted(trust: SenderTrust, gate: TrustGate, cb: CaseBase, n: int) -> int:
-    """"beta-filter", at an episode's end: agent n's CB cases merged from a sender it now
-    distrusts are removed (what a liar said before it was caught does not stay); returns how
-    many. Nothing under the other rules."""
-    if not gate.filter:
-        return 0
-    bad = distrusted_row(trust, gate, n)
-    removed = 0
-    for o in range(cb.present.shape[0]):
+def distrusted_cases(trust: SenderTrust, gate: TrustGate, n: int, present: Bool) -> Bool:
+    """"beta-filter", at an episode's end: [slots] which of agent n's cases (present [slots])
+    were merged from a sender it now distrusts, their origin reset to OWN: the caller removes
+    them (what a liar said before it was caught does not stay)."""
+    gone = np.zeros(present.shape[0], np.bool_)
+    n_senders = trust.up.shape[1]
+    bad = np.zeros(n_senders, np.bool_)
+    for s in range(n_senders):
+        bad[s] = s != n and distrusted(trust, gate, n, s)
+    for o in range(present.shape[0]):
         s = trust.origin[n, o]
-        if cb.present[o] and s >= 0 and bad[s]:
-            cb.present[o] = False
+        if present[o] and s >= 0 and bad[s]:
+            gone[o] = True
             trust.origin[n, o] = OWN
-            removed += 1
-    return removed
+    return gone
 
 
 @jit_inline

@@ -53,7 +53,7 @@ from dcbrl.cbr.reputation import (
     SenderTrust,
     TrustGate,
     credit_sender,
-    distrusted_row,
+    distrusted_cases,
     end_trust,
     merge_trust,
 )
@@ -391,13 +391,11 @@ def end_vectors(vs: VectorStores, outcome: Bool, returns: F, rules: TrustRules, 
                 remove_case(vs.present[n], vs.code[n], vs.slot_of[n], slot)
                 change -= 1
             vs.used[n, slot] = vs.is_marked[n, slot] = False
-        if gate.filter:  # SPEC 6.4, beta-filter: the cases merged from a distrusted sender go
-            bad = distrusted_row(trust, gate, n)
-            for slot in range(vs.present.shape[1]):
-                s = int(trust.origin[n, slot])
-                if vs.present[n, slot] and s >= 0 and bad[s]:
+        if gate.filter:  # SPEC 6.4, beta-filter: the cases of a distrusted sender go
+            gone = distrusted_cases(trust, gate, n, vs.present[n])
+            for slot in range(gone.shape[0]):
+                if gone[slot]:
                     remove_case(vs.present[n], vs.code[n], vs.slot_of[n], slot)
-                    trust.origin[n, slot] = OWN
                     change -= 1
         # the lists' indexes emptied, entry by entry
         _unindex(vs.tcb_at[n], vs.tcb_keys[n], vs.tcb_code[n], vs.tcb_n[n])

@@ -23,6 +23,11 @@ if TYPE_CHECKING:
     from dcbrl.envs.rover.scenario import RoverScenario
     from dcbrl.envs.scenario import Scenario
 
+#: What a PettingZoo ``ParallelEnv.step`` returns, by agent: observations, rewards,
+#: terminations, truncations, infos.
+ParallelStep = tuple[dict[str, Any], dict[str, float], dict[str, bool], dict[str, bool],
+                     dict[str, dict[str, Any]]]
+
 #: The façade's scenario and core types (grid or rover).
 ScenarioT = TypeVar("ScenarioT", bound="Scenario | RoverScenario")
 CoreT = TypeVar("CoreT", bound="GridWorlds | RoverWorlds")
@@ -150,15 +155,7 @@ class ParallelFacade(ParallelEnv, Generic[ScenarioT, CoreT]):  # type: ignore[mi
         return next_episode(options, self.scenario.phase_starts, self._started, self._ended,
                             self.episode)
 
-    def step(
-        self, actions: dict[str, Any]
-    ) -> tuple[
-        dict[str, Any],
-        dict[str, float],
-        dict[str, bool],
-        dict[str, bool],
-        dict[str, dict[str, Any]],
-    ]:
+    def step(self, actions: dict[str, Any]) -> ParallelStep:
         """Move every live agent by its action; dicts are keyed by the agents live before the step.
 
         Every live agent needs an action; actions for agents no longer live are ignored.

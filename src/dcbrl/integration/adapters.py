@@ -28,6 +28,8 @@ import gymnasium
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from dcbrl.envs.parallel_base import ParallelStep
+
 SuccessFn = Callable[[Any], bool]
 
 
@@ -79,15 +81,7 @@ class GymnasiumTeamEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo ships n
         self.agents = self.possible_agents[:]
         return self._split(obs), {a: dict(info) for a in self.agents}
 
-    def step(
-        self, actions: dict[str, Any]
-    ) -> tuple[
-        dict[str, Any],
-        dict[str, float],
-        dict[str, bool],
-        dict[str, bool],
-        dict[str, dict[str, Any]],
-    ]:
+    def step(self, actions: dict[str, Any]) -> ParallelStep:
         """One team step: every live agent needs an action (the env steps them all at once)."""
         if not self.agents:
             raise RuntimeError("step() called with no live agents: call reset() first")

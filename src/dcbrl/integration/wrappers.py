@@ -40,6 +40,7 @@ from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 from pettingzoo import ParallelEnv
 
+from dcbrl.envs.parallel_base import ParallelStep
 from dcbrl.envs.rover.tiles import TileCoder
 
 #: Default tiles per coded component [ours].
@@ -154,15 +155,7 @@ class TileCodingWrapper(ParallelEnv):  # type: ignore[misc]  # pettingzoo ships 
                 self._observation_spaces[agent].seed(seed + i)
         return self._code_all(obs), infos
 
-    def step(
-        self, actions: dict[str, Any]
-    ) -> tuple[
-        dict[str, np.int64],
-        dict[str, float],
-        dict[str, bool],
-        dict[str, bool],
-        dict[str, dict[str, Any]],
-    ]:
+    def step(self, actions: dict[str, Any]) -> ParallelStep:
         """The wrapped env's step; observations tile-coded."""
         obs, rewards, terms, truncs, infos = self.env.step(actions)
         return self._code_all(obs), rewards, terms, truncs, infos

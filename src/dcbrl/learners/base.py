@@ -118,21 +118,31 @@ def uses_vectors(p: LearnerParams, keys: KeySpace | None, n_obs: int) -> bool:
 RELATIVE = ("beta-median", "beta-filter")
 
 
+def trust_gate(p: QParams | DCBRLParams, case_min: float,
+               values: tuple[float, float] | None = None) -> TrustGate:
+    """The kernel's `TrustGate` of a learner's `sender_trust` defence (SPEC 6.4; the rules in
+    `dcbrl.cbr.reputation`); `case_min`, a merged case's least tv (DCBRL's trust_min; 0 for the
+    baselines, which merge no case); `values`, the Q-entries' allowed range (None: unbounded)."""
+    kind = p.sender_trust
+    lo, hi = values or (-math.inf, math.inf)
+    return TrustGate(beta=kind != "none", trust_min=p.sender_trust_min,
+                     bound=kind in ("beta-bound", "beta-agree", *RELATIVE), case_min=case_min,
+                     tolerance=p.sender_trust_tolerance,
+                     agree=isinstance(p, DCBRLParams) and kind in ("beta-agree", *RELATIVE),
+                     relative=kind in RELATIVE, ratio=p.sender_trust_ratio,
+                     forget=p.sender_trust_forget, filter=kind == "beta-filter", value_lo=lo,
+                     value_hi=hi)
+
+
 def learn_params(algorithm: Algorithm, p: LearnerParams, similar: bool = False) -> LearnParams:
     """The kernel's parameters of `algorithm` from its validated `LearnerParams`; `similar`:
     DCBRL retrieves by similarity over vector cases (`uses_vectors`)."""
     out = LearnParams(int(algorithm), p.epsilon, p.alpha, p.gamma, p.epsilon_decay,
                       p.epsilon_min, int(SAFETY[p.safety]), p.hazard_ttl)
     if isinstance(p, QParams):
-        values = p.sender_trust_values or (-math.inf, math.inf)
         out = out._replace(share=p.share, w_self=self_weight(p.alpha1, p.consensus),
                            alpha2=p.alpha2,
-                           gate=TrustGate(p.sender_trust != "none", p.sender_trust_min,
-                                          p.sender_trust in RELATIVE + ("beta-bound",), 0.0,
-                                          p.sender_trust_tolerance, False,
-                                          p.sender_trust in RELATIVE,
-                                          p.sender_trust_ratio, p.sender_trust_forget,
-                                          p.sender_trust == "beta-filter", *values))
+                           gate=trust_gate(p, 0.0, p.sender_trust_values))
     if isinstance(p, HystereticParams):
         out = out._replace(beta=p.beta)
     if isinstance(p, LenientParams):
@@ -142,14 +152,7 @@ def learn_params(algorithm: Algorithm, p: LearnerParams, similar: bool = False) 
                            share_cases=p.share_cases,
                            trust=TrustRules(p.trust_up, p.trust_down, p.trust_min, p.tv0,
                                             p.merge_shared == "always", p.outcome == "own"),
-                           gate=TrustGate(p.sender_trust != "none", p.sender_trust_min,
-                                          p.sender_trust in RELATIVE + ("beta-bound",
-                                                                        "beta-agree"),
-                                          p.trust_min, p.sender_trust_tolerance,
-                                          p.sender_trust in RELATIVE + ("beta-agree",),
-                                          p.sender_trust in RELATIVE,
-                                          p.sender_trust_ratio, p.sender_trust_forget,
-                                          p.sender_trust == "beta-filter"),
+                           gate=trust_gate(p, p.trust_min),
                            similar=similar, theta=p.theta)
     return out
 

@@ -37,7 +37,7 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from dcbrl.comms.faults import KINDS
 from dcbrl.envs.generate import scenario_toml
@@ -96,6 +96,11 @@ def paper_8(episodes: int) -> Scenario:
     return Scenario.model_validate(paper_8_data(episodes))
 
 
+#: The names each list setting of `FaultsStudy` may hold, and what one is called.
+_KNOWN = {"kinds": (STUDY_KINDS, "fault kind"), "algorithms": (ALGORITHMS, "algorithm"),
+          "defences": (DEFENCES, "defence")}
+
+
 class FaultsStudy(StudySettings):
     """The study's settings (the CLI's defaults)."""
 
@@ -131,25 +136,16 @@ class FaultsStudy(StudySettings):
                 raise ValueError(f"faulty fraction {f}: must be k / {len(STARTS)}, k = 0..8")
         return fractions
 
-    @field_validator("kinds")
+    @field_validator("kinds", "algorithms", "defences")
     @classmethod
-    def _kinds(cls, kinds: tuple[str, ...]) -> tuple[str, ...]:
-        return one_of(kinds, STUDY_KINDS, "fault kind", repeats=True)
+    def _known(cls, names: tuple[str, ...], info: ValidationInfo) -> tuple[str, ...]:
+        known, noun = _KNOWN[str(info.field_name)]
+        return one_of(names, known, noun, repeats=True)
 
     @field_validator("map")
     @classmethod
     def _map(cls, name: str) -> str:
         return one_of((name,), MAPS, "map")[0]
-
-    @field_validator("algorithms")
-    @classmethod
-    def _algorithms(cls, algorithms: tuple[str, ...]) -> tuple[str, ...]:
-        return one_of(algorithms, ALGORITHMS, "algorithm", repeats=True)
-
-    @field_validator("defences")
-    @classmethod
-    def _defences(cls, defences: tuple[str, ...]) -> tuple[str, ...]:
-        return one_of(defences, DEFENCES, "defence", repeats=True)
 
     @model_validator(mode="after")
     def _baselines(self) -> FaultsStudy:
