@@ -7,7 +7,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 ARGS ?=
 
-.PHONY: reproduce test lint bench clean
+.PHONY: reproduce test test-stock lint bench clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -30,6 +30,15 @@ reproduce: $(BIN)/.installed
 
 test: $(BIN)/.installed-dev
 	$(BIN)/python -m pytest -n auto -q $(ARGS)
+
+# The golden records and the plain-Python check again under numba's own pipeline (DCBRL_JIT=stock:
+# none of dcbrl._jit.passes; its cache kept apart): the two kernels they need, compiled at once
+STOCK := DCBRL_JIT=stock DCBRL_TEST_NO_PRECOMPILE=1
+test-stock: $(BIN)/.installed-dev
+	$(STOCK) $(BIN)/dcbrl warmup --scenario paper --algorithms dcbrl & \
+	$(STOCK) $(BIN)/dcbrl warmup --scenario paper --algorithms ma-hql --dtype float32; wait
+	$(STOCK) $(BIN)/python -m pytest -n auto -q tests/experiments/test_golden.py \
+		tests/test_jit.py -k "golden or plain_python" $(ARGS)
 
 lint: $(BIN)/.installed-dev
 	$(BIN)/ruff check src tests benchmarks

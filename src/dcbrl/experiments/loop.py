@@ -20,7 +20,7 @@ import queue
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple, TypeVar, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -37,18 +37,19 @@ from dcbrl.comms.channel import (
 from dcbrl.comms.config import ChannelConfig
 from dcbrl.comms.faults import FaultTable, corrupt_world, fault_table, silence_hazards
 from dcbrl.comms.messages import HAZARD
-from dcbrl.envs.grid import step_out
+from dcbrl.envs.grid import EnvSpec, StepOut, new_world_state, step_out
 from dcbrl.envs.resolve import AnyScenario
 from dcbrl.envs.rover.kernels import RoverSpec
+from dcbrl.envs.rover.kernels import new_state as new_rover_state
 from dcbrl.envs.world import (
     Spec,
+    State,
     channel_width,
     draws,
     key_dim,
     key_space,
     n_actions,
     n_observations,
-    new_state,
     observe,
     phase_of,
     positions,
@@ -65,6 +66,7 @@ from dcbrl.learners.base import (
     Algorithm,
     LearnParams,
     Safety,
+    StepBuffers,
     TeamState,
     Transition,
     new_buffers,
@@ -81,6 +83,8 @@ from dcbrl.learners.step import (
     stored_cases,
 )
 from dcbrl.streams import BLOCK, world_generators
+
+Fn = TypeVar("Fn", bound=Callable[..., Any])
 
 
 class Records(NamedTuple):
@@ -107,15 +111,46 @@ class EvalRecs(NamedTuple):
     steps: NDArray[np.int64]
 
 
+class Work(NamedTuple):
+    """What a kernel writes as it plays a world, made by the caller (`new_work`) and passed in:
+    the episode state s, the step's outcome and the step buffers.
+
+    Passed in, not made in the kernel: numba's dead-code elimination (run when it inlines the
+    world's overloads, `envs.world`) counts a write through a tuple's field (``buf.actions[n]
+    = a`` in an inlined kernel) as used only when the tuple is an argument or read from one, so
+    it dropped such writes into a tuple the kernel had made itself (numba 0.68.1, its own
+    pipeline: DCBRL's reused actions were lost; `docs/decisions.md`, "Compile time")."""
+
+    s: State
+    moved: StepOut
+    buf: StepBuffers
+
+
+def new_work(env: Spec, fields: int) -> Work:
+    """A world's `Work` at its starts, the buffers for messages of `fields` values."""
+    n_agents = env.starts.shape[0]
+    state = (python(new_world_state)(env) if isinstance(env, EnvSpec)
+             else python(new_rover_state)(env))
+    return Work(state, python(step_out)(n_agents),
+                python(new_buffers)(n_agents, int(n_actions(env)), fields))
+
+
+def python(kernel: Fn) -> Fn:
+    """A kernel's Python function (run as plain Python: nothing compiled for a call or two)."""
+    return cast(Fn, getattr(kernel, "py_func", kernel))
+
+
 class Evaluation(NamedTuple):
     """What the kernel needs for greedy evaluation (SPEC 6.1): every `every` training episodes
-    (0: never) `episodes` episodes with `p` (epsilon 0, p_cb 1), drawn from `rng`."""
+    (0: never) `episodes` episodes with `p` (epsilon 0, p_cb 1), drawn from `rng`, played with
+    `work` (buffers of one message field: nothing is sent)."""
 
     every: int
     episodes: int
     p: LearnParams
     rng: np.random.Generator
     records: EvalRecs
+    work: Work
 
 
 @dataclass
@@ -155,8 +190,7 @@ def evaluate_world(ev: Evaluation, env: Spec, team: TeamState, phase: int, train
     come from ev.rng after each step's uniforms."""
     p = ev.p
     n_agents = env.starts.shape[0]
-    s, moved = new_state(env), step_out(n_agents)
-    buf = new_buffers(n_agents, n_actions(env), 1)
+    s, moved, buf = ev.work.s, ev.work.moved, ev.work.buf
     obs, acting = np.empty(n_agents, np.int64), np.zeros(n_agents, np.bool_)
     keys = np.zeros((n_agents, key_dim(env)), np.float32)  # o^p as a vector (SPEC 6.5)
     used, tcb = team.cases.used, team.cases.tcb.present
@@ -214,7 +248,7 @@ def flush_world(p: LearnParams, team: TeamState, link: Link, hazard_link: Link, 
 def run_world(p: LearnParams, learner_rng: np.random.Generator,
               channel_rng: np.random.Generator, env: Spec, team: TeamState, link: Link,
               hazard_link: Link, records: Records, ev: Evaluation, faults: FaultTable,
-              fault_rng: np.random.Generator, env_rng: np.random.Generator) -> None:
+              fault_rng: np.random.Generator, env_rng: np.random.Generator, work: Work) -> None:
     """Play all the episodes of one world, updating its team state and filling its records
     (and, every ev.every episodes, its greedy evaluation records); `faults` rewrites what the
     faulty senders send, from `fault_rng` (SPEC 6.4), in training episodes only. `env` is a
@@ -222,9 +256,7 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
     `env_rng`, one step's worth per step whatever the agents do."""
     n_agents = env.starts.shape[0]
     n_episodes = records.success.shape[0]
-    s = new_state(env)
-    moved = step_out(n_agents)
-    buf = new_buffers(n_agents, n_actions(env), link.ring_payload.shape[2])
+    s, moved, buf = work.s, work.moved, work.buf  # (at the starts: `new_work`)
     obs, next_obs = np.empty(n_agents, np.int64), np.empty(n_agents, np.int64)
     # o^p as a vector [N, D] (SPEC 6.5; D = 0: the world gives none), at s and at s'
     keys = np.zeros((n_agents, key_dim(env)), np.float32)
@@ -419,11 +451,13 @@ def train(
         records = Records._make(rows[b] for rows in record_rows)
         ev_records = EvalRecs._make(rows[b] for rows in eval_rows)
         team = world(learner.team, b)
+        work, ev_work = new_work(env, link.ring_payload.shape[2]), new_work(env, 1)
         own = (learner_rngs[b], channel_rngs[b], team, link, hazard_link, records,
-               eval_rngs[b], ev_records, fault_rngs[b], env_rngs[b])
-        ev = Evaluation(schedule.every, schedule.episodes, p_eval, eval_rngs[b], ev_records)
+               eval_rngs[b], ev_records, fault_rngs[b], env_rngs[b], work, ev_work)
+        ev = Evaluation(schedule.every, schedule.episodes, p_eval, eval_rngs[b], ev_records,
+                        ev_work)
         args = (learner.kernel_params, learner_rngs[b], channel_rngs[b], env, team, link,
-                hazard_link, records, ev, table, fault_rngs[b], env_rngs[b])
+                hazard_link, records, ev, table, fault_rngs[b], env_rngs[b], work)
         here, first = type_key(own), compiled  # (read once: another thread may set it)
         if first is None:
             compile_seconds[0] += ensure_compiled(run_world, args, on_compile)
