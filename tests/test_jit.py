@@ -376,10 +376,10 @@ print(json.dumps([r.team_return.tolist(), r.messages.tolist(), r.cb_size.tolist(
 ])
 def test_the_compiled_kernel_gives_the_records_of_plain_python(
         algorithm: str, values: dict[str, Any], tmp_path: Path) -> None:
-    """The real training loop compiled by dcbrl's pipeline against the same source run as plain
-    Python (``NUMBA_DISABLE_JIT=1``): the passes change no number. (numba's own pipeline,
-    ``DCBRL_JIT=stock``, does not pass this for DCBRL with numba 0.68.1: its records part from
-    Python's at the first RETAIN; `docs/decisions.md`, "Compile time".)"""
+    """The real training loop compiled by the pipeline in force against the same source run as
+    plain Python (``NUMBA_DISABLE_JIT=1``): dcbrl's passes change no number, and under
+    ``DCBRL_JIT=stock`` (`make test-stock`) neither does numba's own pipeline (which, before
+    `loop.Work`, dropped DCBRL's reused actions: `docs/decisions.md`, "Compile time")."""
     import json
 
     args = [algorithm, json.dumps(values)]
