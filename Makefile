@@ -32,8 +32,9 @@ test: $(BIN)/.installed-dev
 	$(BIN)/python -m pytest -n auto -q $(ARGS)
 
 # The golden records and the plain-Python check again under numba's own pipeline (DCBRL_JIT=stock:
-# none of dcbrl._jit.passes; its cache kept apart): the two kernels they need, compiled at once
-STOCK := DCBRL_JIT=stock DCBRL_TEST_NO_PRECOMPILE=1
+# none of dcbrl._jit.passes), with numba's bounds checks on (an index out of range raises instead
+# of writing past an array; both kept apart in the cache): the two kernels they need, at once
+STOCK := DCBRL_JIT=stock NUMBA_BOUNDSCHECK=1 DCBRL_TEST_NO_PRECOMPILE=1
 test-stock: $(BIN)/.installed-dev
 	$(STOCK) $(BIN)/dcbrl warmup --scenario paper --algorithms dcbrl & \
 	$(STOCK) $(BIN)/dcbrl warmup --scenario paper --algorithms ma-hql --dtype float32; wait

@@ -363,11 +363,14 @@ import json, sys
 from dcbrl.comms.config import ChannelConfig
 from dcbrl.envs.scenario import load_scenario
 from dcbrl.experiments.loop import train
+from dcbrl.experiments.records import EvalSchedule
 from dcbrl.learners import make_params
 alg, values = sys.argv[1], json.loads(sys.argv[2])
-r = train(load_scenario("paper"), alg, make_params(alg, values), [7], 30,
-          ChannelConfig(delay=1, drop=0.2)).records
-print(json.dumps([r.team_return.tolist(), r.messages.tolist(), r.cb_size.tolist()]))
+res = train(load_scenario("paper"), alg, make_params(alg, values), [7], 30,
+            ChannelConfig(delay=1, drop=0.2), evaluation=EvalSchedule(every=10, episodes=2))
+r, e = res.records, res.evaluations
+print(json.dumps([r.team_return.tolist(), r.messages.tolist(), r.cb_size.tolist(),
+                  e.team_return.tolist(), e.steps.tolist()]))
 """
 
 

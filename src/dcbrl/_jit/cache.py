@@ -25,6 +25,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numba
 from numba.core.caching import (
     CompileResultCacheImpl,
     FunctionCache,
@@ -124,10 +125,13 @@ def cache_root() -> Path:
 def cache_dir() -> str:
     """The folder of the kernels' cache: the sources' hash and the pipeline under the root (or
     under the temp dir when the root can be neither made nor read); "" if neither works."""
-    digest = hashlib.sha256(pipeline().encode())
+    # numba's bounds checks (NUMBA_BOUNDSCHECK=1, `make test-stock`) make other code: kept apart
+    checked = numba.config.BOUNDSCHECK  # type: ignore[attr-defined]
+    flavour = pipeline() + ("-boundscheck" if checked else "")
+    digest = hashlib.sha256(flavour.encode())
     for path in kernel_sources():
         digest.update(path.relative_to(PACKAGE).as_posix().encode() + b"\0" + path.read_bytes())
-    leaf = Path("numba") / f"{pipeline()}-{digest.hexdigest()[:16]}"
+    leaf = Path("numba") / f"{flavour}-{digest.hexdigest()[:16]}"
     for root in (cache_root(), Path(tempfile.gettempdir()) / "dcbrl-cache"):
         folder = root / leaf
         if folder.is_dir() and os.access(folder, os.R_OK | os.X_OK):

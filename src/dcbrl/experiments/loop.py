@@ -143,7 +143,7 @@ def python(kernel: Fn) -> Fn:
 class Evaluation(NamedTuple):
     """What the kernel needs for greedy evaluation (SPEC 6.1): every `every` training episodes
     (0: never) `episodes` episodes with `p` (epsilon 0, p_cb 1), drawn from `rng`, played with
-    `work` (buffers of one message field: nothing is sent)."""
+    `work` (training's message width: REUSE writes a^c, though nothing is sent)."""
 
     every: int
     episodes: int
@@ -451,7 +451,9 @@ def train(
         records = Records._make(rows[b] for rows in record_rows)
         ev_records = EvalRecs._make(rows[b] for rows in eval_rows)
         team = world(learner.team, b)
-        work, ev_work = new_work(env, link.ring_payload.shape[2]), new_work(env, 1)
+        # (the evaluation's buffers as wide as training's: act writes a^c, though none is sent)
+        fields = link.ring_payload.shape[2]
+        work, ev_work = new_work(env, fields), new_work(env, fields)
         own = (learner_rngs[b], channel_rngs[b], team, link, hazard_link, records,
                eval_rngs[b], ev_records, fault_rngs[b], env_rngs[b], work, ev_work)
         ev = Evaluation(schedule.every, schedule.episodes, p_eval, eval_rngs[b], ev_records,
