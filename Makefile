@@ -31,15 +31,18 @@ reproduce: $(BIN)/.installed
 test: $(BIN)/.installed-dev
 	$(BIN)/python -m pytest -n auto -q $(ARGS)
 
-# The golden records and the plain-Python check again under numba's own pipeline (DCBRL_JIT=stock:
-# none of dcbrl._jit.passes), with numba's bounds checks on (an index out of range raises instead
-# of writing past an array; both kept apart in the cache): the two kernels they need, at once
+# The golden records, the plain-Python check and the real kernels' allocation balance again under
+# numba's own pipeline (DCBRL_JIT=stock: none of dcbrl._jit.passes), with numba's bounds checks on
+# (an index out of range raises instead of writing past an array; both kept apart in the cache):
+# the three kernels they need compiled at once first
 STOCK := DCBRL_JIT=stock NUMBA_BOUNDSCHECK=1 DCBRL_TEST_NO_PRECOMPILE=1
 test-stock: $(BIN)/.installed-dev
 	$(STOCK) $(BIN)/dcbrl warmup --scenario paper --algorithms dcbrl & \
+	$(STOCK) $(BIN)/dcbrl warmup --scenario rover-crater --algorithms dcbrl & \
 	$(STOCK) $(BIN)/dcbrl warmup --scenario paper --algorithms ma-hql --dtype float32; wait
 	$(STOCK) $(BIN)/python -m pytest -n auto -q tests/experiments/test_golden.py \
-		tests/test_jit.py -k "golden or plain_python" $(ARGS)
+		tests/experiments/test_kernel_memory.py tests/test_jit.py \
+		-k "golden or plain_python or frees" $(ARGS)
 
 lint: $(BIN)/.installed-dev
 	$(BIN)/ruff check src tests benchmarks

@@ -112,3 +112,37 @@ def test_no_worlds_make_no_blocks() -> None:
     seen: list[int] = []
     run_on_threads(WorldBlocks(0, 2), seen.append, lambda: None)
     assert seen == []
+
+
+def test_one_thread_loads_the_kernel_while_the_others_wait(monkeypatch: pytest.MonkeyPatch
+                                                           ) -> None:
+    """The first worlds on parallel threads do not load or compile the kernel at once (numba's
+    cache loading and typing are not thread-safe: a cold cache failed so): one thread does, the
+    others wait for its code."""
+    import threading
+    import time
+
+    from dcbrl.experiments import loop
+
+    sc, params = load_scenario("paper"), make_params("ma-ql")
+    train(sc, "ma-ql", params, [0], episodes=2)  # in the cache: loading it is quick
+    calls, inside, overlap = [0], [0], [False]
+    lock, ensure = threading.Lock(), loop.ensure_compiled
+
+    def slow(*args: object, **kwargs: object) -> float:
+        with lock:
+            calls[0] += 1
+            inside[0] += 1
+            overlap[0] = overlap[0] or inside[0] > 1
+        time.sleep(0.2)  # a long load: a second thread would arrive meanwhile
+        try:
+            return ensure(*args, **kwargs)  # type: ignore[arg-type]
+        finally:
+            with lock:
+                inside[0] -= 1
+
+    monkeypatch.setattr(loop, "ensure_compiled", slow)
+    many = train(sc, "ma-ql", params, [1, 2, 3, 4], episodes=5, threads=2)
+    assert calls[0] == 1 and not overlap[0]
+    one = train(sc, "ma-ql", params, [1, 2, 3, 4], episodes=5, threads=1)
+    np.testing.assert_array_equal(one.records.team_return, many.records.team_return)

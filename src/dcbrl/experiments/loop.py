@@ -161,6 +161,12 @@ class TrainResult:
     compile_seconds: float = 0.0  #: spent compiling the kernel (0: it was in the cache)
 
 
+#: Held while a `train` call loads or compiles its kernel (one thread at a time, in any call;
+#: the others wait for its code): numba's cache loading and typing are not thread-safe (two
+#: threads compiling at once on a cold cache failed with a typing error).
+COMPILING = threading.Lock()
+
+
 @jit_inline
 def copy_row(block: F, row: int, out: F) -> None:
     """out [N, K] = block[row] ([R, N, K]), element by element (no view: no reference count)."""
@@ -441,6 +447,7 @@ def train(
     # objects for every world
     compiled: tuple[object, Callable[..., None]] | None = None  # (key, compiled code)
     compile_seconds = [0.0]
+
     record_rows = [getattr(rec, name) for name in Records._fields]  # [B, E] each
     eval_rows = [getattr(evals, name) for name in EvalRecs._fields]  # [B, K] each
 
@@ -462,10 +469,12 @@ def train(
                 hazard_link, records, ev, table, fault_rngs[b], env_rngs[b], work)
         here, first = type_key(own), compiled  # (read once: another thread may set it)
         if first is None:
-            compile_seconds[0] += ensure_compiled(run_world, args, on_compile)
-        (first[1] if first is not None and first[0] == here else run_world)(*args)
-        if first is None:  # one assignment: a thread never sees one world's key with another's code
-            compiled = (here, compiled_for(run_world, *args))
+            with COMPILING:
+                if compiled is None:  # one assignment: never one world's key with another's code
+                    compile_seconds[0] += ensure_compiled(run_world, args, on_compile)
+                    compiled = (here, compiled_for(run_world, *args))
+                first = compiled
+        (first[1] if first[0] == here else run_world)(*args)
 
     def played() -> None:
         if progress is not None:
