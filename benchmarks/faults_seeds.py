@@ -25,6 +25,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--first", type=int, default=0, help="the first seed")
     ap.add_argument("--merge-shared", default="always", choices=("always", "on-success"))
+    ap.add_argument("--liar-finder", default="self", choices=("self", "honest"),
+                    help='what a liar names as the finder in "beta-finder" case messages')
     args = ap.parse_args()
     params = make_params("dcbrl", {"sender_trust": args.defence, "sender_trust_forget": 0.95,
                                    "safety": "sensed", "outcome": "own",
@@ -34,7 +36,8 @@ def main() -> None:
     kind = "inverted" if args.kind == "sleeper" else args.kind
     seeds = list(range(args.first, args.first + args.seeds))
     res = train(load_scenario("ridge-8"), "dcbrl", params, seeds,
-                faults=[(liars, kind, start)] if liars else [], threads=None)
+                faults=[(liars, kind, start)] if liars else [], threads=None,
+                liar_finder=args.liar_finder)
     team = res.learner.team
     print("| seed | success % | last 200 episodes % | honest agents' cases from liars |")
     print("| --- | --- | --- | --- |")

@@ -550,7 +550,9 @@ def _add_studies(sub: Any) -> None:
                    "the presets)")
     q.add_argument("--defences", type=lambda t: [k.strip() for k in t.split(",")],
                    help="comma-separated sender_trust defences (default none,beta,beta-bound,"
-                   "beta-agree,beta-median,beta-filter; beta-agree is DCBRL's only)")
+                   "beta-agree,beta-median,beta-filter; also beta-finder, beta-finder-both, "
+                   "beta-finder-purge, beta-finder-first, beta-finder-signed; "
+                   "beta-agree and the finder defences are DCBRL's only)")
     q.add_argument("--outcome", choices=("team", "own"),
                    help="whose outcome DCBRL learns from, SPEC 6.6 (default team on paper-8, "
                    "own on the presets)")

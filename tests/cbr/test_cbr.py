@@ -190,7 +190,8 @@ def _deliver(s: CaseStores, n: int, sends: list[tuple[int, int, int, float]]) ->
         received[snd, r] = True
         payload[snd] = (2, act, 0.5, er)
     sender = np.full(s.others.present.shape, OWN, np.int16)  # (`reputation.SenderTrust`)
-    collect_world(s.others, received, payload, sender, s.touched)
+    collect_world(s.others, received, payload, sender, s.touched, sender.copy(),
+                  TrustGate(False, 0.3))
 
 
 def test_collect_keeps_the_higher_er_per_observation() -> None:

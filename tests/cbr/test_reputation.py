@@ -17,10 +17,13 @@ from dcbrl.cbr.reputation import (
     contradicts,
     distrusted,
     empty_trust,
+    finder_of,
     forget_trust,
+    gate_finders,
     gate_world,
     judge_cases,
     median_reputation,
+    merge_trust,
     reputation,
 )
 from dcbrl.cbr.retain import adopt_case
@@ -134,7 +137,7 @@ def test_gate_drops_distrusted_senders_and_collect_names_the_sender() -> None:
     np.testing.assert_array_equal(none, received)
     gate_world(t, BETA, received)
     assert not received[0, 2] and received[0, 1] and received[1, 2]
-    collect_world(s.others, received, payload, t.others_from, s.touched)
+    collect_world(s.others, received, payload, t.others_from, s.touched, t.others_finder, BETA)
     assert t.others_from[1, 1] == 0  # agent 1 keeps sender 0's case for o = 1 (higher er)
     assert t.others_from[2, 1] == 1  # agent 2 refused sender 0: sender 1's case
     assert s.others.action[2, 1] == 1
@@ -312,3 +315,129 @@ def test_beta_filter_removes_the_cases_merged_from_a_distrusted_sender() -> None
         assert list(s.cb.present[0]) == ([True] * 4 if not removed else [False, True, False,
                                                                          True])
         assert t.distrusted_at[0, 1] == 1 and t.distrusted_at[0, 2] == -1
+
+
+# ---- beta-finder: a case carries its finder ------------------------------------------------------
+FINDER = FILTER._replace(finder=True)
+BOTH = FINDER._replace(charge_relayer=True)
+PURGE = FINDER._replace(charge_finder=False, charge_relayer=True)
+
+
+def test_beta_finder_keeps_the_finder_through_a_relay() -> None:
+    """Sender 2 relays to agent 1 a case for o = 1 that agent 0 found (finder field 0, the
+    message's last): TCB_others and, once merged, the CB remember finder 0 and sender 2, and
+    agent 1 sends it on naming 0; its own case names itself. Without the finder field (beta-
+    filter's 4-field cases) the finder recorded is the sender."""
+    s, t = _world(3, 3)
+    received = np.zeros((3, 3), np.bool_)
+    received[2, 1] = True
+    payload = np.array([[0.0, 0, 0.5, 0.0, 0], [0.0, 0, 0.5, 0.0, 1], [1.0, 3, 0.5, 9.0, 0]])
+    collect_world(s.others, received, payload, t.others_from, s.touched, t.others_finder, FINDER)
+    assert (t.others_from[1, 1], t.others_finder[1, 1]) == (2, 0)
+    end(s, np.zeros(3, np.bool_), np.zeros(3), RULES._replace(merge_always=True), t, FINDER)
+    assert s.cb.present[1, 1] and s.cb.action[1, 1] == 3
+    assert (t.origin[1, 1], t.finder[1, 1]) == (2, 0)
+    assert finder_of(t, 1, 1) == 0 and finder_of(t, 1, 0) == 1  # o = 0: no merged case
+    s2, t2 = _world(3, 3)
+    collect_world(s2.others, received, payload[:, :4].copy(), t2.others_from, s2.touched,
+                  t2.others_finder, FILTER)
+    assert (t2.others_from[1, 1], t2.others_finder[1, 1]) == (2, 2)
+
+
+def test_beta_finder_charges_the_finder_not_the_relayer() -> None:
+    """A case contradicting receiver 1's clear preference, relayed by 2 and naming finder 0,
+    counts against 0 (beta-finder), against 0 and 2 (beta-finder-both), against 2 (beta-filter,
+    beta-finder-purge, and beta-finder when the finder field names the receiver itself or no
+    agent)."""
+    q = np.zeros((3, 3, 4))
+    q[1, 2] = [5.0, 3.5, 0.0, -3.0]
+    cases = ((FINDER, 0, (1.0, 0.0)), (BOTH, 0, (1.0, 1.0)), (FILTER, 0, (0.0, 1.0)),
+             (PURGE, 0, (0.0, 1.0)),
+             (FINDER, 1, (0.0, 1.0)), (FINDER, 7, (0.0, 1.0)), (FINDER, -1, (0.0, 1.0)))
+    for gate, named, (against_0, against_2) in cases:
+        _, t = _world(3, 3)
+        payload = np.zeros((3, 5))
+        payload[2] = (2, 3, 0.5, 9.0, named)
+        received = np.zeros((3, 3), np.bool_)
+        received[2, 1] = True
+        judge_cases(t, gate, q, received, payload if gate.finder else payload[:, :4].copy())
+        assert not received[2, 1]  # refused whoever is charged
+        assert (t.down[1, 0], t.down[1, 2]) == (against_0, against_2), (gate, named)
+
+
+def test_beta_finder_credits_revise_to_the_finder() -> None:
+    """Agent 1 uses a case merged from sender 2 and found by 0: the success counts for 0."""
+    for gate, credited in ((FINDER, 0), (FILTER, 2), (PURGE, 2)):
+        s, t = _world(3, 3)
+        s.cb.present[1, 1], s.cb.er[1, 1] = True, 50.0
+        t.origin[1, 1], t.finder[1, 1] = 2, 0
+        s.used[1, 1] = True
+        end(s, np.ones(3, np.bool_), np.full(3, 60.0), RULES, t, gate)
+        assert t.up[1, credited] == 1.0 and t.up.sum() == 1.0
+
+
+def test_beta_finder_purges_a_distrusted_finders_relayed_cases() -> None:
+    """Agent 0 holds cases relayed by the trusted sender 2: o = 0 found by 1, o = 1 found by
+    2, and its own at o = 2. Once it distrusts 1, beta-finder removes o = 0 (whoever relayed
+    it) and keeps the others; beta-filter, which knows only the relayer, removes nothing."""
+    for gate, kept in ((FILTER, [True, True, True]), (FINDER, [False, True, True]),
+                       (PURGE, [False, True, True])):
+        s, t = _world(3, 3)
+        cb = type(s.cb)(*(x[0] for x in s.cb))
+        for o, sender, finder in ((0, 2, 1), (1, 2, 2), (2, OWN, OWN)):
+            adopt_case(cb, o, 1, 10.0, 0.5)
+            t.origin[0, o], t.finder[0, o] = sender, finder
+        t.down[0, 1], t.up[0, 2] = 20.0, 20.0
+        end(s, LOST[:1].repeat(3), np.zeros(3), RULES, t, gate)
+        assert list(s.cb.present[0]) == kept, gate
+        assert t.distrusted_at[0, 1] == 1
+
+
+def test_beta_finder_refuses_a_distrusted_finders_case_on_arrival_and_merge() -> None:
+    """Receiver 1 distrusts 0: a case relayed by the trusted 2 naming finder 0 is dropped on
+    arrival (`gate_finders`) and, already in TCB_others, not merged (`merge_trust`); beta-filter
+    lets both through."""
+    _, t = _world(3, 3)
+    t.down[1, 0], t.up[1, 2] = 20.0, 20.0
+    payload = np.zeros((3, 5))
+    payload[2] = (1, 3, 0.5, 9.0, 0)
+    for gate, passes in ((FILTER, True), (FINDER, False), (PURGE, False)):
+        received = np.zeros((3, 3), np.bool_)
+        received[2, 1] = True
+        gate_finders(t, gate, received, payload)
+        assert bool(received[2, 1]) == passes
+        assert (merge_trust(t, gate, 1, 2, 0.5, 0) >= 0.0) == passes
+    assert merge_trust(t, FINDER, 1, 2, 0.5, 2) >= 0.0  # found by the trusted relayer: merged
+
+
+FIRST = PURGE._replace(first_hand=True)
+
+
+def test_beta_finder_first_judges_a_finder_on_the_cases_it_sent_as_its_own() -> None:
+    """beta-finder-first: a contradicting case relayed by 2 naming finder 0 counts against the
+    relayer 2 only (beta-filter's evidence); one 0 sends naming itself counts against 0 in both
+    reputations. The purge follows the first-hand reputation: agent 1's case found by 0 (relayed
+    by 2) goes once 1 holds 0 first-hand below the threshold, not when only 0's reputation as
+    a sender is that low (a liar naming 0 as its finder cannot have 0's finds purged)."""
+    q = np.zeros((3, 3, 4))
+    q[1, 2] = [5.0, 3.5, 0.0, -3.0]
+    _, t = _world(3, 3)
+    payload = np.zeros((3, 5))
+    payload[2] = (2, 3, 0.5, 9.0, 0)
+    payload[0] = (2, 3, 0.5, 9.0, 0)
+    for sender in (2, 0):
+        received = np.zeros((3, 3), np.bool_)
+        received[sender, 1] = True
+        judge_cases(t, FIRST, q, received, payload)
+    assert (t.down[1, 0], t.down[1, 2]) == (1.0, 1.0)
+    assert (t.first_down[1, 0], t.first_down[1, 2]) == (1.0, 0.0)
+    for first_down, kept in ((0.0, True), (20.0, False)):
+        s, t = _world(3, 3)
+        cb = type(s.cb)(*(x[0] for x in s.cb))
+        adopt_case(cb, 0, 1, 10.0, 0.5)
+        t.origin[1, 0], t.finder[1, 0] = 2, 0
+        s.cb.present[1, 0] = True
+        t.down[1, 0], t.up[1, 2], t.first_up[1, 2] = 20.0, 20.0, 20.0  # 0 distrusted as sender
+        t.first_down[1, 0] = first_down
+        end(s, np.zeros(3, np.bool_), np.zeros(3), RULES, t, FIRST)
+        assert bool(s.cb.present[1, 0]) == kept

@@ -9,6 +9,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from dcbrl.cbr.reputation import TrustGate
 from dcbrl.cbr.similarity import NO_LATTICE
 from dcbrl.cbr.vectors import (
     KEY_FIELD,
@@ -81,10 +82,41 @@ def test_tcb_others_keeps_the_higher_er_per_exact_key(rounds: list[list[tuple[in
                     model[key] = (er, s)
             elif len(model) < T:
                 model[key] = (er, s)
-        collect_vectors(vs, received, payload)
+        collect_vectors(vs, received, payload, TrustGate(False, 0.3))
     n = int(vs.others_n[3])
     listed = {tuple(float(x) + 0.0 for x in vs.others_keys[3, i]):
               (float(vs.others_er[3, i]), int(vs.others_from[3, i])) for i in range(n)}
     assert listed == model
     _unindex(vs.others_at[3], vs.others_keys[3], vs.others_code[3], n)
     assert (vs.others_at == -1).all()
+
+
+def test_beta_finder_keeps_and_purges_by_the_finder_in_the_vector_cb() -> None:
+    """SPEC 6.4 "beta-finder" on vector cases: sender 2 relays to agent 1 a case found by 0
+    (the finder the message's last field, after the key): TCB_others and the merged CB slot
+    remember finder 0; once agent 1 distrusts 0, the episode's end removes it, though its
+    relayer 2 is trusted (beta-filter keeps it)."""
+    from dcbrl.cbr.cycle import TrustRules
+    from dcbrl.cbr.reputation import empty_trust
+    from dcbrl.cbr.vectors import end_vectors
+
+    finder = TrustGate(True, 0.3, bound=True, case_min=0.3, agree=True, relative=True,
+                       filter=True, finder=True)
+    rules = TrustRules(0.1, 0.2, 0.3, 0.5, merge_always=True)
+    for gate, kept in ((finder._replace(finder=False), True), (finder, False)):
+        vs, trust = _stores(3), world(empty_trust((1,), 3, 16), 0)
+        received = np.zeros((3, 3), np.bool_)
+        received[2, 1] = True
+        payload = np.zeros((3, KEY_FIELD + D + 1))
+        payload[2, :KEY_FIELD] = (-1, 3, 0.5, 9.0)
+        payload[2, KEY_FIELD:KEY_FIELD + D] = POOL[4]
+        payload[2, -1] = 0
+        collect_vectors(vs, received, payload if gate.finder else payload[:, :-1].copy(), gate)
+        assert (vs.others_from[1, 0], vs.others_finder[1, 0]) == (2, 0 if gate.finder else 2)
+        end_vectors(vs, np.zeros(3, np.bool_), np.zeros(3), rules, 0.0, trust, gate)
+        slot = int(np.argmax(vs.present[1]))
+        assert vs.present[1, slot] and vs.action[1, slot] == 3
+        assert (trust.origin[1, slot], trust.finder[1, slot]) == (2, 0 if gate.finder else 2)
+        trust.down[1, 0], trust.up[1, 2] = 20.0, 20.0  # agent 1 now distrusts agent 0
+        end_vectors(vs, np.zeros(3, np.bool_), np.zeros(3), rules, 0.0, trust, gate)
+        assert bool(vs.present[1, slot]) == kept

@@ -14,6 +14,7 @@ from dcbrl.comms.faults import (
     opposite,
     silence_hazards,
 )
+from dcbrl.comms.messages import FORGED
 from dcbrl.envs.scenario import load_scenario
 from dcbrl.experiments.loop import train
 from dcbrl.experiments.records import EvalSchedule
@@ -166,3 +167,94 @@ def test_beta_bound_runs_are_deterministic(paper) -> None:
     np.testing.assert_array_equal(a.records.success, b.records.success)
     for x, y in zip(a.learner.team.trust, b.learner.team.trust, strict=True):
         np.testing.assert_array_equal(x, y)
+
+
+def _finder_messages() -> tuple[np.ndarray, np.ndarray]:
+    """`_messages` as "beta-finder" cases: a fifth field, the finder (here agent 2 for all)."""
+    send, message = _messages()
+    return send, np.hstack([message, np.full((4, 1), 2.0)])
+
+
+def test_a_liar_names_itself_as_the_finder_by_default() -> None:
+    """SPEC 6.4 "beta-finder": liars 0 and 1 name themselves in the finder field (its last);
+    the honest agent 2 and the silent 3 leave it; without the field nothing else changes."""
+    send, message = _finder_messages()
+    table = fault_table(4, [((0,), "inverted", 0), ((1,), "inflated", 0), ((3,), "silent", 0)],
+                        finder_field=4)
+    corrupt_world(table, 0, True, send, message, 4, np.random.default_rng(0))
+    assert list(message[:, 4]) == [0.0, 1.0, 2.0, 2.0]
+    send, plain = _messages()
+    before = plain.copy()
+    corrupt_world(fault_table(4, [((2,), "inflated", 0)]), 0, True, send, plain, 4,
+                  np.random.default_rng(0))
+    np.testing.assert_array_equal(plain[:2], before[:2])  # no finder field: o, a, tv, er only
+
+
+def test_a_framing_liar_names_a_random_honest_teammate() -> None:
+    """liar_finder "honest": liars 0 and 1 name one of the honest agents 2, 3 (uniformly, from
+    the faults stream after the kind's draw); a sleeper names the true finder before its start."""
+    named = set()
+    for seed in range(40):
+        send, message = _finder_messages()
+        message[:, 4] = 9.0
+        table = fault_table(4, [((0, 1), "random-cases", 0)], finder_field=4,
+                            liar_finder="honest")
+        corrupt_world(table, 0, True, send, message, 4, np.random.default_rng(seed))
+        named |= set(message[:2, 4].tolist())
+        assert message[2, 4] == 9.0
+    assert named == {2.0, 3.0}
+    send, message = _finder_messages()
+    table = fault_table(4, [((0,), "inverted", 5)], finder_field=4, liar_finder="honest")
+    corrupt_world(table, 4, True, send, message, 4, np.random.default_rng(0))
+    assert message[0, 4] == 2.0
+    with pytest.raises(ValueError, match="unknown liar_finder 'other'"):
+        fault_table(4, [((0,), "inverted", 0)], finder_field=4, liar_finder="other")
+
+
+def test_a_signed_finder_cannot_be_forged() -> None:
+    """"beta-finder-signed": a liar that names an honest teammate writes a finder that fails
+    verification (FORGED), one that names itself signs as itself; the framing draw is made
+    either way (the same faults stream as unsigned), honest senders are untouched."""
+    for seed in range(10):
+        send, message = _finder_messages()
+        table = fault_table(4, [((0,), "inverted", 0)], finder_field=4, liar_finder="honest",
+                            signed=True)
+        corrupt_world(table, 0, True, send, message, 4, np.random.default_rng(seed))
+        assert message[0, 4] == FORGED and message[1:3, 4].tolist() == [2.0, 2.0]
+        send, plain = _finder_messages()
+        unsigned = fault_table(4, [((0,), "inverted", 0)], finder_field=4, liar_finder="honest")
+        rng = np.random.default_rng(seed)
+        corrupt_world(unsigned, 0, True, send, plain, 4, rng)
+        assert plain[0, 4] in (1.0, 2.0, 3.0)
+        np.testing.assert_array_equal(plain[:, :4], message[:, :4])
+    send, message = _finder_messages()
+    table = fault_table(4, [((0,), "random-cases", 0)], finder_field=4, signed=True)
+    corrupt_world(table, 0, True, send, message, 4, np.random.default_rng(0))
+    assert message[0, 4] == 0.0
+
+
+def test_framing_liars_are_dropped_when_the_finder_signs(paper) -> None:
+    """"beta-finder-signed" in training: every message a framing liar corrupts fails
+    verification, so the honest agent's case base holds no case merged from the liar, and the
+    liar's sends still cost bytes; a liar that signs as itself does reach its teammate."""
+    assert paper.n_agents == 2
+    params = make_params("dcbrl", {"sender_trust": "beta-finder-signed",
+                                   "merge_shared": "always"})
+    liars = [((0,), "inverted", 0)]
+    framing = train(paper, "dcbrl", params, [0, 1], 300, faults=liars, liar_finder="honest")
+    origin = framing.learner.team.trust.origin  # [B, N, O]: the sender of each CB case
+    assert not (origin[:, 1] == 0).any()
+    owning = train(paper, "dcbrl", params, [0, 1], 300, faults=liars)
+    assert (owning.learner.team.trust.origin[:, 1] == 0).any()
+    # a liar that signs as itself is what beta-finder-first's self-naming liar is: the same
+    # run, the signature's bytes aside
+    first = train(paper, "dcbrl", make_params("dcbrl", {"sender_trust": "beta-finder-first",
+                                                        "merge_shared": "always"}),
+                  [0, 1], 300, faults=liars)
+    for name, arr in _state(first).items():
+        np.testing.assert_array_equal(_state(owning)[name], arr, err_msg=name)
+    np.testing.assert_array_equal(owning.records.messages, first.records.messages)
+    np.testing.assert_array_equal(owning.records.bytes * 14,
+                                  first.records.bytes * 78)
+    assert framing.learner.message.size_bytes == 13 + 1 + 64
+    assert framing.records.messages.sum() > 0

@@ -9,6 +9,7 @@ import pytest
 from numpy.typing import NDArray
 
 from dcbrl.comms.channel import Delivery
+from dcbrl.comms.messages import FORGED
 from dcbrl.learners import make_params
 from dcbrl.learners.base import N_UNIFORMS, Outgoing
 from dcbrl.learners.params import DCBRLParams
@@ -384,3 +385,60 @@ def test_the_cb_is_tried_with_probability_p_cb() -> None:
     n = steps * n_agents
     # binomial std sqrt(0.9 * 0.1 / 20000) = 0.0021; allow 4 std
     assert abs(reused / n - 0.9) <= 4 * math.sqrt(0.9 * 0.1 / n)
+
+
+# ---- beta-finder (SPEC 6.4): the case message names the case's finder ----------------------------
+@pytest.mark.parametrize("defence", ["none", "beta-filter", "beta-median"])
+def test_the_case_message_is_13_bytes_without_beta_finder(defence: str) -> None:
+    d, _ = make(sender_trust=defence)
+    assert (d.message.size_bytes, len(d.message.fields)) == (13, 4)
+    assert d._buf.message.shape[-1] == 4
+
+
+def test_beta_finder_sends_the_finder_of_a_relayed_case() -> None:
+    """Agent 0 merges a case for o = 2 that sender 1 relayed naming finder 2, then reuses it:
+    its message (14 bytes, the finder last) names 2, not 0 or 1; its own case names 0."""
+    p = make_params("dcbrl", {"sender_trust": "beta-finder", "merge_shared": "always"})
+    assert isinstance(p, DCBRLParams)
+    d = DCBRL(p, 3, N_OBS, A, world_generators([0], "learner"))
+    stream = FixedStream((1, 3))
+    d.uniforms = stream
+    assert (d.message.size_bytes, d.message.fields[-1]) == (14, "finder")
+    received = np.zeros((1, 3, 3), dtype=bool)
+    payload = np.zeros((1, 3, 5))
+    received[0, 1, 0] = True
+    payload[0, 1] = (2, 1, 0.9, 70.0, 2)
+    d.receive(Delivery(received, payload))
+    end(d, False, [[-5.0, 0.0, 0.0]])
+    assert d.cb.present[0, 0, 2]
+    assert (d.team.trust.origin[0, 0, 2], d.team.trust.finder[0, 0, 2]) == (1, 2)
+    store(d, 0, 3, action=0, tv=0.7, er=50.0)  # its own case
+    _, out = step(d, stream, [[2, 5, 5]], [[TRY_CB, SOLVER, SOLVER]])
+    assert out.mask[0, 0] and out.payload[0, 0].tolist() == pytest.approx([2, 1, 0.5, 70.0, 2])
+    _, out = step(d, stream, [[3, 5, 5]], [[TRY_CB, SOLVER, SOLVER]])
+    assert out.payload[0, 0].tolist() == pytest.approx([3, 0, 0.7, 50.0, 0])
+
+
+@pytest.mark.parametrize("defence", ["beta-finder-first", "beta-finder-signed"])
+def test_a_case_whose_finder_fails_verification_is_dropped(defence: str) -> None:
+    """"beta-finder-signed" (78 bytes: the finder and its 64-byte signature): a delivered case
+    whose finder field holds FORGED is dropped by the receiver and one with a valid finder is
+    taken; unsigned (beta-finder-first, 14 bytes) the same field names no agent, and the sender
+    stands for it (the case is taken)."""
+    p = make_params("dcbrl", {"sender_trust": defence, "merge_shared": "always"})
+    assert isinstance(p, DCBRLParams)
+    d = DCBRL(p, 3, N_OBS, A, world_generators([0], "learner"))
+    d.uniforms = FixedStream((1, 3))
+    signed = defence == "beta-finder-signed"
+    assert d.message.size_bytes == (78 if signed else 14)
+    received = np.zeros((1, 3, 3), dtype=bool)
+    payload = np.zeros((1, 3, 5))
+    received[0, 1, 0] = received[0, 2, 0] = True
+    payload[0, 1] = (2, 1, 0.9, 70.0, FORGED)
+    payload[0, 2] = (3, 0, 0.9, 60.0, 2)
+    d.receive(Delivery(received, payload))
+    end(d, False, [[-5.0, 0.0, 0.0]])
+    assert d.cb.present[0, 0, 3] and d.team.trust.finder[0, 0, 3] == 2
+    assert d.cb.present[0, 0, 2] == (not signed)
+    if not signed:
+        assert d.team.trust.origin[0, 0, 2] == 1

@@ -9,7 +9,8 @@ changed, so visiting only the touched slots gives the same CB. The slots are the
 `Touched` list, visited in increasing order as a full scan would (the sender reputation read by
 a merge depends on the REVISE credits of the slots before it). Under the "beta-filter" defence
 (SPEC 6.4) the cases an agent merged from a sender it now distrusts then leave its CB, wherever
-they are (`reputation.distrusted_cases`).
+they are (`reputation.distrusted_cases`); under "beta-finder" also those whose finder it now
+distrusts, whoever relayed them.
 """
 
 from __future__ import annotations
@@ -60,7 +61,7 @@ def end_episode(stores: CaseStores, outcome: Bool, returns: F, rules: TrustRules
                 continue
             if used[o]:  # 5. REVISE
                 revise_case(cb, o, success, returns[n], rules.trust_up, rules.trust_down)
-                credit_sender(trust, n, o, success)  # SPEC 6.4: the sender's r or s
+                credit_sender(trust, gate, n, o, success)  # SPEC 6.4: the sender's r or s
             if tcb.present[n, o] and success:  # 6. RETAIN, er = this episode's return
                 change += retain_own(trust, cb, n, o, tcb.action[n, o], returns[n], rules.tv0)
             if others.present[n, o] and merge:  # 7. merge TCB_others

@@ -46,6 +46,32 @@ Two rules decide "below the threshold" (`distrusted`):
   receiver comes to distrust a sender, the cases it merged from that sender leave its CB
   (`distrusted_cases`): what a liar said before it was caught does not stay.
 
+- ``beta-finder`` [ours]: beta-filter, with each case carrying the index of the agent that first
+  found it, its finder f (`comms.messages.with_finder`: the case message grows by one byte;
+  an agent's own case names itself, a merged case keeps the finder it arrived with, so a relayed
+  case names its finder, not its relayer). The evidence a delivered case gives (its agreement
+  or contradiction with the receiver's clear preference) and the REVISE outcome of a merged
+  case count for or against the finder (`count_case`), not the sender that relayed it; a
+  delivery naming a finder the receiver distrusts is refused (`gate_finders`), a merge from
+  one is refused, and the purge removes the cases whose finder the receiver now distrusts,
+  wherever they came from (`distrusted_cases`). A finder outside the team, or the receiver
+  itself (its own case relayed back), is no finder: the sender stands for it (`named_finder`).
+  Three variants, measured (docs/faults.md): ``beta-finder-both`` charges the relaying sender as
+  well; ``beta-finder-purge`` charges the relaying sender only (beta-filter's evidence) and
+  uses the finder only to refuse and purge; ``beta-finder-first`` charges the relaying sender
+  as beta-filter does and keeps a second, first-hand reputation per (receiver, sender) from
+  the cases a sender delivered naming itself as their finder (and their REVISE outcomes),
+  which alone decides the finder's refusals and purge: a liar that names another agent as the
+  finder is judged as under beta-filter, and the agent it names is not blamed. The field is not
+  authenticated: with liars that name an honest teammate as the finder every variant loses
+  more than beta-filter at 3 liars of 8 (measured, docs/faults.md), so these are opt-in.
+
+- ``beta-finder-signed`` [ours; signed messages: lit, Lamport, Shostak and Pease 1982]:
+  beta-finder-first, with the finder's signature over <o, a, er, f> in every case message
+  (`comms.messages.with_finder`, 64 bytes more). A receiver verifies it and drops a message that
+  fails (`verify_finders`), before any evidence is counted: a liar can only lie under its own
+  name, or relay an honest finder's case unchanged (tv, revised by every holder, is not signed).
+
 `TrustGate.forget` is the beta reputation's forgetting factor [lit: Josang and Ismail 2002]:
 after each episode every count is multiplied by it, so old evidence fades (a sleeper's honest
 past stops shielding its lies); the bound rule then reads the counts rounded down.
@@ -63,6 +89,7 @@ from dcbrl._jit import jit, jit_inline
 from dcbrl.arrays import Bool, F, I, Table
 from dcbrl.cbr.case_base import CaseBase
 from dcbrl.cbr.retain import adopt_case, better
+from dcbrl.comms.messages import FORGED
 
 #: `origin` of a case the agent made itself (RETAIN), or of an empty slot.
 OWN = -1
@@ -98,6 +125,19 @@ class TrustGate(NamedTuple):
     filter: bool = False
     value_lo: float = -math.inf  #: the least Q-value the rewards allow (`value_range`)
     value_hi: float = math.inf  #: the largest Q-value the rewards allow
+    #: "beta-finder": cases carry their finder (the message's last field); evidence, the gate
+    #: and the purge follow the finder [ours]
+    finder: bool = False
+    #: with `finder`: a relayed case's evidence counts for or against its finder (not
+    #: "beta-finder-purge") [ours]
+    charge_finder: bool = True
+    #: with `finder`: ... and its relayer ("beta-finder-both", "beta-finder-purge") [ours]
+    charge_relayer: bool = False
+    #: "beta-finder-first": the finder rules read the first-hand reputation (`first_hand`)
+    first_hand: bool = False
+    #: "beta-finder-signed": a case whose finder's signature fails verification is dropped
+    #: (`verify_finders`) [ours; lit: Lamport, Shostak and Pease 1982]
+    signed: bool = False
 
 
 class SenderTrust(NamedTuple):
@@ -107,17 +147,34 @@ class SenderTrust(NamedTuple):
     down: F  #: [N_receiver, N_sender] s: outcomes revised down
     origin: NDArray[np.int16]  #: [N, O] sender of each CB case, OWN for the agent's own
     others_from: NDArray[np.int16]  #: [N, O] sender of each TCB_others case
+    #: [N, O] finder of each CB case as its message named it (OWN for the agent's own; the
+    #: sender when messages carry no finder) ("beta-finder")
+    finder: NDArray[np.int16]
+    others_finder: NDArray[np.int16]  #: [N, O] finder of each TCB_others case
     distrusted_at: I  #: [N_receiver, N_sender] first episode ending below trust_min, -1 never
     episodes: I  #: [1] episodes ended
+    #: [N_receiver, N_sender] r and s from the cases the sender named itself the finder of
+    #: ("beta-finder-first"; counted under every finder defence, read only by that one)
+    first_up: F
+    first_down: F
 
 
 def empty_trust(shape: tuple[int, ...], n_agents: int, n_slots: int) -> SenderTrust:
     """Fresh state for `shape` worlds (``(B,)``): no outcomes, every slot OWN, none distrusted."""
-    pair = (*shape, n_agents, n_agents)
-    return SenderTrust(np.zeros(pair), np.zeros(pair),
-                       np.full((*shape, n_agents, n_slots), OWN, np.int16),
-                       np.full((*shape, n_agents, n_slots), OWN, np.int16),
-                       np.full(pair, -1, np.int64), np.zeros((*shape, 1), np.int64))
+    pair, slots = (*shape, n_agents, n_agents), (*shape, n_agents, n_slots)
+    return SenderTrust(np.zeros(pair), np.zeros(pair), np.full(slots, OWN, np.int16),
+                       np.full(slots, OWN, np.int16), np.full(slots, OWN, np.int16),
+                       np.full(slots, OWN, np.int16), np.full(pair, -1, np.int64),
+                       np.zeros((*shape, 1), np.int64), np.zeros(pair), np.zeros(pair))
+
+
+@jit_inline
+def first_hand(trust: SenderTrust) -> SenderTrust:
+    """The first-hand reputation as a `SenderTrust` (its counts in up, down), for `distrusted`
+    ("beta-finder-first")."""
+    return SenderTrust(trust.first_up, trust.first_down, trust.origin, trust.others_from,
+                       trust.finder, trust.others_finder, trust.distrusted_at, trust.episodes,
+                       trust.first_up, trust.first_down)
 
 
 @jit_inline
@@ -258,6 +315,64 @@ def contradicts(q: Table, r: int, o: int, a: int, value: float, best: int, toler
 
 
 @jit_inline
+def claimed_finder(gate: TrustGate, payload: F, s: int) -> int:
+    """The finder f a delivered case from sender s names ("beta-finder": the message's last
+    field, `comms.messages.with_finder`); s itself without the option, or when the field names
+    no agent of the team (N = payload.shape[0])."""
+    if not gate.finder:
+        return s
+    f = payload[s, payload.shape[1] - 1]
+    if not 0.0 <= f < payload.shape[0]:
+        return s
+    return int(f)
+
+
+@jit_inline
+def verify_finders(gate: TrustGate, received: Bool, payload: F) -> None:
+    """"beta-finder-signed": every receiver drops a delivered case whose finder's signature
+    fails verification (received[s, r] cleared; its finder field holds `FORGED`)."""
+    if not gate.signed:
+        return
+    for s in range(received.shape[0]):
+        if payload[s, payload.shape[1] - 1] == FORGED:
+            for r in range(received.shape[1]):
+                received[s, r] = False
+
+
+@jit_inline
+def named_finder(gate: TrustGate, r: int, s: int, f: int) -> int:
+    """The finder whose reputation receiver r's finder rules read for a case sender s delivered
+    naming finder f (or, in r's CB, merged from s with finder f): f under "beta-finder" when f
+    is another agent (f >= 0, f != r; r's own case relayed back names r), else s [ours]."""
+    if gate.finder and f >= 0 and f != r:
+        return f
+    return s
+
+
+@jit_inline
+def count_case(trust: SenderTrust, gate: TrustGate, r: int, s: int, f: int, agrees: bool
+               ) -> None:
+    """One piece of receiver r's evidence about a case from sender s with finder f: about s
+    alone when the case names no other finder (`named_finder`); else about the finder (with
+    gate.charge_finder) and the relaying s (with gate.charge_relayer)."""
+    who = named_finder(gate, r, s, f)
+    if who < 0:
+        return
+    if who == s:
+        count_evidence(trust, r, s, agrees)
+        if gate.finder:  # s named itself (or no other agent): first-hand evidence
+            if agrees:
+                trust.first_up[r, s] += 1.0
+            else:
+                trust.first_down[r, s] += 1.0
+        return
+    if gate.charge_finder:
+        count_evidence(trust, r, who, agrees)
+    if gate.charge_relayer and s >= 0:
+        count_evidence(trust, r, s, agrees)
+
+
+@jit_inline
 def judge_cases(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, payload: F
                 ) -> None:
     """"beta-agree": each delivered case <o, a, ...> (payload [N_sender, 4]) is evidence about its
@@ -265,7 +380,8 @@ def judge_cases(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, p
     more than gate.tolerance above every other: r if a is that action, else s. A row without
     a clear preference (flat before any experience of o, or close values while Q is still
     small) is no evidence. With "beta-filter" a case that disagrees is also refused (received[s,
-    r] cleared), whoever sent it."""
+    r] cleared), whoever sent it. With "beta-finder" the evidence is about the case's finder
+    (`count_case`)."""
     if not gate.agree:
         return
     for s in range(received.shape[0]):
@@ -275,7 +391,7 @@ def judge_cases(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, p
             o, a = int(payload[s, 0]), int(payload[s, 1])
             best = clear_greedy(q, r, o, gate.tolerance)
             if best >= 0:
-                count_evidence(trust, r, s, a == best)
+                count_case(trust, gate, r, s, claimed_finder(gate, payload, s), a == best)
                 if gate.filter and a != best:
                     received[s, r] = False
 
@@ -332,11 +448,37 @@ def gate_world(trust: SenderTrust, gate: TrustGate, received: Bool) -> None:
 
 
 @jit_inline
-def credit_sender(trust: SenderTrust, n: int, o: int, success: bool) -> None:
-    """REVISE of agent n's used case o: count the outcome against the case's sender."""
-    s = trust.origin[n, o]
+def gate_finders(trust: SenderTrust, gate: TrustGate, received: Bool, payload: F) -> None:
+    """"beta-finder": drop the delivered cases received[s, r] whose finder (`claimed_finder`)
+    receiver r distrusts, whoever relayed them (`gate_world` drops those of distrusted senders)."""
+    if not gate.finder:
+        return
+    mine = first_hand(trust)
+    for s in range(received.shape[0]):
+        for r in range(received.shape[1]):
+            if not received[s, r]:
+                continue
+            f = named_finder(gate, r, s, claimed_finder(gate, payload, s))
+            if (distrusted(mine, gate, r, f) if gate.first_hand
+                    else f != s and distrusted(trust, gate, r, f)):
+                received[s, r] = False
+
+
+@jit_inline
+def finder_of(trust: SenderTrust, n: int, o: int) -> int:
+    """The finder agent n's case o names when sent ("beta-finder"): the finder it was merged
+    with, or n itself for its own case."""
+    f = int(trust.finder[n, o])
+    return n if f < 0 else f
+
+
+@jit_inline
+def credit_sender(trust: SenderTrust, gate: TrustGate, n: int, o: int, success: bool) -> None:
+    """REVISE of agent n's used case o: count the outcome against the case's sender (under
+    "beta-finder" its finder, `count_case`); nothing for the agent's own case."""
+    s = int(trust.origin[n, o])
     if s >= 0:
-        count_evidence(trust, n, s, success)
+        count_case(trust, gate, n, s, int(trust.finder[n, o]), success)
 
 
 @jit_inline
@@ -345,53 +487,75 @@ def retain_own(trust: SenderTrust, cb: CaseBase, n: int, o: int, action: int,
     """RETAIN agent n's own case (`adopt_case`), marking the slot OWN when adopted."""
     if better(cb.present[o], cb.er[o], er):
         trust.origin[n, o] = OWN
+        trust.finder[n, o] = OWN
     return adopt_case(cb, o, action, er, tv0)
 
 
 @jit_inline
-def merge_trust(trust: SenderTrust, gate: TrustGate, n: int, s: int, tv0: float) -> float:
-    """The tv a case that receiver n merges from sender s starts with: tv0, or with the beta
-    defence the sender's reputation (at least gate.case_min under "beta-bound"); -1 when the
-    defence refuses the sender. The one rule of both merges (cells and vector cases)."""
+def merge_trust(trust: SenderTrust, gate: TrustGate, n: int, s: int, tv0: float, f: int
+                ) -> float:
+    """The tv a case that receiver n merges from sender s (finder f, -1: none known) starts
+    with: tv0, or with the beta defence the sender's reputation (at least gate.case_min under
+    "beta-bound"; under "beta-finder" the lowest reputation of the parties `count_case`
+    charges: the finder, the sender, or both); -1 when the defence refuses the sender (or the
+    finder). The one rule of both merges (cells and vector cases)."""
     if not (gate.beta and s >= 0):
         return tv0
     if distrusted(trust, gate, n, s):
         return -1.0
+    who = named_finder(gate, n, s, f)
+    if (distrusted(first_hand(trust), gate, n, who) if gate.first_hand
+            else who != s and distrusted(trust, gate, n, who)):
+        return -1.0
     tv = reputation(trust, n, s)
+    if who != s:
+        tv = reputation(trust, n, who) if gate.charge_finder else 1.0
+        if gate.charge_relayer:
+            tv = min(tv, reputation(trust, n, s))
     return max(tv, gate.case_min) if gate.bound else tv
 
 
 @jit_inline
 def merge_received(trust: SenderTrust, gate: TrustGate, cb: CaseBase, n: int,
                    o: int, action: int, er: float, tv0: float) -> int:
-    """Merge agent n's TCB_others case o (`adopt_case`), recording its sender as the origin.
+    """Merge agent n's TCB_others case o (`adopt_case`), recording its sender as the origin
+    and the finder it named.
 
     With the beta defence: refused while the sender is below trust_min, else tv0 = reputation.
     """
-    s = int(trust.others_from[n, o])
-    tv = merge_trust(trust, gate, n, s, tv0)
+    s, f = int(trust.others_from[n, o]), int(trust.others_finder[n, o])
+    tv = merge_trust(trust, gate, n, s, tv0, f)
     if tv < 0.0:
         return 0
     if better(cb.present[o], cb.er[o], er):
         trust.origin[n, o] = s
+        trust.finder[n, o] = f
     return adopt_case(cb, o, action, er, tv)
 
 
 @jit_inline
 def distrusted_cases(trust: SenderTrust, gate: TrustGate, n: int, present: Bool) -> Bool:
     """"beta-filter", at an episode's end: [slots] which of agent n's cases (present [slots])
-    were merged from a sender it now distrusts, their origin reset to OWN: the caller removes
+    were merged from a sender it now distrusts (under "beta-finder" also: whose finder it now
+    distrusts, whoever relayed them), their origin and finder reset to OWN: the caller removes
     them (what a liar said before it was caught does not stay)."""
     gone = np.zeros(present.shape[0], np.bool_)
     n_senders = trust.up.shape[1]
     bad = np.zeros(n_senders, np.bool_)
+    bad_finder = np.zeros(n_senders, np.bool_)  # by the first-hand reputation, or as bad
+    mine = first_hand(trust)
     for s in range(n_senders):
         bad[s] = s != n and distrusted(trust, gate, n, s)
+        bad_finder[s] = (s != n and distrusted(mine, gate, n, s)) if gate.first_hand else bad[s]
     for o in range(present.shape[0]):
         s = trust.origin[n, o]
-        if present[o] and s >= 0 and bad[s]:
+        if not (present[o] and s >= 0):
+            continue
+        f = named_finder(gate, n, s, int(trust.finder[n, o]))
+        if bad[s] or bad_finder[f]:
             gone[o] = True
             trust.origin[n, o] = OWN
+            trust.finder[n, o] = OWN
     return gone
 
 
@@ -405,6 +569,8 @@ def forget_trust(trust: SenderTrust, gate: TrustGate) -> None:
         for s in range(trust.up.shape[1]):
             trust.up[r, s] *= gate.forget
             trust.down[r, s] *= gate.forget
+            trust.first_up[r, s] *= gate.forget
+            trust.first_down[r, s] *= gate.forget
 
 
 @jit_inline

@@ -12,15 +12,18 @@ from numpy.typing import NDArray
 from dcbrl._jit import jit_inline
 from dcbrl.arrays import Bool, F
 from dcbrl.cbr.case_base import Received, Touched, touch
+from dcbrl.cbr.reputation import TrustGate, claimed_finder
 from dcbrl.cbr.retain import better
 
 
 @jit_inline
 def collect_world(others: Received, received: Bool, payload: F, sender: NDArray[np.int16],
-                  touched: Touched) -> None:
-    """One world's delivery: received [N_sender, N_receiver], payload [N, 4] = <o, a, tv, er>,
-    into the receivers' TCB_others [N, O]; `sender` [N, O] records who sent each (SPEC 6.4);
-    `touched`, the stores' list of touched slots (`case_base.touch`)."""
+                  touched: Touched, finder: NDArray[np.int16], gate: TrustGate) -> None:
+    """One world's delivery: received [N_sender, N_receiver], payload [N, 4] = <o, a, tv, er>
+    (and under "beta-finder" the finder, [N, 5]), into the receivers' TCB_others [N, O];
+    `sender` [N, O] records who sent each and `finder` [N, O] the finder it named (the sender
+    without "beta-finder": `reputation.claimed_finder`) (SPEC 6.4); `touched`, the stores' list
+    of touched slots (`case_base.touch`)."""
     present, action, er = others.present, others.action, others.er
     n_agents = received.shape[0]
     for r in range(n_agents):
@@ -43,3 +46,4 @@ def collect_world(others: Received, received: Bool, payload: F, sender: NDArray[
                 action[r, o] = int(payload[s, 1])
                 er[r, o] = payload[s, 3]
                 sender[r, o] = s
+                finder[r, o] = claimed_finder(gate, payload, s)

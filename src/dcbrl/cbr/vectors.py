@@ -10,8 +10,9 @@ observation), so the stores are not one slot per observation: `VectorStores` hol
 - the TCB: this episode's solver cases <o^p, a^p>, a list of up to T (the latest case per exact
   key: a key seen again, same exact code or same vector, updates its action; once T keys are
   listed, the episode's further new keys are not) [ours];
-- TCB_others: the cases received this episode <o, a, er> with their sender, the higher er kept
-  per exact key [ours, as `cbr.share`], up to T;
+- TCB_others: the cases received this episode <o, a, er> with their sender and the finder they
+  named (SPEC 6.4, "beta-finder"; the sender without it), the higher er kept per exact key
+  [ours, as `cbr.share`], up to T;
 - each list's index (`tcb_at`, `others_at`, -1: not listed): for discrete keys the entry of
   each exact code [size]; for continuous keys an open-addressing hash table [H] (H the power
   of two >= 2T, linear probing on a hash of the key's values), so that finding a key in a
@@ -52,6 +53,7 @@ from dcbrl.cbr.reputation import (
     OWN,
     SenderTrust,
     TrustGate,
+    claimed_finder,
     credit_sender,
     distrusted_cases,
     end_trust,
@@ -98,6 +100,7 @@ class VectorStores(NamedTuple):
     others_action: I  #: [N, T]
     others_er: F  #: [N, T]
     others_from: I16  #: [N, T] the sender (SPEC 6.4)
+    others_finder: I16  #: [N, T] the finder the message named ("beta-finder"; else the sender)
     others_n: I  #: [N]
     tcb_at: I32  #: [N, size or H] the TCB's index (`_find`), -1: empty (0 wide: none kept)
     others_at: I32  #: [N, size or H] TCB_others' index, -1: empty
@@ -134,6 +137,7 @@ def empty_vectors(n_worlds: int, n_agents: int, capacity: int, n_features: int,
         others_keys=np.zeros((b, n, t, d), np.float32),
         others_code=np.full((b, n, t), -1, np.int64), others_action=np.zeros((b, n, t), np.int64),
         others_er=np.full((b, n, t), np.nan), others_from=np.full((b, n, t), OWN, np.int16),
+        others_finder=np.full((b, n, t), OWN, np.int16),
         others_n=np.zeros((b, n), np.int64),
         tcb_at=np.full((b, n, lists), -1, np.int32),
         others_at=np.full((b, n, lists), -1, np.int32),
@@ -305,10 +309,11 @@ def learn_vectors(vs: VectorStores, acting: Bool, reused: Bool, actions: I, obs:
 
 
 @jit_inline
-def collect_vectors(vs: VectorStores, received: Bool, payload: F) -> None:
-    """One world's delivery (received [N_sender, N_receiver], payload [N, 4 + D]) into the
-    receivers' TCB_others: per exact key the higher er, on ties the case held (then the lower
-    sender), as `cbr.share.collect_world` per observation."""
+def collect_vectors(vs: VectorStores, received: Bool, payload: F, gate: TrustGate) -> None:
+    """One world's delivery (received [N_sender, N_receiver], payload [N, 4 + D], under
+    "beta-finder" [N, 5 + D] with the finder last) into the receivers' TCB_others: per exact
+    key the higher er, on ties the case held (then the lower sender), as
+    `cbr.share.collect_world` per observation."""
     keys, codes, action, er = vs.others_keys, vs.others_code, vs.others_action, vs.others_er
     sender, count = vs.others_from, vs.others_n
     n_features = keys.shape[2]
@@ -335,6 +340,7 @@ def collect_vectors(vs: VectorStores, received: Bool, payload: F) -> None:
             action[r, at] = int(payload[s, 1])
             er[r, at] = payload[s, 3]
             sender[r, at] = s
+            vs.others_finder[r, at] = claimed_finder(gate, payload, s)
 
 
 # ---- the episode's end: SPEC 4 steps 5-8 -----------------------------------------------------
@@ -364,19 +370,19 @@ def end_vectors(vs: VectorStores, outcome: Bool, returns: F, rules: TrustRules, 
         for slot in marked:  # 5. REVISE
             if vs.used[n, slot] and vs.present[n, slot]:
                 revise_case(cb, slot, success, returns[n], rules.trust_up, rules.trust_down)
-                credit_sender(trust, n, slot, success)
+                credit_sender(trust, gate, n, slot, success)
         if success:  # 6. RETAIN, newest first (the latest case per key wins at theta = 0)
             for i in range(vs.tcb_n[n] - 1, -1, -1):
                 result, slot = _adopt(vs, n, vs.tcb_keys[n, i], vs.tcb_code[n, i],
                                       vs.tcb_action[n, i], returns[n], rules.tv0, theta)
                 if result != KEPT:
                     change += int(result == INSERTED)
-                    trust.origin[n, slot] = OWN
+                    trust.origin[n, slot] = trust.finder[n, slot] = OWN
                     _mark(vs, n, slot)
         if merge:  # 7. merge TCB_others, tv0 (with the beta defence: the sender's reputation)
             for i in range(vs.others_n[n]):
-                s = int(vs.others_from[n, i])
-                tv = merge_trust(trust, gate, n, s, rules.tv0)
+                s, f = int(vs.others_from[n, i]), int(vs.others_finder[n, i])
+                tv = merge_trust(trust, gate, n, s, rules.tv0, f)
                 if tv < 0.0:  # refused by the sender-trust defence
                     continue
                 result, slot = _adopt(vs, n, vs.others_keys[n, i], vs.others_code[n, i],
@@ -384,6 +390,7 @@ def end_vectors(vs: VectorStores, outcome: Bool, returns: F, rules: TrustRules, 
                 if result != KEPT:
                     change += int(result == INSERTED)
                     trust.origin[n, slot] = s
+                    trust.finder[n, slot] = f
                     _mark(vs, n, slot)
         for i in range(vs.n_marked[n]):  # 8. removal, and the episode's marks emptied
             slot = vs.marked[n, i]

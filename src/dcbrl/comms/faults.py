@@ -11,6 +11,17 @@ for DCBRL's cases a^c = <o, a, tv, er> and the baselines' Q-entries (o, a, Q) al
 - ``inverted``: a becomes the opposite move, up <-> down, left <-> right (stay stays);
 - ``inflated``: er (a case) or Q (a Q-entry) is reported `INFLATE` above the truth [ours].
 
+Under ``sender_trust = "beta-finder"`` a case message also names the case's finder (its last
+field, `dcbrl.comms.messages.with_finder`). What a liar puts there is the fault model's choice
+[ours]: by default a liar names itself as the finder of every case it corrupts (the liar owns
+its lie; `FaultTable.frame` False), or, with `frame`, a uniform random honest teammate (the
+attack the field opens: blaming an honest agent for the lie), drawn from the same "faults"
+stream after the kind's own draw. A silent agent sends nothing; a sleeper before its start
+sends the true finder. Under ``"beta-finder-signed"`` the finder signs the case
+(`FaultTable.signed`): a liar cannot sign as another agent, so a framing liar's message carries
+a finder that fails verification (`dcbrl.comms.messages.FORGED`, dropped by every receiver),
+and one that names itself is signed by itself.
+
 A ``silent`` agent sends no hazard message either (SPEC 6.3's "learned" safety; `silence_hazards`);
 the other kinds report hazards truthfully [ours: a hazard is about the map, and the kinds of SPEC
 6.4 lie about cases and Q-entries].
@@ -29,10 +40,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dcbrl._jit import jit_inline
+from dcbrl.comms.messages import FORGED
 
 #: Kind codes of the kernel; index = code, 0 = honest.
 KINDS: tuple[str, ...] = ("honest", "silent", "random-cases", "inverted", "inflated")
 HONEST, SILENT, RANDOM_CASES, INVERTED, INFLATED = range(5)
+#: What a liar names as a case's finder ("beta-finder" messages): itself, or an honest teammate
+LIAR_FINDERS = ("self", "honest")
 #: What an inflated liar adds to er or Q [ours]: ten times the paper's target reward (100), far
 #: above any return or Q-value of the presets (whose rewards are at most 100 in magnitude).
 INFLATE = 1000.0
@@ -44,13 +58,27 @@ class FaultTable(NamedTuple):
     kind: NDArray[np.int8]  #: [N] a `KINDS` code (0: honest)
     start: NDArray[np.int64]  #: [N] first faulty episode (0: faulty from the start)
     inflate: float  #: the `inflated` offset on er or Q (`INFLATE`)
+    #: the case message's finder field (its last, "beta-finder"), -1: the messages have none
+    finder_field: int = -1
+    #: a liar names a random honest teammate as the finder, not itself [ours]
+    frame: bool = False
+    #: the finder signs its case ("beta-finder-signed"): a finder named by a liar other than
+    #: itself fails verification (`FORGED`)
+    signed: bool = False
 
 
-def fault_table(n_agents: int, faults: Sequence[tuple[Sequence[int], str, int]] = ()
+def fault_table(n_agents: int, faults: Sequence[tuple[Sequence[int], str, int]] = (),
+                finder_field: int = -1, liar_finder: str = "self", signed: bool = False
                 ) -> FaultTable:
     """The kernel's table from (agents, kind, start) triples (a later entry naming the same
     agent overrides an earlier one); ValueError naming an unknown kind, an agent outside the
-    team or a negative start (an experiment file's `FaultSpec` says so earlier, with its table)."""
+    team or a negative start (an experiment file's `FaultSpec` says so earlier, with its table).
+    `finder_field`: the messages' finder field (-1: none); `liar_finder`: what a liar names
+    there, one of `LIAR_FINDERS` ("honest": `FaultTable.frame`; the module docstring);
+    `signed`: the finder field is signed (`FaultTable.signed`)."""
+    if liar_finder not in LIAR_FINDERS:
+        raise ValueError(f"faults: unknown liar_finder {liar_finder!r} (known: "
+                         f"{', '.join(LIAR_FINDERS)})")
     kind = np.zeros(n_agents, np.int8)
     start = np.zeros(n_agents, np.int64)
     for agents, name, first in faults:
@@ -63,7 +91,7 @@ def fault_table(n_agents: int, faults: Sequence[tuple[Sequence[int], str, int]] 
                 raise ValueError(f"faults: agent {a} is not in the team (agents 0..{n_agents - 1})")
             kind[a] = KINDS.index(name)
             start[a] = first
-    return FaultTable(kind, start, INFLATE)
+    return FaultTable(kind, start, INFLATE, finder_field, liar_finder == "honest", signed)
 
 
 @jit_inline
@@ -93,6 +121,28 @@ def corrupt_world(faults: FaultTable, episode: int, cases: bool, send: NDArray[n
             message[n, 1] = float(opposite(int(message[n, 1])))
         elif k == INFLATED:
             message[n, 3 if cases else 2] += faults.inflate
+        if k != SILENT and faults.finder_field >= 0:  # "beta-finder": the finder it names
+            f = framed(faults, n, rng) if faults.frame else n
+            # a liar signs only as itself: another agent's name fails verification
+            message[n, faults.finder_field] = FORGED if faults.signed and f != n else f
+
+
+@jit_inline
+def framed(faults: FaultTable, n: int, rng: np.random.Generator) -> int:
+    """The honest teammate a framing liar n names as its case's finder: uniform over the
+    agents whose kind is honest (n itself when there is none)."""
+    honest = 0
+    for m in range(faults.kind.shape[0]):
+        honest += faults.kind[m] == HONEST
+    if honest == 0:
+        return n
+    pick = min(int(rng.random() * honest), honest - 1)
+    for m in range(faults.kind.shape[0]):
+        if faults.kind[m] == HONEST:
+            if pick == 0:
+                return m
+            pick -= 1
+    return n
 
 
 @jit_inline

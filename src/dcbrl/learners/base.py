@@ -114,8 +114,13 @@ def uses_vectors(p: LearnerParams, keys: KeySpace | None, n_obs: int) -> bool:
     return wanted or not keys.discrete
 
 
+#: DCBRL's defences whose case messages carry their finder (SPEC 6.4 [ours])
+FINDER = ("beta-finder", "beta-finder-both", "beta-finder-purge", "beta-finder-first",
+          "beta-finder-signed")
+#: the defences that judge each delivery on its own (beta-filter's rules)
+FILTER = ("beta-filter", *FINDER)
 #: the defences whose threshold is relative to the median reputation of the receiver's senders
-RELATIVE = ("beta-median", "beta-filter")
+RELATIVE = ("beta-median", *FILTER)
 
 
 def trust_gate(p: QParams | DCBRLParams, case_min: float,
@@ -130,8 +135,11 @@ def trust_gate(p: QParams | DCBRLParams, case_min: float,
                      tolerance=p.sender_trust_tolerance,
                      agree=isinstance(p, DCBRLParams) and kind in ("beta-agree", *RELATIVE),
                      relative=kind in RELATIVE, ratio=p.sender_trust_ratio,
-                     forget=p.sender_trust_forget, filter=kind == "beta-filter", value_lo=lo,
-                     value_hi=hi)
+                     forget=p.sender_trust_forget, filter=kind in FILTER, value_lo=lo,
+                     value_hi=hi, finder=kind in FINDER,
+                     charge_finder=kind in FINDER[:2] or kind not in FINDER,
+                     charge_relayer=kind in FINDER[1:], first_hand=kind in FINDER[3:],
+                     signed=kind == "beta-finder-signed")
 
 
 def learn_params(algorithm: Algorithm, p: LearnerParams, similar: bool = False) -> LearnParams:

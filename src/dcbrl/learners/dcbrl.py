@@ -2,7 +2,8 @@
 
 For every agent (`learners.step.act_world`, with `reuse_cell` or `reuse_vector`):
   1. with probability p_cb try the CB: RETRIEVE the case for o^p; if found, REUSE its action and
-     broadcast the case (the communication action a^c);
+     broadcast the case (the communication action a^c; under "beta-finder" with its finder,
+     SPEC 6.4);
   2. otherwise the problem solver (epsilon-greedy Q) picks a^p and a new case <o^p, a^p> goes
      into the TCB (it gets tv0 and er when RETAINed);
   3. the Q-table learns from the transition, always or only after solver steps
@@ -15,6 +16,7 @@ from __future__ import annotations
 from dcbrl._jit import jit_inline
 from dcbrl.arrays import F32
 from dcbrl.cbr.case_base import touch
+from dcbrl.cbr.reputation import finder_of
 from dcbrl.cbr.retrieve import retrieve_case
 from dcbrl.cbr.reuse import reuse_case
 from dcbrl.cbr.vectors import case_message, retrieve_vector, set_query
@@ -36,6 +38,8 @@ def reuse_cell(p: LearnParams, team: TeamState, n: int, o: int, acting: bool, u_
         return False
     touch(team.cases.touched, n, o)
     buf.actions[n] = reuse_case(cb, team.cases.used, n, o, buf.message)
+    if p.gate.finder:  # SPEC 6.4, "beta-finder": the case names its finder, the last field
+        buf.message[n, buf.message.shape[1] - 1] = finder_of(team.trust, n, o)
     return True
 
 
@@ -68,4 +72,6 @@ def reuse_vector(p: LearnParams, team: TeamState, n: int, o: int, keys: F32, act
         return False
     buf.actions[n] = vs.action[n, slot]
     case_message(vs, n, slot, buf.message[n])
+    if p.gate.finder:  # SPEC 6.4, "beta-finder": the case names its finder, the last field
+        buf.message[n, buf.message.shape[1] - 1] = finder_of(team.trust, n, slot)
     return True

@@ -184,7 +184,9 @@ class DCBRLParams(LearnerParams):
         "the agent's own: at its target and no obstacle hit [ours, SPEC 6.6]"
     )
     sender_trust: Literal["none", "beta", "beta-bound", "beta-agree", "beta-median",
-                          "beta-filter"] = Field(
+                          "beta-filter", "beta-finder", "beta-finder-both",
+                          "beta-finder-purge", "beta-finder-first",
+                          "beta-finder-signed"] = Field(
         "none", description="adopt received cases by the sender's beta reputation (r + 1) / "
         "(r + s + 2), tv0 = reputation [SPEC 6.4; lit: Josang and Ismail 2002]; beta-bound: "
         "distrust only when P(rate < sender_trust_min) >= 0.95 [ours; lit: TRAVOS]; "
@@ -192,7 +194,15 @@ class DCBRLParams(LearnerParams):
         "with the own Q [ours]; beta-median: beta-agree against sender_trust_ratio times the "
         "median reputation of the receiver's senders [ours]; beta-filter: beta-median, a case "
         "contradicting the own clear greedy action is refused, and a distrusted sender's merged "
-        "cases leave the CB [ours; lit: Yin et al. 2018, robust aggregation]"
+        "cases leave the CB [ours; lit: Yin et al. 2018, robust aggregation]; beta-finder: "
+        "beta-filter, each case message names the case's finder (+1 byte), whose reputation its "
+        "evidence counts for, and a distrusted finder's cases are refused and purged whoever "
+        "relayed them [ours]; beta-finder-both: the relayer is charged too; beta-finder-purge: "
+        "only the relayer is charged, the finder only refuses and purges; beta-finder-first: "
+        "as beta-finder-purge, with the finder judged only on the cases it sent as its own "
+        "[ours]; beta-finder-signed: beta-finder-first, the finder signs <o, a, er, f> (+64 "
+        "bytes) and a case failing verification is dropped [ours; lit: Lamport, Shostak and "
+        "Pease 1982, signed messages]"
     )
     sender_trust_min: float = Field(
         0.3, ge=0, le=1, description="with beta: no case adopted from a sender below [SPEC 6.4]"

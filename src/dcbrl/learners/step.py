@@ -13,7 +13,14 @@ import numpy as np
 from dcbrl._jit import jit, jit_inline
 from dcbrl.arrays import F32, Bool, F, I
 from dcbrl.cbr.cycle import end_episode
-from dcbrl.cbr.reputation import forget_trust, gate_world, judge_cases, judge_entries
+from dcbrl.cbr.reputation import (
+    forget_trust,
+    gate_finders,
+    gate_world,
+    judge_cases,
+    judge_entries,
+    verify_finders,
+)
 from dcbrl.cbr.share import collect_world
 from dcbrl.cbr.vectors import collect_vectors, end_vectors, learn_vectors
 from dcbrl.learners.base import (
@@ -130,14 +137,16 @@ def learn_world(p: LearnParams, team: TeamState, tr: Transition, acting: Bool, u
 def receive_world(p: LearnParams, team: TeamState, received: Bool, payload: F) -> None:
     """Take in the delivered messages: cases into TCB_others (DCBRL), else the Q blend."""
     if p.algorithm == Algorithm.DCBRL:
+        verify_finders(p.gate, received, payload)  # "beta-finder-signed": forged finders
         if not (p.similar and team.vectors.lattice.shape[1] == 0):  # a continuous key names
             judge_cases(team.trust, p.gate, team.q, received, payload)  # no row: no evidence
         gate_world(team.trust, p.gate, received)  # SPEC 6.4: drop distrusted senders
+        gate_finders(team.trust, p.gate, received, payload)  # and distrusted finders
         if p.similar:
-            collect_vectors(team.vectors, received, payload)
+            collect_vectors(team.vectors, received, payload, p.gate)
             return
         collect_world(team.cases.others, received, payload, team.trust.others_from,
-                      team.cases.touched)
+                      team.cases.touched, team.trust.others_finder, p.gate)
     else:  # SPEC 6.4 for the baselines: judge each Q-entry's sender, drop the distrusted
         judge_entries(team.trust, p.gate, team.q, received, payload, int(team.episodes[0]))
         blend_world(team.q, received, payload, p.w_self, p.alpha2)

@@ -27,7 +27,7 @@ from dcbrl.cbr.similarity import (
 )
 from dcbrl.cbr.vectors import VectorStores, empty_vectors
 from dcbrl.comms.channel import Delivery
-from dcbrl.comms.messages import CASE, Q_VALUE, MessageKind, vector_case
+from dcbrl.comms.messages import CASE, Q_VALUE, MessageKind, vector_case, with_finder
 from dcbrl.envs.keys import KeySpace
 from dcbrl.learners.base import (
     N_UNIFORMS,
@@ -130,6 +130,9 @@ class Team:
                               vectors)
         if similar and keys is not None:
             self.message = vector_case(keys.n_features, keys.discrete)
+        gate = self.kernel_params.gate
+        if gate.finder:  # SPEC 6.4, "beta-finder": + the finder, 1 byte (+ its signature)
+            self.message = with_finder(self.message, gate.signed)
         self.uniforms = UniformStream(generators, (n_agents, N_UNIFORMS))
         self._u = np.zeros((b, n_agents, N_UNIFORMS))
         self._no_keys = np.zeros((n_agents, 0), np.float32)  # observations without a vector
@@ -303,8 +306,12 @@ class DCBRL(Team):
         return cases + self.saved_trust
 
     def load_state(self, arrays: dict[str, NDArray[Any]]) -> None:
-        """Restore the state, then rebuild the vector CB's exact-code index from its codes."""
+        """Restore the state, then rebuild the vector CB's exact-code index from its codes.
+        A team file keeps no case's finder ("beta-finder"): a loaded merged case names its
+        sender (`SenderTrust.origin`) as its finder, the most the file knows."""
         super().load_state(arrays)
+        trust = self.team.trust
+        trust.finder[...] = trust.origin
         vs = self.team.vectors
         vs.slot_of[...] = -1
         if vs.slot_of.shape[2] > 0:

@@ -66,9 +66,13 @@ from dcbrl.limits import MAX_EPISODES, MAX_SEED, MAX_SEEDS
 #: The four algorithms, in the paper's order.
 ALGORITHMS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
 #: The defences (`sender_trust`): DCBRL's on cases, the baselines' on Q-entries (docs/faults.md).
-DEFENCES = ("none", "beta", "beta-bound", "beta-agree", "beta-median", "beta-filter")
-#: DCBRL's only: the baselines' Q-entry reputation already judges by agreement.
-CASE_ONLY = ("beta-agree",)
+DEFENCES = ("none", "beta", "beta-bound", "beta-agree", "beta-median", "beta-filter",
+            "beta-finder", "beta-finder-both", "beta-finder-purge", "beta-finder-first",
+            "beta-finder-signed")
+#: DCBRL's only: the baselines' Q-entry reputation already judges by agreement, and a Q-entry
+#: is its sender's own (no finder to carry).
+CASE_ONLY = ("beta-agree", "beta-finder", "beta-finder-both", "beta-finder-purge",
+             "beta-finder-first", "beta-finder-signed")
 #: The paper's 5 x 5 map, phase 1, with 8 agents on the top rows and one shared target [ours].
 STARTS = ((0, 0), (0, 4), (0, 1), (0, 3), (0, 2), (1, 0), (1, 4), (1, 2))
 #: The maps the study runs on: its own paper-8, or a preset of 8 agents (safe actions on);
