@@ -2,13 +2,14 @@
 
 The faults study runs liars that name themselves as the finder of the cases they corrupt (the
 default fault model, `comms.faults`); with ``--liar-finder honest`` (the default here) this runs
-the attack the finder field opens: each liar names a uniform random honest teammate
-(`train(..., liar_finder="honest")`); with ``--liar-finder self`` it runs the study's DCBRL
-cells directly (the same numbers, DCBRL only, without the baselines' cells). Same settings as
-the study's ridge-8 cells (safety "sensed", outcome "own", merge "always", forgetting 0.95, 20
-seeds x 1000 episodes, the first k agents faulty, a sleeper inverted from episode 300); losses
-against the undefended honest team of the same seeds; SPEC 6.4's metrics by the study's own
-`trust_metrics`. Writes one JSON row per cell (docs/faults.md):
+the attack the finder field opens: each liar names a uniform random honest teammate (a
+fault's fourth element, `train(faults=[(agents, kind, start, "honest")])`); with
+``--liar-finder self`` it runs the study's DCBRL cells directly (the same numbers, DCBRL only,
+without the baselines' cells; `dcbrl study faults --liar-finder` runs either as a study). Same
+settings as the study's ridge-8 cells (safety "sensed", outcome "own", merge "always",
+forgetting 0.95, 20 seeds x 1000 episodes, the first k agents faulty, a sleeper inverted from
+episode 300); losses against the undefended honest team of the same seeds; SPEC 6.4's metrics
+by the study's own `trust_metrics`. Writes one JSON row per cell (docs/faults.md):
 
     PYTHONPATH=src python benchmarks/faults_finder.py --first 0 --out docs/data/x.json
 """
@@ -40,8 +41,7 @@ def run(defence: str, liars: int, kind: str, seeds: list[int], liar_finder: str
     lie = "inverted" if kind == "sleeper" else kind
     agents = tuple(range(liars))
     res = train(load_scenario("ridge-8"), "dcbrl", params, seeds,
-                faults=[(agents, lie, start)] if liars else [], threads=2,
-                liar_finder=liar_finder)
+                faults=[(agents, lie, start, liar_finder)] if liars else [], threads=2)
     per_run = res.records.success.mean(axis=1)
     row: dict[str, Any] = {"defence": defence, "liars": liars, "kind": kind if liars else "none",
                            "liar_finder": liar_finder, "seeds": [seeds[0], seeds[-1]],

@@ -36,8 +36,7 @@ def main() -> None:
     kind = "inverted" if args.kind == "sleeper" else args.kind
     seeds = list(range(args.first, args.first + args.seeds))
     res = train(load_scenario("ridge-8"), "dcbrl", params, seeds,
-                faults=[(liars, kind, start)] if liars else [], threads=None,
-                liar_finder=args.liar_finder)
+                faults=[(liars, kind, start, args.liar_finder)] if liars else [], threads=None)
     team = res.learner.team
     print("| seed | success % | last 200 episodes % | honest agents' cases from liars |")
     print("| --- | --- | --- | --- |")

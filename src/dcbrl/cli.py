@@ -206,7 +206,7 @@ def cmd_study_faults(args: argparse.Namespace) -> int:
     from dcbrl.experiments.studies import faults
 
     given = _given(args, ["seeds", "first_seed", "episodes", "fractions", "kinds", "defences",
-                           "outcome", "map", "safety", "merge_shared", "forget"])
+                           "outcome", "map", "safety", "merge_shared", "forget", "liar_finder"])
     if args.quick:  # the quick preset, then what was given
         base = faults.FaultsStudy.quick(given.get("out", faults.FaultsStudy().out))
         given = {**dict(base), **given}
@@ -556,6 +556,9 @@ def _add_studies(sub: Any) -> None:
     q.add_argument("--outcome", choices=("team", "own"),
                    help="whose outcome DCBRL learns from, SPEC 6.6 (default team on paper-8, "
                    "own on the presets)")
+    q.add_argument("--liar-finder", dest="liar_finder", choices=("self", "honest"),
+                   help="under the finder defences, the finder the liars' cases name (default "
+                   "self; honest: a random honest teammate, framing)")
     q.add_argument("--quick", action="store_true",
                    help="a small study: 2 seeds x 60 episodes, faulty fractions 0 and 0.25, "
                    "inverted, DCBRL and MA-QL (the options given still apply)")

@@ -191,24 +191,29 @@ def test_a_liar_names_itself_as_the_finder_by_default() -> None:
 
 
 def test_a_framing_liar_names_a_random_honest_teammate() -> None:
-    """liar_finder "honest": liars 0 and 1 name one of the honest agents 2, 3 (uniformly, from
-    the faults stream after the kind's draw); a sleeper names the true finder before its start."""
+    """A fault's finder "honest": liars 0 and 1 name one of the honest agents 2, 3 (uniformly,
+    from the faults stream after the kind's draw); a sleeper names the true finder before its
+    start; a group without it names itself, whatever another group does."""
     named = set()
     for seed in range(40):
         send, message = _finder_messages()
         message[:, 4] = 9.0
-        table = fault_table(4, [((0, 1), "random-cases", 0)], finder_field=4,
-                            liar_finder="honest")
+        table = fault_table(4, [((0, 1), "random-cases", 0, "honest")], finder_field=4)
         corrupt_world(table, 0, True, send, message, 4, np.random.default_rng(seed))
         named |= set(message[:2, 4].tolist())
         assert message[2, 4] == 9.0
     assert named == {2.0, 3.0}
     send, message = _finder_messages()
-    table = fault_table(4, [((0,), "inverted", 5)], finder_field=4, liar_finder="honest")
+    table = fault_table(4, [((0,), "inverted", 5, "honest")], finder_field=4)
     corrupt_world(table, 4, True, send, message, 4, np.random.default_rng(0))
     assert message[0, 4] == 2.0
-    with pytest.raises(ValueError, match="unknown liar_finder 'other'"):
-        fault_table(4, [((0,), "inverted", 0)], finder_field=4, liar_finder="other")
+    send, message = _finder_messages()
+    table = fault_table(4, [((0,), "inverted", 0, "honest"), ((1,), "inverted", 0)],
+                        finder_field=4)
+    corrupt_world(table, 0, True, send, message, 4, np.random.default_rng(0))
+    assert message[0, 4] in (2.0, 3.0) and message[1, 4] == 1.0
+    with pytest.raises(ValueError, match="unknown finder 'other'"):
+        fault_table(4, [((0,), "inverted", 0, "other")], finder_field=4)
 
 
 def test_a_signed_finder_cannot_be_forged() -> None:
@@ -217,12 +222,11 @@ def test_a_signed_finder_cannot_be_forged() -> None:
     either way (the same faults stream as unsigned), honest senders are untouched."""
     for seed in range(10):
         send, message = _finder_messages()
-        table = fault_table(4, [((0,), "inverted", 0)], finder_field=4, liar_finder="honest",
-                            signed=True)
+        table = fault_table(4, [((0,), "inverted", 0, "honest")], finder_field=4, signed=True)
         corrupt_world(table, 0, True, send, message, 4, np.random.default_rng(seed))
         assert message[0, 4] == FORGED and message[1:3, 4].tolist() == [2.0, 2.0]
         send, plain = _finder_messages()
-        unsigned = fault_table(4, [((0,), "inverted", 0)], finder_field=4, liar_finder="honest")
+        unsigned = fault_table(4, [((0,), "inverted", 0, "honest")], finder_field=4)
         rng = np.random.default_rng(seed)
         corrupt_world(unsigned, 0, True, send, plain, 4, rng)
         assert plain[0, 4] in (1.0, 2.0, 3.0)
@@ -241,7 +245,7 @@ def test_framing_liars_are_dropped_when_the_finder_signs(paper) -> None:
     params = make_params("dcbrl", {"sender_trust": "beta-finder-signed",
                                    "merge_shared": "always"})
     liars = [((0,), "inverted", 0)]
-    framing = train(paper, "dcbrl", params, [0, 1], 300, faults=liars, liar_finder="honest")
+    framing = train(paper, "dcbrl", params, [0, 1], 300, faults=[((0,), "inverted", 0, "honest")])
     origin = framing.learner.team.trust.origin  # [B, N, O]: the sender of each CB case
     assert not (origin[:, 1] == 0).any()
     owning = train(paper, "dcbrl", params, [0, 1], 300, faults=liars)

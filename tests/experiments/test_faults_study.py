@@ -64,6 +64,37 @@ def test_describe_faults() -> None:
     assert describe_faults([]) == "none"
     assert describe_faults([((0, 3), "silent", 0), ((1,), "inflated", 200)]) == (
         "agents [0, 3] silent; agents [1] inflated from episode 200")
+    assert describe_faults([((0,), "inverted", 0, "honest")]) == (
+        "agents [0] inverted naming an honest teammate as finder")
+
+
+def test_a_tables_finder_enters_the_identity_only_when_it_frames(tmp_path: Path) -> None:
+    """``finder = "self"`` is the default: the table's identity and jobs as without it;
+    ``"honest"`` (framing) travels as the fault's fourth element and is in the report's line."""
+    table = '[[faults]]\nagents = [1]\nkind = "inverted"\n'
+    plain = plan(_config(tmp_path, table))
+    named = plan(_config(tmp_path, table + 'finder = "self"\n'))
+    framing = plan(_config(tmp_path, table + 'finder = "honest"\n'))
+    assert named.config_hash == plain.config_hash
+    assert [r.run_id for r in named.runs] == [r.run_id for r in plain.runs]
+    assert framing.config_hash != plain.config_hash
+    assert make_jobs(framing, framing.runs, 5)[0].faults == (((1,), "inverted", 0, "honest"),)
+    assert fault_lines(framing.config_json)[-1] == (
+        "- agents [1] inverted naming an honest teammate as finder")
+    with pytest.raises(ConfigError, match="finder"):
+        plan(_config(tmp_path, table + 'finder = "other"\n'))
+
+
+def test_a_framing_study_names_the_finder_in_every_liars_table(tmp_path: Path) -> None:
+    study = FaultsStudy(seeds=1, episodes=5, fractions=(0.0, 0.125), kinds=("inverted",),
+                        defences=("none", "beta-finder-signed"), liar_finder="honest",
+                        out=tmp_path / "s")
+    for e in experiments(study):
+        assert [f.finder for f in e.config.faults] == (["honest"] if e.liars else [])
+    assert {f.finder for e in experiments(FaultsStudy(out=tmp_path / "t")) for f in
+            e.config.faults} == {"self"}
+    assert FaultsStudy().defences == ("none", "beta", "beta-bound", "beta-agree",
+                                      "beta-median", "beta-filter")
 
 
 def test_a_small_study_writes_its_rows(tmp_path: Path) -> None:

@@ -422,9 +422,9 @@ def test_beta_finder_sends_the_finder_of_a_relayed_case() -> None:
 @pytest.mark.parametrize("defence", ["beta-finder-first", "beta-finder-signed"])
 def test_a_case_whose_finder_fails_verification_is_dropped(defence: str) -> None:
     """"beta-finder-signed" (78 bytes: the finder and its 64-byte signature): a delivered case
-    whose finder field holds FORGED is dropped by the receiver and one with a valid finder is
-    taken; unsigned (beta-finder-first, 14 bytes) the same field names no agent, and the sender
-    stands for it (the case is taken)."""
+    whose finder field holds FORGED is dropped by the receiver, and counted against its sender,
+    and one with a valid finder is taken; unsigned (beta-finder-first, 14 bytes) the same field
+    names no agent, and the sender stands for it (the case is taken)."""
     p = make_params("dcbrl", {"sender_trust": defence, "merge_shared": "always"})
     assert isinstance(p, DCBRLParams)
     d = DCBRL(p, 3, N_OBS, A, world_generators([0], "learner"))
@@ -437,6 +437,10 @@ def test_a_case_whose_finder_fails_verification_is_dropped(defence: str) -> None
     payload[0, 1] = (2, 1, 0.9, 70.0, FORGED)
     payload[0, 2] = (3, 0, 0.9, 60.0, 2)
     d.receive(Delivery(received, payload))
+    # the forgery is evidence against its sender 1, first-hand too; nothing against 2
+    trust = d.team.trust
+    assert (trust.down[0, 0, 1], trust.first_down[0, 0, 1]) == ((1.0, 1.0) if signed else (0, 0))
+    assert trust.down[0, 0, 2] == 0.0
     end(d, False, [[-5.0, 0.0, 0.0]])
     assert d.cb.present[0, 0, 3] and d.team.trust.finder[0, 0, 3] == 2
     assert d.cb.present[0, 0, 2] == (not signed)

@@ -69,8 +69,9 @@ Two rules decide "below the threshold" (`distrusted`):
 - ``beta-finder-signed`` [ours; signed messages: lit, Lamport, Shostak and Pease 1982]:
   beta-finder-first, with the finder's signature over <o, a, er, f> in every case message
   (`comms.messages.with_finder`, 64 bytes more). A receiver verifies it and drops a message that
-  fails (`verify_finders`), before any evidence is counted: a liar can only lie under its own
-  name, or relay an honest finder's case unchanged (tv, revised by every holder, is not signed).
+  fails (`verify_finders`), and counts it against the sender (an honest agent relays only what
+  it verified): a liar can only lie under its own name, or relay an honest finder's case
+  unchanged (tv, revised by every holder, is not signed).
 
 `TrustGate.forget` is the beta reputation's forgetting factor [lit: Josang and Ismail 2002]:
 after each episode every count is multiplied by it, so old evidence fades (a sleeper's honest
@@ -328,18 +329,6 @@ def claimed_finder(gate: TrustGate, payload: F, s: int) -> int:
 
 
 @jit_inline
-def verify_finders(gate: TrustGate, received: Bool, payload: F) -> None:
-    """"beta-finder-signed": every receiver drops a delivered case whose finder's signature
-    fails verification (received[s, r] cleared; its finder field holds `FORGED`)."""
-    if not gate.signed:
-        return
-    for s in range(received.shape[0]):
-        if payload[s, payload.shape[1] - 1] == FORGED:
-            for r in range(received.shape[1]):
-                received[s, r] = False
-
-
-@jit_inline
 def named_finder(gate: TrustGate, r: int, s: int, f: int) -> int:
     """The finder whose reputation receiver r's finder rules read for a case sender s delivered
     naming finder f (or, in r's CB, merged from s with finder f): f under "beta-finder" when f
@@ -370,6 +359,23 @@ def count_case(trust: SenderTrust, gate: TrustGate, r: int, s: int, f: int, agre
         count_evidence(trust, r, who, agrees)
     if gate.charge_relayer and s >= 0:
         count_evidence(trust, r, s, agrees)
+
+
+@jit_inline
+def verify_finders(trust: SenderTrust, gate: TrustGate, received: Bool, payload: F) -> None:
+    """"beta-finder-signed": every receiver r drops a delivered case whose finder's signature
+    fails verification (received[s, r] cleared; its finder field holds `FORGED`), and counts it
+    against sender s, first-hand too: an honest agent relays only what it verified, so a forged
+    case is its sender's own lie [ours]."""
+    if not gate.signed:
+        return
+    for s in range(received.shape[0]):
+        if payload[s, payload.shape[1] - 1] != FORGED:
+            continue
+        for r in range(received.shape[1]):
+            if received[s, r]:
+                received[s, r] = False
+                count_case(trust, gate, r, s, s, False)
 
 
 @jit_inline

@@ -13,10 +13,11 @@ for DCBRL's cases a^c = <o, a, tv, er> and the baselines' Q-entries (o, a, Q) al
 
 Under ``sender_trust = "beta-finder"`` a case message also names the case's finder (its last
 field, `dcbrl.comms.messages.with_finder`). What a liar puts there is the fault model's choice
-[ours]: by default a liar names itself as the finder of every case it corrupts (the liar owns
-its lie; `FaultTable.frame` False), or, with `frame`, a uniform random honest teammate (the
-attack the field opens: blaming an honest agent for the lie), drawn from the same "faults"
-stream after the kind's own draw. A silent agent sends nothing; a sleeper before its start
+[ours], per group of liars (`Fault`'s fourth element, an experiment file's ``finder``): by
+default ("self") a liar names itself as the finder of every case it corrupts (the liar owns its
+lie), or ("honest", `FaultTable.frame`) a uniform random honest teammate (the attack the field
+opens: blaming an honest agent for the lie), drawn from the same "faults" stream after the
+kind's own draw. A silent agent sends nothing; a sleeper before its start
 sends the true finder. Under ``"beta-finder-signed"`` the finder signs the case
 (`FaultTable.signed`): a liar cannot sign as another agent, so a framing liar's message carries
 a finder that fails verification (`dcbrl.comms.messages.FORGED`, dropped by every receiver),
@@ -59,31 +60,36 @@ class FaultTable(NamedTuple):
     start: NDArray[np.int64]  #: [N] first faulty episode (0: faulty from the start)
     inflate: float  #: the `inflated` offset on er or Q (`INFLATE`)
     #: the case message's finder field (its last, "beta-finder"), -1: the messages have none
-    finder_field: int = -1
-    #: a liar names a random honest teammate as the finder, not itself [ours]
-    frame: bool = False
+    finder_field: int
+    #: [N] the liar names a random honest teammate as the finder, not itself [ours]
+    frame: NDArray[np.bool_]
     #: the finder signs its case ("beta-finder-signed"): a finder named by a liar other than
     #: itself fails verification (`FORGED`)
-    signed: bool = False
+    signed: bool
 
 
-def fault_table(n_agents: int, faults: Sequence[tuple[Sequence[int], str, int]] = (),
-                finder_field: int = -1, liar_finder: str = "self", signed: bool = False
-                ) -> FaultTable:
-    """The kernel's table from (agents, kind, start) triples (a later entry naming the same
-    agent overrides an earlier one); ValueError naming an unknown kind, an agent outside the
-    team or a negative start (an experiment file's `FaultSpec` says so earlier, with its table).
-    `finder_field`: the messages' finder field (-1: none); `liar_finder`: what a liar names
-    there, one of `LIAR_FINDERS` ("honest": `FaultTable.frame`; the module docstring);
-    `signed`: the finder field is signed (`FaultTable.signed`)."""
-    if liar_finder not in LIAR_FINDERS:
-        raise ValueError(f"faults: unknown liar_finder {liar_finder!r} (known: "
-                         f"{', '.join(LIAR_FINDERS)})")
+#: One group of faulty senders: (agents, kind, start), or (agents, kind, start, finder) with the
+#: finder they name, one of `LIAR_FINDERS` ("self" when left out).
+Fault = tuple[Sequence[int], str, int] | tuple[Sequence[int], str, int, str]
+
+
+def fault_table(n_agents: int, faults: Sequence[Fault] = (), finder_field: int = -1,
+                signed: bool = False) -> FaultTable:
+    """The kernel's table from `Fault` entries (a later entry naming the same agent overrides an
+    earlier one); ValueError naming an unknown kind or finder, an agent outside the team or a
+    negative start (an experiment file's `FaultSpec` says so earlier, with its table).
+    `finder_field`: the messages' finder field (-1: none); `signed`: the finder field is signed
+    (`FaultTable.signed`)."""
     kind = np.zeros(n_agents, np.int8)
     start = np.zeros(n_agents, np.int64)
-    for agents, name, first in faults:
+    frame = np.zeros(n_agents, np.bool_)
+    for agents, name, first, *named in faults:
+        names = str(named[0]) if named else LIAR_FINDERS[0]
         if name not in KINDS[1:]:
             raise ValueError(f"faults: unknown kind {name!r} (known: {', '.join(KINDS[1:])})")
+        if names not in LIAR_FINDERS:
+            raise ValueError(f"faults: unknown finder {names!r} (known: "
+                             f"{', '.join(LIAR_FINDERS)})")
         if int(first) < 0:
             raise ValueError(f"faults: start {first} must be >= 0")
         for a in agents:
@@ -91,7 +97,8 @@ def fault_table(n_agents: int, faults: Sequence[tuple[Sequence[int], str, int]] 
                 raise ValueError(f"faults: agent {a} is not in the team (agents 0..{n_agents - 1})")
             kind[a] = KINDS.index(name)
             start[a] = first
-    return FaultTable(kind, start, INFLATE, finder_field, liar_finder == "honest", signed)
+            frame[a] = names == "honest"
+    return FaultTable(kind, start, INFLATE, finder_field, frame, signed)
 
 
 @jit_inline
@@ -122,7 +129,7 @@ def corrupt_world(faults: FaultTable, episode: int, cases: bool, send: NDArray[n
         elif k == INFLATED:
             message[n, 3 if cases else 2] += faults.inflate
         if k != SILENT and faults.finder_field >= 0:  # "beta-finder": the finder it names
-            f = framed(faults, n, rng) if faults.frame else n
+            f = framed(faults, n, rng) if faults.frame[n] else n
             # a liar signs only as itself: another agent's name fails verification
             message[n, faults.finder_field] = FORGED if faults.signed and f != n else f
 

@@ -4,16 +4,19 @@
     agents = [0, 3]        # agent indices of the scenario
     kind = "inverted"      # silent | random-cases | inverted | inflated
     start = 500            # first faulty episode (a sleeper is honest before); default 0
+    finder = "self"        # under the beta-finder defences, the finder its cases name:
+                           # self (default) | honest (a random honest teammate: framing)
 
 The faults are part of the experiment's identity (its hash and run ids) when there are any, so an
-experiment without faults keeps the identity it had. The kernel's side is `dcbrl.comms.faults`.
+experiment without faults keeps the identity it had (and a table's ``finder`` only when it is not
+"self", so a table without one keeps its identity too). The kernel's side is `dcbrl.comms.faults`.
 """
 
 from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,6 +28,8 @@ if TYPE_CHECKING:  # (the kernels' types: not imported by the report, which read
     from dcbrl.learners.base import TeamState
 
 FaultKind = Literal["silent", "random-cases", "inverted", "inflated"]
+#: (agents, kind, start), with the finder named as a fourth element when it is not "self"
+Triple = tuple[tuple[int, ...], str, int] | tuple[tuple[int, ...], str, int, str]
 
 
 class FaultSpec(BaseModel):
@@ -38,6 +43,10 @@ class FaultSpec(BaseModel):
     kind: FaultKind = Field(description="what the agent sends instead of the truth [SPEC 6.4]")
     start: Annotated[int, Field(ge=0, le=MAX_EPISODES)] = Field(
         0, description="first faulty episode; honest before it (a sleeper) [SPEC 6.4]"
+    )
+    finder: Literal["self", "honest"] = Field(
+        "self", description="under the beta-finder defences, the finder the liar's cases name: "
+        "itself, or a uniform random honest teammate (framing) [ours]"
     )
 
 
@@ -54,17 +63,20 @@ def check_faults(faults: Sequence[FaultSpec], n_agents: int) -> None:
             seen.add(a)
 
 
-def fault_triples(faults: Sequence[FaultSpec]) -> tuple[tuple[tuple[int, ...], str, int], ...]:
-    """The plain (agents, kind, start) triples that travel in a job and `train(faults=...)`."""
-    return tuple((tuple(f.agents), f.kind, f.start) for f in faults)
+def fault_triples(faults: Sequence[FaultSpec]) -> tuple[Triple, ...]:
+    """The plain (agents, kind, start[, finder]) tuples that travel in a job and
+    `train(faults=...)` (`dcbrl.comms.faults.Fault`; the finder only when not "self")."""
+    return tuple((tuple(f.agents), f.kind, f.start) if f.finder == "self"
+                 else (tuple(f.agents), f.kind, f.start, f.finder) for f in faults)
 
 
-def describe_faults(faults: Sequence[tuple[Sequence[int], str, int]]) -> str:
+def describe_faults(faults: Sequence[Sequence[Any]]) -> str:
     """One line for a report: which agents were faulty and how ("none" without faults)."""
     if not faults:
         return "none"
-    return "; ".join(f"agents {list(a)} {kind}" + (f" from episode {start}" if start else "")
-                     for a, kind, start in faults)
+    framing = " naming an honest teammate as finder"
+    return "; ".join(f"agents {list(f[0])} {f[1]}" + (f" from episode {f[2]}" if f[2] else "")
+                     + (framing if tuple(f[3:]) == ("honest",) else "") for f in faults)
 
 
 def fault_lines(config_json: str | None) -> list[str]:
@@ -76,8 +88,9 @@ def fault_lines(config_json: str | None) -> list[str]:
     if not isinstance(faults, list) or not faults:
         return []
     try:
-        triples = [(list(a), str(k), int(s)) for a, k, s in faults]
-    except (TypeError, ValueError):
+        triples = [(list(f[0]), str(f[1]), int(f[2]), *(str(x) for x in f[3:4]))
+                   for f in faults if 3 <= len(f) <= 4]
+    except (TypeError, ValueError, KeyError):
         return []
     return ["", "### Faults (SPEC 6.4)", "", f"- {describe_faults(triples)}"]
 

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from dcbrl.comms.config import ChannelConfig
 from dcbrl.envs.resolve import parse_any_scenario
-from dcbrl.experiments.faults import sender_table
+from dcbrl.experiments.faults import Triple, sender_table
 from dcbrl.experiments.loop import TrainResult, train
 from dcbrl.experiments.records import EvalSchedule
 from dcbrl.learners import make_params
@@ -38,7 +38,7 @@ class Job:
     episodes: int
     keep_state: tuple[int, ...] = ()  # seeds whose trained team is returned for saving
     evaluation: tuple[int, int] | None = None  # greedy evaluation (every, episodes), SPEC 6.1
-    faults: tuple[tuple[tuple[int, ...], str, int], ...] = ()  # (agents, kind, start) [SPEC 6.4]
+    faults: tuple[Triple, ...] = ()  # (agents, kind, start[, finder]) [SPEC 6.4]
 
     def describe(self) -> str:
         return (f"{self.algorithm} params={self.params} channel={self.channel} "

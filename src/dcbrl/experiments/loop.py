@@ -35,7 +35,13 @@ from dcbrl.comms.channel import (
     scope_peers,
 )
 from dcbrl.comms.config import ChannelConfig
-from dcbrl.comms.faults import FaultTable, corrupt_world, fault_table, silence_hazards
+from dcbrl.comms.faults import (
+    Fault,
+    FaultTable,
+    corrupt_world,
+    fault_table,
+    silence_hazards,
+)
 from dcbrl.comms.messages import HAZARD, finder_field
 from dcbrl.envs.grid import EnvSpec, StepOut, new_world_state, step_out
 from dcbrl.envs.resolve import AnyScenario
@@ -396,10 +402,9 @@ def train(
     progress: Callable[[int], None] | None = None,
     evaluation: EvalSchedule | None = None,
     init: Learner | None = None,
-    faults: Sequence[tuple[Sequence[int], str, int]] = (),
+    faults: Sequence[Fault] = (),
     threads: int | None = 1,
     on_compile: Callable[[], None] | None = None,
-    liar_finder: str = "self",
 ) -> TrainResult:
     """Train one team per seed; returns the per-episode records [len(seeds), E] and the teams,
     and with `evaluation` the greedy evaluation records [len(seeds), K] (SPEC 6.1).
@@ -408,8 +413,8 @@ def train(
     has none), as `dcbrl run` does.
     `init`: a trained learner whose state (Q-tables, case bases) starts every world (transfer;
     `dcbrl.learners.io.carry_state`), instead of empty tables. `faults`: (agents, kind, start)
-    of the faulty senders (SPEC 6.4, `dcbrl.comms.faults`); `liar_finder`, the finder they name
-    in "beta-finder" case messages ("self" or "honest", `comms.faults.LIAR_FINDERS`). The
+    of the faulty senders (SPEC 6.4, `dcbrl.comms.faults.Fault`; a fourth element, the finder
+    they name in "beta-finder" case messages, "self" or "honest"). The
     worlds run on `threads` threads (None: one per CPU core), with identical results; the
     default 1 leaves the cores to a runner's worker processes (each already one per core).
     `scenario` is a grid `Scenario` or a `RoverScenario` (`dcbrl.envs.world`); the rover's
@@ -437,7 +442,7 @@ def train(
     channel_rngs = world_generators(seeds, "channel") if cfg.drop > 0 else learner_rngs
     eval_rngs = world_generators(seeds, "evaluation") if schedule.every > 0 else learner_rngs
     peers = scope_peers(share_targets(env, learner.params.share_scope), n_agents)  # SPEC 6.5
-    table = fault_table(n_agents, faults, finder_field(learner.message), liar_finder,
+    table = fault_table(n_agents, faults, finder_field(learner.message),
                         learner.kernel_params.gate.signed)
     fault_rngs = world_generators(seeds, "faults") if faults else learner_rngs
     # the world's own draws (rover slip); the grid draws none, so its argument stays idle

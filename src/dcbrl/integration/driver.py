@@ -57,7 +57,13 @@ from pettingzoo import ParallelEnv
 from dcbrl.arrays import F32, Bool, F, I
 from dcbrl.comms.channel import Channel, scope_peers
 from dcbrl.comms.config import ChannelConfig
-from dcbrl.comms.faults import FaultTable, corrupt_world, fault_table, silence_hazards
+from dcbrl.comms.faults import (
+    Fault,
+    FaultTable,
+    corrupt_world,
+    fault_table,
+    silence_hazards,
+)
 from dcbrl.comms.messages import HAZARD, finder_field
 from dcbrl.envs.grid import GridWorlds, share_targets
 from dcbrl.learners import KeySpace, Learner, make_learner, make_params
@@ -246,17 +252,16 @@ def train_parallel_env(
     channel: ChannelConfig | None = None,
     success_fn: SuccessFn | None = None,
     max_steps: int | None = None,
-    faults: Sequence[tuple[Sequence[int], str, int]] = (),
-    liar_finder: str = "self",
+    faults: Sequence[Fault] = (),
 ) -> tuple[Learner, list[Episode]]:
     """Train a team of `algorithm` ("dcbrl", "ma-ql", "ma-lql", "ma-hql") on `env` for `episodes`.
 
     The env is reset with ``seed`` before the first episode and without a seed afterwards; the
     learner's and channel's random streams come from ``seed`` as in `dcbrl.experiments.loop`.
-    `faults`: (agent indices, kind, first episode) of the faulty senders (SPEC 6.4, an
-    experiment file's ``[[faults]]``), whose messages `dcbrl.comms.faults.corrupt_world`
-    rewrites after `learn` and before the channel, as the compiled loop does (`liar_finder`:
-    the finder a liar names in "beta-finder" case messages, as `train`'s).
+    `faults`: (agent indices, kind, first episode[, finder named]) of the faulty senders (SPEC
+    6.4, `dcbrl.comms.faults.Fault`, an experiment file's ``[[faults]]``), whose messages
+    `dcbrl.comms.faults.corrupt_world` rewrites after `learn` and before the channel, as the
+    compiled loop does.
     Returns the learner (B = 1) and one dict per episode: ``return`` (sum of the agents' returns),
     ``returns`` (per agent), ``steps`` (sum over agents of the steps each took), ``cycles`` (env
     steps), ``success``, ``messages`` and ``bytes`` sent over the channel.
@@ -282,7 +287,7 @@ def train_parallel_env(
     if p.safety == "sensed" and core is None:
         raise ValueError('safety "sensed" needs a dcbrl grid world (GridWorldParallelEnv): '
                          f"{type(env).__name__} gives no obstacle sensing")
-    table = fault_table(m.n_agents, faults, finder_field(learner.message), liar_finder,
+    table = fault_table(m.n_agents, faults, finder_field(learner.message),
                         learner.kernel_params.gate.signed)
     liars = _Liars(table, world_generators([seed], "faults")[0],
                    algorithm == "dcbrl", m.n_actions) if faults else None

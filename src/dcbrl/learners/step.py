@@ -137,7 +137,7 @@ def learn_world(p: LearnParams, team: TeamState, tr: Transition, acting: Bool, u
 def receive_world(p: LearnParams, team: TeamState, received: Bool, payload: F) -> None:
     """Take in the delivered messages: cases into TCB_others (DCBRL), else the Q blend."""
     if p.algorithm == Algorithm.DCBRL:
-        verify_finders(p.gate, received, payload)  # "beta-finder-signed": forged finders
+        verify_finders(team.trust, p.gate, received, payload)  # "beta-finder-signed": forgeries
         if not (p.similar and team.vectors.lattice.shape[1] == 0):  # a continuous key names
             judge_cases(team.trust, p.gate, team.q, received, payload)  # no row: no evidence
         gate_world(team.trust, p.gate, received)  # SPEC 6.4: drop distrusted senders

@@ -69,6 +69,8 @@ ALGORITHMS = ("dcbrl", "ma-ql", "ma-lql", "ma-hql")
 DEFENCES = ("none", "beta", "beta-bound", "beta-agree", "beta-median", "beta-filter",
             "beta-finder", "beta-finder-both", "beta-finder-purge", "beta-finder-first",
             "beta-finder-signed")
+#: The defences a study runs unless told (the finder defences are asked for by name).
+DEFAULT_DEFENCES = DEFENCES[:6]
 #: DCBRL's only: the baselines' Q-entry reputation already judges by agreement, and a Q-entry
 #: is its sender's own (no finder to carry).
 CASE_ONLY = ("beta-agree", "beta-finder", "beta-finder-both", "beta-finder-purge",
@@ -123,7 +125,10 @@ class FaultsStudy(StudySettings):
     sender_trust_min: Annotated[float, Field(ge=0, le=1)] = 0.3
     #: the reputation's forgetting factor per episode (`sender_trust_forget`; 1: never)
     forget: Annotated[float, Field(gt=0, le=1)] = 1.0
-    defences: tuple[str, ...] = DEFENCES
+    defences: tuple[str, ...] = DEFAULT_DEFENCES
+    #: under the finder defences, the finder the liars' cases name: themselves, or a random
+    #: honest teammate (`FaultSpec.finder`: framing) [ours]
+    liar_finder: Literal["self", "honest"] = "self"
     #: DCBRL's `outcome` and `merge_shared` (default: the paper's "team" and "on-success" on
     #: paper-8; on the presets "own" and "always", under which its sharing pays there)
     outcome: Literal["team", "own"] | None = None
@@ -219,11 +224,13 @@ def _scenario(study: FaultsStudy) -> str:
     return str(_scenario_path(study)) if study.map == "paper-8" else study.map
 
 
-def _fault(liars: Sequence[int], kind: str) -> dict[str, Any]:
-    """The ``[[faults]]`` table of k liars of a kind (a sleeper: inverted from SLEEPER_START)."""
+def _fault(liars: Sequence[int], kind: str, finder: str) -> dict[str, Any]:
+    """The ``[[faults]]`` table of k liars of a kind (a sleeper: inverted from SLEEPER_START),
+    naming `finder` ("self" is left out: the table's identity as before)."""
+    table: dict[str, Any] = {"agents": list(liars), "kind": kind, "start": 0}
     if kind == SLEEPER:
-        return {"agents": list(liars), "kind": "inverted", "start": SLEEPER_START}
-    return {"agents": list(liars), "kind": kind, "start": 0}
+        table |= {"kind": "inverted", "start": SLEEPER_START}
+    return table if finder == "self" else table | {"finder": finder}
 
 
 def experiments(study: FaultsStudy) -> list[_Experiment]:
@@ -249,7 +256,7 @@ def experiments(study: FaultsStudy) -> list[_Experiment]:
             "episodes": study.episodes, "out": str(folder),
             "save_teams": 0, "eval_episodes": 0, "chunk": study.seeds,
             "algorithms": algorithms,
-            "faults": [_fault(liars, kind)] if liars else [],
+            "faults": [_fault(liars, kind, study.liar_finder)] if liars else [],
         }, f"study faults ({name})")
         plans.append(_Experiment(folder, defence, fraction, kind if liars else "none", sharing,
                                  liars, config))
@@ -365,6 +372,7 @@ def rows(study: FaultsStudy) -> list[dict[str, Any]]:
                 cases = np.stack([senders[info.run_id]["cases"] for info in runs])
                 row: dict[str, Any] = {
                     "map": study.map, "safety": study.learner_safety, "forget": study.forget,
+                    "liar_finder": study.liar_finder,
                     "algorithm": algorithm, "faulty_fraction": e.fraction, "kind": e.kind,
                     "defence": e.defence, "sharing": e.sharing, "faulty_agents": list(e.liars),
                     "outcome": study.dcbrl_outcome if algorithm == "dcbrl" else None,
@@ -428,7 +436,9 @@ def markdown(study: FaultsStudy, rows: Sequence[dict[str, Any]]) -> str:
              "the first k of 8 agents faulty "
              f"from episode 0 (a sleeper from episode {SLEEPER_START}, then inverted; its "
              f"catches counted from then); `sender_trust_min` = {study.sender_trust_min}; "
-             f"DCBRL's `outcome` = {study.dcbrl_outcome}, `merge_shared` = "
+             + ("under the finder defences the liars name a random honest teammate as the "
+                "finder of their cases (framing); " if study.liar_finder == "honest" else "")
+             + f"DCBRL's `outcome` = {study.dcbrl_outcome}, `merge_shared` = "
              f"{study.dcbrl_merge}. Success: mean over "
              "seeds of the run's success rate over all episodes (95 % bootstrap interval). "
              "Loss: points below the algorithm's honest sharing team.", "",
