@@ -206,7 +206,8 @@ def cmd_study_faults(args: argparse.Namespace) -> int:
     from dcbrl.experiments.studies import faults
 
     given = _given(args, ["seeds", "first_seed", "episodes", "fractions", "kinds", "defences",
-                           "outcome", "map", "safety", "merge_shared", "forget", "liar_finder"])
+                           "outcome", "map", "safety", "merge_shared", "forget", "liar_finder",
+                           "algorithms"])
     if args.quick:  # the quick preset, then what was given
         base = faults.FaultsStudy.quick(given.get("out", faults.FaultsStudy().out))
         given = {**dict(base), **given}
@@ -556,6 +557,8 @@ def _add_studies(sub: Any) -> None:
     q.add_argument("--outcome", choices=("team", "own"),
                    help="whose outcome DCBRL learns from, SPEC 6.6 (default team on paper-8, "
                    "own on the presets)")
+    q.add_argument("--algorithms", type=_names("algorithm"),
+                   help="comma-separated algorithms (default dcbrl,ma-ql,ma-lql,ma-hql)")
     q.add_argument("--liar-finder", dest="liar_finder", choices=("self", "honest"),
                    help="under the finder defences, the finder the liars' cases name (default "
                    "self; honest: a random honest teammate, framing)")

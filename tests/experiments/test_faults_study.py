@@ -196,6 +196,8 @@ def test_the_study_refuses_a_foreign_study_json(tmp_path: Path, capsys) -> None:
     assert "fractions must include 0" in capsys.readouterr().err
     assert main(["study", "faults", "--out", str(tmp_path / "x"), "--defences", "none,trust"]) == 2
     assert "unknown defence 'trust'" in capsys.readouterr().err
+    assert main(["study", "faults", "--out", str(tmp_path / "x"), "--algorithms", "dqn"]) == 2
+    assert "unknown algorithm 'dqn'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
 
 
