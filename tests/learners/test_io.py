@@ -243,7 +243,7 @@ def test_parameters_doc_is_generated() -> None:
 # ---- format version 2: the observation kind and the feature layout -------------------------------
 def test_meta_records_the_observation(saved: dict[str, Any], paper: Scenario) -> None:
     meta = load_team(saved["dcbrl"][0]).meta
-    assert meta["format_version"] == FORMAT_VERSION == 4
+    assert meta["format_version"] == FORMAT_VERSION == 5
     assert meta["observation"] == {"kind": "cell", "n_observations": 25, "features": None}
 
 
@@ -295,8 +295,35 @@ def test_version_3_saves_int8_case_actions_and_the_reputation(
                           cb_action=written["cb_action"].astype(np.int64)))
     origin = written["trust_origin"].copy()
     origin[0, 0] = 7
-    with pytest.raises(TeamFileError, match="'trust_origin' names senders outside -1..1"):
+    with pytest.raises(TeamFileError, match="'trust_origin' names agents outside -1..1"):
         load_team(rewrite(path, tmp_path / "origin.npz", trust_origin=origin))
+
+
+def test_version_5_saves_the_finders_and_the_first_hand_reputation(
+    tmp_path: Path, saved: dict[str, Any]
+) -> None:
+    """DCBRL's case finders and first-hand reputation (SPEC 6.4, the finder defences) are saved
+    and loaded back; a version-4 file (without them) loads with each case's finder its sender
+    and a fresh first-hand reputation; a finder outside the team is refused."""
+    path, learner, params = saved["dcbrl"]
+    state = learner.state()
+    state["trust_first_down"][1, 0, 1] = 4.0
+    state["trust_origin"][1, 0, 3] = 1
+    state["trust_finder"][1, 0, 3] = 0  # agent 0's case, relayed back to it by agent 1
+    again = save_team(tmp_path / "t.npz", learner, "dcbrl", params, load_scenario("paper"),
+                      world=1, seed=SEEDS[1])
+    loaded = load_team(again).learner.state()
+    assert loaded["trust_first_down"][0, 0, 1] == 4.0 and loaded["trust_finder"][0, 0, 3] == 0
+    np.testing.assert_array_equal(loaded["trust_finder"][0], state["trust_finder"][1])
+    old = load_team(rewrite(again, tmp_path / "v4.npz", meta_format_version=4,
+                            trust_finder=None, trust_first_up=None,
+                            trust_first_down=None)).learner.state()
+    np.testing.assert_array_equal(old["trust_finder"][0], state["trust_origin"][1])
+    assert not old["trust_first_down"].any()
+    finder = entries(again)["trust_finder"].copy()
+    finder[0, 0] = 2
+    with pytest.raises(TeamFileError, match="'trust_finder' names agents outside -1..1"):
+        load_team(rewrite(again, tmp_path / "finder.npz", trust_finder=finder))
 
 
 @pytest.mark.parametrize("algorithm", ["ma-ql", "ma-lql", "ma-hql"])

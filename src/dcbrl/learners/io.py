@@ -10,9 +10,11 @@ tables). Version 3 adds DCBRL's sender reputation (``trust_up``, ``trust_down``,
 ``trust_origin``: SPEC 6.4), the vector case bases of similarity retrieval (``vcb_*``: SPEC 6.5)
 and stores case actions as int8 (the smallest lossless integer for the actions, widened to the
 learner's int64 on load). Version 4 adds the baselines' sender reputation of their Q-entries
-(``trust_up``, ``trust_down``). Older files still load (the team then starts with a fresh
-reputation). Everything read is checked; a file that is not a valid team file raises
-`TeamFileError` naming the problem.
+(``trust_up``, ``trust_down``). Version 5 adds DCBRL's finder of each case (``trust_finder``)
+and its first-hand reputation (``trust_first_up``, ``trust_first_down``: the finder defences,
+SPEC 6.4). Older files still load (the team then starts with a fresh reputation; before version
+5 a merged case's finder is its sender, the most the file knows). Everything read is checked;
+a file that is not a valid team file raises `TeamFileError` naming the problem.
 """
 
 from __future__ import annotations
@@ -39,15 +41,16 @@ from dcbrl.streams import world_generators
 FORMAT = "dcbrl-team"
 #: Version 2 added `meta["observation"]` (observation kind and feature layout); version 3 DCBRL's
 #: sender reputation, vector case bases and int8 case actions; version 4 the baselines' sender
-#: reputation.
-FORMAT_VERSION = 4
-#: Versions this reader loads: 1 (before feature observations; o^p a cell code), 2, 3 and 4.
-READABLE_VERSIONS = (1, 2, 3, 4)
+#: reputation; version 5 DCBRL's case finders and first-hand reputation.
+FORMAT_VERSION = 5
+#: Versions this reader loads: 1 (before feature observations; o^p a cell code), 2 to 5.
+READABLE_VERSIONS = (1, 2, 3, 4, 5)
 #: State arrays a version added, by algorithm (absent from older files: the learner keeps its
 #: fresh ones).
 STATE_SINCE: dict[int, dict[str, tuple[str, ...]]] = {
     3: {"dcbrl": ("trust_up", "trust_down", "trust_origin")},
     4: {a: ("trust_up", "trust_down") for a in ("ma-ql", "ma-lql", "ma-hql")},
+    5: {"dcbrl": ("trust_finder", "trust_first_up", "trust_first_down")},
 }
 #: Case actions, stored (version 3) as int8 when every action fits.
 ACTION_ARRAYS = ("cb_action", "vcb_action")
@@ -348,7 +351,8 @@ def _read_state(
 def _check_values(path: Path, entries: dict[str, NDArray[Any]], n_actions: int) -> None:
     """What the kernels rely on: finite tables, case actions in range, each vector case's key
     finite and its exact code valid and unique, senders in range."""
-    for name in ("q", "vcb_keys", "trust_up", "trust_down"):
+    for name in ("q", "vcb_keys", "trust_up", "trust_down", "trust_first_up",
+                 "trust_first_down"):
         if name in entries and not np.isfinite(entries[name]).all():
             raise TeamFileError(f"{path}: array {name!r} holds non-finite values")
     for name, present_name in (("cb_action", "cb_present"), ("vcb_action", "vcb_present")):
@@ -358,11 +362,12 @@ def _check_values(path: Path, entries: dict[str, NDArray[Any]], n_actions: int) 
                 raise TeamFileError(
                     f"{path}: array {name!r} holds actions outside 0..{n_actions - 1}"
                 )
-    if "trust_origin" in entries:
-        origin, n_agents = entries["trust_origin"], entries["trust_up"].shape[0]
-        if origin.size and (origin.min() < -1 or origin.max() >= n_agents):
-            raise TeamFileError(f"{path}: array 'trust_origin' names senders outside "
-                                f"-1..{n_agents - 1}")
+    for name in ("trust_origin", "trust_finder"):
+        if name in entries:
+            agents, n_agents = entries[name], entries["trust_up"].shape[0]
+            if agents.size and (agents.min() < -1 or agents.max() >= n_agents):
+                raise TeamFileError(f"{path}: array {name!r} names agents outside "
+                                    f"-1..{n_agents - 1}")
     if "vcb_code" in entries:
         codes = entries["vcb_code"]
         for n in range(codes.shape[0]):
@@ -393,6 +398,8 @@ def load_team(path: str | Path) -> LoadedTeam:
         entries = _read_state(p, archive, expected, scenario.n_actions, meta["format_version"],
                               algorithm)
         _check_codes(p, learner, entries)
+    if "trust_origin" in entries and "trust_finder" not in entries:  # before version 5
+        entries["trust_finder"] = entries["trust_origin"]  # the most the file knows
     learner.load_state({name: entries[name][None] if name in entries else array
                         for name, array in expected.items()})
     return LoadedTeam(algorithm, params, scenario, learner, meta)

@@ -242,7 +242,9 @@ class Team:
                 "cb_present": cb.present, "cb_action": cb.action, "cb_tv": cb.tv, "cb_er": cb.er,
                 "vcb_keys": vs.keys, "vcb_action": vs.action, "vcb_tv": vs.tv, "vcb_er": vs.er,
                 "vcb_uses": vs.uses, "vcb_present": vs.present, "vcb_code": vs.code,
-                "trust_up": trust.up, "trust_down": trust.down, "trust_origin": trust.origin}
+                "trust_up": trust.up, "trust_down": trust.down, "trust_origin": trust.origin,
+                "trust_finder": trust.finder, "trust_first_up": trust.first_up,
+                "trust_first_down": trust.first_down}
 
     def saved_names(self) -> tuple[str, ...]:
         """The names `state` saves."""
@@ -298,20 +300,18 @@ class DCBRL(Team):
     #: with similarity retrieval (SPEC 6.5): the vector CB instead of the slots
     saved_vectors = ("q", "vcb_keys", "vcb_action", "vcb_tv", "vcb_er", "vcb_uses", "vcb_present",
                      "vcb_code")
-    #: the sender reputation (SPEC 6.4) and each case's sender, saved with either
-    saved_trust = ("trust_up", "trust_down", "trust_origin")
+    #: the sender reputation (SPEC 6.4), each case's sender and finder, and the first-hand
+    #: reputation ("beta-finder-first", "beta-finder-signed"), saved with either
+    saved_trust = ("trust_up", "trust_down", "trust_origin", "trust_finder", "trust_first_up",
+                   "trust_first_down")
 
     def saved_names(self) -> tuple[str, ...]:
         cases = self.saved_vectors if self.kernel_params.similar else self.saved
         return cases + self.saved_trust
 
     def load_state(self, arrays: dict[str, NDArray[Any]]) -> None:
-        """Restore the state, then rebuild the vector CB's exact-code index from its codes.
-        A team file keeps no case's finder ("beta-finder"): a loaded merged case names its
-        sender (`SenderTrust.origin`) as its finder, the most the file knows."""
+        """Restore the state, then rebuild the vector CB's exact-code index from its codes."""
         super().load_state(arrays)
-        trust = self.team.trust
-        trust.finder[...] = trust.origin
         vs = self.team.vectors
         vs.slot_of[...] = -1
         if vs.slot_of.shape[2] > 0:
