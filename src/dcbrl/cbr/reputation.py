@@ -275,6 +275,15 @@ def distrusted(trust: SenderTrust, gate: TrustGate, r: int, s: int) -> bool:
     return below_probability(trust.up[r, s], trust.down[r, s], threshold) >= CONFIDENCE
 
 
+@jit
+def finder_distrusted(trust: SenderTrust, gate: TrustGate, r: int, f: int) -> bool:
+    """Whether receiver r refuses the cases that name finder f ("beta-finder"): by its
+    first-hand reputation of f under "beta-finder-first" and "-signed", else by its sender
+    reputation. Compiled apart (not inlined at its call sites): read only under the finder
+    defences, and one copy of `distrusted` in the kernel instead of one per caller."""
+    return distrusted(first_hand(trust) if gate.first_hand else trust, gate, r, f)
+
+
 @jit_inline
 def count_evidence(trust: SenderTrust, r: int, s: int, agrees: bool) -> None:
     """One piece of receiver r's evidence about sender s: an outcome revised up (r) or not (s)."""
@@ -338,12 +347,13 @@ def named_finder(gate: TrustGate, r: int, s: int, f: int) -> int:
     return s
 
 
-@jit_inline
+@jit
 def count_case(trust: SenderTrust, gate: TrustGate, r: int, s: int, f: int, agrees: bool
                ) -> None:
     """One piece of receiver r's evidence about a case from sender s with finder f: about s
     alone when the case names no other finder (`named_finder`); else about the finder (with
-    gate.charge_finder) and the relaying s (with gate.charge_relayer)."""
+    gate.charge_finder) and the relaying s (with gate.charge_relayer). Compiled apart, as
+    `verify_finders` and `gate_finders`: the finder defences' code, called only under them."""
     who = named_finder(gate, r, s, f)
     if who < 0:
         return
@@ -361,7 +371,7 @@ def count_case(trust: SenderTrust, gate: TrustGate, r: int, s: int, f: int, agre
         count_evidence(trust, r, s, agrees)
 
 
-@jit_inline
+@jit
 def verify_finders(trust: SenderTrust, gate: TrustGate, received: Bool, payload: F) -> None:
     """"beta-finder-signed": every receiver r drops a delivered case whose finder's signature
     fails verification (received[s, r] cleared; its finder field holds `FORGED`), and counts it
@@ -375,7 +385,8 @@ def verify_finders(trust: SenderTrust, gate: TrustGate, received: Bool, payload:
         for r in range(received.shape[1]):
             if received[s, r]:
                 received[s, r] = False
-                count_case(trust, gate, r, s, s, False)
+                trust.down[r, s] += 1.0  # a contradiction, as `count_case` of s's own case
+                trust.first_down[r, s] += 1.0
 
 
 @jit_inline
@@ -397,7 +408,10 @@ def judge_cases(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, p
             o, a = int(payload[s, 0]), int(payload[s, 1])
             best = clear_greedy(q, r, o, gate.tolerance)
             if best >= 0:
-                count_case(trust, gate, r, s, claimed_finder(gate, payload, s), a == best)
+                if gate.finder:
+                    count_case(trust, gate, r, s, claimed_finder(gate, payload, s), a == best)
+                else:
+                    count_evidence(trust, r, s, a == best)
                 if gate.filter and a != best:
                     received[s, r] = False
 
@@ -453,20 +467,18 @@ def gate_world(trust: SenderTrust, gate: TrustGate, received: Bool) -> None:
                 received[s, r] = False
 
 
-@jit_inline
+@jit
 def gate_finders(trust: SenderTrust, gate: TrustGate, received: Bool, payload: F) -> None:
     """"beta-finder": drop the delivered cases received[s, r] whose finder (`claimed_finder`)
     receiver r distrusts, whoever relayed them (`gate_world` drops those of distrusted senders)."""
     if not gate.finder:
         return
-    mine = first_hand(trust)
     for s in range(received.shape[0]):
         for r in range(received.shape[1]):
             if not received[s, r]:
                 continue
             f = named_finder(gate, r, s, claimed_finder(gate, payload, s))
-            if (distrusted(mine, gate, r, f) if gate.first_hand
-                    else f != s and distrusted(trust, gate, r, f)):
+            if (gate.first_hand or f != s) and finder_distrusted(trust, gate, r, f):
                 received[s, r] = False
 
 
@@ -484,7 +496,12 @@ def credit_sender(trust: SenderTrust, gate: TrustGate, n: int, o: int, success: 
     "beta-finder" its finder, `count_case`); nothing for the agent's own case."""
     s = int(trust.origin[n, o])
     if s >= 0:
-        count_case(trust, gate, n, s, int(trust.finder[n, o]), success)
+        if gate.finder:
+            # (int64 arguments: numba's int() keeps int16, a second compile of count_case)
+            count_case(trust, gate, n, int(np.int64(s)), int(np.int64(trust.finder[n, o])),
+                       success)
+        else:
+            count_evidence(trust, n, s, success)
 
 
 @jit_inline
@@ -510,8 +527,7 @@ def merge_trust(trust: SenderTrust, gate: TrustGate, n: int, s: int, tv0: float,
     if distrusted(trust, gate, n, s):
         return -1.0
     who = named_finder(gate, n, s, f)
-    if (distrusted(first_hand(trust), gate, n, who) if gate.first_hand
-            else who != s and distrusted(trust, gate, n, who)):
+    if (gate.first_hand or who != s) and finder_distrusted(trust, gate, n, int(np.int64(who))):
         return -1.0
     tv = reputation(trust, n, s)
     if who != s:
@@ -549,10 +565,10 @@ def distrusted_cases(trust: SenderTrust, gate: TrustGate, n: int, present: Bool)
     n_senders = trust.up.shape[1]
     bad = np.zeros(n_senders, np.bool_)
     bad_finder = np.zeros(n_senders, np.bool_)  # by the first-hand reputation, or as bad
-    mine = first_hand(trust)
     for s in range(n_senders):
         bad[s] = s != n and distrusted(trust, gate, n, s)
-        bad_finder[s] = (s != n and distrusted(mine, gate, n, s)) if gate.first_hand else bad[s]
+        bad_finder[s] = ((s != n and finder_distrusted(trust, gate, n, s)) if gate.first_hand
+                         else bad[s])
     for o in range(present.shape[0]):
         s = trust.origin[n, o]
         if not (present[o] and s >= 0):

@@ -137,11 +137,13 @@ def learn_world(p: LearnParams, team: TeamState, tr: Transition, acting: Bool, u
 def receive_world(p: LearnParams, team: TeamState, received: Bool, payload: F) -> None:
     """Take in the delivered messages: cases into TCB_others (DCBRL), else the Q blend."""
     if p.algorithm == Algorithm.DCBRL:
-        verify_finders(team.trust, p.gate, received, payload)  # "beta-finder-signed": forgeries
+        if p.gate.signed:  # "beta-finder-signed": forged finders dropped (compiled apart)
+            verify_finders(team.trust, p.gate, received, payload)
         if not (p.similar and team.vectors.lattice.shape[1] == 0):  # a continuous key names
             judge_cases(team.trust, p.gate, team.q, received, payload)  # no row: no evidence
         gate_world(team.trust, p.gate, received)  # SPEC 6.4: drop distrusted senders
-        gate_finders(team.trust, p.gate, received, payload)  # and distrusted finders
+        if p.gate.finder:  # and distrusted finders (compiled apart: the finder defences only)
+            gate_finders(team.trust, p.gate, received, payload)
         if p.similar:
             collect_vectors(team.vectors, received, payload, p.gate)
             return
