@@ -350,24 +350,22 @@ def named_finder(gate: TrustGate, r: int, s: int, f: int) -> int:
 @jit
 def count_case(trust: SenderTrust, gate: TrustGate, r: int, s: int, f: int, agrees: bool
                ) -> None:
-    """One piece of receiver r's evidence about a case from sender s with finder f: about s
-    alone when the case names no other finder (`named_finder`); else about the finder (with
-    gate.charge_finder) and the relaying s (with gate.charge_relayer). Compiled apart, as
-    `verify_finders` and `gate_finders`: the finder defences' code, called only under them."""
+    """Under the finder defences, one piece of receiver r's evidence about a case from sender s
+    (an agent) with finder f: about s alone, first-hand too, when the case names no other finder
+    (`named_finder`); else about the finder (with gate.charge_finder) and the relaying s (with
+    gate.charge_relayer). Compiled apart, as `verify_finders` and `gate_finders`: the finder
+    defences' code, called only under them."""
     who = named_finder(gate, r, s, f)
-    if who < 0:
-        return
-    if who == s:
+    if who == s:  # s named itself (or no other agent): first-hand evidence as well
         count_evidence(trust, r, s, agrees)
-        if gate.finder:  # s named itself (or no other agent): first-hand evidence
-            if agrees:
-                trust.first_up[r, s] += 1.0
-            else:
-                trust.first_down[r, s] += 1.0
+        if agrees:
+            trust.first_up[r, s] += 1.0
+        else:
+            trust.first_down[r, s] += 1.0
         return
     if gate.charge_finder:
         count_evidence(trust, r, who, agrees)
-    if gate.charge_relayer and s >= 0:
+    if gate.charge_relayer:
         count_evidence(trust, r, s, agrees)
 
 

@@ -17,11 +17,11 @@ field, `dcbrl.comms.messages.with_finder`). What a liar puts there is the fault 
 default ("self") a liar names itself as the finder of every case it corrupts (the liar owns its
 lie), or ("honest", `FaultTable.frame`) a uniform random honest teammate (the attack the field
 opens: blaming an honest agent for the lie), drawn from the same "faults" stream after the
-kind's own draw. A silent agent sends nothing; a sleeper before its start
-sends the true finder. Under ``"beta-finder-signed"`` the finder signs the case
-(`FaultTable.signed`): a liar cannot sign as another agent, so a framing liar's message carries
-a finder that fails verification (`dcbrl.comms.messages.FORGED`, dropped by every receiver),
-and one that names itself is signed by itself.
+kind's own draw. A silent agent sends nothing; a sleeper before its start sends the true
+finder. Under ``"beta-finder-signed"`` the finder signs the case (`FaultTable.signed`): a liar
+cannot sign as another agent, so a framing liar's message carries a finder that fails
+verification (`dcbrl.comms.messages.FORGED`, dropped by every receiver), and one that names
+itself is signed by itself.
 
 A ``silent`` agent sends no hazard message either (SPEC 6.3's "learned" safety; `silence_hazards`);
 the other kinds report hazards truthfully [ours: a hazard is about the map, and the kinds of SPEC

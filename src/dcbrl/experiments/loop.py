@@ -414,11 +414,11 @@ def train(
     `init`: a trained learner whose state (Q-tables, case bases) starts every world (transfer;
     `dcbrl.learners.io.carry_state`), instead of empty tables. `faults`: (agents, kind, start)
     of the faulty senders (SPEC 6.4, `dcbrl.comms.faults.Fault`; a fourth element, the finder
-    they name in "beta-finder" case messages, "self" or "honest"). The
-    worlds run on `threads` threads (None: one per CPU core), with identical results; the
-    default 1 leaves the cores to a runner's worker processes (each already one per core).
-    `scenario` is a grid `Scenario` or a `RoverScenario` (`dcbrl.envs.world`); the rover's
-    slip draws come from each seed's "env" stream. `on_compile` is called before the kernel is
+    they name in "beta-finder" case messages, "self" or "honest"). The worlds run on `threads`
+    threads (None: one per CPU core), with identical results; the default 1 leaves the cores to
+    a runner's worker processes (each already one per core). `scenario` is a grid `Scenario` or
+    a `RoverScenario` (`dcbrl.envs.world`); the rover's slip draws come from each seed's "env"
+    stream. `on_compile` is called before the kernel is
     compiled, if it is not in the cache (the first run's notice), and the kernel's compile
     seconds are then in `TrainResult.compile_seconds`."""
     seeds = list(seeds)
@@ -455,7 +455,6 @@ def train(
     # objects for every world
     compiled: tuple[object, Callable[..., None]] | None = None  # (key, compiled code)
     compile_seconds = [0.0]
-
     record_rows = [getattr(rec, name) for name in Records._fields]  # [B, E] each
     eval_rows = [getattr(evals, name) for name in EvalRecs._fields]  # [B, K] each
 

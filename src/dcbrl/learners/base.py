@@ -117,6 +117,11 @@ def uses_vectors(p: LearnerParams, keys: KeySpace | None, n_obs: int) -> bool:
 #: DCBRL's defences whose case messages carry their finder (SPEC 6.4 [ours])
 FINDER = ("beta-finder", "beta-finder-both", "beta-finder-purge", "beta-finder-first",
           "beta-finder-signed")
+#: the finder defences whose finder is judged by its first-hand reputation alone, the relaying
+#: sender charged for the evidence (as beta-filter charges it)
+FIRST_HAND = ("beta-finder-first", "beta-finder-signed")
+#: the finder defences that charge the relaying sender (with or instead of the finder)
+CHARGE_RELAYER = ("beta-finder-both", "beta-finder-purge", *FIRST_HAND)
 #: the defences that judge each delivery on its own (beta-filter's rules)
 FILTER = ("beta-filter", *FINDER)
 #: the defences whose threshold is relative to the median reputation of the receiver's senders
@@ -137,8 +142,9 @@ def trust_gate(p: QParams | DCBRLParams, case_min: float,
                      relative=kind in RELATIVE, ratio=p.sender_trust_ratio,
                      forget=p.sender_trust_forget, filter=kind in FILTER, value_lo=lo,
                      value_hi=hi, finder=kind in FINDER,
-                     charge_finder=kind in FINDER[:2] or kind not in FINDER,
-                     charge_relayer=kind in FINDER[1:], first_hand=kind in FINDER[3:],
+                     charge_finder=kind in ("beta-finder", "beta-finder-both")
+                     or kind not in FINDER,  # (the default where it is never read)
+                     charge_relayer=kind in CHARGE_RELAYER, first_hand=kind in FIRST_HAND,
                      signed=kind == "beta-finder-signed")
 
 
