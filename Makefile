@@ -34,8 +34,9 @@ test: $(BIN)/.installed-dev
 # The golden records, the plain-Python check and the real kernels' allocation balance again under
 # numba's own pipeline (DCBRL_JIT=stock: none of dcbrl._jit.passes), with numba's bounds checks on
 # (an index out of range raises instead of writing past an array; both kept apart in the cache):
-# the three kernels they need compiled at once first
-STOCK := DCBRL_JIT=stock NUMBA_BOUNDSCHECK=1 DCBRL_TEST_NO_PRECOMPILE=1
+# the three kernels they need compiled at once first (three processes on two cores: no helper
+# process each for their callees, DCBRL_COMPILE_ASIDE=0)
+STOCK := DCBRL_JIT=stock NUMBA_BOUNDSCHECK=1 DCBRL_TEST_NO_PRECOMPILE=1 DCBRL_COMPILE_ASIDE=0
 test-stock: $(BIN)/.installed-dev
 	$(STOCK) $(BIN)/dcbrl warmup --scenario paper --algorithms dcbrl & \
 	$(STOCK) $(BIN)/dcbrl warmup --scenario rover-crater --algorithms dcbrl & \

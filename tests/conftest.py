@@ -60,8 +60,11 @@ def pytest_configure(config: pytest.Config) -> None:
     if (hasattr(config, "workerinput") or not workers or workers == 1
             or os.environ.get("DCBRL_TEST_NO_PRECOMPILE")):
         return
+    # (three at once on this 2-core machine: no helper process each, `dcbrl._jit.aside`; so
+    # the cache holds only what the kernels' own compiles saved, which test_loop checks)
+    env = dict(os.environ, DCBRL_COMPILE_ASIDE="0")
     procs = [subprocess.Popen([sys.executable, "-W", "ignore", "-m", "dcbrl.cli", "warmup", *args],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
              for args in SHARED_KERNELS]
     for proc in procs:
         proc.wait()

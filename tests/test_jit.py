@@ -7,6 +7,7 @@ import re
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any, NamedTuple
@@ -399,3 +400,91 @@ def _python_args(code: str, args: list[str], **env: str) -> str:
     done = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
                           env=environ, timeout=600, check=True)
     return done.stdout.strip().splitlines()[-1]
+
+
+#: `tabular.row_max` on a small Q-table, in a fresh interpreter: its value, then the cache hits
+_ROW_MAX = ("import numpy as np\n"
+            "from dcbrl.learners import tabular\n"
+            "q = np.zeros((1, 2, 4)); q[0, 1, 2] = 3.0\n"
+            "print('calling', flush=True)\n"
+            "print(tabular.row_max(q, 0, 1), sum(tabular.row_max.stats.cache_hits.values()))\n")
+
+
+def _popen(code: str, **env: str) -> subprocess.Popen[str]:
+    environ = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    environ.update(PYTHONPATH=str(PACKAGE.parent), **env)
+    return subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True, env=environ)
+
+
+def test_a_kernel_another_process_is_compiling_is_waited_for_and_loaded(tmp_path: Path) -> None:
+    """A process that misses a kernel another process has claimed waits for that one's claim
+    and loads the code it saved (a cache hit), instead of compiling it a second time."""
+    env = {"DCBRL_CACHE_DIR": str(tmp_path)}
+    holder = _popen("import sys, numpy as np\n"
+                    "from dcbrl._jit.cache import claim\n"
+                    "from dcbrl.learners import tabular\n"
+                    "k = tabular.row_max\n"
+                    "sig = tuple(k.typeof_pyval(a) for a in (np.zeros((1, 2, 4)), 0, 1))\n"
+                    "print(claim(k._cache.claim_path(sig), wait=False), flush=True)\n"
+                    "sys.stdin.readline()\n"
+                    "k.compile(sig)\n", **env)
+    waiter = None
+    try:
+        assert holder.stdout is not None and holder.stdin is not None
+        assert holder.stdout.readline().strip() == "True"  # claimed, not yet compiled
+        waiter = _popen(_ROW_MAX, **env)
+        assert waiter.stdout is not None
+        assert waiter.stdout.readline().strip() == "calling"
+        time.sleep(1.0)  # (unclaimed, the waiter would compile row_max itself meanwhile)
+        holder.stdin.write("\n")
+        holder.stdin.close()
+        assert holder.wait(timeout=120) == 0
+        out, _ = waiter.communicate(timeout=120)
+        assert out.strip() == "3.0 1"  # loaded: the holder's code
+    finally:
+        for proc in (holder, waiter):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+
+
+def test_a_compile_that_fails_gives_its_claim_back() -> None:
+    """A kernel whose compile raises does not keep its claim (else every other process that
+    needs that kernel would wait for this one to exit)."""
+    from dcbrl._jit import cache as jit_cache
+    from dcbrl.learners import tabular
+
+    kernel: Any = tabular.row_max
+    args = (np.zeros((2, 3)), 0, 1)  # a 2-d table: row_max reads [n, o, :], a typing error
+    with pytest.raises(numba.TypingError):
+        kernel(*args)
+    path = kernel._cache.claim_path(tuple(kernel.typeof_pyval(a) for a in args))
+    assert path is not None and os.path.exists(path)  # it was claimed
+    assert path not in jit_cache._HELD
+
+
+def test_the_helper_compiles_what_no_process_has_claimed(tmp_path: Path) -> None:
+    """`compile_calls` (the helper of `dcbrl._jit.aside`) compiles a listed kernel into the
+    cache, and leaves one that another process has claimed."""
+    env = {"DCBRL_CACHE_DIR": str(tmp_path)}
+    code = ("import numpy as np\n"
+            "from dcbrl._jit.aside import compile_calls\n"
+            "print(compile_calls([('dcbrl.learners.tabular', 'row_max',"
+            " (np.zeros((1, 2, 4)), 0, 1))]))\n")
+    assert _python(code, PACKAGE.parent, **env) == "1"
+    assert _python(_ROW_MAX, PACKAGE.parent, **env).splitlines()[-1] == "3.0 1"  # saved
+    holder = _popen("import sys, numpy as np\n"
+                    "from dcbrl._jit.cache import claim\n"
+                    "from dcbrl.learners import tabular\n"
+                    "k = tabular.row_max\n"
+                    "sig = tuple(k.typeof_pyval(a) for a in (np.zeros((1, 2, 4), np.float32),"
+                    " 0, 1))\n"
+                    "print(claim(k._cache.claim_path(sig), wait=False), flush=True)\n"
+                    "sys.stdin.readline()\n", **env)
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "True"
+        assert _python(code.replace("(1, 2, 4))", "(1, 2, 4), np.float32)"), PACKAGE.parent,
+                       **env) == "0"
+    finally:
+        holder.kill()
+        holder.wait()

@@ -11,6 +11,11 @@ another checkout of the same sources reuses the cache. The folder is ``$DCBRL_CA
 A warm cache on a read-only file system (a container image, a cluster's shared folder) is
 read as it is; what is compiled anew there is kept in memory only. Only dcbrl's dispatchers use
 this cache (`KernelCache`): numba's global settings stay as they were for other code.
+
+In a writable cache a kernel's compile is claimed first (`claim`: a lock file per kernel and
+signature, held until its code is saved), so processes that share the cache compile each kernel
+once: a process that misses a kernel another one is compiling waits for that one's claim and
+loads the code it saved (`dcbrl._jit.aside` compiles a caller's callees in a second process so).
 """
 
 from __future__ import annotations
@@ -21,17 +26,24 @@ import hashlib
 import os
 import re
 import tempfile
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numba
+from numba.core import event, sigutils
 from numba.core.caching import (
     CompileResultCacheImpl,
     FunctionCache,
     _CacheLocator,
     _SourceFileBackedLocatorMixin,
 )
+
+try:
+    import fcntl
+except ImportError:  # (Windows: no claims; every process compiles what it misses)
+    fcntl = None  # type: ignore[assignment]
 
 #: The package's folder: the root of the paths that name its kernels in the cache.
 PACKAGE = Path(__file__).resolve().parent.parent
@@ -184,15 +196,150 @@ class _KernelCacheImpl(CompileResultCacheImpl):
     _locator_classes = [KernelLocator]
 
 
+@functools.cache
+def claims_dir() -> str | None:
+    """The folder of the claim files (in the cache), None if the cache is not writable."""
+    if fcntl is None or not writable(cache_dir()):
+        return None
+    folder = os.path.join(cache_dir(), "claims")
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError:
+        return None
+    return folder
+
+
+#: The claims this process holds: lock file -> its open file (flock'ed), and the lock of the map.
+_HELD: dict[str, Any] = {}
+_HELD_LOCK = threading.Lock()
+
+
+def claim(path: str, wait: bool) -> bool:
+    """Take the claim `path` (an exclusive lock on that file): at once or not at all, or with
+    `wait`, once its holder (another process) has released it. True if this process holds it
+    now (also when it held it already: claims are re-entrant); False if not taken, or the file
+    system has no locks (compiling then goes on unclaimed, as without claims)."""
+    if fcntl is None:
+        return False
+    with _HELD_LOCK:
+        if path in _HELD:
+            return True
+    try:
+        handle = open(path, "a+b")  # noqa: SIM115  (held open while claimed)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+    except OSError:
+        handle.close()
+        return False
+    with _HELD_LOCK:
+        _HELD[path] = handle
+    return True
+
+
+@contextlib.contextmanager
+def _locked(path: str | None) -> Iterator[None]:
+    """Hold an exclusive lock on the file `path` for the block (none: no path or no locks)."""
+    if fcntl is None or path is None:
+        yield
+        return
+    with open(path, "a+b") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        yield
+
+
+def release(path: str | None) -> None:
+    """Give the claim `path` back (nothing if this process does not hold it)."""
+    with _HELD_LOCK:
+        handle = _HELD.pop(path, None) if path is not None else None
+    if handle is not None:
+        handle.close()  # (closing the file drops its lock)
+
+
 class KernelCache(FunctionCache):
     """numba's per-function cache in dcbrl's folder; on a read-only cache a kernel compiled
-    anew is not saved (it stays in memory) instead of failing the run."""
+    anew is not saved (it stays in memory) instead of failing the run. In a writable one a
+    missing kernel is claimed before numba compiles it (`claim`), and the claim given back once
+    its code is saved (or its compile failed: `_ReleaseOnError`)."""
 
     _impl_class = _KernelCacheImpl
 
+    def __init__(self, py_func: Callable[..., Any]) -> None:
+        super().__init__(py_func)  # type: ignore[no-untyped-call]
+        #: the kernel, as its claims name it
+        self.kernel = (f"{py_func.__module__}.{py_func.__qualname__}:"
+                       f"{py_func.__code__.co_firstlineno}")
+
+    def claim_path(self, sig: Any) -> str | None:
+        """The claim file of this kernel's compile for `sig` (None: no writable cache)."""
+        folder = claims_dir()
+        if folder is None:
+            return None
+        args = sigutils.normalize_signature(sig)[0]  # type: ignore[no-untyped-call]
+        name = hashlib.sha256(f"{self.kernel}\0{args}".encode()).hexdigest()[:24]
+        return os.path.join(folder, f"{name}.claim")
+
+    def load_overload(self, sig: Any, target_context: Any) -> Any:
+        """The cached code for `sig`; if there is none and another process is compiling it,
+        the code that process saves (waited for); else None, with the compile claimed."""
+        found = super().load_overload(sig, target_context)  # type: ignore[no-untyped-call]
+        path = None if found is not None else self.claim_path(sig)
+        if path is None:
+            return found
+        with _HELD_LOCK:
+            ours = path in _HELD
+        if not claim(path, wait=True) or ours:
+            return None
+        _ReleaseOnError.register()
+        found = super().load_overload(sig, target_context)  # type: ignore[no-untyped-call]
+        if found is not None:  # saved by the process whose claim was waited for
+            release(path)
+        return found
+
     def save_overload(self, sig: Any, data: Any) -> None:
-        with contextlib.suppress(OSError):  # a read-only cache: used as it is
-            super().save_overload(sig, data)  # type: ignore[no-untyped-call]
+        """Save `sig`'s code (nothing on a read-only cache), then give its claim back. The
+        kernel's index (one per function, every signature's entry) is read, extended and written
+        under a lock of its own: two processes saving two signatures at once each chose the same
+        data file, and the index could then name the one's code for the other's signature."""
+        path = self.claim_path(sig)
+        try:
+            with contextlib.suppress(OSError), _locked(self._index_lock(path)):
+                super().save_overload(sig, data)  # type: ignore[no-untyped-call]
+        finally:
+            release(path)
+
+    def _index_lock(self, claim_file: str | None) -> str | None:
+        if claim_file is None:
+            return None
+        name = hashlib.sha256(self.kernel.encode()).hexdigest()[:24]
+        return os.path.join(os.path.dirname(claim_file), f"{name}.index-lock")
+
+
+class _ReleaseOnError(event.Listener):
+    """Gives back the claim of a dcbrl kernel whose compile raised (numba saves nothing then,
+    so `KernelCache.save_overload`, which gives it back otherwise, is not called). A listener
+    of numba's compile events (its public event API), registered once, at the first claim."""
+
+    registered = False
+
+    @classmethod
+    def register(cls) -> None:
+        with _HELD_LOCK:
+            if not cls.registered:
+                event.register("numba:compile", cls())  # type: ignore[no-untyped-call]
+                cls.registered = True
+
+    def on_start(self, ev: event.Event) -> None:
+        pass
+
+    def on_end(self, ev: event.Event) -> None:
+        dispatcher = ev.data.get("dispatcher")
+        cache, args = getattr(dispatcher, "_cache", None), tuple(ev.data.get("args", ()))
+        # (a compile that succeeded has added its overload before the event ends; numba 0.68's
+        # `Event.is_failed` is true when there is no error, so it is not read)
+        if isinstance(cache, KernelCache) and args not in dispatcher.overloads:
+            release(cache.claim_path(args))
 
 
 def enable_cache(dispatcher: Any) -> Any:
@@ -203,5 +350,5 @@ def enable_cache(dispatcher: Any) -> Any:
     # numba raises RuntimeError when no locator applies (no folder to read or write): the
     # kernel then compiles in every process
     with contextlib.suppress(RuntimeError):
-        dispatcher._cache = KernelCache(dispatcher.py_func)  # type: ignore[no-untyped-call]
+        dispatcher._cache = KernelCache(dispatcher.py_func)
     return dispatcher

@@ -11,7 +11,7 @@ from __future__ import annotations
 import functools
 import inspect
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, TypeVar, cast
 
 import numba
@@ -19,6 +19,7 @@ import numpy as np
 from numba.core import sigutils
 from numba.extending import overload
 
+from dcbrl._jit.aside import Call, compiled_aside
 from dcbrl._jit.cache import enable_cache, pipeline
 from dcbrl._jit.passes import Compiler
 
@@ -50,9 +51,11 @@ def jit_inline(fn: Fn) -> Fn:
 
 
 def ensure_compiled(kernel: Any, args: tuple[Any, ...],
-                    before: Callable[[], None] | None = None) -> float:
+                    before: Callable[[], None] | None = None,
+                    aside: Callable[[], Sequence[Call]] = tuple) -> float:
     """Make `kernel`'s code for the types of `args` ready: loaded if the cache has it, else
-    compiled, with before() called first (to say so). Returns the seconds compiling took (0:
+    compiled, with before() called first (to say so) and the callees aside() lists compiled
+    meanwhile in a second process (`dcbrl._jit.aside`). Returns the seconds compiling took (0:
     already there or loaded). Anything but a numba dispatcher is left alone."""
     if not hasattr(kernel, "overloads"):
         return 0.0
@@ -66,7 +69,8 @@ def ensure_compiled(kernel: Any, args: tuple[Any, ...],
     if before is not None:
         before()
     start = time.perf_counter()
-    kernel.compile(sig)
+    with compiled_aside(aside()):
+        kernel.compile(sig)
     return time.perf_counter() - start
 
 

@@ -27,6 +27,9 @@ from numpy.typing import NDArray
 
 from dcbrl._jit import compiled_for, ensure_compiled, jit, jit_inline, jit_nogil, type_key
 from dcbrl.arrays import Bool, F, I
+from dcbrl.cbr.cycle import end_episode
+from dcbrl.cbr.similarity import nearest
+from dcbrl.cbr.vectors import end_vectors
 from dcbrl.comms.channel import (
     Link,
     deliver_world,
@@ -392,6 +395,31 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         observe(env, s, phase, obs, keys)
 
 
+def callees(args: tuple[Any, ...]) -> list[tuple[Any, tuple[Any, ...]]]:
+    """The kernels `run_world(*args)` calls compiled apart, each with arguments of the types
+    run_world passes it: what a second process compiles while this one compiles run_world
+    (`dcbrl._jit.aside`; a kernel listed with other types is only compiled twice, never wrong,
+    and `tests/experiments/test_loop.py` checks the cache holds every one as listed). In the
+    order that process takes them: the few run_world's typing meets first, then the largest
+    it meets last."""
+    p, env, team, link, ev, work = args[0], args[3], args[4], args[5], args[8], args[12]
+    n_agents = env.starts.shape[0]
+    vs, zero = team.vectors, np.int64(0)
+    outcome = np.zeros(n_agents, np.bool_)
+    inbox = np.zeros((1, n_agents, n_agents), np.bool_)
+    return [
+        (stored_cases, (team,)),
+        (nearest, (vs.keys[0], vs.present[0], vs.weights, vs.query[0], p.theta, zero,
+                   vs.slot_of[0], vs.lattice, vs.ball[0])),
+        (evaluate_world, (ev, env, team, zero, zero, zero)),
+        (end_episode, (team.cases, outcome, work.s.returns, p.trust, team.trust, p.gate)),
+        (end_vectors, (vs, outcome, work.s.returns, p.trust, p.theta, team.trust, p.gate)),
+        (flush_world, (p, team, link, args[6], zero, inbox,
+                       np.zeros((1, n_agents, link.ring_payload.shape[2])), inbox.copy(),
+                       np.zeros((1, n_agents, 2)))),
+    ]
+
+
 def train(
     scenario: AnyScenario,
     algorithm: str,
@@ -478,7 +506,8 @@ def train(
         if first is None:
             with COMPILING:
                 if compiled is None:  # one assignment: never one world's key with another's code
-                    compile_seconds[0] += ensure_compiled(run_world, args, on_compile)
+                    compile_seconds[0] += ensure_compiled(run_world, args, on_compile,
+                                                          lambda: callees(args))
                     compiled = (here, compiled_for(run_world, *args))
                 first = compiled
         (first[1] if first[0] == here else run_world)(*args)
