@@ -387,7 +387,7 @@ def verify_finders(trust: SenderTrust, gate: TrustGate, received: Bool, payload:
                 trust.first_down[r, s] += 1.0
 
 
-@jit_inline
+@jit
 def judge_cases(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, payload: F
                 ) -> None:
     """"beta-agree": each delivered case <o, a, ...> (payload [N_sender, 4]) is evidence about its
@@ -396,7 +396,8 @@ def judge_cases(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, p
     a clear preference (flat before any experience of o, or close values while Q is still
     small) is no evidence. With "beta-filter" a case that disagrees is also refused (received[s,
     r] cleared), whoever sent it. With "beta-finder" the evidence is about the case's finder
-    (`count_case`)."""
+    (`count_case`). Compiled apart, like `judge_entries` and `gate_world`, and called only under
+    the defences that use it: the paper's training kernel compiles without the defences."""
     if not gate.agree:
         return
     for s in range(received.shape[0]):
@@ -414,7 +415,7 @@ def judge_cases(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, p
                     received[s, r] = False
 
 
-@jit_inline
+@jit
 def judge_entries(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, payload: F,
                   episode: int) -> None:
     """The baselines' sender reputation on Q-entries (SPEC 6.4's defence, for MA-QL/LQL/HQL) [ours].
@@ -454,7 +455,7 @@ def judge_entries(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool,
                     trust.distrusted_at[r, s] = episode + 1
 
 
-@jit_inline
+@jit
 def gate_world(trust: SenderTrust, gate: TrustGate, received: Bool) -> None:
     """With the beta defence, drop the deliveries received[s, r] from senders r distrusts."""
     if not gate.beta:

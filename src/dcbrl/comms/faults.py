@@ -40,7 +40,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from dcbrl._jit import jit_inline
+from dcbrl._jit import jit, jit_inline
 from dcbrl.comms.messages import FORGED
 
 #: Kind codes of the kernel; index = code, 0 = honest.
@@ -66,6 +66,8 @@ class FaultTable(NamedTuple):
     #: the finder signs its case ("beta-finder-signed"): a finder named by a liar other than
     #: itself fails verification (`FORGED`)
     signed: bool
+    #: some agent is faulty: `corrupt_world` is called at all (it is compiled apart)
+    active: bool = False
 
 
 #: One group of faulty senders: (agents, kind, start), or (agents, kind, start, finder) with the
@@ -98,7 +100,7 @@ def fault_table(n_agents: int, faults: Sequence[Fault] = (), finder_field: int =
             kind[a] = KINDS.index(name)
             start[a] = first
             frame[a] = names == "honest"
-    return FaultTable(kind, start, INFLATE, finder_field, frame, signed)
+    return FaultTable(kind, start, INFLATE, finder_field, frame, signed, bool((kind > 0).any()))
 
 
 @jit_inline
@@ -107,13 +109,15 @@ def opposite(action: int) -> int:
     return action ^ 1 if action < 4 else action
 
 
-@jit_inline
+@jit
 def corrupt_world(faults: FaultTable, episode: int, cases: bool, send: NDArray[np.bool_],
                   message: NDArray[np.float64], n_actions: int, rng: np.random.Generator
                   ) -> None:
     """Rewrite the faulty senders' messages of one world in place (send [N], message [N, F]).
 
-    `cases`: the messages are DCBRL cases <o, a, tv, er> (else Q-entries (o, a, Q)).
+    `cases`: the messages are DCBRL cases <o, a, tv, er> (else Q-entries (o, a, Q)). Compiled
+    apart, and called only when `faults.active`: the paper's runs have no faults, and their
+    training kernel compiles without a copy of the rewrite.
     """
     kind, start = faults.kind, faults.start
     for n in range(send.shape[0]):

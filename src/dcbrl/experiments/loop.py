@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from dcbrl._jit import compiled_for, ensure_compiled, jit, jit_inline, jit_nogil, type_key
 from dcbrl.arrays import Bool, F, I
 from dcbrl.cbr.cycle import end_episode
+from dcbrl.cbr.reputation import gate_world, judge_cases, judge_entries
 from dcbrl.cbr.similarity import nearest
 from dcbrl.cbr.vectors import end_vectors
 from dcbrl.comms.channel import (
@@ -332,8 +333,9 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
             sensed_mask(env, s, phase, buf.next_allowed)
         # learn, and who sends
         learn_world(p, team, tr, moved.acting, u, buf)
-        corrupt_world(faults, episode, p.algorithm == Algorithm.DCBRL, buf.send, buf.message,
-                      team.q.shape[2], fault_rng)  # SPEC 6.4: what faulty senders send
+        if faults.active:  # SPEC 6.4: what faulty senders send (compiled apart)
+            corrupt_world(faults, episode, p.algorithm == Algorithm.DCBRL, buf.send,
+                          buf.message, team.q.shape[2], fault_rng)
         # communicate: send, deliver what is due, receive
         if link.drop > 0:
             copy_row(drop_block, row, u_drop)
@@ -404,18 +406,22 @@ def callees(args: tuple[Any, ...]) -> list[tuple[Any, tuple[Any, ...]]]:
     it meets last."""
     p, env, team, link, ev, work = args[0], args[3], args[4], args[5], args[8], args[12]
     n_agents = env.starts.shape[0]
-    vs, zero = team.vectors, np.int64(0)
+    vs, buf, zero = team.vectors, work.buf, np.int64(0)
     outcome = np.zeros(n_agents, np.bool_)
     inbox = np.zeros((1, n_agents, n_agents), np.bool_)
+    payload = np.zeros((1, n_agents, link.ring_payload.shape[2]))
     return [
         (stored_cases, (team,)),
         (nearest, (vs.keys[0], vs.present[0], vs.weights, vs.query[0], p.theta, zero,
                    vs.slot_of[0], vs.lattice, vs.ball[0])),
+        (corrupt_world, (args[9], zero, True, buf.send, buf.message, zero, args[10])),
+        (judge_cases, (team.trust, p.gate, team.q, inbox[0], payload[0])),
+        (gate_world, (team.trust, p.gate, inbox[0])),
+        (judge_entries, (team.trust, p.gate, team.q, inbox[0], payload[0], zero)),
         (evaluate_world, (ev, env, team, zero, zero, zero)),
         (end_episode, (team.cases, outcome, work.s.returns, p.trust, team.trust, p.gate)),
         (end_vectors, (vs, outcome, work.s.returns, p.trust, p.theta, team.trust, p.gate)),
-        (flush_world, (p, team, link, args[6], zero, inbox,
-                       np.zeros((1, n_agents, link.ring_payload.shape[2])), inbox.copy(),
+        (flush_world, (p, team, link, args[6], zero, inbox, payload, inbox.copy(),
                        np.zeros((1, n_agents, 2)))),
     ]
 

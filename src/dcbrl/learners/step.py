@@ -139,9 +139,12 @@ def receive_world(p: LearnParams, team: TeamState, received: Bool, payload: F) -
     if p.algorithm == Algorithm.DCBRL:
         if p.gate.signed:  # "beta-finder-signed": forged finders dropped (compiled apart)
             verify_finders(team.trust, p.gate, received, payload)
-        if not (p.similar and team.vectors.lattice.shape[1] == 0):  # a continuous key names
-            judge_cases(team.trust, p.gate, team.q, received, payload)  # no row: no evidence
-        gate_world(team.trust, p.gate, received)  # SPEC 6.4: drop distrusted senders
+        # (each defence's rule is compiled apart, and called only when it is in force)
+        continuous = p.similar and team.vectors.lattice.shape[1] == 0  # keys name no Q row
+        if p.gate.agree and not continuous:  # "beta-agree": evidence from the own Q's choice
+            judge_cases(team.trust, p.gate, team.q, received, payload)
+        if p.gate.beta:  # SPEC 6.4: drop distrusted senders
+            gate_world(team.trust, p.gate, received)
         if p.gate.finder:  # and distrusted finders (compiled apart: the finder defences only)
             gate_finders(team.trust, p.gate, received, payload)
         if p.similar:
@@ -150,7 +153,8 @@ def receive_world(p: LearnParams, team: TeamState, received: Bool, payload: F) -
         collect_world(team.cases.others, received, payload, team.trust.others_from,
                       team.cases.touched, team.trust.others_finder, p.gate)
     else:  # SPEC 6.4 for the baselines: judge each Q-entry's sender, drop the distrusted
-        judge_entries(team.trust, p.gate, team.q, received, payload, int(team.episodes[0]))
+        if p.gate.beta:
+            judge_entries(team.trust, p.gate, team.q, received, payload, int(team.episodes[0]))
         blend_world(team.q, received, payload, p.w_self, p.alpha2)
 
 
@@ -161,7 +165,8 @@ def receive_hazards_world(p: LearnParams, team: TeamState, received: Bool, paylo
     With a sender-trust defence (SPEC 6.4) a hazard is judged as the sender's cases or Q-entries
     are: one from a sender the receiver distrusts is not taken in (`gate_world`, the one rule)
     [ours: a liar's hazards could mask a team's only way through]."""
-    gate_world(team.trust, p.gate, received)
+    if p.gate.beta:
+        gate_world(team.trust, p.gate, received)
     hazard, episode = team.hazard, team.episodes[0]
     for r in range(received.shape[1]):
         for s in range(received.shape[0]):
