@@ -7,6 +7,10 @@ machine load. Printed: agent-steps per CPU second of each tree and the ratio, pe
 median over rounds. Issue 26's target: each algorithm within 20 % of the reference tree.
 
     python benchmarks/warm_speed.py --a /path/to/main/src --b src [--rounds 5]
+    python benchmarks/warm_speed.py --a ... --b ... --params '{"safety": "learned"}'
+
+`--params` (JSON) sets parameters of every algorithm (a feature off the paper's path: a
+defence, a safety rule), `--scenario` another preset.
 """
 
 from __future__ import annotations
@@ -27,9 +31,9 @@ import json, sys, time
 from dcbrl.envs.scenario import load_scenario
 from dcbrl.experiments.loop import train
 from dcbrl.learners import make_params
-sc, out = load_scenario("paper"), {}
+sc, out = load_scenario(sys.argv[5]), {}
 for alg in sys.argv[1].split(","):
-    p = make_params(alg)
+    p = make_params(alg, json.loads(sys.argv[4]))
     train(sc, alg, p, [0, 1], 2)  # compiles or loads the kernel: untimed
     best = float("inf")
     for _ in range(int(sys.argv[3])):
@@ -41,10 +45,12 @@ print(json.dumps(out))
 """
 
 
-def measure(src: Path, cache: Path, algorithms: str) -> dict[str, float]:
+def measure(src: Path, cache: Path, algorithms: str, params: str = "{}",
+            scenario: str = "paper") -> dict[str, float]:
     """Agent-steps per CPU second of each algorithm with the package at `src`."""
     env = {**os.environ, "PYTHONPATH": str(src), "DCBRL_CACHE_DIR": str(cache)}
-    done = subprocess.run([sys.executable, "-c", CHILD, algorithms, str(EPISODES), str(CALLS)],
+    done = subprocess.run([sys.executable, "-c", CHILD, algorithms, str(EPISODES), str(CALLS),
+                           params, scenario],
                           capture_output=True, text=True, env=env, check=True)
     return dict(json.loads(done.stdout.strip().splitlines()[-1]))
 
@@ -57,12 +63,14 @@ def main() -> None:
     ap.add_argument("--cache-b", type=Path, default=None)
     ap.add_argument("--algorithms", default="ma-ql,dcbrl")
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--params", default="{}", help="JSON: parameters of every algorithm")
+    ap.add_argument("--scenario", default="paper")
     args = ap.parse_args()
     home = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "dcbrl"
     ratios: dict[str, list[float]] = {}
     for r in range(args.rounds):
-        a = measure(args.a, args.cache_a or home, args.algorithms)
-        b = measure(args.b, args.cache_b or home, args.algorithms)
+        a = measure(args.a, args.cache_a or home, args.algorithms, args.params, args.scenario)
+        b = measure(args.b, args.cache_b or home, args.algorithms, args.params, args.scenario)
         cells = []
         for alg in a:
             ratios.setdefault(alg, []).append(b[alg] / a[alg])

@@ -185,11 +185,12 @@ def copy_row(block: F, row: int, out: F) -> None:
             out[n, k] = block[row, n, k]
 
 
-@jit_inline
+@jit
 def refill(block: F, draws: F) -> None:
     """block [R, N, K] = draws of the same shape, element by element: an array assignment
     (``block[:] = draws``) checks the shapes and compiles the formatting of their error
-    message, several seconds of compilation for a check that cannot fail here."""
+    message, several seconds of compilation for a check that cannot fail here. Compiled apart
+    (called once per BLOCK steps, for up to four blocks)."""
     for r in range(block.shape[0]):
         for n in range(block.shape[1]):
             for k in range(block.shape[2]):
@@ -258,6 +259,23 @@ def flush_world(p: LearnParams, team: TeamState, link: Link, hazard_link: Link, 
             receive_hazards_world(p, team, hazard_received, hazard_payload)
         if heard:
             receive_world(p, team, received, payload)
+
+
+@jit
+def exchange_hazards(p: LearnParams, team: TeamState, faults: FaultTable, episode: int,
+                     buf: StepBuffers, link: Link, t: int, where: I, u_drop: F, inbox: Bool,
+                     inbox_payload: F, received: Bool, payload: F) -> int:
+    """Safety "learned" (SPEC 6.3): this step's hazards (buf.hazard_send, buf.hazard_message) on
+    their own link, to every agent, what is due delivered into inbox / inbox_payload (read
+    through their views received, payload) and taken in; a silent agent sends none (SPEC 6.4).
+    Returns the messages sent. Compiled apart and called only under that safety: the paper's
+    training kernel compiles without a second link."""
+    silence_hazards(faults, episode, buf.hazard_send)
+    sent, heard = exchange_world(link, t, buf.hazard_send, buf.hazard_message, where, u_drop,
+                                 inbox, inbox_payload)
+    if heard:
+        receive_hazards_world(p, team, received, payload)
+    return sent
 
 
 @jit_nogil
@@ -347,14 +365,11 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         messages += sent
         message_bytes += sent * link.message_bytes
         if learned:  # hazards: a message kind of its own, to every agent
-            silence_hazards(faults, episode, buf.hazard_send)  # SPEC 6.4: silent sends none
-            sent, hazards_heard = exchange_world(hazard_link, t, buf.hazard_send,
-                                                 buf.hazard_message, where, hazard_drop,
-                                                 hazard_inbox, hazard_inbox_payload)
+            sent = exchange_hazards(p, team, faults, episode, buf, hazard_link, t, where,
+                                    hazard_drop, hazard_inbox, hazard_inbox_payload,
+                                    hazard_received, hazard_payload)
             messages += sent
             message_bytes += sent * hazard_link.message_bytes
-            if hazards_heard:
-                receive_hazards_world(p, team, hazard_received, hazard_payload)
         t += 1
         if heard:
             receive_world(p, team, received, payload)
@@ -414,10 +429,15 @@ def callees(args: tuple[Any, ...]) -> list[tuple[Any, tuple[Any, ...]]]:
         (stored_cases, (team,)),
         (nearest, (vs.keys[0], vs.present[0], vs.weights, vs.query[0], p.theta, zero,
                    vs.slot_of[0], vs.lattice, vs.ball[0])),
+        (refill, (np.zeros((1, 1, 1)), np.zeros((1, 1, 1)))),
         (corrupt_world, (args[9], zero, True, buf.send, buf.message, zero, args[10])),
         (judge_cases, (team.trust, p.gate, team.q, inbox[0], payload[0])),
         (gate_world, (team.trust, p.gate, inbox[0])),
         (judge_entries, (team.trust, p.gate, team.q, inbox[0], payload[0], zero)),
+        (exchange_hazards, (p, team, args[9], zero, buf, args[6], zero,
+                            np.zeros(n_agents, np.int64), np.zeros((n_agents, n_agents)),
+                            inbox.copy(), np.zeros((1, n_agents, 2)), inbox[0],
+                            np.zeros((n_agents, 2)))),
         (evaluate_world, (ev, env, team, zero, zero, zero)),
         (end_episode, (team.cases, outcome, work.s.returns, p.trust, team.trust, p.gate)),
         (end_vectors, (vs, outcome, work.s.returns, p.trust, p.theta, team.trust, p.gate)),
