@@ -10,7 +10,7 @@ median over rounds. Issue 26's target: each algorithm within 20 % of the referen
     python benchmarks/warm_speed.py --a ... --b ... --params '{"safety": "learned"}'
 
 `--params` (JSON) sets parameters of every algorithm (a feature off the paper's path: a
-defence, a safety rule), `--scenario` another preset.
+defence, a safety rule), `--faults` (JSON) `train`'s faulty senders, `--scenario` another preset.
 """
 
 from __future__ import annotations
@@ -34,11 +34,12 @@ from dcbrl.learners import make_params
 sc, out = load_scenario(sys.argv[5]), {}
 for alg in sys.argv[1].split(","):
     p = make_params(alg, json.loads(sys.argv[4]))
-    train(sc, alg, p, [0, 1], 2)  # compiles or loads the kernel: untimed
+    train(sc, alg, p, [0, 1], 2, faults=[tuple(f) for f in json.loads(sys.argv[6])])  # untimed
     best = float("inf")
     for _ in range(int(sys.argv[3])):
         t = time.process_time()
-        res = train(sc, alg, p, list(range(30)), int(sys.argv[2]))
+        res = train(sc, alg, p, list(range(30)), int(sys.argv[2]),
+                    faults=[tuple(f) for f in json.loads(sys.argv[6])])
         best = min(best, time.process_time() - t)
     out[alg] = int(res.records.steps.sum()) / best
 print(json.dumps(out))
@@ -46,11 +47,11 @@ print(json.dumps(out))
 
 
 def measure(src: Path, cache: Path, algorithms: str, params: str = "{}",
-            scenario: str = "paper") -> dict[str, float]:
+            scenario: str = "paper", faults: str = "[]") -> dict[str, float]:
     """Agent-steps per CPU second of each algorithm with the package at `src`."""
     env = {**os.environ, "PYTHONPATH": str(src), "DCBRL_CACHE_DIR": str(cache)}
     done = subprocess.run([sys.executable, "-c", CHILD, algorithms, str(EPISODES), str(CALLS),
-                           params, scenario],
+                           params, scenario, faults],
                           capture_output=True, text=True, env=env, check=True)
     return dict(json.loads(done.stdout.strip().splitlines()[-1]))
 
@@ -65,12 +66,16 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--params", default="{}", help="JSON: parameters of every algorithm")
     ap.add_argument("--scenario", default="paper")
+    ap.add_argument("--faults", default="[]",
+                    help='JSON: train\'s faults, e.g. [[[0], "inverted", 0]]')
     args = ap.parse_args()
     home = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "dcbrl"
     ratios: dict[str, list[float]] = {}
     for r in range(args.rounds):
-        a = measure(args.a, args.cache_a or home, args.algorithms, args.params, args.scenario)
-        b = measure(args.b, args.cache_b or home, args.algorithms, args.params, args.scenario)
+        a = measure(args.a, args.cache_a or home, args.algorithms, args.params, args.scenario,
+                    args.faults)
+        b = measure(args.b, args.cache_b or home, args.algorithms, args.params, args.scenario,
+                    args.faults)
         cells = []
         for alg in a:
             ratios.setdefault(alg, []).append(b[alg] / a[alg])

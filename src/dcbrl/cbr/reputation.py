@@ -396,8 +396,10 @@ def judge_cases(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, p
     a clear preference (flat before any experience of o, or close values while Q is still
     small) is no evidence. With "beta-filter" a case that disagrees is also refused (received[s,
     r] cleared), whoever sent it. With "beta-finder" the evidence is about the case's finder
-    (`count_case`). Compiled apart, like `judge_entries` and `gate_world`, and called only under
-    the defences that use it: the paper's training kernel compiles without the defences."""
+    (`count_case`). Compiled apart, like `gate_world`, and called only under the defences that
+    use them (cases arrive seldom: the call costs DCBRL nothing measurable), so the paper's
+    training kernel compiles without them. `judge_entries` stays inlined: a baseline receives
+    Q-entries at every step, and the call made MA-QL under "beta" 0.36x as fast."""
     if not gate.agree:
         return
     for s in range(received.shape[0]):
@@ -415,7 +417,7 @@ def judge_cases(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, p
                     received[s, r] = False
 
 
-@jit
+@jit_inline
 def judge_entries(trust: SenderTrust, gate: TrustGate, q: Table, received: Bool, payload: F,
                   episode: int) -> None:
     """The baselines' sender reputation on Q-entries (SPEC 6.4's defence, for MA-QL/LQL/HQL) [ours].

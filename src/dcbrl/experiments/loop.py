@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 from dcbrl._jit import compiled_for, ensure_compiled, jit, jit_inline, jit_nogil, type_key
 from dcbrl.arrays import Bool, F, I
 from dcbrl.cbr.cycle import end_episode
-from dcbrl.cbr.reputation import gate_world, judge_cases, judge_entries
+from dcbrl.cbr.reputation import gate_world, judge_cases
 from dcbrl.cbr.similarity import nearest
 from dcbrl.cbr.vectors import end_vectors
 from dcbrl.comms.channel import (
@@ -261,23 +261,6 @@ def flush_world(p: LearnParams, team: TeamState, link: Link, hazard_link: Link, 
             receive_world(p, team, received, payload)
 
 
-@jit
-def exchange_hazards(p: LearnParams, team: TeamState, faults: FaultTable, episode: int,
-                     buf: StepBuffers, link: Link, t: int, where: I, u_drop: F, inbox: Bool,
-                     inbox_payload: F, received: Bool, payload: F) -> int:
-    """Safety "learned" (SPEC 6.3): this step's hazards (buf.hazard_send, buf.hazard_message) on
-    their own link, to every agent, what is due delivered into inbox / inbox_payload (read
-    through their views received, payload) and taken in; a silent agent sends none (SPEC 6.4).
-    Returns the messages sent. Compiled apart and called only under that safety: the paper's
-    training kernel compiles without a second link."""
-    silence_hazards(faults, episode, buf.hazard_send)
-    sent, heard = exchange_world(link, t, buf.hazard_send, buf.hazard_message, where, u_drop,
-                                 inbox, inbox_payload)
-    if heard:
-        receive_hazards_world(p, team, received, payload)
-    return sent
-
-
 @jit_nogil
 def run_world(p: LearnParams, learner_rng: np.random.Generator,
               channel_rng: np.random.Generator, env: Spec, team: TeamState, link: Link,
@@ -365,11 +348,14 @@ def run_world(p: LearnParams, learner_rng: np.random.Generator,
         messages += sent
         message_bytes += sent * link.message_bytes
         if learned:  # hazards: a message kind of its own, to every agent
-            sent = exchange_hazards(p, team, faults, episode, buf, hazard_link, t, where,
-                                    hazard_drop, hazard_inbox, hazard_inbox_payload,
-                                    hazard_received, hazard_payload)
+            silence_hazards(faults, episode, buf.hazard_send)  # SPEC 6.4: silent sends none
+            sent, hazards_heard = exchange_world(hazard_link, t, buf.hazard_send,
+                                                 buf.hazard_message, where, hazard_drop,
+                                                 hazard_inbox, hazard_inbox_payload)
             messages += sent
             message_bytes += sent * hazard_link.message_bytes
+            if hazards_heard:
+                receive_hazards_world(p, team, hazard_received, hazard_payload)
         t += 1
         if heard:
             receive_world(p, team, received, payload)
@@ -433,11 +419,6 @@ def callees(args: tuple[Any, ...]) -> list[tuple[Any, tuple[Any, ...]]]:
         (corrupt_world, (args[9], zero, True, buf.send, buf.message, zero, args[10])),
         (judge_cases, (team.trust, p.gate, team.q, inbox[0], payload[0])),
         (gate_world, (team.trust, p.gate, inbox[0])),
-        (judge_entries, (team.trust, p.gate, team.q, inbox[0], payload[0], zero)),
-        (exchange_hazards, (p, team, args[9], zero, buf, args[6], zero,
-                            np.zeros(n_agents, np.int64), np.zeros((n_agents, n_agents)),
-                            inbox.copy(), np.zeros((1, n_agents, 2)), inbox[0],
-                            np.zeros((n_agents, 2)))),
         (evaluate_world, (ev, env, team, zero, zero, zero)),
         (end_episode, (team.cases, outcome, work.s.returns, p.trust, team.trust, p.gate)),
         (end_vectors, (vs, outcome, work.s.returns, p.trust, p.theta, team.trust, p.gate)),
