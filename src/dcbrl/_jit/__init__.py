@@ -3,7 +3,8 @@
 - `dcbrl._jit.cache`: where compiled code is kept (a folder per source version and pipeline,
   also read-only), for dcbrl's kernels only;
 - `dcbrl._jit.passes`: dcbrl's compiler passes (NamedTuples at no reference-counting cost);
-- `dcbrl._jit.dispatch`: the decorators, and calling compiled code without numba's dispatch.
+- `dcbrl._jit.dispatch`: the decorators, and calling compiled code without numba's dispatch;
+- `dcbrl._jit.aside`: a caller's callees compiled in a second process while it compiles.
 
 ``DCBRL_JIT=stock`` compiles every kernel with numba's own pipeline (its cache kept apart).
 """

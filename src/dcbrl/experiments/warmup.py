@@ -25,10 +25,10 @@ from dcbrl.envs.rover.scenario import RoverScenario
 from dcbrl.experiments.jobs import Job, train_job
 
 #: Seconds to compile the training kernel on the reference machine (2 cores, an empty cache:
-#: `benchmarks/cold_start.py` measured 162 s for the grid's on 2026-12-24, after the compile
-#: cuts of docs/decisions.md): the notice's figure until this machine has measured its own.
-#: The rover's kernel was not timed apart; the grid's figure stands for it.
-REFERENCE_SECONDS = 160.0
+#: `benchmarks/cold_start.py` measured 51 s for the grid's on 2026-12-24, its callees compiled
+#: in a second process, docs/decisions.md): the notice's figure until this machine has measured
+#: its own. The rover's kernel was not timed apart; the grid's figure stands for it.
+REFERENCE_SECONDS = 50.0
 #: Where the last compile times measured on this machine are kept (the cache's root).
 TIMES_FILE = "compile-seconds.json"
 
