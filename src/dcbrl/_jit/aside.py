@@ -77,7 +77,8 @@ def compile_calls(calls: Sequence[tuple[str, str, tuple[Any, ...]]]) -> int:
     for module, name, args in calls:
         kernel = getattr(importlib.import_module(module), name)
         sig = tuple(kernel.typeof_pyval(a) for a in args)
-        path = kernel._cache.claim_path(sig)
+        claim_path = getattr(kernel._cache, "claim_path", None)  # (a dcbrl kernel's cache)
+        path = claim_path(sig) if claim_path is not None else None
         if path is None or not claim(path, wait=False):
             continue  # (another process is compiling it)
         try:

@@ -20,7 +20,7 @@ from numba.core import sigutils
 from numba.extending import overload
 
 from dcbrl._jit.aside import Call, compiled_aside
-from dcbrl._jit.cache import enable_cache, pipeline
+from dcbrl._jit.cache import enable_cache, pipeline, release
 from dcbrl._jit.passes import Compiler
 
 Fn = TypeVar("Fn", bound=Callable[..., Any])
@@ -62,15 +62,19 @@ def ensure_compiled(kernel: Any, args: tuple[Any, ...],
     sig = tuple(kernel.typeof_pyval(a) for a in args)
     if sig in kernel.overloads:
         return 0.0
-    cached = kernel._cache.load_overload(sig, kernel.targetctx)
+    cached = kernel._cache.load_overload(sig, kernel.targetctx)  # (a miss claims the compile)
     if cached is not None:
         kernel.add_overload(cached)
         return 0.0
-    if before is not None:
-        before()
-    start = time.perf_counter()
-    with compiled_aside(aside()):
-        kernel.compile(sig)
+    try:
+        if before is not None:
+            before()
+        start = time.perf_counter()
+        with compiled_aside(aside()):
+            kernel.compile(sig)
+    finally:  # (given back when saved; else here, so no other process waits for it forever)
+        claimed = getattr(kernel._cache, "claim_path", None)  # (no disk cache: no claim)
+        release(claimed(sig) if claimed is not None else None)
     return time.perf_counter() - start
 
 
