@@ -8,7 +8,7 @@ from typing import Any
 import pytest
 
 from dcbrl._jit.cache import release
-from dcbrl.envs.scenario import load_scenario
+from dcbrl.envs.resolve import load_any_scenario
 from dcbrl.experiments import loop
 from dcbrl.experiments.loop import EvalRecs, Records
 from dcbrl.experiments.records import EpisodeRecords, EvalRecords
@@ -22,13 +22,14 @@ def test_the_kernels_records_name_every_stored_column() -> None:
     assert set(EvalRecs._fields) == {f.name for f in fields(EvalRecords)}
 
 
+@pytest.mark.parametrize("scenario", ["paper", "rover-crater"])
 def test_the_callees_compiled_aside_are_the_ones_run_world_compiles(
-        monkeypatch: pytest.MonkeyPatch) -> None:
+        monkeypatch: pytest.MonkeyPatch, scenario: str) -> None:
     """Each kernel `loop.callees` lists for a second process to compile while run_world
     compiles (`dcbrl._jit.aside`), with the argument types it lists, is in the cache that
-    compiling run_world filled (the suite's precompile of the paper's DCBRL kernel, with no
-    helper process): a listed call whose types or arguments drifted from run_world's would
-    have the helper compile code nobody loads, and run_world's compile wait for nothing."""
+    compiling run_world filled (the suite's precompile of the grid's and the rover's DCBRL
+    kernels, with no helper process): a listed call whose types or arguments drifted from
+    run_world's would have the helper compile code nobody loads."""
     runs: list[tuple[Any, ...]] = []
     real = loop.ensure_compiled
 
@@ -37,7 +38,7 @@ def test_the_callees_compiled_aside_are_the_ones_run_world_compiles(
         return real(kernel, args, *rest)
 
     monkeypatch.setattr(loop, "ensure_compiled", capture)
-    loop.train(load_scenario("paper"), "dcbrl", make_params("dcbrl"), [0], 1)
+    loop.train(load_any_scenario(scenario), "dcbrl", make_params("dcbrl"), [0], 1)
     listed = loop.callees(runs[0])
     assert len(listed) >= 5
     for kernel, args in listed:
