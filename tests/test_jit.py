@@ -488,3 +488,16 @@ def test_the_helper_compiles_what_no_process_has_claimed(tmp_path: Path) -> None
     finally:
         holder.kill()
         holder.wait()
+
+
+def test_a_failing_helper_costs_the_compile_nothing(tmp_path: Path) -> None:
+    """A helper whose calls fail (here a kernel listed with arguments it cannot take) ends
+    without holding anything: the caller's own compile runs as without it, same result."""
+    code = ("import numpy as np\n"
+            "from dcbrl._jit import ensure_compiled\n"
+            "from dcbrl.learners import tabular\n"
+            "q = np.zeros((1, 2, 4)); q[0, 1, 2] = 3.0\n"
+            "bad = [(tabular.row_max, ('not', 'a', 'table', 'at all'))]\n"
+            "seconds = ensure_compiled(tabular.row_max, (q, 0, 1), aside=lambda: bad)\n"
+            "print(seconds > 0, tabular.row_max(q, 0, 1))\n")
+    assert _python(code, PACKAGE.parent, DCBRL_CACHE_DIR=str(tmp_path)) == "True 3.0"
