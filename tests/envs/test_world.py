@@ -45,3 +45,34 @@ def test_cells_give_no_keys() -> None:
     assert key_dim(spec) == 0
     low, high = key_bounds(sc)
     assert low.shape == high.shape == (0,)
+
+
+def test_the_inlined_observation_compiles_without_numba_warnings() -> None:
+    """The grid's observe, inlined twice into a kernel with a reset between (as the training
+    loop does), compiles without numba's IR warnings: observe_world's early return and
+    conditional expression made its SSA check print a phi "not in scope" (and "please report")
+    at every compile of the training kernel, the first thing a new user saw."""
+    import warnings
+
+    import numba
+
+    from dcbrl.envs.world import reset
+    from dcbrl.experiments.loop import new_work
+
+    env = world_spec(load_scenario("paper"))
+    work, n = new_work(env, 4), env.starts.shape[0]
+
+    @numba.njit
+    def twice(env, s, obs, keys):  # type: ignore[no-untyped-def]
+        total = 0
+        for phase in range(3):
+            observe(env, s, phase, obs, keys)
+            total += obs[0]
+            reset(env, s)
+            observe(env, s, phase, obs, keys)
+        return total
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        twice(env, work.s, np.zeros(n, np.int64), np.zeros((n, 0), np.float32))
+    assert not [w for w in caught if issubclass(w.category, numba.NumbaWarning)]

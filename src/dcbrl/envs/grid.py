@@ -95,14 +95,17 @@ def observe_world(env: EnvSpec, pos: I, phase: int, obs: I) -> None:
     """o^p of one world's agents into obs [N]: the cell, times 256 plus the neighbour code when
     the scenario observes neighbours; with features the exact index of the agent's feature
     vector (`dcbrl.envs.features.agent_code`, towards its own target)."""
+    codes = env.codes
     if env.feature_radix.shape[0] > 0:
         for n in range(pos.shape[0]):
             obs[n] = agent_code(pos[n], env.targets[n], env.obstacles, phase, env.height,
                                 env.width, env.feature_max_distance, env.feature_radix)
-        return
-    codes = env.codes
-    for n in range(pos.shape[0]):
-        obs[n] = pos[n] if codes.shape[1] == 0 else pos[n] * 256 + codes[phase, pos[n]]
+    elif codes.shape[1] == 0:
+        for n in range(pos.shape[0]):
+            obs[n] = pos[n]
+    else:
+        for n in range(pos.shape[0]):
+            obs[n] = pos[n] * 256 + codes[phase, pos[n]]
 
 
 @jit_inline
