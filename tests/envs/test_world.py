@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from dcbrl.envs.features import N_FEATURES
 from dcbrl.envs.grid import GridWorlds
@@ -47,32 +48,39 @@ def test_cells_give_no_keys() -> None:
     assert low.shape == high.shape == (0,)
 
 
-def test_the_inlined_observation_compiles_without_numba_warnings() -> None:
-    """The grid's observe, inlined twice into a kernel with a reset between (as the training
-    loop does), compiles without numba's IR warnings: observe_world's early return and
-    conditional expression made its SSA check print a phi "not in scope" (and "please report")
-    at every compile of the training kernel, the first thing a new user saw."""
+@pytest.mark.parametrize("name", ["paper", "rover-crater"])
+def test_the_inlined_observation_compiles_without_numba_warnings(name: str) -> None:
+    """The world's observe and sensed mask, each inlined twice into a kernel with a reset
+    between (as the training loop does), compile without numba's IR warnings: the grid's
+    observe_world (an early return, a conditional expression) and the rover's tile row and
+    sensed mask (variables bound again in loops, `and` / `or` expressions) made its SSA check
+    print a definition "not in scope" (and "please report") at every compile of the training
+    kernel, the first thing a new user saw."""
     import warnings
 
     import numba
 
-    from dcbrl.envs.world import reset
+    from dcbrl.envs.resolve import load_any_scenario
+    from dcbrl.envs.world import n_actions, reset, sensed_mask
     from dcbrl.experiments.loop import new_work
 
-    env = world_spec(load_scenario("paper"))
+    env = world_spec(load_any_scenario(name))
     work, n = new_work(env, 4), env.starts.shape[0]
 
     @numba.njit
-    def twice(env, s, obs, keys):  # type: ignore[no-untyped-def]
+    def twice(env, s, obs, keys, allowed):  # type: ignore[no-untyped-def]
         total = 0
         for phase in range(3):
             observe(env, s, phase, obs, keys)
+            sensed_mask(env, s, phase, allowed)
             total += obs[0]
             reset(env, s)
             observe(env, s, phase, obs, keys)
+            sensed_mask(env, s, phase, allowed)
         return total
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        twice(env, work.s, np.zeros(n, np.int64), np.zeros((n, 0), np.float32))
+        twice(env, work.s, np.zeros(n, np.int64), np.zeros((n, key_dim(env)), np.float32),
+              np.ones((n, int(n_actions(env))), np.bool_))
     assert not [w for w in caught if issubclass(w.category, numba.NumbaWarning)]

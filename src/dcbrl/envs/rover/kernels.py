@@ -144,16 +144,18 @@ def reset_state(env: RoverSpec, s: RoverState) -> None:
 
 
 @jit_inline
-def _tile_row(env: RoverSpec, vec: F, n: int) -> int:
-    """Rover n's tile index under the spec's one tiling (`tiles.tile_indices`, tiling 0)."""
+def _tile_row(env: RoverSpec, vec: F, n: int, obs: I) -> None:
+    """Rover n's tile index under the spec's one tiling (`tiles.tile_indices`, tiling 0), into
+    obs[n]. (Summed there, not in a local: inlined through the world's overloads, a variable
+    bound again in a loop left numba's SSA check a definition out of scope, a warning at every
+    compile; `tests/envs/test_world.py`.)"""
     dims, low, high, width = env.tile_dims, env.tile_low, env.tile_high, env.tile_width
     per_dim, strides, offsets = env.tile_per_dim, env.tile_strides, env.tile_offsets
-    code = 0
+    obs[n] = 0
     for d in range(dims.shape[0]):
         v = min(max(vec[n, dims[d]], low[d]), high[d])
         i = int(math.floor((v - low[d]) / width[d] + offsets[d]))
-        code += min(max(i, 0), per_dim[d] - 1) * strides[d]
-    return code
+        obs[n] += min(max(i, 0), per_dim[d] - 1) * strides[d]
 
 
 @jit_inline
@@ -165,7 +167,7 @@ def observe_state(env: RoverSpec, s: RoverState, phase: int, obs: I, keys: F32) 
                   env.storm_count, env.width, env.height, env.sensor_range, vec)
     cw, ch = env.cell_width, int(math.ceil(env.height))
     for n in range(pos.shape[0]):
-        obs[n] = _tile_row(env, vec, n)
+        _tile_row(env, vec, n, obs)
         cx = min(max(int(pos[n, 0]), 0), cw - 1)
         cy = min(max(int(pos[n, 1]), 0), ch - 1)
         cell[n] = cy * cw + cx
@@ -184,19 +186,21 @@ def sensed_mask_state(env: RoverSpec, s: RoverState, phase: int, allowed: Bool) 
     env.sense_margin of a hazard (`dynamics.near_hazard`). If that masks every heading, the
     headings with the longest reading stay allowed."""
     vec, pos, headings, limit = s.vec, s.pos, env.headings, env.stride / env.sensor_range
+    # (no variable bound again in a loop and no `and` / `or` expression: inlined through the
+    # world's overloads, those left numba's SSA check a definition out of scope, a warning at
+    # every compile; the mask is written in steps instead, the same values)
     for n in range(vec.shape[0]):
-        longest = 0.0
-        for k in range(N_RAYS):
-            longest = max(longest, vec[n, 2 + k])
+        longest = max(0.0, vec[n, 2:2 + N_RAYS].max())
         for k in range(N_HEADINGS):
             r = vec[n, 2 + k]
-            ok = r > limit
-            if ok:  # the slip-free stride's end (clipped to the plane) must be clear too
+            allowed[n, k] = r > limit
+            if r > limit:  # the slip-free stride's end (clipped to the plane) must be clear too
                 x = min(max(pos[n, 0] + env.stride * headings[k, 0], 0.0), env.width)
                 y = min(max(pos[n, 1] + env.stride * headings[k, 1], 0.0), env.height)
-                ok = not near_hazard(x, y, env.sense_margin, phase, env.craters, env.storm,
-                                     env.storm_count)
-            allowed[n, k] = ok or (longest <= limit and r == longest)
+                allowed[n, k] = not near_hazard(x, y, env.sense_margin, phase, env.craters,
+                                                env.storm, env.storm_count)
+            if (longest <= limit) & (r == longest):
+                allowed[n, k] = True
 
 
 @jit_inline
