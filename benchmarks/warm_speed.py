@@ -28,7 +28,7 @@ CALLS = 5
 
 CHILD = """
 import json, sys, time
-from dcbrl.envs.scenario import load_scenario
+from dcbrl.envs.resolve import load_any_scenario as load_scenario
 from dcbrl.experiments.loop import train
 from dcbrl.learners import make_params
 sc, out = load_scenario(sys.argv[5]), {}
@@ -47,10 +47,11 @@ print(json.dumps(out))
 
 
 def measure(src: Path, cache: Path, algorithms: str, params: str = "{}",
-            scenario: str = "paper", faults: str = "[]") -> dict[str, float]:
+            scenario: str = "paper", faults: str = "[]", episodes: int = EPISODES
+            ) -> dict[str, float]:
     """Agent-steps per CPU second of each algorithm with the package at `src`."""
     env = {**os.environ, "PYTHONPATH": str(src), "DCBRL_CACHE_DIR": str(cache)}
-    done = subprocess.run([sys.executable, "-c", CHILD, algorithms, str(EPISODES), str(CALLS),
+    done = subprocess.run([sys.executable, "-c", CHILD, algorithms, str(episodes), str(CALLS),
                            params, scenario, faults],
                           capture_output=True, text=True, env=env, check=True)
     return dict(json.loads(done.stdout.strip().splitlines()[-1]))
@@ -65,7 +66,8 @@ def main() -> None:
     ap.add_argument("--algorithms", default="ma-ql,dcbrl")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--params", default="{}", help="JSON: parameters of every algorithm")
-    ap.add_argument("--scenario", default="paper")
+    ap.add_argument("--scenario", default="paper", help="a grid or rover preset")
+    ap.add_argument("--episodes", type=int, default=EPISODES)
     ap.add_argument("--faults", default="[]",
                     help='JSON: train\'s faults, e.g. [[[0], "inverted", 0]]')
     args = ap.parse_args()
@@ -73,9 +75,9 @@ def main() -> None:
     ratios: dict[str, list[float]] = {}
     for r in range(args.rounds):
         a = measure(args.a, args.cache_a or home, args.algorithms, args.params, args.scenario,
-                    args.faults)
+                    args.faults, args.episodes)
         b = measure(args.b, args.cache_b or home, args.algorithms, args.params, args.scenario,
-                    args.faults)
+                    args.faults, args.episodes)
         cells = []
         for alg in a:
             ratios.setdefault(alg, []).append(b[alg] / a[alg])
