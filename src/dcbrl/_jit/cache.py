@@ -302,18 +302,14 @@ class KernelCache(FunctionCache):
         kernel's index (one per function, every signature's entry) is read, extended and written
         under a lock of its own: two processes saving two signatures at once each chose the same
         data file, and the index could then name the one's code for the other's signature."""
-        path = self.claim_path(sig)
+        folder = claims_dir()
+        index_lock = None if folder is None else os.path.join(
+            folder, hashlib.sha256(self.kernel.encode()).hexdigest()[:24] + ".index-lock")
         try:
-            with contextlib.suppress(OSError), _locked(self._index_lock(path)):
+            with contextlib.suppress(OSError), _locked(index_lock):
                 super().save_overload(sig, data)  # type: ignore[no-untyped-call]
         finally:
-            release(path)
-
-    def _index_lock(self, claim_file: str | None) -> str | None:
-        if claim_file is None:
-            return None
-        name = hashlib.sha256(self.kernel.encode()).hexdigest()[:24]
-        return os.path.join(os.path.dirname(claim_file), f"{name}.index-lock")
+            release(self.claim_path(sig))
 
 
 class _ReleaseOnError(event.Listener):

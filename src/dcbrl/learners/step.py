@@ -153,8 +153,7 @@ def receive_world(p: LearnParams, team: TeamState, received: Bool, payload: F) -
         collect_world(team.cases.others, received, payload, team.trust.others_from,
                       team.cases.touched, team.trust.others_finder, p.gate)
     else:  # SPEC 6.4 for the baselines: judge each Q-entry's sender, drop the distrusted
-        if p.gate.beta:
-            judge_entries(team.trust, p.gate, team.q, received, payload, int(team.episodes[0]))
+        judge_entries(team.trust, p.gate, team.q, received, payload, int(team.episodes[0]))
         blend_world(team.q, received, payload, p.w_self, p.alpha2)
 
 
